@@ -1,0 +1,264 @@
+//! iceoryx2 backend: one node per process, one publish-subscribe service of
+//! byte slices per topic, paired with an event service of the same name so
+//! that subscribers can sleep until something arrives.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+
+use crate::presence::Peer;
+use crate::{BusConfig, BusError};
+
+type Svc = ipc_threadsafe::Service;
+
+pub(crate) struct IoxBus {
+    node: Node<Svc>,
+    config: BusConfig,
+}
+
+/// The resource-file prefix for a root: distinct roots share nothing, not
+/// even the node list, which is what isolates concurrent tests.
+fn file_prefix(config: &BusConfig) -> String {
+    format!("gl_{}_", config.root.as_str().replace('/', "."))
+}
+
+impl IoxBus {
+    pub(crate) fn open(config: &BusConfig, node_name: &str) -> Result<Self, BusError> {
+        // iceoryx2 logs to stdout at warning level by default, which would
+        // mix with our tables; IOX2_LOG_LEVEL still overrides.
+        set_log_level_from_env_or(LogLevel::Error);
+        let mut iox_config = Config::global_config().clone();
+        let prefix = file_prefix(config);
+        iox_config.global.prefix = FileName::new(prefix.as_bytes())
+            .map_err(|e| BusError::Config(format!("iceoryx2 prefix {prefix:?}: {e:?}")))?;
+        let name = NodeName::new(node_name).map_err(|_| BusError::BadNodeName(node_name.into()))?;
+        // Signals keep their default meaning (terminate): a stage that is
+        // killed leaves resources that the next node's creation reaps
+        // (`cleanup_dead_nodes_on_creation` is on in iceoryx2's defaults).
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&iox_config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Svc>()
+            .map_err(|e| BusError::iox(node_name, e))?;
+        Ok(Self {
+            node,
+            config: config.clone(),
+        })
+    }
+
+    fn service_name(topic: &str) -> Result<ServiceName, BusError> {
+        ServiceName::new(topic).map_err(|e| BusError::iox(topic, e))
+    }
+
+    fn pubsub(&self, topic: &str) -> Result<PubSubFactory<Svc, [u8], ()>, BusError> {
+        let c = &self.config;
+        self.node
+            .service_builder(&Self::service_name(topic)?)
+            .publish_subscribe::<[u8]>()
+            // The defaults overwrite the oldest sample when a 2-deep queue
+            // fills; we block the publisher instead (see `publisher`).
+            .enable_safe_overflow(false)
+            .subscriber_max_buffer_size(c.queue_depth)
+            .history_size(0)
+            .max_publishers(c.max_publishers)
+            .max_subscribers(c.max_subscribers)
+            .max_nodes(c.max_publishers + c.max_subscribers)
+            .open_or_create()
+            .map_err(|e| BusError::iox(topic, e))
+    }
+
+    fn event(&self, topic: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, BusError> {
+        let c = &self.config;
+        self.node
+            .service_builder(&Self::service_name(topic)?)
+            .event()
+            .max_notifiers(c.max_publishers)
+            .max_listeners(c.max_subscribers)
+            .max_nodes(c.max_publishers + c.max_subscribers)
+            .open_or_create()
+            .map_err(|e| BusError::iox(topic, e))
+    }
+
+    pub(crate) fn publisher(&self, topic: &str) -> Result<IoxPublisher, BusError> {
+        let service = self.pubsub(topic)?;
+        let stall = self.config.stall_timeout;
+        let publisher = service
+            .publisher_builder()
+            // Static, not growing: iceoryx2 drops ("Lost chunk") a sample
+            // whose publisher reallocated its segment and exited before the
+            // subscriber mapped the new one. A fixed maximum never moves.
+            .initial_max_slice_len(self.config.max_message_bytes)
+            .allocation_strategy(AllocationStrategy::Static)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            // Wait (iceoryx2 spins, then yields, then sleeps) while a
+            // subscriber is full; give up loudly after the stall timeout.
+            .set_backpressure_handler(move |info: &BackpressureInfo| {
+                if info.elapsed_time < stall {
+                    BackpressureAction::Retry
+                } else {
+                    BackpressureAction::DiscardDataAndFail
+                }
+            })
+            .create()
+            .map_err(|e| BusError::iox(topic, e))?;
+        let notifier = self
+            .event(topic)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| BusError::iox(topic, e))?;
+        Ok(IoxPublisher {
+            topic: topic.to_owned(),
+            max_len: self.config.max_message_bytes,
+            service,
+            publisher,
+            notifier,
+            stall,
+        })
+    }
+
+    pub(crate) fn subscriber(&self, topic: &str) -> Result<IoxSubscriber, BusError> {
+        let service = self.pubsub(topic)?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(self.config.queue_depth)
+            .create()
+            .map_err(|e| BusError::iox(topic, e))?;
+        let listener = self
+            .event(topic)?
+            .listener_builder()
+            .create()
+            .map_err(|e| BusError::iox(topic, e))?;
+        Ok(IoxSubscriber {
+            topic: topic.to_owned(),
+            subscriber,
+            listener,
+        })
+    }
+
+    pub(crate) fn alive_peers(&self) -> Result<Vec<Peer>, BusError> {
+        let mut peers = Vec::new();
+        Node::<Svc>::list(self.node.config(), |state| {
+            if let NodeState::Alive(view) = state
+                && let Some(details) = view.details()
+            {
+                peers.push(Peer {
+                    name: details.name().as_str().to_owned(),
+                    process_id: Some(details.process_id().value() as u32),
+                });
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| BusError::iox("node list", e))?;
+        peers.sort_by(|a, b| a.name.cmp(&b.name));
+        Ok(peers)
+    }
+
+    pub(crate) fn reap_dead_nodes(&self) -> u64 {
+        let state = self.node.try_cleanup_dead_nodes();
+        if state.failed_cleanups > 0 {
+            tracing::warn!(failed = state.failed_cleanups, "could not clean up some dead iceoryx2 nodes");
+        }
+        state.cleanups
+    }
+}
+
+pub(crate) struct IoxPublisher {
+    topic: String,
+    max_len: usize,
+    service: PubSubFactory<Svc, [u8], ()>,
+    publisher: Publisher<Svc, [u8], ()>,
+    notifier: Notifier<Svc>,
+    stall: Duration,
+}
+
+impl IoxPublisher {
+    pub(crate) fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Loans `len` bytes of shared memory, lets `write` fill them in place,
+    /// sends, and wakes the subscribers.
+    pub(crate) fn publish_with(&self, len: usize, write: impl FnOnce(&mut [u8])) -> Result<(), BusError> {
+        if len > self.max_len {
+            return Err(BusError::MessageTooLarge {
+                topic: self.topic.clone(),
+                len,
+                max: self.max_len,
+            });
+        }
+        let sample = self
+            .publisher
+            .loan_slice_uninit(len)
+            .map_err(|e| BusError::iox(&self.topic, e))?;
+        // Zeroing first keeps this safe Rust; it is a memset beside the copy
+        // the encoder makes anyway.
+        let mut sample = sample.write_from_fn(|_| 0u8);
+        write(sample.payload_mut());
+        sample.send().map_err(|e| match e {
+            iceoryx2::port::SendError::UnableToDeliver => BusError::Stalled {
+                topic: self.topic.clone(),
+                waited: self.stall,
+            },
+            e => BusError::iox(&self.topic, e),
+        })?;
+        self.notifier.notify().map_err(|e| BusError::iox(&self.topic, e))?;
+        Ok(())
+    }
+
+    pub(crate) fn subscriber_count(&self) -> usize {
+        self.service.dynamic_config().number_of_subscribers()
+    }
+}
+
+pub(crate) struct IoxSubscriber {
+    topic: String,
+    subscriber: Subscriber<Svc, [u8], ()>,
+    listener: Listener<Svc>,
+}
+
+impl IoxSubscriber {
+    pub(crate) fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Hands the next message's bytes, still in shared memory, to `read`.
+    /// Sleeps on the event service while the queue is empty; `None` once
+    /// `deadline` has passed.
+    pub(crate) fn recv_with<R>(
+        &mut self,
+        deadline: Option<Instant>,
+        read: impl FnOnce(&[u8]) -> R,
+    ) -> Result<Option<R>, BusError> {
+        loop {
+            // Check the queue before sleeping: a notification that came
+            // before this call has already been consumed or is still
+            // latched, so no wake-up is lost either way.
+            if let Some(sample) = self
+                .subscriber
+                .receive()
+                .map_err(|e| BusError::iox(&self.topic, e))?
+            {
+                return Ok(Some(read(sample.payload())));
+            }
+            let waited = match deadline {
+                None => self.listener.blocking_wait(|_| {}),
+                Some(deadline) => {
+                    let now = Instant::now();
+                    if now >= deadline {
+                        return Ok(None);
+                    }
+                    self.listener.timed_wait(|_| {}, deadline - now)
+                }
+            };
+            waited.map_err(|e| BusError::iox(&self.topic, e))?;
+        }
+    }
+}

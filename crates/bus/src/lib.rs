@@ -1,0 +1,154 @@
+//! One typed publish/subscribe API for every graspline process, whichever
+//! transport carries it: iceoryx2 shared memory on one host (zero-copy:
+//! messages are encoded in place into loaned shared-memory slices), zenoh
+//! across hosts (peer mode, loopback-only and without multicast by default).
+//!
+//! ```no_run
+//! use std::time::Duration;
+//! use graspline_bus::{Bus, BusConfig};
+//! use graspline_proto::{fixtures, topics};
+//!
+//! let bus = Bus::open(&BusConfig::default(), "example")?;
+//! let mut events = bus.subscriber(topics::DROPPED)?;
+//! let publisher = bus.publisher(topics::DROPPED)?;
+//! publisher.publish(&fixtures::drop_event(1, 0))?;
+//! let event = events.recv_timeout(Duration::from_secs(1))?;
+//! # Ok::<(), graspline_bus::BusError>(())
+//! ```
+//!
+//! Delivery promises, both transports:
+//! - **No silent loss.** A full subscriber queue blocks the publisher
+//!   (backpressure) instead of overwriting; iceoryx2 safe overflow is off,
+//!   zenoh publishes reliable with `CongestionControl::Block`. A subscriber
+//!   that stays full for [`BusConfig::stall_timeout`] makes `publish` fail
+//!   with [`BusError::Stalled`]: loud, never quiet.
+//! - **Blocking receive without polling**: iceoryx2 subscribers sleep on a
+//!   paired event service that every publish notifies; zenoh subscribers on
+//!   a channel.
+//! - **Bad bytes are counted, not fatal**: a typed subscriber skips and
+//!   counts payloads that fail to decode ([`SubscriberStats::rejected`]).
+//! - **Room to swap**: every service admits [`BusConfig::max_publishers`]
+//!   publishers, so a replacement stage can publish beside the old one.
+#![warn(missing_docs)]
+
+pub mod bench;
+mod config;
+mod error;
+mod iox;
+mod presence;
+mod pubsub;
+mod zen;
+
+pub use config::{BusArgs, BusConfig, Transport, ZenohEndpoints};
+pub use error::BusError;
+pub use presence::Peer;
+pub use pubsub::{Publisher, RawPublisher, RawSubscriber, Subscriber, SubscriberStats};
+
+use graspline_proto::{Message, Root, Topic};
+use pubsub::{RawPub, RawSub};
+
+enum Backend {
+    Iceoryx2(iox::IoxBus),
+    Zenoh(zen::ZenohBus),
+}
+
+/// A process's connection to the pipeline bus.
+pub struct Bus {
+    backend: Backend,
+    config: BusConfig,
+    node_name: String,
+}
+
+impl Bus {
+    /// Connects as node `node_name` (`[a-z0-9_-]`, 1-64 characters), e.g.
+    /// `lowering-0`. Stale iceoryx2 resources of dead nodes are removed on
+    /// the way in; a zenoh node announces itself with a liveliness token.
+    pub fn open(config: &BusConfig, node_name: &str) -> Result<Self, BusError> {
+        Root::new(node_name).map_err(|_| BusError::BadNodeName(node_name.to_owned()))?;
+        if node_name.contains('/') {
+            return Err(BusError::BadNodeName(node_name.to_owned()));
+        }
+        let backend = match config.transport {
+            Transport::Iceoryx2 => Backend::Iceoryx2(iox::IoxBus::open(config, node_name)?),
+            Transport::Zenoh => Backend::Zenoh(zen::ZenohBus::open(config, node_name)?),
+        };
+        Ok(Self {
+            backend,
+            config: config.clone(),
+            node_name: node_name.to_owned(),
+        })
+    }
+
+    /// The configuration this bus was opened with.
+    pub fn config(&self) -> &BusConfig {
+        &self.config
+    }
+
+    /// This process's node name.
+    pub fn node_name(&self) -> &str {
+        &self.node_name
+    }
+
+    /// Full name of a topic under this bus's root.
+    pub fn topic_name<M: Message>(&self, topic: Topic<M>) -> String {
+        topic.name(&self.config.root)
+    }
+
+    /// A typed publisher for `topic`.
+    pub fn publisher<M: Message>(&self, topic: Topic<M>) -> Result<Publisher<M>, BusError> {
+        self.publisher_on(&self.topic_name(topic))
+    }
+
+    /// A typed subscriber for `topic`.
+    pub fn subscriber<M: Message>(&self, topic: Topic<M>) -> Result<Subscriber<M>, BusError> {
+        self.subscriber_on(&self.topic_name(topic))
+    }
+
+    /// A typed publisher on a full topic name outside the pipeline's
+    /// topic table (benches, probes).
+    pub fn publisher_on<M: Message>(&self, full_name: &str) -> Result<Publisher<M>, BusError> {
+        Ok(Publisher::new(self.raw_publisher(full_name)?))
+    }
+
+    /// A typed subscriber on a full topic name.
+    pub fn subscriber_on<M: Message>(&self, full_name: &str) -> Result<Subscriber<M>, BusError> {
+        Ok(Subscriber::new(self.raw_subscriber(full_name)?))
+    }
+
+    /// A byte-level publisher on a full topic name (recorders, probes and
+    /// fault-injection tests use this; stages use [`Bus::publisher`]).
+    pub fn raw_publisher(&self, full_name: &str) -> Result<RawPublisher, BusError> {
+        match &self.backend {
+            Backend::Iceoryx2(b) => Ok(RawPublisher(RawPub::Iceoryx2(b.publisher(full_name)?))),
+            Backend::Zenoh(b) => Ok(RawPublisher(RawPub::Zenoh(b.publisher(full_name)?))),
+        }
+    }
+
+    /// A byte-level subscriber on a full topic name.
+    pub fn raw_subscriber(&self, full_name: &str) -> Result<RawSubscriber, BusError> {
+        match &self.backend {
+            Backend::Iceoryx2(b) => Ok(RawSubscriber(RawSub::Iceoryx2(b.subscriber(full_name)?))),
+            Backend::Zenoh(b) => Ok(RawSubscriber(RawSub::Zenoh(b.subscriber(full_name)?))),
+        }
+    }
+
+    /// The nodes on this bus (same root) that are alive now, this one
+    /// included: iceoryx2 node monitoring locally, zenoh liveliness tokens
+    /// remotely.
+    pub fn alive_peers(&self) -> Result<Vec<Peer>, BusError> {
+        match &self.backend {
+            Backend::Iceoryx2(b) => b.alive_peers(),
+            Backend::Zenoh(b) => b.alive_peers(self.config.reply_timeout),
+        }
+    }
+
+    /// Removes the shared-memory resources of nodes whose process died
+    /// without cleaning up (iceoryx2 only; zenoh has none). Returns how many
+    /// dead nodes were cleaned.
+    pub fn reap_dead_nodes(&self) -> u64 {
+        match &self.backend {
+            Backend::Iceoryx2(b) => b.reap_dead_nodes(),
+            Backend::Zenoh(_) => 0,
+        }
+    }
+}

@@ -1,0 +1,217 @@
+//! zenoh backend: one peer session per process. Defaults are closed: listen
+//! on loopback only, no multicast scouting; peers are named explicitly.
+
+use std::time::{Duration, Instant};
+
+use zenoh::Wait;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+use zenoh::{Config, Session};
+
+use crate::presence::Peer;
+use crate::{BusConfig, BusError};
+
+/// How long zenoh keeps a link whose queues stay full before closing it
+/// (its default is 5 s, after which blocked messages would be lost with
+/// the link). A slow stage behind a burst must not cost data, so allow a
+/// minute: longer than `BusConfig::stall_timeout`'s default.
+const BLOCK_WAIT_BEFORE_CLOSE_US: u64 = 60_000_000;
+
+pub(crate) struct ZenohBus {
+    session: Session,
+    root: String,
+    config: BusConfig,
+    _token: LivelinessToken,
+}
+
+fn session_config(config: &BusConfig) -> Result<Config, BusError> {
+    let listen = if config.zenoh.listen.is_empty() {
+        vec!["tcp/127.0.0.1:0".to_owned()]
+    } else {
+        config.zenoh.listen.clone()
+    };
+    let json = |v: &Vec<String>| {
+        let quoted: Vec<String> = v.iter().map(|e| format!("{e:?}")).collect();
+        format!("[{}]", quoted.join(","))
+    };
+    let mut zc = Config::default();
+    let settings = [
+        ("mode", "\"peer\"".to_owned()),
+        ("listen/endpoints", json(&listen)),
+        ("connect/endpoints", json(&config.zenoh.connect)),
+        ("scouting/multicast/enabled", "false".to_owned()),
+        (
+            "transport/link/tx/queue/congestion_control/block/wait_before_close",
+            BLOCK_WAIT_BEFORE_CLOSE_US.to_string(),
+        ),
+    ];
+    for (key, value) in settings {
+        zc.insert_json5(key, &value)
+            .map_err(|e| BusError::Config(format!("zenoh {key} = {value}: {e}")))?;
+    }
+    Ok(zc)
+}
+
+impl ZenohBus {
+    pub(crate) fn open(config: &BusConfig, node_name: &str) -> Result<Self, BusError> {
+        let zc = session_config(config)?;
+        let where_ = format!("listen {:?}, connect {:?}", config.zenoh.listen, config.zenoh.connect);
+        let session = zenoh::open(zc).wait().map_err(|e| BusError::zenoh(&where_, e))?;
+        let root = config.root.as_str().to_owned();
+        let token_key = format!("{root}/presence/{node_name}");
+        let token = session
+            .liveliness()
+            .declare_token(token_key.clone())
+            .wait()
+            .map_err(|e| BusError::zenoh(&token_key, e))?;
+        Ok(Self {
+            session,
+            root,
+            config: config.clone(),
+            _token: token,
+        })
+    }
+
+    pub(crate) fn publisher(&self, topic: &str) -> Result<ZenohPublisher, BusError> {
+        let publisher = self
+            .session
+            .declare_publisher(topic.to_owned())
+            // Block instead of dropping when the link's queues are full: the
+            // backpressure reaches us, not the bin.
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| BusError::zenoh(topic, e))?;
+        Ok(ZenohPublisher {
+            topic: topic.to_owned(),
+            publisher,
+            peers: format!("{:?}", self.config.zenoh.connect),
+        })
+    }
+
+    pub(crate) fn subscriber(&self, topic: &str) -> Result<ZenohSubscriber, BusError> {
+        // A bounded FIFO whose sender blocks when full: zenoh's receive task
+        // then stops reading the socket and TCP pushes back on the sender.
+        let subscriber = self
+            .session
+            .declare_subscriber(topic.to_owned())
+            .with(FifoChannel::new(self.config.queue_depth))
+            .wait()
+            .map_err(|e| BusError::zenoh(topic, e))?;
+        Ok(ZenohSubscriber {
+            topic: topic.to_owned(),
+            subscriber,
+        })
+    }
+
+    pub(crate) fn alive_peers(&self, timeout: Duration) -> Result<Vec<Peer>, BusError> {
+        let prefix = format!("{}/presence/", self.root);
+        let key = format!("{prefix}*");
+        let replies = self
+            .session
+            .liveliness()
+            .get(key.clone())
+            .timeout(timeout)
+            .wait()
+            .map_err(|e| BusError::zenoh(&key, e))?;
+        let mut peers = Vec::new();
+        // The channel closes when the query completes or times out.
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result()
+                && let Some(name) = sample.key_expr().as_str().strip_prefix(&prefix)
+            {
+                peers.push(Peer {
+                    name: name.to_owned(),
+                    process_id: None,
+                });
+            }
+        }
+        peers.sort_by(|a, b| a.name.cmp(&b.name));
+        peers.dedup_by(|a, b| a.name == b.name);
+        Ok(peers)
+    }
+}
+
+pub(crate) struct ZenohPublisher {
+    topic: String,
+    publisher: Publisher<'static>,
+    peers: String,
+}
+
+impl ZenohPublisher {
+    pub(crate) fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    pub(crate) fn publish_with(&self, len: usize, write: impl FnOnce(&mut [u8])) -> Result<(), BusError> {
+        // zenoh takes ownership of the Vec without copying it again.
+        let mut buf = vec![0u8; len];
+        write(&mut buf);
+        self.publisher
+            .put(buf)
+            .wait()
+            .map_err(|e| BusError::zenoh(&self.topic, e))
+    }
+
+    /// Waits until zenoh routes this publisher to at least one subscriber.
+    pub(crate) fn wait_for_subscriber(&self, timeout: Duration) -> Result<(), BusError> {
+        let matched = |s: &Self| -> Result<bool, BusError> {
+            Ok(s.publisher
+                .matching_status()
+                .wait()
+                .map_err(|e| BusError::zenoh(&s.topic, e))?
+                .matching())
+        };
+        let listener = self
+            .publisher
+            .matching_listener()
+            .wait()
+            .map_err(|e| BusError::zenoh(&self.topic, e))?;
+        // Checked after the listener exists, so a match in between is seen.
+        if matched(self)? {
+            return Ok(());
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            match listener.recv_deadline(deadline) {
+                Ok(Some(status)) if status.matching() => return Ok(()),
+                Ok(Some(_)) => continue,
+                Ok(None) | Err(_) => {
+                    return Err(BusError::NoSubscriber {
+                        topic: self.topic.clone(),
+                        waited: timeout,
+                        peers: self.peers.clone(),
+                    });
+                }
+            }
+        }
+    }
+}
+
+pub(crate) struct ZenohSubscriber {
+    topic: String,
+    subscriber: Subscriber<FifoChannelHandler<Sample>>,
+}
+
+impl ZenohSubscriber {
+    pub(crate) fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    pub(crate) fn recv_with<R>(
+        &mut self,
+        deadline: Option<Instant>,
+        read: impl FnOnce(&[u8]) -> R,
+    ) -> Result<Option<R>, BusError> {
+        let sample = match deadline {
+            None => Some(self.subscriber.recv().map_err(|e| BusError::zenoh(&self.topic, e))?),
+            Some(d) => self
+                .subscriber
+                .recv_deadline(d)
+                .map_err(|e| BusError::zenoh(&self.topic, e))?,
+        };
+        Ok(sample.map(|s| read(&s.payload().to_bytes())))
+    }
+}

@@ -1,0 +1,312 @@
+//! The bus between real processes: `graspline-bus-probe` sends numbered
+//! fixture messages, another probe receives them and reports exactly what it
+//! saw. Each test runs under its own root (own iceoryx2 resource prefix,
+//! own zenoh keys and port), kills its children on the way out, and checks
+//! that shared memory is left clean.
+
+use std::io::{BufRead, BufReader};
+use std::net::TcpListener;
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::Duration;
+
+use graspline_bus::{Bus, BusConfig, BusError, Transport, ZenohEndpoints};
+use graspline_proto::{Root, fixtures, topics};
+
+const PROBE: &str = env!("CARGO_BIN_EXE_bus-probe");
+const KINDS: [&str; 5] = ["object", "candidate-patch", "candidate-image", "drop", "accepted"];
+
+fn unique_root(tag: &str) -> String {
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    format!("t{}-{tag}-{}", std::process::id(), NEXT.fetch_add(1, Ordering::Relaxed))
+}
+
+/// A child process that is killed if the test ends before it does.
+struct Probe {
+    child: Child,
+    stdout: BufReader<ChildStdout>,
+}
+
+impl Probe {
+    fn spawn(args: &[String]) -> Self {
+        let mut child = Command::new(PROBE)
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn bus-probe");
+        let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
+        Self { child, stdout }
+    }
+
+    fn line(&mut self) -> String {
+        let mut line = String::new();
+        self.stdout.read_line(&mut line).expect("read probe stdout");
+        line.trim().to_owned()
+    }
+
+    /// The final JSON report, after which the process must exit 0.
+    fn report(mut self) -> serde_json::Value {
+        let line = self.line();
+        let status = self.child.wait().expect("wait for probe");
+        assert!(status.success(), "probe failed ({status}); last line {line:?}");
+        serde_json::from_str(&line).unwrap_or_else(|e| panic!("bad report {line:?}: {e}"))
+    }
+}
+
+impl Drop for Probe {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free loopback port")
+        .port()
+}
+
+/// Bus flags for the receiving and the sending side of one test.
+fn sides(transport: Transport, root: &str) -> (Vec<String>, Vec<String>) {
+    let mut common = vec!["--root".to_owned(), root.to_owned()];
+    match transport {
+        Transport::Iceoryx2 => {
+            common.extend(["--transport".into(), "iceoryx2".into()]);
+            (common.clone(), common)
+        }
+        Transport::Zenoh => {
+            common.extend(["--transport".into(), "zenoh".into()]);
+            let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+            let mut recv = common.clone();
+            recv.extend(["--zenoh-listen".into(), endpoint.clone()]);
+            let mut send = common;
+            send.extend(["--zenoh-connect".into(), endpoint]);
+            (recv, send)
+        }
+    }
+}
+
+fn strings(args: &[&str]) -> Vec<String> {
+    args.iter().map(|s| s.to_string()).collect()
+}
+
+/// Runs one receiver and one sender and returns (receiver, sender) reports.
+fn exchange(
+    transport: Transport,
+    root: &str,
+    kind: &str,
+    recv_extra: &[&str],
+    send_extra: &[&str],
+) -> (serde_json::Value, serde_json::Value) {
+    let (recv_bus, send_bus) = sides(transport, root);
+    let mut recv_args = recv_bus;
+    recv_args.extend(strings(&["--kind", kind, "recv"]));
+    recv_args.extend(strings(recv_extra));
+    let mut receiver = Probe::spawn(&recv_args);
+    assert_eq!(receiver.line(), "ready");
+    let mut send_args = send_bus;
+    send_args.extend(strings(&["--kind", kind, "send"]));
+    send_args.extend(strings(send_extra));
+    let sender = Probe::spawn(&send_args);
+    let sent = sender.report();
+    let received = receiver.report();
+    (received, sent)
+}
+
+/// Every shared-memory file of `root` is gone once its processes are. The
+/// one exception is iceoryx2's 16-byte per-prefix node counter, persistent
+/// by design; it is removed here, which is safe with no process left.
+fn assert_shm_clean(root: &str) {
+    let prefix = format!("gl_{root}_");
+    let mut leftovers = Vec::new();
+    for entry in std::fs::read_dir("/dev/shm").expect("/dev/shm") {
+        let name = entry.expect("dir entry").file_name().to_string_lossy().into_owned();
+        if !name.starts_with(&prefix) {
+            continue;
+        }
+        if name.ends_with(".global_mgmt") {
+            std::fs::remove_file(format!("/dev/shm/{name}")).expect("remove node counter");
+        } else {
+            leftovers.push(name);
+        }
+    }
+    assert!(leftovers.is_empty(), "left in /dev/shm: {leftovers:?}");
+}
+
+fn round_trip_every_message_type(transport: Transport) {
+    for kind in KINDS {
+        let root = unique_root("rt");
+        let (received, sent) = exchange(transport, &root, kind, &["--n", "50"], &["--n", "50"]);
+        assert_eq!(sent["sent"], 50, "{kind}");
+        assert_eq!(received["received"], 50, "{kind}: {received}");
+        assert_eq!(received["mismatched"], 0, "{kind}: {received}");
+        assert_eq!(received["rejected"], 0, "{kind}: {received}");
+        if transport == Transport::Iceoryx2 {
+            assert_shm_clean(&root);
+        }
+    }
+}
+
+#[test]
+fn every_message_type_round_trips_over_iceoryx2() {
+    round_trip_every_message_type(Transport::Iceoryx2);
+}
+
+#[test]
+fn every_message_type_round_trips_over_zenoh() {
+    round_trip_every_message_type(Transport::Zenoh);
+}
+
+fn burst_to_slow_subscriber(transport: Transport) {
+    let root = unique_root("burst");
+    // 10,000 images into a 64-deep queue drained at a sleep per message:
+    // the sender must be held back, not have its messages dropped.
+    let (received, sent) = exchange(
+        transport,
+        &root,
+        "candidate-image",
+        &["--n", "10000", "--slow-us", "20"],
+        &["--n", "10000"],
+    );
+    assert_eq!(sent["sent"], 10000);
+    assert_eq!(received["received"], 10000, "{received}");
+    assert_eq!(received["mismatched"], 0, "out of order or altered: {received}");
+    assert_eq!(received["missing"], 0, "{received}");
+    if transport == Transport::Iceoryx2 {
+        assert_shm_clean(&root);
+    }
+}
+
+#[test]
+fn a_burst_of_10000_to_a_slow_subscriber_loses_nothing_over_iceoryx2() {
+    burst_to_slow_subscriber(Transport::Iceoryx2);
+}
+
+#[test]
+fn a_burst_of_10000_to_a_slow_subscriber_loses_nothing_over_zenoh() {
+    burst_to_slow_subscriber(Transport::Zenoh);
+}
+
+fn corrupt_payloads_are_skipped(transport: Transport) {
+    let root = unique_root("corrupt");
+    // Garbage after every 7th of 100 messages: 14 times a truncated
+    // message and a foreign one.
+    let (received, sent) = exchange(
+        transport,
+        &root,
+        "drop",
+        &["--n", "100", "--expect-rejected", "28"],
+        &["--n", "100", "--garbage-every", "7"],
+    );
+    assert_eq!(sent["garbage"], 28);
+    assert_eq!(received["rejected"], 28, "{received}");
+    assert_eq!(received["received"], 100, "{received}");
+    assert_eq!(received["mismatched"], 0, "{received}");
+    if transport == Transport::Iceoryx2 {
+        assert_shm_clean(&root);
+    }
+}
+
+#[test]
+fn corrupt_payloads_on_zenoh_are_counted_and_skipped() {
+    corrupt_payloads_are_skipped(Transport::Zenoh);
+}
+
+#[test]
+fn corrupt_payloads_on_iceoryx2_are_counted_and_skipped() {
+    corrupt_payloads_are_skipped(Transport::Iceoryx2);
+}
+
+fn config(transport: Transport, root: &str) -> BusConfig {
+    BusConfig {
+        transport,
+        root: Root::new(root).unwrap(),
+        ..BusConfig::default()
+    }
+}
+
+#[test]
+fn a_killed_node_is_reaped_and_leaves_no_shared_memory() {
+    let root = unique_root("kill");
+    let (recv_bus, _) = sides(Transport::Iceoryx2, &root);
+    let mut args = recv_bus;
+    args.extend(strings(&["--kind", "drop", "recv", "--n", "1"]));
+    let mut receiver = Probe::spawn(&args);
+    assert_eq!(receiver.line(), "ready");
+    let pid = receiver.child.id();
+    {
+        let bus = Bus::open(&config(Transport::Iceoryx2, &root), "watcher").unwrap();
+        let alive: Vec<_> = bus.alive_peers().unwrap().into_iter().map(|p| p.name).collect();
+        assert!(alive.contains(&format!("probe-recv-{pid}")), "{alive:?}");
+        receiver.child.kill().unwrap(); // SIGKILL: no chance to clean up
+        receiver.child.wait().unwrap();
+        assert_eq!(bus.reap_dead_nodes(), 1, "the killed probe is reaped");
+        let alive: Vec<_> = bus.alive_peers().unwrap().into_iter().map(|p| p.name).collect();
+        assert_eq!(alive, ["watcher"]);
+    }
+    assert_shm_clean(&root);
+}
+
+#[test]
+fn zenoh_peers_see_each_other_by_liveliness() {
+    let root = unique_root("live");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut a = config(Transport::Zenoh, &root);
+    a.zenoh = ZenohEndpoints {
+        listen: vec![endpoint.clone()],
+        connect: vec![],
+    };
+    let mut b = config(Transport::Zenoh, &root);
+    b.zenoh.connect = vec![endpoint];
+    let bus_a = Bus::open(&a, "stage-a").unwrap();
+    let bus_b = Bus::open(&b, "stage-b").unwrap();
+    // Presence travels with the connection; wait for it through a real
+    // subscription so that the check below does not race the handshake.
+    let mut sub = bus_a.subscriber(topics::DROPPED).unwrap();
+    let publisher = bus_b.publisher(topics::DROPPED).unwrap();
+    publisher.wait_for_subscriber(Duration::from_secs(30)).unwrap();
+    publisher.publish(&fixtures::drop_event(1, 1)).unwrap();
+    assert!(sub.recv_timeout(Duration::from_secs(30)).unwrap().is_some());
+    let names: Vec<_> = bus_a.alive_peers().unwrap().into_iter().map(|p| p.name).collect();
+    assert_eq!(names, ["stage-a", "stage-b"]);
+    drop(bus_b);
+}
+
+#[test]
+fn in_process_iceoryx2_times_out_refuses_oversize_and_counts() {
+    let root = unique_root("inproc");
+    {
+        let mut cfg = config(Transport::Iceoryx2, &root);
+        cfg.max_message_bytes = 4096;
+        let bus = Bus::open(&cfg, "solo").unwrap();
+        let mut sub = bus.subscriber(topics::CLOSING_IN).unwrap();
+        let publisher = bus.publisher(topics::CLOSING_IN).unwrap();
+        assert!(sub.recv_timeout(Duration::from_millis(20)).unwrap().is_none());
+        let big = fixtures::candidate_with_image(1, 2, 64);
+        let err = publisher.publish(&big).unwrap_err();
+        assert!(matches!(err, BusError::MessageTooLarge { max: 4096, .. }), "{err}");
+        let small = fixtures::candidate_with_image(1, 2, 16);
+        publisher.publish(&small).unwrap();
+        assert_eq!(sub.recv_timeout(Duration::from_secs(5)).unwrap(), Some(small));
+        // Kept alive until received: iceoryx2 loses the samples of a
+        // publisher dropped before the subscriber first mapped its memory.
+        let raw = bus.raw_publisher(&bus.topic_name(topics::CLOSING_IN)).unwrap();
+        raw.publish_bytes(b"GL\x01\x02 broken").unwrap();
+        assert!(sub.recv_timeout(Duration::from_millis(50)).unwrap().is_none());
+        assert_eq!(sub.stats().received, 1);
+        assert_eq!(sub.stats().rejected, 1);
+    }
+    assert_shm_clean(&root);
+}
+
+#[test]
+fn bad_node_names_and_roots_are_refused_with_a_reason() {
+    let err = Bus::open(&BusConfig::default(), "Has Space").err().unwrap();
+    assert_eq!(
+        err.to_string(),
+        "node name \"Has Space\" is invalid: use 1-64 characters of a-z, 0-9, '_' and '-'"
+    );
+    assert!(Bus::open(&BusConfig::default(), "a/b").is_err());
+}

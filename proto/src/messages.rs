@@ -1,0 +1,196 @@
+//! The pipeline's messages. Field order is the wire format (postcard is
+//! positional): append new fields at the end and bump `WIRE_VERSION`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::codec::{Message, MessageKind};
+use crate::ids::{CandidateId, ObjectId};
+use crate::image::{BinaryMask, TwoChannelImage};
+use crate::reason::ReasonCode;
+
+/// A pipeline stage, as named in events and evidence.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Stage {
+    /// The object source (simulator or camera); makes the candidates.
+    Source,
+    /// Step 1: can the open gripper reach the table around the point?
+    Lowering,
+    /// Step 2: what does the object do while the tips close?
+    Closing,
+    /// Step 3: does the object stay between the tips when lifted?
+    Lifting,
+}
+
+impl Stage {
+    /// Lower-case name used in topics, JSON and reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Stage::Source => "source",
+            Stage::Lowering => "lowering",
+            Stage::Closing => "closing",
+            Stage::Lifting => "lifting",
+        }
+    }
+}
+
+/// Material preset of a plate; the density travels separately in
+/// [`PhysicalParams`] so that `Custom` needs no table.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Material {
+    /// 7850 kg/m^3.
+    Steel,
+    /// 2700 kg/m^3.
+    Aluminium,
+    /// 1200 kg/m^3.
+    Plastic,
+    /// Any other material; see `density_kg_m3`.
+    Custom,
+}
+
+/// The physics assumed for an object. SI units.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
+pub struct PhysicalParams {
+    /// Material preset.
+    pub material: Material,
+    /// Density in kg/m^3.
+    pub density_kg_m3: f32,
+    /// Plate thickness in m (default 0.005).
+    pub thickness_m: f32,
+    /// Coulomb friction coefficient object-table (default 0.4).
+    pub mu_table: f32,
+    /// Coulomb friction coefficient tip-object (default 0.6).
+    pub mu_tip: f32,
+}
+
+impl PhysicalParams {
+    /// The design defaults for a given material: 5 mm plate, mu 0.4 / 0.6.
+    pub fn preset(material: Material) -> Self {
+        let density_kg_m3 = match material {
+            Material::Steel => 7850.0,
+            Material::Aluminium => 2700.0,
+            Material::Plastic | Material::Custom => 1200.0,
+        };
+        Self {
+            material,
+            density_kg_m3,
+            thickness_m: 0.005,
+            mu_table: 0.4,
+            mu_tip: 0.6,
+        }
+    }
+}
+
+/// A top view of one object: what the ceiling camera sees.
+///
+/// Frame: pixel (u, v) has u to the right and v down; its centre lies at
+/// metres `((u + 0.5) * m_per_px, (v + 0.5) * m_per_px)` from the image's
+/// top-left corner.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct ObjectImage {
+    /// Id of this object in this run.
+    pub object_id: ObjectId,
+    /// Scale: metres per pixel (default 0.002).
+    pub m_per_px: f32,
+    /// Object pixels set.
+    pub mask: BinaryMask,
+    /// The physics assumed for the object.
+    pub physics: PhysicalParams,
+}
+
+/// Gripper parameters of one grasp: opening width, closing-axis angle and
+/// translation along that axis (the gripper centre is `p + t * u(theta)`).
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
+pub struct GripperPose {
+    /// Opening width b in m, in [0, 0.08].
+    pub b_m: f32,
+    /// Closing-axis angle theta in rad, in [0, pi).
+    pub theta_rad: f32,
+    /// Translation t along the closing axis in m, in [-0.02, 0.02].
+    pub t_m: f32,
+}
+
+/// One number behind a decision ("min_overlap_px" = 3), named by the stage
+/// that measured it.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct Evidence {
+    /// Stage that measured it.
+    pub stage: Stage,
+    /// Snake-case name, stable across versions.
+    pub name: String,
+    /// The value, in SI units or pixels as the name says.
+    pub value: f32,
+}
+
+/// A candidate grasp as it travels from stage to stage; each stage fills in
+/// what it learned and passes it on.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct Candidate {
+    /// Which candidate this is.
+    pub id: CandidateId,
+    /// How many candidates the object has in all (so a consumer can tell
+    /// when it has seen the last terminal event of an object).
+    pub of: u16,
+    /// The candidate point in ceiling-camera pixels (u, v).
+    pub point_px: [f32; 2],
+    /// Metres per ceiling pixel of the source image.
+    pub m_per_px: f32,
+    /// The physics assumed for the object.
+    pub physics: PhysicalParams,
+    /// The ceiling-camera patch around the point (51 x 51 by default).
+    pub patch: Option<BinaryMask>,
+    /// Gripper parameters, once Lowering has found them.
+    pub pose: Option<GripperPose>,
+    /// The 2-channel gripper-camera image, once made (after lowering, or
+    /// after closing when it leaves Closing).
+    pub image: Option<TwoChannelImage>,
+    /// Numbers each stage measured so far.
+    pub evidence: Vec<Evidence>,
+}
+
+/// Terminal event: the candidate passed all three steps.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct AcceptedGrasp {
+    /// Which candidate.
+    pub id: CandidateId,
+    /// How many candidates the object has in all.
+    pub of: u16,
+    /// The final grasp point in ceiling pixels: the translated candidate
+    /// corrected by the object motion predicted while closing.
+    pub grasp_px: [f32; 2],
+    /// The same point in metres (see [`ObjectImage`] for the frame).
+    pub grasp_m: [f32; 2],
+    /// Gripper parameters.
+    pub pose: GripperPose,
+    /// Every stage's numbers.
+    pub evidence: Vec<Evidence>,
+}
+
+/// Terminal event: the candidate was dropped by `stage` for `reason`.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct DropEvent {
+    /// Which candidate.
+    pub id: CandidateId,
+    /// How many candidates the object has in all.
+    pub of: u16,
+    /// The stage that dropped it.
+    pub stage: Stage,
+    /// Why, as a stable code.
+    pub reason: ReasonCode,
+    /// Why, as a sentence for a person.
+    pub detail: String,
+    /// The numbers behind the decision.
+    pub evidence: Vec<Evidence>,
+}
+
+impl Message for ObjectImage {
+    const KIND: MessageKind = MessageKind::ObjectImage;
+}
+impl Message for Candidate {
+    const KIND: MessageKind = MessageKind::Candidate;
+}
+impl Message for AcceptedGrasp {
+    const KIND: MessageKind = MessageKind::AcceptedGrasp;
+}
+impl Message for DropEvent {
+    const KIND: MessageKind = MessageKind::DropEvent;
+}
