@@ -81,7 +81,9 @@ pub enum DecodeError {
         found: [u8; 2],
     },
     /// A peer speaking another version of the wire format.
-    #[error("wire version {found}, this build speaks version {WIRE_VERSION}: upgrade the older peer")]
+    #[error(
+        "wire version {found}, this build speaks version {WIRE_VERSION}: upgrade the older peer"
+    )]
     WrongVersion {
         /// The version byte received.
         found: u8,
@@ -196,17 +198,16 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
         });
     }
     crate::image::take_refusal();
-    let (message, rest) =
-        postcard::take_from_bytes::<M>(&bytes[HEADER_LEN..]).map_err(|e| {
-            let reason = match (e, crate::image::take_refusal()) {
-                (postcard::Error::SerdeDeCustom, Some(refusal)) => refusal.to_string(),
-                (e, _) => e.to_string(),
-            };
-            DecodeError::Corrupt {
-                kind: expected,
-                reason,
-            }
-        })?;
+    let (message, rest) = postcard::take_from_bytes::<M>(&bytes[HEADER_LEN..]).map_err(|e| {
+        let reason = match (e, crate::image::take_refusal()) {
+            (postcard::Error::SerdeDeCustom, Some(refusal)) => refusal.to_string(),
+            (e, _) => e.to_string(),
+        };
+        DecodeError::Corrupt {
+            kind: expected,
+            reason,
+        }
+    })?;
     if !rest.is_empty() {
         return Err(DecodeError::TrailingBytes {
             kind: expected,

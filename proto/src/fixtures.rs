@@ -3,8 +3,8 @@
 //! sent, in order, without a copy of the sender's state.
 
 use crate::{
-    AcceptedGrasp, BinaryMask, Candidate, CandidateId, DropEvent, Evidence, GripperPose,
-    Material, ObjectId, ObjectImage, PhysicalParams, ReasonCode, Stage, TwoChannelImage,
+    AcceptedGrasp, BinaryMask, Candidate, CandidateId, DropEvent, Evidence, GripperPose, Material,
+    ObjectId, ObjectImage, PhysicalParams, ReasonCode, Stage, TwoChannelImage,
 };
 
 fn id(seq: u64, index: u16) -> CandidateId {

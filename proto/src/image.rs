@@ -162,7 +162,10 @@ impl BinaryMask {
     /// Sets pixel (u, v). Panics outside the image: callers index their own
     /// mask, never one described by outside input.
     pub fn set(&mut self, u: u32, v: u32, value: bool) {
-        assert!(u < self.width && v < self.height, "pixel ({u}, {v}) outside mask");
+        assert!(
+            u < self.width && v < self.height,
+            "pixel ({u}, {v}) outside mask"
+        );
         let i = (v * self.width + u) as usize;
         if value {
             self.bits[i / 8] |= 1 << (i % 8);
@@ -177,7 +180,7 @@ impl BinaryMask {
         let n = (self.width * self.height) as usize;
         let full = n / 8;
         let mut count: u32 = self.bits[..full].iter().map(|b| b.count_ones()).sum();
-        if n % 8 != 0 {
+        if !n.is_multiple_of(8) {
             count += (self.bits[full] & ((1u8 << (n % 8)) - 1)).count_ones();
         }
         count
@@ -297,7 +300,11 @@ mod tests {
     fn wrong_lengths_and_sizes_are_refused() {
         assert!(matches!(
             BinaryMask::from_packed(8, 8, vec![0; 7]),
-            Err(ImageError::WrongLength { expected: 8, actual: 7, .. })
+            Err(ImageError::WrongLength {
+                expected: 8,
+                actual: 7,
+                ..
+            })
         ));
         assert!(matches!(
             TwoChannelImage::from_planes(0, 4, vec![]),

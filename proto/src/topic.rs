@@ -15,7 +15,9 @@ pub struct Root(String);
 
 /// Why a root prefix was refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("topic root {root:?} is invalid: {why} (use 1-64 characters of a-z, 0-9, '_', '-', segments split by '/')")]
+#[error(
+    "topic root {root:?} is invalid: {why} (use 1-64 characters of a-z, 0-9, '_', '-', segments split by '/')"
+)]
 pub struct RootError {
     root: String,
     why: &'static str,
@@ -142,7 +144,15 @@ mod tests {
     fn roots_follow_key_expression_rules() {
         assert!(Root::new("graspline").is_ok());
         assert!(Root::new("plant-3/cell_2").is_ok());
-        for bad in ["", "a//b", "Caps", "star*", "dollar$", "/lead", &"x".repeat(65)] {
+        for bad in [
+            "",
+            "a//b",
+            "Caps",
+            "star*",
+            "dollar$",
+            "/lead",
+            &"x".repeat(65),
+        ] {
             assert!(Root::new(bad).is_err(), "{bad:?} accepted");
         }
     }

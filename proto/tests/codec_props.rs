@@ -4,9 +4,8 @@
 
 use graspline_proto::codec::{self, DecodeError};
 use graspline_proto::{
-    AcceptedGrasp, BinaryMask, Candidate, CandidateId, DropEvent, Evidence, GripperPose,
-    Material, Message, ObjectId, ObjectImage, PhysicalParams, ReasonCode, Stage,
-    TwoChannelImage, fixtures,
+    AcceptedGrasp, BinaryMask, Candidate, CandidateId, DropEvent, Evidence, GripperPose, Material,
+    Message, ObjectId, ObjectImage, PhysicalParams, ReasonCode, Stage, TwoChannelImage, fixtures,
 };
 use proptest::prelude::*;
 
@@ -92,17 +91,19 @@ fn candidate() -> impl Strategy<Value = Candidate> {
         proptest::option::of(image()),
         evidence(),
     )
-        .prop_map(|(id, of, (u, v), physics, patch, pose, image, evidence)| Candidate {
-            id,
-            of,
-            point_px: [u, v],
-            m_per_px: 0.002,
-            physics,
-            patch,
-            pose,
-            image,
-            evidence,
-        })
+        .prop_map(
+            |(id, of, (u, v), physics, patch, pose, image, evidence)| Candidate {
+                id,
+                of,
+                point_px: [u, v],
+                m_per_px: 0.002,
+                physics,
+                patch,
+                pose,
+                image,
+                evidence,
+            },
+        )
 }
 
 fn object_image() -> impl Strategy<Value = ObjectImage> {
@@ -152,7 +153,10 @@ fn round_trips<M: Message + PartialEq + std::fmt::Debug>(m: &M) -> Result<(), Te
     prop_assert_eq!(&back, m);
     // Every strict prefix is refused, never misread as a shorter message.
     for cut in 0..bytes.len() {
-        prop_assert!(codec::decode::<M>(&bytes[..cut]).is_err(), "prefix {cut} accepted");
+        prop_assert!(
+            codec::decode::<M>(&bytes[..cut]).is_err(),
+            "prefix {cut} accepted"
+        );
     }
     Ok(())
 }
@@ -212,7 +216,10 @@ fn errors_name_what_went_wrong() {
     ));
     assert!(matches!(
         codec::decode::<DropEvent>(&bytes),
-        Err(DecodeError::WrongKind { expected: "DropEvent", found: 3 })
+        Err(DecodeError::WrongKind {
+            expected: "DropEvent",
+            found: 3
+        })
     ));
     let mut long = bytes.clone();
     long.push(0);
@@ -240,7 +247,10 @@ fn a_mask_whose_bits_disagree_with_its_size_is_corrupt() {
         .expect("width 8, height 8, 8 bytes of bits");
     bytes[pos + 1] = 9;
     let err = codec::decode::<ObjectImage>(&bytes).unwrap_err();
-    assert!(err.to_string().contains("needs 9 data bytes, got 8"), "{err}");
+    assert!(
+        err.to_string().contains("needs 9 data bytes, got 8"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use graspline_proto::{Candidate, DropEvent, Message, fixtures};
 
-use crate::{Bus, BusError, Publisher, Subscriber};
+use crate::{Bus, BusError, Publisher, Subscriber, Transport};
 
 /// Which message the benchmark sends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -66,6 +66,8 @@ pub struct BenchResult {
     pub p99_us: f64,
     /// Messages per second through the burst.
     pub msgs_per_s: f64,
+    /// How long iceoryx2 receivers spun before blocking, in microseconds.
+    pub spin_us: u64,
 }
 
 const PING: &str = "bench/ping";
@@ -116,11 +118,12 @@ fn ends<M: Message>(bus: &Bus, out: &str, back: &str) -> Result<Ends<M>, BusErro
 }
 
 fn next<M: Message>(sub: &mut Subscriber<M>) -> Result<M, BusError> {
-    sub.recv_timeout(REPLY_TIMEOUT)?.ok_or_else(|| BusError::NoSubscriber {
-        topic: sub.topic().to_owned(),
-        waited: REPLY_TIMEOUT,
-        peers: "the bench peer (did it die?)".into(),
-    })
+    sub.recv_timeout(REPLY_TIMEOUT)?
+        .ok_or_else(|| BusError::NoSubscriber {
+            topic: sub.topic().to_owned(),
+            waited: REPLY_TIMEOUT,
+            peers: "the bench peer (did it die?)".into(),
+        })
 }
 
 fn echo_typed<M: Probe>(bus: &Bus, plan: &BenchPlan) -> Result<(), BusError> {
@@ -164,7 +167,11 @@ fn drive_typed<M: Probe>(bus: &Bus, plan: &BenchPlan) -> Result<(f64, f64, f64),
     }
     let last = next(&mut e.back)?;
     let elapsed = t0.elapsed().as_secs_f64();
-    assert_eq!(last.seq(), base + plan.burst as u64 - 1, "echo lost part of the burst");
+    assert_eq!(
+        last.seq(),
+        base + plan.burst as u64 - 1,
+        "echo lost part of the burst"
+    );
     Ok((pct(0.5), pct(0.99), plan.burst as f64 / elapsed))
 }
 
@@ -178,7 +185,10 @@ pub fn echo(bus: &Bus, message: BenchMessage, plan: &BenchPlan) -> Result<(), Bu
 
 /// The driver half: measures against a running [`echo`] with the same plan.
 pub fn drive(bus: &Bus, message: BenchMessage, plan: &BenchPlan) -> Result<BenchResult, BusError> {
-    assert!(plan.latency_samples > 0 && plan.burst > 0, "empty bench plan");
+    assert!(
+        plan.latency_samples > 0 && plan.burst > 0,
+        "empty bench plan"
+    );
     let (p50_us, p99_us, msgs_per_s) = match message {
         BenchMessage::Reason => drive_typed::<DropEvent>(bus, plan)?,
         BenchMessage::Image => drive_typed::<Candidate>(bus, plan)?,
@@ -189,5 +199,9 @@ pub fn drive(bus: &Bus, message: BenchMessage, plan: &BenchPlan) -> Result<Bench
         p50_us,
         p99_us,
         msgs_per_s,
+        spin_us: match bus.config().transport {
+            Transport::Iceoryx2 => bus.config().spin_before_block.as_micros() as u64,
+            Transport::Zenoh => 0,
+        },
     })
 }

@@ -5,7 +5,9 @@ use graspline_proto::Root;
 use crate::BusError;
 
 /// Which transport carries the bus.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Transport {
     /// Zero-copy shared memory; every process on this host.
@@ -62,6 +64,11 @@ pub struct BusConfig {
     /// How long a publisher waits on a full subscriber before failing with
     /// `BusError::Stalled` (default 30 s).
     pub stall_timeout: Duration,
+    /// How long an iceoryx2 subscriber spins on an empty queue before it
+    /// blocks on the event listener (default 20 us). Waking a blocked
+    /// thread costs ~40 us on a VM; a message already in flight is caught
+    /// by the spin. Zero means block at once. zenoh ignores it.
+    pub spin_before_block: Duration,
     /// How long to wait for replies to presence queries (default 1 s).
     pub reply_timeout: Duration,
 }
@@ -77,6 +84,7 @@ impl Default for BusConfig {
             max_publishers: 4,
             max_subscribers: 8,
             stall_timeout: Duration::from_secs(30),
+            spin_before_block: Duration::from_micros(20),
             reply_timeout: Duration::from_secs(1),
         }
     }
@@ -86,7 +94,12 @@ impl Default for BusConfig {
 #[derive(Debug, Clone, clap::Args)]
 pub struct BusArgs {
     /// Transport: iceoryx2 (this host, zero-copy) or zenoh (across hosts).
-    #[arg(long, value_enum, default_value = "iceoryx2", env = "GRASPLINE_TRANSPORT")]
+    #[arg(
+        long,
+        value_enum,
+        default_value = "iceoryx2",
+        env = "GRASPLINE_TRANSPORT"
+    )]
     pub transport: Transport,
     /// Root prefix of every topic; pipelines with different roots are apart.
     #[arg(long, default_value = "graspline", env = "GRASPLINE_ROOT")]
@@ -100,6 +113,10 @@ pub struct BusArgs {
     /// Messages a subscriber queues before publishers block.
     #[arg(long, default_value_t = 64)]
     pub queue_depth: usize,
+    /// Microseconds an iceoryx2 subscriber spins on an empty queue before
+    /// blocking (0: block at once).
+    #[arg(long, default_value_t = 20)]
+    pub spin_us: u64,
     /// Largest message in KiB (iceoryx2 reserves this per queued message).
     #[arg(long, default_value_t = 64)]
     pub max_message_kib: usize,
@@ -110,7 +127,9 @@ impl BusArgs {
     pub fn to_config(&self) -> Result<BusConfig, BusError> {
         let root = Root::new(&self.root).map_err(|e| BusError::Config(format!("--root: {e}")))?;
         if self.max_message_kib == 0 {
-            return Err(BusError::Config("--max-message-kib must be at least 1".into()));
+            return Err(BusError::Config(
+                "--max-message-kib must be at least 1".into(),
+            ));
         }
         if self.queue_depth == 0 {
             return Err(BusError::Config("--queue-depth must be at least 1".into()));
@@ -124,6 +143,7 @@ impl BusArgs {
             },
             queue_depth: self.queue_depth,
             max_message_bytes: self.max_message_kib * 1024,
+            spin_before_block: Duration::from_micros(self.spin_us),
             ..BusConfig::default()
         })
     }
@@ -139,6 +159,8 @@ impl BusArgs {
             config.queue_depth.to_string(),
             "--max-message-kib".to_owned(),
             config.max_message_bytes.div_ceil(1024).to_string(),
+            "--spin-us".to_owned(),
+            config.spin_before_block.as_micros().to_string(),
         ];
         for e in &config.zenoh.listen {
             flags.extend(["--zenoh-listen".to_owned(), e.clone()]);

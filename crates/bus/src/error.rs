@@ -29,8 +29,23 @@ pub enum BusError {
         /// How long the publisher waited.
         waited: Duration,
     },
+    /// iceoryx2 delivered a message to some subscribers but not all (one
+    /// was full and not yet attached); resending would duplicate it.
+    #[error(
+        "{topic:?}: message reached {delivered} of {subscribers} subscribers (one was full before it attached)"
+    )]
+    PartialDelivery {
+        /// The topic.
+        topic: String,
+        /// Subscribers that got it.
+        delivered: usize,
+        /// Subscribers there were.
+        subscribers: usize,
+    },
     /// A message larger than the topic's fixed maximum.
-    #[error("{topic:?}: message of {len} bytes exceeds the {max}-byte maximum (raise --max-message-kib)")]
+    #[error(
+        "{topic:?}: message of {len} bytes exceeds the {max}-byte maximum (raise --max-message-kib)"
+    )]
     MessageTooLarge {
         /// The topic.
         topic: String,
@@ -40,7 +55,9 @@ pub enum BusError {
         max: usize,
     },
     /// No subscriber appeared in time.
-    #[error("{topic:?}: no subscriber appeared within {waited:?} (is the peer running and reachable at {peers}?)")]
+    #[error(
+        "{topic:?}: no subscriber appeared within {waited:?} (is the peer running and reachable at {peers}?)"
+    )]
     NoSubscriber {
         /// The topic.
         topic: String,

@@ -18,6 +18,10 @@ use crate::{BusConfig, BusError};
 
 type Svc = ipc_threadsafe::Service;
 
+/// Event id a topic's event service raises when a notifier (that is, a
+/// publisher) is created. Data notifications use the default id 0.
+const PUBLISHER_APPEARED: EventId = EventId::new(1);
+
 pub(crate) struct IoxBus {
     node: Node<Svc>,
     config: BusConfig,
@@ -75,11 +79,17 @@ impl IoxBus {
             .map_err(|e| BusError::iox(topic, e))
     }
 
-    fn event(&self, topic: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, BusError> {
+    fn event(
+        &self,
+        topic: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, BusError> {
         let c = &self.config;
         self.node
             .service_builder(&Self::service_name(topic)?)
             .event()
+            // Wakes subscribers when a publisher appears, so that they
+            // attach to it before its first messages fill their queue.
+            .notifier_created_event(PUBLISHER_APPEARED)
             .max_notifiers(c.max_publishers)
             .max_listeners(c.max_subscribers)
             .max_nodes(c.max_publishers + c.max_subscribers)
@@ -138,6 +148,7 @@ impl IoxBus {
             .map_err(|e| BusError::iox(topic, e))?;
         Ok(IoxSubscriber {
             topic: topic.to_owned(),
+            spin: self.config.spin_before_block,
             subscriber,
             listener,
         })
@@ -164,7 +175,10 @@ impl IoxBus {
     pub(crate) fn reap_dead_nodes(&self) -> u64 {
         let state = self.node.try_cleanup_dead_nodes();
         if state.failed_cleanups > 0 {
-            tracing::warn!(failed = state.failed_cleanups, "could not clean up some dead iceoryx2 nodes");
+            tracing::warn!(
+                failed = state.failed_cleanups,
+                "could not clean up some dead iceoryx2 nodes"
+            );
         }
         state.cleanups
     }
@@ -186,7 +200,11 @@ impl IoxPublisher {
 
     /// Loans `len` bytes of shared memory, lets `write` fill them in place,
     /// sends, and wakes the subscribers.
-    pub(crate) fn publish_with(&self, len: usize, write: impl FnOnce(&mut [u8])) -> Result<(), BusError> {
+    pub(crate) fn publish_with(
+        &self,
+        len: usize,
+        write: impl Fn(&mut [u8]),
+    ) -> Result<(), BusError> {
         if len > self.max_len {
             return Err(BusError::MessageTooLarge {
                 topic: self.topic.clone(),
@@ -194,23 +212,49 @@ impl IoxPublisher {
                 max: self.max_len,
             });
         }
-        let sample = self
-            .publisher
-            .loan_slice_uninit(len)
-            .map_err(|e| BusError::iox(&self.topic, e))?;
-        // Zeroing first keeps this safe Rust; it is a memset beside the copy
-        // the encoder makes anyway.
-        let mut sample = sample.write_from_fn(|_| 0u8);
-        write(sample.payload_mut());
-        sample.send().map_err(|e| match e {
-            iceoryx2::port::SendError::UnableToDeliver => BusError::Stalled {
-                topic: self.topic.clone(),
-                waited: self.stall,
-            },
-            e => BusError::iox(&self.topic, e),
-        })?;
-        self.notifier.notify().map_err(|e| BusError::iox(&self.topic, e))?;
-        Ok(())
+        let started = Instant::now();
+        loop {
+            let expected = self.subscriber_count();
+            let sample = self
+                .publisher
+                .loan_slice_uninit(len)
+                .map_err(|e| BusError::iox(&self.topic, e))?;
+            // Zeroing first keeps this safe Rust; it is a memset beside the
+            // copy the encoder makes anyway.
+            let mut sample = sample.write_from_fn(|_| 0u8);
+            write(sample.payload_mut());
+            let delivered = sample.send().map_err(|e| match e {
+                iceoryx2::port::SendError::UnableToDeliver => BusError::Stalled {
+                    topic: self.topic.clone(),
+                    waited: self.stall,
+                },
+                e => BusError::iox(&self.topic, e),
+            })?;
+            self.notifier
+                .notify()
+                .map_err(|e| BusError::iox(&self.topic, e))?;
+            if delivered >= expected {
+                return Ok(());
+            }
+            // iceoryx2 silently skips a subscriber whose queue is full while
+            // it has not yet attached to this publisher (it attaches on its
+            // next receive, which the notification above prompts). Nobody
+            // got this copy, so sending it again duplicates nothing.
+            if delivered > 0 {
+                return Err(BusError::PartialDelivery {
+                    topic: self.topic.clone(),
+                    delivered,
+                    subscribers: expected,
+                });
+            }
+            if started.elapsed() >= self.stall {
+                return Err(BusError::Stalled {
+                    topic: self.topic.clone(),
+                    waited: self.stall,
+                });
+            }
+            std::thread::yield_now();
+        }
     }
 
     pub(crate) fn subscriber_count(&self) -> usize {
@@ -220,6 +264,7 @@ impl IoxPublisher {
 
 pub(crate) struct IoxSubscriber {
     topic: String,
+    spin: Duration,
     subscriber: Subscriber<Svc, [u8], ()>,
     listener: Listener<Svc>,
 }
@@ -237,6 +282,7 @@ impl IoxSubscriber {
         deadline: Option<Instant>,
         read: impl FnOnce(&[u8]) -> R,
     ) -> Result<Option<R>, BusError> {
+        let spin_until = Instant::now() + self.spin;
         loop {
             // Check the queue before sleeping: a notification that came
             // before this call has already been consumed or is still
@@ -247,6 +293,12 @@ impl IoxSubscriber {
                 .map_err(|e| BusError::iox(&self.topic, e))?
             {
                 return Ok(Some(read(sample.payload())));
+            }
+            // A blocked thread takes ~40 us to wake on this class of VM; a
+            // short spin catches a message that is already on its way.
+            if Instant::now() < spin_until {
+                std::hint::spin_loop();
+                continue;
             }
             let waited = match deadline {
                 None => self.listener.blocking_wait(|_| {}),

@@ -119,7 +119,9 @@ impl Bus {
     /// fault-injection tests use this; stages use [`Bus::publisher`]).
     pub fn raw_publisher(&self, full_name: &str) -> Result<RawPublisher, BusError> {
         match &self.backend {
-            Backend::Iceoryx2(b) => Ok(RawPublisher(RawPub::Iceoryx2(b.publisher(full_name)?))),
+            Backend::Iceoryx2(b) => Ok(RawPublisher(RawPub::Iceoryx2(Box::new(
+                b.publisher(full_name)?,
+            )))),
             Backend::Zenoh(b) => Ok(RawPublisher(RawPub::Zenoh(b.publisher(full_name)?))),
         }
     }
@@ -127,7 +129,9 @@ impl Bus {
     /// A byte-level subscriber on a full topic name.
     pub fn raw_subscriber(&self, full_name: &str) -> Result<RawSubscriber, BusError> {
         match &self.backend {
-            Backend::Iceoryx2(b) => Ok(RawSubscriber(RawSub::Iceoryx2(b.subscriber(full_name)?))),
+            Backend::Iceoryx2(b) => Ok(RawSubscriber(RawSub::Iceoryx2(Box::new(
+                b.subscriber(full_name)?,
+            )))),
             Backend::Zenoh(b) => Ok(RawSubscriber(RawSub::Zenoh(b.subscriber(full_name)?))),
         }
     }

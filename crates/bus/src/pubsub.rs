@@ -14,7 +14,8 @@ use crate::zen::{ZenohPublisher, ZenohSubscriber};
 pub struct RawPublisher(pub(crate) RawPub);
 
 pub(crate) enum RawPub {
-    Iceoryx2(IoxPublisher),
+    // Boxed: iceoryx2 ports are ~1.5 KiB, zenoh's a tenth of that.
+    Iceoryx2(Box<IoxPublisher>),
     Zenoh(ZenohPublisher),
 }
 
@@ -29,8 +30,9 @@ impl RawPublisher {
 
     /// Publishes a message of exactly `len` bytes that `write` produces in
     /// place (in shared memory, on iceoryx2). Blocks while a subscriber's
-    /// queue is full.
-    pub fn publish_with(&self, len: usize, write: impl FnOnce(&mut [u8])) -> Result<(), BusError> {
+    /// queue is full. `write` may be called again if iceoryx2 delivered the
+    /// first copy to nobody (a subscriber not yet attached).
+    pub fn publish_with(&self, len: usize, write: impl Fn(&mut [u8])) -> Result<(), BusError> {
         match &self.0 {
             RawPub::Iceoryx2(p) => p.publish_with(len, write),
             RawPub::Zenoh(p) => p.publish_with(len, write),
@@ -71,7 +73,7 @@ impl RawPublisher {
 pub struct RawSubscriber(pub(crate) RawSub);
 
 pub(crate) enum RawSub {
-    Iceoryx2(IoxSubscriber),
+    Iceoryx2(Box<IoxSubscriber>),
     Zenoh(ZenohSubscriber),
 }
 

@@ -58,8 +58,13 @@ fn session_config(config: &BusConfig) -> Result<Config, BusError> {
 impl ZenohBus {
     pub(crate) fn open(config: &BusConfig, node_name: &str) -> Result<Self, BusError> {
         let zc = session_config(config)?;
-        let where_ = format!("listen {:?}, connect {:?}", config.zenoh.listen, config.zenoh.connect);
-        let session = zenoh::open(zc).wait().map_err(|e| BusError::zenoh(&where_, e))?;
+        let where_ = format!(
+            "listen {:?}, connect {:?}",
+            config.zenoh.listen, config.zenoh.connect
+        );
+        let session = zenoh::open(zc)
+            .wait()
+            .map_err(|e| BusError::zenoh(&where_, e))?;
         let root = config.root.as_str().to_owned();
         let token_key = format!("{root}/presence/{node_name}");
         let token = session
@@ -145,7 +150,11 @@ impl ZenohPublisher {
         &self.topic
     }
 
-    pub(crate) fn publish_with(&self, len: usize, write: impl FnOnce(&mut [u8])) -> Result<(), BusError> {
+    pub(crate) fn publish_with(
+        &self,
+        len: usize,
+        write: impl Fn(&mut [u8]),
+    ) -> Result<(), BusError> {
         // zenoh takes ownership of the Vec without copying it again.
         let mut buf = vec![0u8; len];
         write(&mut buf);
@@ -205,12 +214,13 @@ impl ZenohSubscriber {
         deadline: Option<Instant>,
         read: impl FnOnce(&[u8]) -> R,
     ) -> Result<Option<R>, BusError> {
+        // No spin before parking here (unlike iceoryx2): zenoh's own
+        // threads do the waking, and spinning only steals their core
+        // (`graspline bench bus --spin-us 20` halves zenoh throughput).
+        let err = |e| BusError::zenoh(&self.topic, e);
         let sample = match deadline {
-            None => Some(self.subscriber.recv().map_err(|e| BusError::zenoh(&self.topic, e))?),
-            Some(d) => self
-                .subscriber
-                .recv_deadline(d)
-                .map_err(|e| BusError::zenoh(&self.topic, e))?,
+            None => Some(self.subscriber.recv().map_err(err)?),
+            Some(d) => self.subscriber.recv_deadline(d).map_err(err)?,
         };
         Ok(sample.map(|s| read(&s.payload().to_bytes())))
     }

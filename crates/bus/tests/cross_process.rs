@@ -14,11 +14,21 @@ use graspline_bus::{Bus, BusConfig, BusError, Transport, ZenohEndpoints};
 use graspline_proto::{Root, fixtures, topics};
 
 const PROBE: &str = env!("CARGO_BIN_EXE_bus-probe");
-const KINDS: [&str; 5] = ["object", "candidate-patch", "candidate-image", "drop", "accepted"];
+const KINDS: [&str; 5] = [
+    "object",
+    "candidate-patch",
+    "candidate-image",
+    "drop",
+    "accepted",
+];
 
 fn unique_root(tag: &str) -> String {
     static NEXT: AtomicU32 = AtomicU32::new(0);
-    format!("t{}-{tag}-{}", std::process::id(), NEXT.fetch_add(1, Ordering::Relaxed))
+    format!(
+        "t{}-{tag}-{}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    )
 }
 
 /// A child process that is killed if the test ends before it does.
@@ -31,6 +41,7 @@ impl Probe {
     fn spawn(args: &[String]) -> Self {
         let mut child = Command::new(PROBE)
             .args(args)
+            .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
@@ -45,12 +56,29 @@ impl Probe {
         line.trim().to_owned()
     }
 
-    /// The final JSON report, after which the process must exit 0.
+    /// The final JSON report, after which the process must exit 0 (told
+    /// to by closing its stdin, for a sender that holds on).
     fn report(mut self) -> serde_json::Value {
         let line = self.line();
+        self.release();
         let status = self.child.wait().expect("wait for probe");
-        assert!(status.success(), "probe failed ({status}); last line {line:?}");
+        assert!(
+            status.success(),
+            "probe failed ({status}); last line {line:?}"
+        );
         serde_json::from_str(&line).unwrap_or_else(|e| panic!("bad report {line:?}: {e}"))
+    }
+}
+
+impl Probe {
+    fn report_json(&mut self) -> serde_json::Value {
+        let line = self.line();
+        serde_json::from_str(&line).unwrap_or_else(|e| panic!("bad report {line:?}: {e}"))
+    }
+
+    /// Lets a holding sender exit.
+    fn release(&mut self) {
+        drop(self.child.stdin.take());
     }
 }
 
@@ -107,11 +135,14 @@ fn exchange(
     let mut receiver = Probe::spawn(&recv_args);
     assert_eq!(receiver.line(), "ready");
     let mut send_args = send_bus;
-    send_args.extend(strings(&["--kind", kind, "send"]));
+    send_args.extend(strings(&["--kind", kind, "send", "--hold"]));
     send_args.extend(strings(send_extra));
-    let sender = Probe::spawn(&send_args);
-    let sent = sender.report();
+    let mut sender = Probe::spawn(&send_args);
+    let sent = sender.report_json();
+    // The sender keeps its publisher until the receiver has reported.
     let received = receiver.report();
+    sender.release();
+    assert!(sender.child.wait().expect("wait for sender").success());
     (received, sent)
 }
 
@@ -122,7 +153,11 @@ fn assert_shm_clean(root: &str) {
     let prefix = format!("gl_{root}_");
     let mut leftovers = Vec::new();
     for entry in std::fs::read_dir("/dev/shm").expect("/dev/shm") {
-        let name = entry.expect("dir entry").file_name().to_string_lossy().into_owned();
+        let name = entry
+            .expect("dir entry")
+            .file_name()
+            .to_string_lossy()
+            .into_owned();
         if !name.starts_with(&prefix) {
             continue;
         }
@@ -172,7 +207,10 @@ fn burst_to_slow_subscriber(transport: Transport) {
     );
     assert_eq!(sent["sent"], 10000);
     assert_eq!(received["received"], 10000, "{received}");
-    assert_eq!(received["mismatched"], 0, "out of order or altered: {received}");
+    assert_eq!(
+        received["mismatched"], 0,
+        "out of order or altered: {received}"
+    );
     assert_eq!(received["missing"], 0, "{received}");
     if transport == Transport::Iceoryx2 {
         assert_shm_clean(&root);
@@ -238,12 +276,22 @@ fn a_killed_node_is_reaped_and_leaves_no_shared_memory() {
     let pid = receiver.child.id();
     {
         let bus = Bus::open(&config(Transport::Iceoryx2, &root), "watcher").unwrap();
-        let alive: Vec<_> = bus.alive_peers().unwrap().into_iter().map(|p| p.name).collect();
+        let alive: Vec<_> = bus
+            .alive_peers()
+            .unwrap()
+            .into_iter()
+            .map(|p| p.name)
+            .collect();
         assert!(alive.contains(&format!("probe-recv-{pid}")), "{alive:?}");
         receiver.child.kill().unwrap(); // SIGKILL: no chance to clean up
         receiver.child.wait().unwrap();
         assert_eq!(bus.reap_dead_nodes(), 1, "the killed probe is reaped");
-        let alive: Vec<_> = bus.alive_peers().unwrap().into_iter().map(|p| p.name).collect();
+        let alive: Vec<_> = bus
+            .alive_peers()
+            .unwrap()
+            .into_iter()
+            .map(|p| p.name)
+            .collect();
         assert_eq!(alive, ["watcher"]);
     }
     assert_shm_clean(&root);
@@ -266,10 +314,17 @@ fn zenoh_peers_see_each_other_by_liveliness() {
     // subscription so that the check below does not race the handshake.
     let mut sub = bus_a.subscriber(topics::DROPPED).unwrap();
     let publisher = bus_b.publisher(topics::DROPPED).unwrap();
-    publisher.wait_for_subscriber(Duration::from_secs(30)).unwrap();
+    publisher
+        .wait_for_subscriber(Duration::from_secs(30))
+        .unwrap();
     publisher.publish(&fixtures::drop_event(1, 1)).unwrap();
     assert!(sub.recv_timeout(Duration::from_secs(30)).unwrap().is_some());
-    let names: Vec<_> = bus_a.alive_peers().unwrap().into_iter().map(|p| p.name).collect();
+    let names: Vec<_> = bus_a
+        .alive_peers()
+        .unwrap()
+        .into_iter()
+        .map(|p| p.name)
+        .collect();
     assert_eq!(names, ["stage-a", "stage-b"]);
     drop(bus_b);
 }
@@ -283,18 +338,34 @@ fn in_process_iceoryx2_times_out_refuses_oversize_and_counts() {
         let bus = Bus::open(&cfg, "solo").unwrap();
         let mut sub = bus.subscriber(topics::CLOSING_IN).unwrap();
         let publisher = bus.publisher(topics::CLOSING_IN).unwrap();
-        assert!(sub.recv_timeout(Duration::from_millis(20)).unwrap().is_none());
+        assert!(
+            sub.recv_timeout(Duration::from_millis(20))
+                .unwrap()
+                .is_none()
+        );
         let big = fixtures::candidate_with_image(1, 2, 64);
         let err = publisher.publish(&big).unwrap_err();
-        assert!(matches!(err, BusError::MessageTooLarge { max: 4096, .. }), "{err}");
+        assert!(
+            matches!(err, BusError::MessageTooLarge { max: 4096, .. }),
+            "{err}"
+        );
         let small = fixtures::candidate_with_image(1, 2, 16);
         publisher.publish(&small).unwrap();
-        assert_eq!(sub.recv_timeout(Duration::from_secs(5)).unwrap(), Some(small));
+        assert_eq!(
+            sub.recv_timeout(Duration::from_secs(5)).unwrap(),
+            Some(small)
+        );
         // Kept alive until received: iceoryx2 loses the samples of a
         // publisher dropped before the subscriber first mapped its memory.
-        let raw = bus.raw_publisher(&bus.topic_name(topics::CLOSING_IN)).unwrap();
+        let raw = bus
+            .raw_publisher(&bus.topic_name(topics::CLOSING_IN))
+            .unwrap();
         raw.publish_bytes(b"GL\x01\x02 broken").unwrap();
-        assert!(sub.recv_timeout(Duration::from_millis(50)).unwrap().is_none());
+        assert!(
+            sub.recv_timeout(Duration::from_millis(50))
+                .unwrap()
+                .is_none()
+        );
         assert_eq!(sub.stats().received, 1);
         assert_eq!(sub.stats().rejected, 1);
     }

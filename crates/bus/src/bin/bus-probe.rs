@@ -43,6 +43,11 @@ enum Role {
         /// After every k-th message also publish a corrupt payload.
         #[arg(long)]
         garbage_every: Option<u64>,
+        /// After sending, keep the publisher until stdin closes: iceoryx2
+        /// loses samples of a publisher that is gone before the subscriber
+        /// first mapped its memory (see ARCHITECTURE.md, known limits).
+        #[arg(long)]
+        hold: bool,
     },
     /// Print `ready`, then receive n messages and check each one.
     Recv {
@@ -78,8 +83,12 @@ fn run(args: &Args) -> Result<(), BusError> {
     let topic = format!("{}/{}", config.root, args.topic);
     match args.kind {
         Kind::Object => role(&bus, &topic, &args.role, fixtures::object_image),
-        Kind::CandidatePatch => role(&bus, &topic, &args.role, |s| fixtures::candidate_with_patch(s, 3)),
-        Kind::CandidateImage => role(&bus, &topic, &args.role, |s| fixtures::candidate_with_image(s, 3, 64)),
+        Kind::CandidatePatch => role(&bus, &topic, &args.role, |s| {
+            fixtures::candidate_with_patch(s, 3)
+        }),
+        Kind::CandidateImage => role(&bus, &topic, &args.role, |s| {
+            fixtures::candidate_with_image(s, 3, 64)
+        }),
         Kind::Drop => role(&bus, &topic, &args.role, |s| fixtures::drop_event(s, 3)),
         Kind::Accepted => role(&bus, &topic, &args.role, |s| fixtures::accepted_grasp(s, 3)),
     }
@@ -92,7 +101,11 @@ fn role<M: Message + PartialEq>(
     make: impl Fn(u64) -> M,
 ) -> Result<(), BusError> {
     match *role {
-        Role::Send { n, garbage_every } => {
+        Role::Send {
+            n,
+            garbage_every,
+            hold,
+        } => {
             let publisher: Publisher<M> = bus.publisher_on(topic)?;
             let raw: RawPublisher = bus.raw_publisher(topic)?;
             publisher.wait_for_subscriber(Duration::from_secs(60))?;
@@ -110,6 +123,10 @@ fn role<M: Message + PartialEq>(
                 }
             }
             println!("{{\"sent\":{n},\"garbage\":{garbage}}}");
+            std::io::stdout().flush().ok();
+            if hold {
+                std::io::copy(&mut std::io::stdin(), &mut std::io::sink()).ok();
+            }
         }
         Role::Recv {
             n,

@@ -1,0 +1,77 @@
+//! The `graspline` command line: one entry point for the user. Each
+//! subcommand lives in its own module; this file only parses and dispatches.
+
+mod bench_bus;
+mod peers;
+
+use std::ffi::OsString;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "graspline",
+    version,
+    about = "Explainable grasp planning for a parallel-jaw gripper"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Measure parts of the system.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+    /// List the pipeline nodes alive on the bus.
+    Peers(peers::PeersArgs),
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Cross-process latency and throughput of the bus, both transports.
+    Bus(bench_bus::BenchBusArgs),
+    /// The echo half of `bench bus` (started by it; not for people).
+    #[command(hide = true)]
+    BusEcho(bench_bus::EchoArgs),
+}
+
+/// Runs the CLI on `args` and returns the process exit code: 0 on success,
+/// 2 with a one-line error on stderr otherwise.
+pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
+    let cli = match Cli::try_parse_from(args) {
+        Ok(cli) => cli,
+        Err(e) => {
+            // clap prints help and version to stdout with code 0, mistakes
+            // to stderr with code 2.
+            let _ = e.print();
+            return e.exit_code();
+        }
+    };
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .init();
+    let result = match cli.command {
+        Command::Bench {
+            what: BenchCommand::Bus(args),
+        } => bench_bus::run(&args),
+        Command::Bench {
+            what: BenchCommand::BusEcho(args),
+        } => bench_bus::echo(&args),
+        Command::Peers(args) => peers::run(&args),
+    };
+    match result {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("graspline: {e:#}");
+            2
+        }
+    }
+}
