@@ -216,7 +216,7 @@ impl ZenohSubscriber {
     ) -> Result<Option<R>, BusError> {
         // No spin before parking here (unlike iceoryx2): zenoh's own
         // threads do the waking, and spinning only steals their core
-        // (`graspline bench bus --spin-us 20` halves zenoh throughput).
+        // (tried: a 20 us spin here halved zenoh image throughput).
         let err = |e| BusError::zenoh(&self.topic, e);
         let sample = match deadline {
             None => Some(self.subscriber.recv().map_err(err)?),
