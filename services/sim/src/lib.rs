@@ -1,13 +1,14 @@
 //! The simulator: the source of every label and the ground-truth twin of
-//! every learned stage (object sets, planar physics of lowering, closing
-//! and lifting, the ceiling and gripper cameras, datasets).
-//!
-//! Not built yet: this crate reserves its place in the workspace and names
-//! the streams it will own. See issue 3.
+//! every learned stage. Planar physics of one grasp (exact lowering
+//! overlap, rapier closing with area-integrated table friction, a
+//! soft-finger lifting test) on procedural or loaded parts.
+#![warn(missing_docs)]
 
-use graspline_proto::{Candidate, ObjectImage, Topic, topics};
+pub mod closing;
+pub mod grasp;
+pub mod lifting;
+pub mod lowering;
+pub mod objects;
 
-/// The objects this source publishes.
-pub const OUTPUT_OBJECTS: Topic<ObjectImage> = topics::OBJECTS;
-/// The candidates this source sends into the pipeline.
-pub const OUTPUT_CANDIDATES: Topic<Candidate> = topics::LOWERING_IN;
+pub use grasp::{Grasp, GraspReport, GripperSpec, Outcome, SimConfig, simulate};
+pub use objects::{Family, Part};

@@ -1,0 +1,15 @@
+//! The one set of math aliases (f32, like rapier and parry).
+
+/// Scalar type.
+pub type Real = f32;
+/// A point in the table plane, metres.
+pub type Point = nalgebra::Point2<Real>;
+/// A vector in the table plane, metres.
+pub type Vector = nalgebra::Vector2<Real>;
+/// A rigid motion of the plane.
+pub type Isometry = nalgebra::Isometry2<Real>;
+
+/// Unit vector at angle `theta_rad`.
+pub fn unit(theta_rad: Real) -> Vector {
+    Vector::new(theta_rad.cos(), theta_rad.sin())
+}

@@ -1,0 +1,309 @@
+//! Step 2: the tips close under their force limit while the part slides
+//! and turns on the table.
+//!
+//! The scene lives in the gripper frame (closing axis = x, centre at the
+//! origin). Each tip is a dynamic body on a prismatic joint to a fixed
+//! ground, driven by a force-limited velocity motor: it closes at
+//! `close_speed_m_s` while free and presses with at most `force_n` when
+//! blocked, like a flow-limited pneumatic jaw. The part is a dynamic body
+//! built from its exact convex pieces. rapier has no support-plane friction
+//! for a top-down scene, so table friction is applied every step as forces
+//! from points sampled over the part's area: each point of mass dm moving
+//! at v feels -dm v / dt, capped at the Coulomb force mu dm g (the cap
+//! regularises the law near zero speed: a slow point is stopped within one
+//! step, a fast one slides).
+
+use graspline_geometry::math::{Isometry, Point, Real, Vector};
+use rapier2d::prelude::*;
+use serde::Serialize;
+
+use crate::grasp::{Grasp, GripperSpec, SimConfig};
+use crate::objects::Part;
+
+/// Contact of one tip with the part at the end of closing.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TipContact {
+    /// Total normal force, N.
+    pub normal_force_n: Real,
+    /// Centre of the contact patch, gripper frame, m.
+    pub centre: [Real; 2],
+    /// Extent of the contact points across the closing axis, m.
+    pub spread_m: Real,
+}
+
+/// What closing found.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ClosingResult {
+    /// Gap between the inner tip faces at the end, m.
+    pub final_width_m: Real,
+    /// The tips closed on nothing (width below 0.5 mm).
+    pub pushed_out: bool,
+    /// The part's centre-of-mass displacement in the gripper frame, m.
+    pub object_shift_m: [Real; 2],
+    /// The part's rotation, rad (counter-clockwise).
+    pub object_turn_rad: Real,
+    /// The part's centre of mass at the end, gripper frame, m.
+    pub object_com: [Real; 2],
+    /// Negative-side tip, then positive-side tip.
+    pub contacts: [TipContact; 2],
+    /// Simulated time until the scene settled, s.
+    pub settle_time_s: Real,
+    /// Whether it settled before `max_time_s`.
+    pub settled: bool,
+}
+
+const SOLVER_ITERATIONS: usize = 4;
+
+/// rapier 0.30 applies a motor's force limit once per solver iteration and
+/// once more in its stabilisation pass, so a blocked motor pushes with
+/// (n + 1) / n of its limit (measured: 4.0, 3.0, 2.5, 2.25 N for a 2 N
+/// limit at n = 1, 2, 4, 8). Scaled back here; a test checks the contact
+/// forces equal the grip force.
+const MOTOR_FORCE_SCALE: Real = SOLVER_ITERATIONS as Real / (SOLVER_ITERATIONS as Real + 1.0);
+
+/// Width under which the tips count as closed on nothing, m.
+pub const CLOSED_ON_NOTHING_M: Real = 0.0005;
+
+/// Area sample points (relative to the centroid) and their mass share.
+fn area_samples(part: &Part, n: usize) -> Vec<Point> {
+    let (lo, hi) = part.polygon.bounds();
+    let spacing = (part.polygon.area() / n as Real).sqrt();
+    let c = part.polygon.centroid();
+    let mut pts = Vec::new();
+    let mut y = lo.y + spacing / 2.0;
+    while y < hi.y {
+        let mut x = lo.x + spacing / 2.0;
+        while x < hi.x {
+            let p = Point::new(x, y);
+            if part.polygon.contains(&p) {
+                pts.push(Point::from(p - c));
+            }
+            x += spacing;
+        }
+        y += spacing;
+    }
+    if pts.is_empty() {
+        pts.push(Point::origin());
+    }
+    pts
+}
+
+fn tip_contact(
+    narrow: &NarrowPhase,
+    colliders: &ColliderSet,
+    tip: ColliderHandle,
+    object: ColliderHandle,
+    dt: Real,
+) -> TipContact {
+    let mut force = 0.0;
+    let mut weighted = Vector::zeros();
+    let (mut y_lo, mut y_hi) = (Real::INFINITY, Real::NEG_INFINITY);
+    if let Some(pair) = narrow.contact_pair(tip, object) {
+        let pos1 = colliders[pair.collider1].position();
+        for manifold in &pair.manifolds {
+            for contact in &manifold.points {
+                let f = contact.data.impulse / dt;
+                if f <= 0.0 {
+                    continue;
+                }
+                let p = pos1 * contact.local_p1;
+                force += f;
+                weighted += p.coords * f;
+                y_lo = y_lo.min(p.y);
+                y_hi = y_hi.max(p.y);
+            }
+        }
+    }
+    let centre = if force > 0.0 {
+        weighted / force
+    } else {
+        Vector::zeros()
+    };
+    TipContact {
+        normal_force_n: force,
+        centre: [centre.x, centre.y],
+        spread_m: if force > 0.0 { y_hi - y_lo } else { 0.0 },
+    }
+}
+
+/// Simulates closing the gripper at `grasp` on `part`.
+pub fn close(
+    part: &Part,
+    grasp: &Grasp,
+    gripper: &GripperSpec,
+    config: &SimConfig,
+) -> ClosingResult {
+    let geo = &gripper.geometry;
+    let to_gripper = grasp.pose().frame().inverse();
+    let outline = part.polygon.transformed(&to_gripper);
+    let com0 = outline.centroid();
+    let local = outline.transformed(&Isometry::translation(-com0.x, -com0.y));
+
+    let mut bodies = RigidBodySet::new();
+    let mut colliders = ColliderSet::new();
+    let mut joints = ImpulseJointSet::new();
+
+    let tips_group = InteractionGroups::new(Group::GROUP_1, Group::GROUP_2);
+    let object_group = InteractionGroups::new(Group::GROUP_2, Group::GROUP_1);
+    let mu_tip = part.physics.mu_tip;
+
+    let object = bodies.insert(
+        RigidBodyBuilder::dynamic()
+            .translation(com0.coords)
+            .can_sleep(false)
+            .build(),
+    );
+    let object_collider = colliders.insert_with_parent(
+        ColliderBuilder::new(SharedShape::compound(local.convex_pieces()))
+            // rapier's 2D density is per area: kg/m^3 times the thickness.
+            .density(part.physics.density_kg_m3 * part.physics.thickness_m)
+            .friction(mu_tip)
+            .friction_combine_rule(CoefficientCombineRule::Max)
+            .restitution(0.0)
+            .collision_groups(object_group),
+        object,
+        &mut bodies,
+    );
+
+    let ground = bodies.insert(RigidBodyBuilder::fixed().build());
+    let (hd, hw) = (geo.tip_depth_m / 2.0, geo.tip_width_m / 2.0);
+    let start = grasp.b_m / 2.0 + hd;
+    let mut tips = [RigidBodyHandle::invalid(); 2];
+    let mut tip_colliders = [ColliderHandle::invalid(); 2];
+    for (k, side) in [-1.0 as Real, 1.0].into_iter().enumerate() {
+        let tip = bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(Vector::new(side * start, 0.0))
+                .can_sleep(false)
+                .build(),
+        );
+        tip_colliders[k] = colliders.insert_with_parent(
+            ColliderBuilder::cuboid(hd, hw)
+                .density(gripper.tip_mass_kg / (geo.tip_depth_m * geo.tip_width_m))
+                .friction(mu_tip)
+                .friction_combine_rule(CoefficientCombineRule::Max)
+                .restitution(0.0)
+                .collision_groups(tips_group),
+            tip,
+            &mut bodies,
+        );
+        // Travel from the open position to the centre (inner faces meet).
+        let limits = if side < 0.0 {
+            [-start, -hd]
+        } else {
+            [hd, start]
+        };
+        let joint = PrismaticJointBuilder::new(Vector::x_axis())
+            .local_anchor1(Point::origin())
+            .local_anchor2(Point::origin())
+            .limits(limits)
+            .motor_model(MotorModel::ForceBased)
+            .motor_velocity(-side * gripper.close_speed_m_s, 100.0 * gripper.force_n)
+            .motor_max_force(gripper.force_n * MOTOR_FORCE_SCALE);
+        joints.insert(ground, tip, joint, true);
+        tips[k] = tip;
+    }
+
+    let samples = area_samples(part, config.friction_samples);
+    let mass = part.mass_kg();
+    let dm = mass / samples.len() as Real;
+    let coulomb = part.physics.mu_table * dm * config.gravity_m_s2;
+
+    let params = IntegrationParameters {
+        dt: config.dt_s,
+        // Parts are centimetres, not metres: scale rapier's tolerances
+        // (allowed penetration, prediction distance) down with them.
+        length_unit: 0.01,
+        // Stiff contacts: at rapier's default 30 Hz a 20 g tip pressing
+        // 2 N sinks ~3 mm into the part; at 300 Hz well under 0.1 mm.
+        contact_natural_frequency: 300.0,
+        // Critically damped: rapier's default 5 (over-damped, "softer")
+        // left a steel bar between 5 N tips jittering for the whole run.
+        contact_damping_ratio: 1.0,
+        num_solver_iterations: SOLVER_ITERATIONS,
+        ..IntegrationParameters::default()
+    };
+    let mut pipeline = PhysicsPipeline::new();
+    let mut islands = IslandManager::new();
+    let mut broad = DefaultBroadPhase::new();
+    let mut narrow = NarrowPhase::new();
+    let mut multibody = MultibodyJointSet::new();
+    let mut ccd = CCDSolver::new();
+    let gravity = Vector::zeros();
+
+    let steps = (config.max_time_s / config.dt_s).ceil() as usize;
+    let mut quiet = 0;
+    let mut t = 0.0;
+    let mut settled = false;
+    for _ in 0..steps {
+        {
+            let body = &mut bodies[object];
+            let (v, w) = (*body.linvel(), body.angvel());
+            let rot = *body.rotation();
+            let (mut force, mut torque) = (Vector::zeros(), 0.0);
+            for s in &samples {
+                let r = rot * s.coords;
+                let vp = v + Vector::new(-w * r.y, w * r.x);
+                let stop = vp * (dm / config.dt_s);
+                let f = if stop.norm() > coulomb {
+                    stop * (coulomb / stop.norm())
+                } else {
+                    stop
+                };
+                force -= f;
+                torque -= r.x * f.y - r.y * f.x;
+            }
+            body.reset_forces(false);
+            body.reset_torques(false);
+            body.add_force(force, false);
+            body.add_torque(torque, false);
+        }
+        pipeline.step(
+            &gravity,
+            &params,
+            &mut islands,
+            &mut broad,
+            &mut narrow,
+            &mut bodies,
+            &mut colliders,
+            &mut joints,
+            &mut multibody,
+            &mut ccd,
+            &(),
+            &(),
+        );
+        t += config.dt_s;
+        let width = bodies[tips[1]].translation().x - bodies[tips[0]].translation().x - 2.0 * hd;
+        if width < CLOSED_ON_NOTHING_M {
+            break;
+        }
+        let still = |h: RigidBodyHandle| bodies[h].linvel().norm() < 1e-3;
+        let object_still = still(object) && bodies[object].angvel().abs() < 1e-2;
+        if t > 0.02 && still(tips[0]) && still(tips[1]) && object_still {
+            quiet += 1;
+            if quiet >= 10 {
+                settled = true;
+                break;
+            }
+        } else {
+            quiet = 0;
+        }
+    }
+
+    let width = bodies[tips[1]].translation().x - bodies[tips[0]].translation().x - 2.0 * hd;
+    let body = &bodies[object];
+    let com = body.translation();
+    let contacts =
+        tip_colliders.map(|c| tip_contact(&narrow, &colliders, c, object_collider, config.dt_s));
+    let pushed_out = width < CLOSED_ON_NOTHING_M;
+    ClosingResult {
+        final_width_m: width.max(0.0),
+        pushed_out,
+        object_shift_m: [com.x - com0.x, com.y - com0.y],
+        object_turn_rad: body.rotation().angle(),
+        object_com: [com.x, com.y],
+        contacts,
+        settle_time_s: t,
+        settled: settled || pushed_out,
+    }
+}

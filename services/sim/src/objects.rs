@@ -1,0 +1,276 @@
+//! Procedural part families, seeded and reproducible: each part fits the
+//! 10 x 10 cm square and is at least 1 cm wide (`ShapeLimits::default`).
+
+use std::f32::consts::{PI, TAU};
+
+use graspline_geometry::math::{Isometry, Point, Real};
+use graspline_geometry::{Polygon, ShapeLimits};
+use graspline_proto::{Material, PhysicalParams};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// A family of part outlines.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Family {
+    /// Rectangles, square to 1:3.
+    Rectangle,
+    /// Bars, 1:3 to 1:8.
+    Bar,
+    /// Ellipses.
+    Ellipse,
+    /// L brackets.
+    LBracket,
+    /// T brackets.
+    TBracket,
+    /// U brackets.
+    UBracket,
+    /// Crosses.
+    Cross,
+    /// Stars with 4 to 7 points.
+    Star,
+    /// Triangles.
+    Triangle,
+    /// Random convex blobs.
+    ConvexBlob,
+    /// Random concave blobs.
+    ConcaveBlob,
+}
+
+impl Family {
+    /// Every family, in a fixed order.
+    pub const ALL: [Family; 11] = [
+        Family::Rectangle,
+        Family::Bar,
+        Family::Ellipse,
+        Family::LBracket,
+        Family::TBracket,
+        Family::UBracket,
+        Family::Cross,
+        Family::Star,
+        Family::Triangle,
+        Family::ConvexBlob,
+        Family::ConcaveBlob,
+    ];
+}
+
+/// A part to grasp: its outline in metres (object frame) and its physics.
+#[derive(Debug, Clone)]
+pub struct Part {
+    /// Which family made it (None for loaded parts).
+    pub family: Option<Family>,
+    /// The outline.
+    pub polygon: Polygon,
+    /// Material, thickness, friction.
+    pub physics: PhysicalParams,
+}
+
+impl Part {
+    /// Mass in kg of the uniform plate.
+    pub fn mass_kg(&self) -> Real {
+        self.polygon.area() * self.physics.thickness_m * self.physics.density_kg_m3
+    }
+}
+
+fn rect(w: Real, h: Real) -> Vec<Point> {
+    let (x, y) = (w / 2.0, h / 2.0);
+    vec![
+        Point::new(-x, -y),
+        Point::new(x, -y),
+        Point::new(x, y),
+        Point::new(-x, y),
+    ]
+}
+
+/// Outline of an orthogonal polygon from (x, y) corners in cm.
+fn cm(points: &[(Real, Real)]) -> Vec<Point> {
+    points
+        .iter()
+        .map(|&(x, y)| Point::new(x / 100.0, y / 100.0))
+        .collect()
+}
+
+fn outline(family: Family, rng: &mut ChaCha8Rng) -> Vec<Point> {
+    match family {
+        Family::Rectangle => {
+            let w = rng.random_range(2.0..6.0);
+            let h = w * rng.random_range(1.0..3.0_f32);
+            rect(w / 100.0, h.min(9.5) / 100.0)
+        }
+        Family::Bar => {
+            let w = rng.random_range(1.2..2.0);
+            let h = (w * rng.random_range(3.0..8.0_f32)).min(9.5);
+            rect(w / 100.0, h / 100.0)
+        }
+        Family::Ellipse => {
+            let a: Real = rng.random_range(1.0..4.5) / 100.0;
+            let b = (a * rng.random_range(0.3..1.0_f32)).max(0.0055);
+            (0..40)
+                .map(|i| {
+                    let t = TAU * i as Real / 40.0;
+                    Point::new(a * t.cos(), b * t.sin())
+                })
+                .collect()
+        }
+        Family::LBracket => {
+            let (w, h) = (rng.random_range(3.0..8.0), rng.random_range(3.0..8.0));
+            let (a, b) = (rng.random_range(1.0..2.5), rng.random_range(1.0..2.5));
+            cm(&[(0.0, 0.0), (w, 0.0), (w, a), (b, a), (b, h), (0.0, h)])
+        }
+        Family::TBracket => {
+            let (w, h) = (rng.random_range(4.0..8.0), rng.random_range(3.0..8.0));
+            let (bar, stem) = (rng.random_range(1.0..2.5), rng.random_range(1.0..2.5));
+            let (l, r) = ((w - stem) / 2.0, (w + stem) / 2.0);
+            cm(&[
+                (0.0, 0.0),
+                (w, 0.0),
+                (w, bar),
+                (r, bar),
+                (r, h),
+                (l, h),
+                (l, bar),
+                (0.0, bar),
+            ])
+        }
+        Family::UBracket => {
+            let (w, h) = (rng.random_range(4.0..8.0), rng.random_range(3.0..8.0));
+            let (base, arm) = (rng.random_range(1.0..2.0), rng.random_range(1.0..1.8));
+            cm(&[
+                (0.0, 0.0),
+                (w, 0.0),
+                (w, h),
+                (w - arm, h),
+                (w - arm, base),
+                (arm, base),
+                (arm, h),
+                (0.0, h),
+            ])
+        }
+        Family::Cross => {
+            let s = rng.random_range(4.0..8.0);
+            let a = rng.random_range(1.2..2.5_f32).min(s / 2.0);
+            let (l, r) = ((s - a) / 2.0, (s + a) / 2.0);
+            cm(&[
+                (l, 0.0),
+                (r, 0.0),
+                (r, l),
+                (s, l),
+                (s, r),
+                (r, r),
+                (r, s),
+                (l, s),
+                (l, r),
+                (0.0, r),
+                (0.0, l),
+                (l, l),
+            ])
+        }
+        Family::Star => {
+            let k = rng.random_range(4..=7);
+            let outer = rng.random_range(2.5..4.8) / 100.0;
+            let inner = outer * rng.random_range(0.45..0.7);
+            (0..2 * k)
+                .map(|i| {
+                    let t = PI * i as Real / k as Real;
+                    let r = if i % 2 == 0 { outer } else { inner };
+                    Point::new(r * t.cos(), r * t.sin())
+                })
+                .collect()
+        }
+        Family::Triangle => {
+            let base = rng.random_range(3.0..9.0);
+            let h = rng.random_range(2.5..8.0);
+            let apex = rng.random_range(-0.3..1.3_f32) * base;
+            cm(&[(0.0, 0.0), (base, 0.0), (apex.clamp(0.0, base), h)])
+        }
+        Family::ConvexBlob => {
+            let r = rng.random_range(1.5..4.5) / 100.0;
+            let pts: Vec<Point> = (0..24)
+                .map(|_| {
+                    let t = rng.random_range(0.0..TAU);
+                    let rr = r * rng.random_range(0.6..1.0_f32);
+                    Point::new(rr * t.cos(), rr * t.sin() * rng.random_range(0.6..1.0_f32))
+                })
+                .collect();
+            parry2d::transformation::convex_hull(&pts)
+        }
+        Family::ConcaveBlob => {
+            let r = rng.random_range(2.5..4.5) / 100.0;
+            let n = 18;
+            let lobes = rng.random_range(2..5) as Real;
+            let phase = rng.random_range(0.0..TAU);
+            let depth = rng.random_range(0.2..0.4);
+            (0..n)
+                .map(|i| {
+                    let t = TAU * i as Real / n as Real;
+                    let rr = r
+                        * (1.0 - depth * (0.5 + 0.5 * (lobes * t + phase).cos()))
+                        * rng.random_range(0.9..1.0_f32);
+                    Point::new(rr * t.cos(), rr * t.sin())
+                })
+                .collect()
+        }
+    }
+}
+
+/// One part of `family` from `rng`, centred on its centroid and turned by a
+/// random angle. Draws again (a bounded number of times) if a draw breaks
+/// the shape limits, so every returned part is valid.
+pub fn generate(family: Family, material: Material, rng: &mut ChaCha8Rng) -> Part {
+    let limits = ShapeLimits::default();
+    for _ in 0..100 {
+        let turn = rng.random_range(0.0..TAU);
+        let raw = outline(family, rng);
+        let Ok(p) = Polygon::new(raw, &limits) else {
+            continue;
+        };
+        let c = p.centroid();
+        let centred =
+            p.transformed(&(Isometry::rotation(turn) * Isometry::translation(-c.x, -c.y)));
+        // Turning can push a long part past the 10 cm box: check again.
+        if let Ok(p) = Polygon::new(centred.points().to_vec(), &limits) {
+            return Part {
+                family: Some(family),
+                polygon: p,
+                physics: PhysicalParams::preset(material),
+            };
+        }
+    }
+    // Every family's ranges are chosen so that almost every draw is valid.
+    unreachable!("no valid {family:?} in 100 draws")
+}
+
+/// The default object set: `n` parts cycling through every family and the
+/// three material presets, from `seed`.
+pub fn default_set(n: usize, seed: u64) -> Vec<Part> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let materials = [Material::Steel, Material::Aluminium, Material::Plastic];
+    (0..n)
+        .map(|i| {
+            generate(
+                Family::ALL[i % Family::ALL.len()],
+                materials[(i / Family::ALL.len()) % 3],
+                &mut rng,
+            )
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_family_makes_valid_parts_reproducibly() {
+        let a = default_set(44, 7);
+        let b = default_set(44, 7);
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.polygon, y.polygon);
+            let (lo, hi) = x.polygon.bounds();
+            assert!((hi - lo).max() <= 0.1 + 1e-6);
+            assert!(x.polygon.min_width() >= 0.01 - 1e-6);
+            assert!(x.polygon.centroid().coords.norm() < 1e-5);
+        }
+        assert_ne!(a[0].polygon, default_set(1, 8)[0].polygon);
+    }
+}

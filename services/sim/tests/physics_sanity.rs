@@ -1,0 +1,204 @@
+//! Physical sanity of the simulator: grasps whose outcome a person can
+//! work out by hand, each asserting that outcome and the numbers behind it.
+
+use std::f32::consts::PI;
+
+use graspline_geometry::math::{Point, Real};
+use graspline_geometry::{Polygon, ShapeLimits};
+use graspline_proto::{Material, PhysicalParams};
+use graspline_sim::lifting::mean_radius;
+use graspline_sim::{Grasp, GraspReport, GripperSpec, Outcome, Part, SimConfig, simulate};
+
+fn part(points: Vec<Point>, material: Material) -> Part {
+    Part {
+        family: None,
+        polygon: Polygon::new(points, &ShapeLimits::default()).expect("valid test part"),
+        physics: PhysicalParams::preset(material),
+    }
+}
+
+/// A w x h rectangle centred on the origin, w along x.
+fn rect(w: Real, h: Real, material: Material) -> Part {
+    let (x, y) = (w / 2.0, h / 2.0);
+    part(
+        vec![
+            Point::new(-x, -y),
+            Point::new(x, -y),
+            Point::new(x, y),
+            Point::new(-x, y),
+        ],
+        material,
+    )
+}
+
+fn disc(r: Real) -> Part {
+    let pts = (0..48)
+        .map(|i| {
+            let t = 2.0 * PI * i as Real / 48.0;
+            Point::new(r * t.cos(), r * t.sin())
+        })
+        .collect();
+    part(pts, Material::Plastic)
+}
+
+/// An isosceles wedge, apex at the origin, bisector along +y, `len` long.
+fn wedge(apex_deg: Real, len: Real) -> Part {
+    let half = (apex_deg / 2.0).to_radians().tan() * len;
+    part(
+        vec![
+            Point::new(0.0, 0.0),
+            Point::new(half, len),
+            Point::new(-half, len),
+        ],
+        Material::Plastic,
+    )
+}
+
+fn grasp(x: Real, y: Real, theta_rad: Real, b_m: Real) -> Grasp {
+    Grasp {
+        point: [x, y],
+        theta_rad,
+        b_m,
+        t_m: 0.0,
+    }
+}
+
+fn run(part: &Part, g: &Grasp) -> GraspReport {
+    simulate(part, g, &GripperSpec::default(), &SimConfig::default())
+}
+
+fn with_force(part: &Part, g: &Grasp, force_n: Real) -> GraspReport {
+    let gripper = GripperSpec {
+        force_n,
+        ..GripperSpec::default()
+    };
+    simulate(part, g, &gripper, &SimConfig::default())
+}
+
+#[test]
+fn a_3x6_rectangle_grasped_at_its_centre_across_3_cm_with_b_5_cm_succeeds() {
+    let r = run(
+        &rect(0.03, 0.06, Material::Aluminium),
+        &grasp(0.0, 0.0, 0.0, 0.05),
+    );
+    assert_eq!(r.outcome, Outcome::Success, "{r:#?}");
+    let closing = r.closing.unwrap();
+    assert!((closing.final_width_m - 0.03).abs() < 5e-4, "{closing:#?}");
+    for c in &closing.contacts {
+        assert!(
+            (c.normal_force_n - 2.0).abs() < 0.1,
+            "each tip presses its 2 N: {c:?}"
+        );
+    }
+}
+
+#[test]
+fn the_same_rectangle_with_b_2_cm_fails_at_lowering() {
+    let r = run(
+        &rect(0.03, 0.06, Material::Aluminium),
+        &grasp(0.0, 0.0, 0.0, 0.02),
+    );
+    assert_eq!(r.outcome, Outcome::Collision);
+    // Each tip sinks 5 mm into the part over its 2 cm width.
+    assert!(
+        (r.lowering.overlap_m2 - 2.0 * 0.005 * 0.02).abs() < 1e-7,
+        "{:?}",
+        r.lowering
+    );
+}
+
+#[test]
+fn grasped_1_cm_off_its_centre_line_it_is_pushed_to_centre_and_held() {
+    let r = run(
+        &rect(0.03, 0.06, Material::Aluminium),
+        &grasp(0.01, 0.0, 0.0, 0.05),
+    );
+    assert_eq!(r.outcome, Outcome::Success, "{r:#?}");
+    let closing = r.closing.unwrap();
+    // The part ends centred between the tips: moved 1 cm along the axis.
+    assert!(
+        (closing.object_shift_m[0] - 0.01).abs() < 1e-3,
+        "{closing:#?}"
+    );
+    assert!(closing.object_shift_m[1].abs() < 1e-3, "{closing:#?}");
+    assert!(closing.object_turn_rad.abs() < 0.02, "{closing:#?}");
+}
+
+#[test]
+fn a_symmetric_grasp_of_a_symmetric_part_does_not_move_or_turn_it() {
+    let r = run(
+        &rect(0.03, 0.06, Material::Steel),
+        &grasp(0.0, 0.0, 0.0, 0.05),
+    );
+    let closing = r.closing.unwrap();
+    assert!(closing.object_turn_rad.abs() < 1e-3, "{closing:#?}");
+    assert!(
+        closing.object_shift_m[0].abs() < 2e-4 && closing.object_shift_m[1].abs() < 2e-4,
+        "{closing:#?}"
+    );
+}
+
+/// Grip force per tip at which the 2 x 10 cm steel bar held across its
+/// narrow side `d` from its centre just holds, by hand: the limit surface
+/// (W / 2 mu N)^2 + (W d / 2 mu N e)^2 = 1 gives
+/// N* = W / (2 mu) * sqrt(1 + (d / e)^2), e the mean radius of the
+/// 20 x 5 mm contact patch (tip width x plate thickness).
+fn bar_threshold_n(d: Real) -> Real {
+    let p = PhysicalParams::preset(Material::Steel);
+    let weight = 0.02 * 0.10 * p.thickness_m * p.density_kg_m3 * 9.81;
+    let e = mean_radius(0.02, p.thickness_m);
+    weight / (2.0 * p.mu_tip) * (1.0 + (d / e).powi(2)).sqrt()
+}
+
+#[test]
+fn a_steel_bar_grasped_4_cm_from_its_centre_slips_at_2_n_where_the_centre_grasp_holds() {
+    // Weight 0.77 N, e = 5.5 mm: the threshold is ~4.7 N per tip, so 2 N
+    // holds the bar at its centre but not 4 cm out.
+    let threshold = bar_threshold_n(0.04);
+    assert!(
+        (4.0..5.5).contains(&threshold),
+        "hand calculation: {threshold} N"
+    );
+    let bar = rect(0.02, 0.10, Material::Steel);
+    let off = run(&bar, &grasp(0.0, 0.04, 0.0, 0.04));
+    assert_eq!(off.outcome, Outcome::Slipped, "{off:#?}");
+    let centre = run(&bar, &grasp(0.0, 0.0, 0.0, 0.04));
+    assert_eq!(centre.outcome, Outcome::Success, "{centre:#?}");
+    // The simulated threshold matches the hand calculation within 10 %.
+    let below = with_force(&bar, &grasp(0.0, 0.04, 0.0, 0.04), 0.9 * threshold);
+    let above = with_force(&bar, &grasp(0.0, 0.04, 0.0, 0.04), 1.1 * threshold);
+    assert_eq!(below.outcome, Outcome::Slipped, "{below:#?}");
+    assert_eq!(above.outcome, Outcome::Success, "{above:#?}");
+}
+
+#[test]
+fn a_gripper_centred_1_5_cm_outside_a_small_disc_closing_along_the_tangent_closes_on_nothing() {
+    let r = run(&disc(0.012), &grasp(0.0, 0.012 + 0.015, 0.0, 0.05));
+    assert_eq!(r.outcome, Outcome::PushedOut, "{r:#?}");
+}
+
+#[test]
+fn a_disc_squeezed_off_centre_beyond_the_friction_angle_squirts_out() {
+    // The tip corner meets the rim 42 degrees off the closing axis, more
+    // than atan(0.6) = 31 degrees: the disc is squeezed out sideways.
+    let r = run(&disc(0.015), &grasp(0.0, 0.02, 0.0, 0.05));
+    assert_eq!(r.outcome, Outcome::PushedOut, "{r:#?}");
+}
+
+#[test]
+fn a_110_degree_wedge_squeezed_across_its_bisector_is_pushed_out() {
+    // Half-angle 55 degrees > atan(0.6) = 31 degrees: friction cannot hold.
+    let r = run(&wedge(110.0, 0.03), &grasp(0.0, 0.015, 0.0, 0.08));
+    assert_eq!(r.outcome, Outcome::PushedOut, "{r:#?}");
+}
+
+#[test]
+fn a_30_degree_wedge_squeezed_across_its_bisector_jams_and_holds() {
+    // Half-angle 15 degrees < 31 degrees: the wedge jams between the tips.
+    let w = wedge(30.0, 0.08);
+    let com_y = 0.08 * 2.0 / 3.0;
+    let r = run(&w, &grasp(0.0, com_y, 0.0, 0.045));
+    assert_eq!(r.outcome, Outcome::Success, "{r:#?}");
+    let closing = r.closing.unwrap();
+    assert!(closing.final_width_m > 0.02, "{closing:#?}");
+}
