@@ -3,6 +3,7 @@
 
 mod bench_bus;
 mod peers;
+mod sim;
 
 use std::ffi::OsString;
 
@@ -28,6 +29,11 @@ enum Command {
     },
     /// List the pipeline nodes alive on the bus.
     Peers(peers::PeersArgs),
+    /// The simulator: calibration, benchmarks.
+    Sim {
+        #[command(subcommand)]
+        what: sim::SimCommand,
+    },
 }
 
 #[derive(Subcommand)]
@@ -66,6 +72,7 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
             what: BenchCommand::BusEcho(args),
         } => bench_bus::echo(&args),
         Command::Peers(args) => peers::run(&args),
+        Command::Sim { what } => sim::run(&what),
     };
     match result {
         Ok(()) => 0,

@@ -78,3 +78,28 @@ fn bad_arguments_exit_non_zero_with_one_line() {
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert!(stderr.contains("--root"), "{stderr}");
 }
+
+#[test]
+fn sim_calibrate_json_gives_every_outcome_at_least_15_percent() {
+    let out = Command::new(GRASPLINE)
+        .args(["sim", "calibrate", "--json", "--n", "1000", "--seed", "1"])
+        .output()
+        .expect("run graspline");
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    assert_eq!(json["n"], 1000);
+    let split = &json["split"];
+    let mut total = 0.0;
+    for key in ["collision", "pushed_out", "slipped", "success"] {
+        let share = split[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key} missing in {split}"));
+        assert!(share >= 0.15, "{key} = {share}: {split}");
+        total += share;
+    }
+    assert!((total - 1.0).abs() < 1e-9, "{split}");
+}

@@ -56,14 +56,17 @@ pub struct PhysicalParams {
     pub density_kg_m3: f32,
     /// Plate thickness in m (default 0.005).
     pub thickness_m: f32,
-    /// Coulomb friction coefficient object-table (default 0.4).
+    /// Coulomb friction coefficient object-table (default 0.3).
     pub mu_table: f32,
-    /// Coulomb friction coefficient tip-object (default 0.6).
+    /// Coulomb friction coefficient tip-object (default 0.25).
     pub mu_tip: f32,
 }
 
 impl PhysicalParams {
-    /// The design defaults for a given material: 5 mm plate, mu 0.4 / 0.6.
+    /// The calibrated defaults for a material: a 5 mm plate, table
+    /// friction 0.3 and tip friction 0.25 (hard, smooth jaws on machined
+    /// parts; `graspline sim calibrate` shows why: at the design's first
+    /// guess of 0.4 / 0.6 only ~7 % of random grasps are pushed out).
     pub fn preset(material: Material) -> Self {
         let density_kg_m3 = match material {
             Material::Steel => 7850.0,
@@ -74,8 +77,8 @@ impl PhysicalParams {
             material,
             density_kg_m3,
             thickness_m: 0.005,
-            mu_table: 0.4,
-            mu_tip: 0.6,
+            mu_table: 0.3,
+            mu_tip: 0.25,
         }
     }
 }

@@ -4,6 +4,7 @@
 //! soft-finger lifting test) on procedural or loaded parts.
 #![warn(missing_docs)]
 
+pub mod calibrate;
 pub mod closing;
 pub mod grasp;
 pub mod lifting;

@@ -93,9 +93,9 @@ fn cm(points: &[(Real, Real)]) -> Vec<Point> {
 fn outline(family: Family, rng: &mut ChaCha8Rng) -> Vec<Point> {
     match family {
         Family::Rectangle => {
-            let w = rng.random_range(2.0..6.0);
-            let h = w * rng.random_range(1.0..3.0_f32);
-            rect(w / 100.0, h.min(9.5) / 100.0)
+            let w = rng.random_range(1.5..5.0);
+            let h = w * rng.random_range(1.0..2.5_f32);
+            rect(w / 100.0, h.min(8.0) / 100.0)
         }
         Family::Bar => {
             let w = rng.random_range(1.2..2.0);
@@ -103,7 +103,7 @@ fn outline(family: Family, rng: &mut ChaCha8Rng) -> Vec<Point> {
             rect(w / 100.0, h / 100.0)
         }
         Family::Ellipse => {
-            let a: Real = rng.random_range(1.0..4.5) / 100.0;
+            let a: Real = rng.random_range(1.0..4.0) / 100.0;
             let b = (a * rng.random_range(0.3..1.0_f32)).max(0.0055);
             (0..40)
                 .map(|i| {
@@ -113,12 +113,12 @@ fn outline(family: Family, rng: &mut ChaCha8Rng) -> Vec<Point> {
                 .collect()
         }
         Family::LBracket => {
-            let (w, h) = (rng.random_range(3.0..8.0), rng.random_range(3.0..8.0));
+            let (w, h) = (rng.random_range(3.0..7.0), rng.random_range(3.0..7.0));
             let (a, b) = (rng.random_range(1.0..2.5), rng.random_range(1.0..2.5));
             cm(&[(0.0, 0.0), (w, 0.0), (w, a), (b, a), (b, h), (0.0, h)])
         }
         Family::TBracket => {
-            let (w, h) = (rng.random_range(4.0..8.0), rng.random_range(3.0..8.0));
+            let (w, h) = (rng.random_range(4.0..7.0), rng.random_range(3.0..7.0));
             let (bar, stem) = (rng.random_range(1.0..2.5), rng.random_range(1.0..2.5));
             let (l, r) = ((w - stem) / 2.0, (w + stem) / 2.0);
             cm(&[
@@ -133,7 +133,7 @@ fn outline(family: Family, rng: &mut ChaCha8Rng) -> Vec<Point> {
             ])
         }
         Family::UBracket => {
-            let (w, h) = (rng.random_range(4.0..8.0), rng.random_range(3.0..8.0));
+            let (w, h) = (rng.random_range(4.0..7.0), rng.random_range(3.0..7.0));
             let (base, arm) = (rng.random_range(1.0..2.0), rng.random_range(1.0..1.8));
             cm(&[
                 (0.0, 0.0),
@@ -147,7 +147,7 @@ fn outline(family: Family, rng: &mut ChaCha8Rng) -> Vec<Point> {
             ])
         }
         Family::Cross => {
-            let s = rng.random_range(4.0..8.0);
+            let s = rng.random_range(4.0..7.0);
             let a = rng.random_range(1.2..2.5_f32).min(s / 2.0);
             let (l, r) = ((s - a) / 2.0, (s + a) / 2.0);
             cm(&[
@@ -167,7 +167,7 @@ fn outline(family: Family, rng: &mut ChaCha8Rng) -> Vec<Point> {
         }
         Family::Star => {
             let k = rng.random_range(4..=7);
-            let outer = rng.random_range(2.5..4.8) / 100.0;
+            let outer = rng.random_range(2.0..4.0) / 100.0;
             let inner = outer * rng.random_range(0.45..0.7);
             (0..2 * k)
                 .map(|i| {
@@ -178,13 +178,13 @@ fn outline(family: Family, rng: &mut ChaCha8Rng) -> Vec<Point> {
                 .collect()
         }
         Family::Triangle => {
-            let base = rng.random_range(3.0..9.0);
-            let h = rng.random_range(2.5..8.0);
+            let base = rng.random_range(3.0..8.0);
+            let h = rng.random_range(2.5..7.0);
             let apex = rng.random_range(-0.3..1.3_f32) * base;
             cm(&[(0.0, 0.0), (base, 0.0), (apex.clamp(0.0, base), h)])
         }
         Family::ConvexBlob => {
-            let r = rng.random_range(1.5..4.5) / 100.0;
+            let r = rng.random_range(1.5..4.0) / 100.0;
             let pts: Vec<Point> = (0..24)
                 .map(|_| {
                     let t = rng.random_range(0.0..TAU);
@@ -195,7 +195,7 @@ fn outline(family: Family, rng: &mut ChaCha8Rng) -> Vec<Point> {
             parry2d::transformation::convex_hull(&pts)
         }
         Family::ConcaveBlob => {
-            let r = rng.random_range(2.5..4.5) / 100.0;
+            let r = rng.random_range(2.5..4.0) / 100.0;
             let n = 18;
             let lobes = rng.random_range(2..5) as Real;
             let phase = rng.random_range(0.0..TAU);

@@ -9,11 +9,21 @@ use graspline_proto::{Material, PhysicalParams};
 use graspline_sim::lifting::mean_radius;
 use graspline_sim::{Grasp, GraspReport, GripperSpec, Outcome, Part, SimConfig, simulate};
 
+/// The friction these cases are stated for (the design brief's): tip 0.6,
+/// so the friction angle is atan(0.6) = 31 degrees; table 0.4.
+fn design_physics(material: Material) -> PhysicalParams {
+    PhysicalParams {
+        mu_tip: 0.6,
+        mu_table: 0.4,
+        ..PhysicalParams::preset(material)
+    }
+}
+
 fn part(points: Vec<Point>, material: Material) -> Part {
     Part {
         family: None,
         polygon: Polygon::new(points, &ShapeLimits::default()).expect("valid test part"),
-        physics: PhysicalParams::preset(material),
+        physics: design_physics(material),
     }
 }
 
@@ -144,7 +154,7 @@ fn a_symmetric_grasp_of_a_symmetric_part_does_not_move_or_turn_it() {
 /// N* = W / (2 mu) * sqrt(1 + (d / e)^2), e the mean radius of the
 /// 20 x 5 mm contact patch (tip width x plate thickness).
 fn bar_threshold_n(d: Real) -> Real {
-    let p = PhysicalParams::preset(Material::Steel);
+    let p = design_physics(Material::Steel);
     let weight = 0.02 * 0.10 * p.thickness_m * p.density_kg_m3 * 9.81;
     let e = mean_radius(0.02, p.thickness_m);
     weight / (2.0 * p.mu_tip) * (1.0 + (d / e).powi(2)).sqrt()
@@ -201,4 +211,15 @@ fn a_30_degree_wedge_squeezed_across_its_bisector_jams_and_holds() {
     assert_eq!(r.outcome, Outcome::Success, "{r:#?}");
     let closing = r.closing.unwrap();
     assert!(closing.final_width_m > 0.02, "{closing:#?}");
+}
+
+#[test]
+fn the_30_degree_wedge_squirts_out_once_the_friction_angle_is_below_its_half_angle() {
+    // With the calibrated tip friction 0.25 the friction angle is 14
+    // degrees, less than the 15 degree half-angle: the jam is gone.
+    let mut w = wedge(30.0, 0.08);
+    w.physics = PhysicalParams::preset(Material::Plastic);
+    assert!(w.physics.mu_tip.atan().to_degrees() < 15.0);
+    let r = run(&w, &grasp(0.0, 0.08 * 2.0 / 3.0, 0.0, 0.045));
+    assert_eq!(r.outcome, Outcome::PushedOut, "{r:#?}");
 }

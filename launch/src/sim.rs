@@ -1,0 +1,189 @@
+//! `graspline sim ...`: the simulator from the command line.
+
+use std::time::Instant;
+
+use anyhow::bail;
+use graspline_sim::calibrate::{Split, calibration_outcome};
+use graspline_sim::objects::default_set;
+use graspline_sim::{GripperSpec, Outcome, SimConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+
+#[derive(clap::Subcommand)]
+pub enum SimCommand {
+    /// The outcome split over random grasps on the default object set.
+    Calibrate(CalibrateArgs),
+    /// Grasp simulations per second on one core.
+    Bench(BenchArgs),
+}
+
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Grasps that pass lowering to time closing and lifting on.
+    #[arg(long, default_value_t = 500)]
+    n: usize,
+    /// Seed of the parts and the grasps.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct CalibrateArgs {
+    /// Random grasps to simulate.
+    #[arg(long, default_value_t = 2000)]
+    n: usize,
+    /// Parts in the default object set.
+    #[arg(long, default_value_t = 55)]
+    parts: usize,
+    /// Seed of the parts and the grasps.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Grip force per tip, N (default: the gripper preset's).
+    #[arg(long)]
+    force_n: Option<f32>,
+    /// Tip-part friction coefficient (default: the material presets').
+    #[arg(long)]
+    mu_tip: Option<f32>,
+    /// Part-table friction coefficient (default: the material presets').
+    #[arg(long)]
+    mu_table: Option<f32>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print `{"n":N,"split":{...}}` instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(command: &SimCommand) -> anyhow::Result<()> {
+    match command {
+        SimCommand::Calibrate(args) => calibrate(args),
+        SimCommand::Bench(args) => bench(args),
+    }
+}
+
+/// Times the steps on one thread: lowering on every drawn grasp, closing
+/// and lifting on those that pass lowering (the expensive part).
+fn bench(args: &BenchArgs) -> anyhow::Result<()> {
+    use graspline_sim::calibrate::random_grasp;
+    use graspline_sim::{closing, lifting, lowering};
+    use rand::SeedableRng;
+
+    if args.n == 0 {
+        bail!("--n must be at least 1");
+    }
+    let parts = default_set(55, args.seed);
+    let (gripper, config) = (GripperSpec::default(), SimConfig::default());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.seed);
+    let mut free = Vec::new();
+    let mut lowered = 0usize;
+    let t0 = Instant::now();
+    while free.len() < args.n {
+        let part = &parts[lowered % parts.len()];
+        let grasp = random_grasp(part, &gripper, &mut rng);
+        lowered += 1;
+        if !lowering::lower(part, &grasp, &gripper).collides {
+            free.push((part, grasp));
+        }
+    }
+    let lowering_s = t0.elapsed().as_secs_f64();
+    let progress = ProgressBar::new(free.len() as u64);
+    let t1 = Instant::now();
+    let mut steps = 0.0;
+    for (part, grasp) in &free {
+        let c = closing::close(part, grasp, &gripper, &config);
+        steps += f64::from(c.settle_time_s / config.dt_s);
+        if !c.pushed_out {
+            std::hint::black_box(lifting::lift(part, &c, &gripper, &config));
+        }
+        progress.inc(1);
+    }
+    progress.finish_and_clear();
+    let closing_s = t1.elapsed().as_secs_f64();
+    let lowering_per_s = lowered as f64 / lowering_s;
+    let closing_per_s = free.len() as f64 / closing_s;
+    let mean_steps = steps / free.len() as f64;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "lowering_per_s": lowering_per_s,
+                "closing_lifting_per_s": closing_per_s,
+                "mean_closing_steps": mean_steps,
+            })
+        );
+    } else {
+        println!("one thread, seed {}", args.seed);
+        println!("{:<22} {:>12}", "step", "grasps/s");
+        println!("{:<22} {:>12.0}", "lowering (exact)", lowering_per_s);
+        println!(
+            "{:<22} {:>12.0}   ({mean_steps:.0} steps of {:.1} ms each on average)",
+            "closing + lifting",
+            closing_per_s,
+            config.dt_s * 1e3
+        );
+    }
+    Ok(())
+}
+
+fn calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
+    if args.n == 0 || args.parts == 0 {
+        bail!("--n and --parts must be at least 1");
+    }
+    let mut parts = default_set(args.parts, args.seed);
+    for part in &mut parts {
+        part.physics.mu_tip = args.mu_tip.unwrap_or(part.physics.mu_tip);
+        part.physics.mu_table = args.mu_table.unwrap_or(part.physics.mu_table);
+    }
+    let mut gripper = GripperSpec::default();
+    gripper.force_n = args.force_n.unwrap_or(gripper.force_n);
+    let config = SimConfig::default();
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let progress = ProgressBar::new(args.n as u64).with_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} grasps {per_sec} eta {eta}")
+            .expect("valid template"),
+    );
+    let started = Instant::now();
+    let mut outcomes = vec![Outcome::Success; args.n];
+    std::thread::scope(|scope| {
+        for (t, chunk) in outcomes.chunks_mut(args.n.div_ceil(threads)).enumerate() {
+            let (parts, progress) = (&parts, &progress);
+            let first = t * args.n.div_ceil(threads);
+            scope.spawn(move || {
+                for (k, slot) in chunk.iter_mut().enumerate() {
+                    *slot = calibration_outcome(parts, first + k, args.seed, &gripper, &config);
+                    progress.inc(1);
+                }
+            });
+        }
+    });
+    progress.finish_and_clear();
+    let seconds = started.elapsed().as_secs_f64();
+    let split = Split::from_outcomes(&outcomes);
+    if args.json {
+        println!("{}", serde_json::json!({ "n": args.n, "split": split }));
+    } else {
+        println!(
+            "{} random grasps on {} parts (seed {}), {:.0} grasps/s on {threads} thread(s)",
+            args.n,
+            args.parts,
+            args.seed,
+            args.n as f64 / seconds
+        );
+        println!("{:<12} {:>6}", "outcome", "share");
+        for (name, share) in [
+            ("collision", split.collision),
+            ("pushed_out", split.pushed_out),
+            ("slipped", split.slipped),
+            ("success", split.success),
+        ] {
+            println!("{name:<12} {:>5.1}%", share * 100.0);
+        }
+    }
+    Ok(())
+}
