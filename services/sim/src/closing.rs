@@ -61,6 +61,22 @@ const SOLVER_ITERATIONS: usize = 4;
 /// forces equal the grip force.
 const MOTOR_FORCE_SCALE: Real = SOLVER_ITERATIONS as Real / (SOLVER_ITERATIONS as Real + 1.0);
 
+impl ClosingResult {
+    /// The part's rigid motion during closing in the frame the grasp was
+    /// given in (the part's or the image's): what maps a point of the part
+    /// before closing to where it ends up.
+    pub fn object_motion(&self, grasp: &Grasp) -> Isometry {
+        let frame = grasp.pose().frame();
+        let com = Vector::new(self.object_com[0], self.object_com[1]);
+        let com0 = com - Vector::new(self.object_shift_m[0], self.object_shift_m[1]);
+        frame
+            * Isometry::translation(com.x, com.y)
+            * Isometry::rotation(self.object_turn_rad)
+            * Isometry::translation(-com0.x, -com0.y)
+            * frame.inverse()
+    }
+}
+
 /// Width under which the tips count as closed on nothing, m.
 pub const CLOSED_ON_NOTHING_M: Real = 0.0005;
 

@@ -10,6 +10,8 @@ pub mod grasp;
 pub mod lifting;
 pub mod lowering;
 pub mod objects;
+pub mod stage;
 
 pub use grasp::{Grasp, GraspReport, GripperSpec, Outcome, SimConfig, simulate};
 pub use objects::{Family, Part};
+pub use stage::{GroundTruth, PlacedPart, Verdict};

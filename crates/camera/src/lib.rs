@@ -1,0 +1,254 @@
+//! The two cameras, one implementation for the simulator and for serving.
+//!
+//! - [`CeilingCamera`]: the orthographic binary top view (2 mm/px,
+//!   128 x 128 by default). Pixel (u, v) covers metres
+//!   `[u s, (u + 1) s) x [v s, (v + 1) s)` of the image frame (x right,
+//!   y down), `s` = metres per pixel, as in `graspline_proto::ObjectImage`.
+//! - [`GripperView`]: the 2-channel (gripper, object) image the Closing and
+//!   Lifting models consume, made from a ceiling mask exactly as the paper
+//!   does: translate the gripper centre to the middle, rotate into the
+//!   gripper frame, scale 5.3x (ceiling to gripper camera), centre-crop
+//!   250 gripper-camera pixels, resample to the model size, split the
+//!   channels. The simulator renders its ceiling mask first and goes
+//!   through the same function, so training and serving images match.
+#![warn(missing_docs)]
+
+use graspline_geometry::math::{Isometry, Point, Real, Vector};
+use graspline_geometry::{GripperGeometry, GripperPose2, Polygon};
+use graspline_proto::{BinaryMask, ImageError, TwoChannelImage};
+
+/// The ceiling camera.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CeilingCamera {
+    /// Image side in pixels (default 128).
+    pub size_px: u32,
+    /// Metres per pixel (default 0.002: 5 px per cm).
+    pub m_per_px: Real,
+}
+
+impl Default for CeilingCamera {
+    fn default() -> Self {
+        Self {
+            size_px: 128,
+            m_per_px: 0.002,
+        }
+    }
+}
+
+impl CeilingCamera {
+    /// Where a part whose own frame sits at the image centre lands.
+    pub fn centred(&self) -> Isometry {
+        let half = self.size_px as Real * self.m_per_px / 2.0;
+        Isometry::translation(half, half)
+    }
+
+    /// The binary image of `polygon` (in its own frame) placed by
+    /// `placement` into the image frame: a pixel is set when its centre
+    /// lies inside.
+    pub fn render(
+        &self,
+        polygon: &Polygon,
+        placement: &Isometry,
+    ) -> Result<BinaryMask, ImageError> {
+        let placed = polygon.transformed(placement);
+        let s = self.m_per_px;
+        BinaryMask::from_fn(self.size_px, self.size_px, |u, v| {
+            placed.contains(&Point::new((u as Real + 0.5) * s, (v as Real + 0.5) * s))
+        })
+    }
+
+    /// Centre of pixel (u, v) in image metres.
+    pub fn px_to_m(&self, px: [Real; 2]) -> Point {
+        Point::new((px[0] + 0.5) * self.m_per_px, (px[1] + 0.5) * self.m_per_px)
+    }
+
+    /// Pixel coordinates (fractional; centres at integers) of a point.
+    pub fn m_to_px(&self, p: &Point) -> [Real; 2] {
+        [p.x / self.m_per_px - 0.5, p.y / self.m_per_px - 0.5]
+    }
+}
+
+/// The gripper-camera view the Closing and Lifting models consume.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GripperView {
+    /// Gripper-camera pixels per ceiling pixel (paper: 5.3).
+    pub zoom: Real,
+    /// Side of the centre crop in gripper-camera pixels (paper: 250).
+    pub crop_px: Real,
+    /// Side of the model's input image (default 64).
+    pub out_px: u32,
+    /// Sub-samples per output pixel side for anti-aliasing (default 3).
+    pub supersample: u32,
+}
+
+impl Default for GripperView {
+    fn default() -> Self {
+        Self {
+            zoom: 5.3,
+            crop_px: 250.0,
+            out_px: 64,
+            supersample: 3,
+        }
+    }
+}
+
+impl GripperView {
+    /// Side of the field of view in metres, for a ceiling scale.
+    pub fn fov_m(&self, ceiling_m_per_px: Real) -> Real {
+        self.crop_px / self.zoom * ceiling_m_per_px
+    }
+
+    /// Gripper-frame point (closing axis = x) at the centre of output
+    /// sub-sample (i, j) of `n` per side.
+    fn sample_point(&self, fov: Real, i: u32, j: u32, n: u32) -> Point {
+        let step = fov / n as Real;
+        Point::new(
+            (i as Real + 0.5) * step - fov / 2.0,
+            (j as Real + 0.5) * step - fov / 2.0,
+        )
+    }
+
+    /// The 2-channel image at gripper `pose` (image metres) over the
+    /// ceiling `mask`: the gripper channel shows the two tips with their
+    /// inner faces `tip_gap_m` apart, the object channel the mask, both as
+    /// coverage 0-255.
+    pub fn render(
+        &self,
+        mask: &BinaryMask,
+        m_per_px: Real,
+        pose: &GripperPose2,
+        tips: &GripperGeometry,
+        tip_gap_m: Real,
+    ) -> TwoChannelImage {
+        let fov = self.fov_m(m_per_px);
+        let ss = self.supersample.max(1);
+        let n = self.out_px * ss;
+        let frame = pose.frame();
+        let (hd, hw) = (tips.tip_depth_m / 2.0, tips.tip_width_m / 2.0);
+        let tip_x = tip_gap_m / 2.0 + hd;
+        let on_tip = |p: &Point| (p.x.abs() - tip_x).abs() <= hd && p.y.abs() <= hw;
+        let on_object = |p: &Point| {
+            let w = frame * p;
+            let (u, v) = ((w.x / m_per_px).floor(), (w.y / m_per_px).floor());
+            u >= 0.0 && v >= 0.0 && mask.get(u as u32, v as u32)
+        };
+        let side = self.out_px as usize;
+        let mut image =
+            TwoChannelImage::new(self.out_px, self.out_px).expect("out_px is a valid size");
+        let (gripper, object) = image.planes_mut();
+        let full = (ss * ss) as u32;
+        for oy in 0..self.out_px {
+            for ox in 0..self.out_px {
+                let (mut g, mut o) = (0u32, 0u32);
+                for sy in 0..ss {
+                    for sx in 0..ss {
+                        let p = self.sample_point(fov, ox * ss + sx, oy * ss + sy, n);
+                        g += on_tip(&p) as u32;
+                        o += on_object(&p) as u32;
+                    }
+                }
+                let k = oy as usize * side + ox as usize;
+                gripper[k] = ((g * 255 + full / 2) / full) as u8;
+                object[k] = ((o * 255 + full / 2) / full) as u8;
+            }
+        }
+        image
+    }
+}
+
+/// Centre of mass (in gripper-frame metres) and principal axis angle of an
+/// image channel, weighting pixels by value; `None` for an empty channel.
+/// Comparing the object channel before and after closing gives the motion
+/// the closing implies.
+pub fn channel_pose(plane: &[u8], side: u32, fov_m: Real) -> Option<(Point, Real)> {
+    let step = fov_m / side as Real;
+    let (mut m, mut sum) = (0.0, Vector::zeros());
+    for (k, &w) in plane.iter().enumerate() {
+        let (x, y) = ((k as u32 % side) as Real, (k as u32 / side) as Real);
+        let p = Vector::new(
+            (x + 0.5) * step - fov_m / 2.0,
+            (y + 0.5) * step - fov_m / 2.0,
+        );
+        m += w as Real;
+        sum += p * w as Real;
+    }
+    if m <= 0.0 {
+        return None;
+    }
+    let c = sum / m;
+    let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+    for (k, &w) in plane.iter().enumerate() {
+        let (x, y) = ((k as u32 % side) as Real, (k as u32 / side) as Real);
+        let d = Vector::new(
+            (x + 0.5) * step - fov_m / 2.0,
+            (y + 0.5) * step - fov_m / 2.0,
+        ) - c;
+        let w = w as Real;
+        sxx += w * d.x * d.x;
+        syy += w * d.y * d.y;
+        sxy += w * d.x * d.y;
+    }
+    Some((Point::from(c), 0.5 * (2.0 * sxy).atan2(sxx - syy)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use graspline_geometry::ShapeLimits;
+
+    fn square(side: Real) -> Polygon {
+        let h = side / 2.0;
+        Polygon::new(
+            vec![
+                Point::new(-h, -h),
+                Point::new(h, -h),
+                Point::new(h, h),
+                Point::new(-h, h),
+            ],
+            &ShapeLimits::default(),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn a_4_cm_square_covers_20_x_20_ceiling_pixels() {
+        let cam = CeilingCamera::default();
+        let mask = cam.render(&square(0.04), &cam.centred()).unwrap();
+        assert_eq!(mask.count_ones(), 400);
+        assert!(mask.get(64, 64) && !mask.get(64 - 11, 64));
+    }
+
+    #[test]
+    fn the_gripper_view_centres_the_gripper_and_shows_the_part_between_the_tips() {
+        let cam = CeilingCamera::default();
+        let mask = cam.render(&square(0.04), &cam.centred()).unwrap();
+        let centre = cam.centred() * Point::origin();
+        let view = GripperView::default();
+        let pose = GripperPose2 {
+            centre,
+            theta_rad: 0.3,
+            b_m: 0.06,
+        };
+        let img = view.render(
+            &mask,
+            cam.m_per_px,
+            &pose,
+            &GripperGeometry::default(),
+            0.06,
+        );
+        let fov = view.fov_m(cam.m_per_px);
+        let (c, _) = channel_pose(img.object(), 64, fov).unwrap();
+        assert!(c.coords.norm() < 0.002, "object centred: {c}");
+        let (g, _) = channel_pose(img.gripper(), 64, fov).unwrap();
+        assert!(
+            g.coords.norm() < 0.001,
+            "tips symmetric about the centre: {g}"
+        );
+        let tip_pixels = img.gripper().iter().filter(|&&v| v > 127).count();
+        let expected = 2.0 * 0.01 * 0.02 / (fov / 64.0).powi(2);
+        assert!(
+            (tip_pixels as Real - expected).abs() / expected < 0.1,
+            "{tip_pixels} vs {expected}"
+        );
+    }
+}

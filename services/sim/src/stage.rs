@@ -1,0 +1,409 @@
+//! The simulator as a stage: the ground-truth twin of any learned step.
+//! Given a candidate as it enters a step, it returns what truly happens in
+//! that step, as the pipeline's messages, so it can stand in for the
+//! learned stage in the running pipeline.
+//!
+//! It is stateless per call: the lifting step re-simulates closing from
+//! the candidate's pose (deterministic), so any instance can answer any
+//! candidate and a replayed candidate gets the same answer.
+
+use std::collections::HashMap;
+
+use graspline_camera::{CeilingCamera, GripperView};
+use graspline_geometry::math::{Isometry, Point, Real, unit};
+use graspline_proto::{
+    AcceptedGrasp, Candidate, CandidateId, DropEvent, Evidence, GripperPose, ImageError, ObjectId,
+    ObjectImage, ReasonCode, Stage,
+};
+
+use crate::closing::{self, ClosingResult};
+use crate::grasp::{Grasp, GripperSpec, SimConfig};
+use crate::lifting;
+use crate::objects::Part;
+
+/// A part as the ceiling camera sees it: outline and physics in image
+/// metres (see `graspline_camera` for the frame).
+#[derive(Debug, Clone)]
+pub struct PlacedPart {
+    /// The part, already moved into the image frame.
+    pub part: Part,
+    /// The camera that sees it.
+    pub camera: CeilingCamera,
+}
+
+impl PlacedPart {
+    /// `part` (in its own frame) placed by `placement` under `camera`.
+    pub fn new(part: &Part, placement: &Isometry, camera: CeilingCamera) -> Self {
+        let mut placed = part.clone();
+        placed.polygon = part.polygon.transformed(placement);
+        Self {
+            part: placed,
+            camera,
+        }
+    }
+
+    /// The ceiling image message of this part.
+    pub fn object_image(&self, id: ObjectId) -> Result<ObjectImage, ImageError> {
+        Ok(ObjectImage {
+            object_id: id,
+            m_per_px: self.camera.m_per_px,
+            mask: self
+                .camera
+                .render(&self.part.polygon, &Isometry::identity())?,
+            physics: self.part.physics,
+        })
+    }
+}
+
+/// What the twin says about a candidate at one step.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Verdict {
+    /// The step passed; the candidate goes on, filled in.
+    Pass(Box<Candidate>),
+    /// The last step passed: a terminal accepted grasp.
+    Accept(AcceptedGrasp),
+    /// The step failed: a terminal drop-out.
+    Drop(DropEvent),
+}
+
+/// The exhaustive grid of the lowering search: the smallest collision-free
+/// opening over every angle and translation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoweringGrid {
+    /// Angle step, rad (default 5 degrees over [0, pi)).
+    pub theta_step_rad: Real,
+    /// Translation step, m (default 2.5 mm over [-2, 2] cm).
+    pub t_step_m: Real,
+    /// Opening step, m (default 2 mm over [0, b_max]).
+    pub b_step_m: Real,
+    /// Largest |t|, m (default 0.02).
+    pub t_max_m: Real,
+}
+
+impl Default for LoweringGrid {
+    fn default() -> Self {
+        Self {
+            theta_step_rad: 5f32.to_radians(),
+            t_step_m: 0.0025,
+            b_step_m: 0.002,
+            t_max_m: 0.02,
+        }
+    }
+}
+
+/// The ground-truth twin of every step.
+#[derive(Debug, Clone, Default)]
+pub struct GroundTruth {
+    parts: HashMap<ObjectId, PlacedPart>,
+    /// The gripper simulated.
+    pub gripper: GripperSpec,
+    /// Integration settings.
+    pub config: SimConfig,
+    /// The gripper-camera view of the images it makes.
+    pub view: GripperView,
+    /// The lowering search grid.
+    pub grid: LoweringGrid,
+}
+
+fn evidence(stage: Stage, items: &[(&str, Real)]) -> Vec<Evidence> {
+    items
+        .iter()
+        .map(|&(name, value)| Evidence {
+            stage,
+            name: name.to_owned(),
+            value,
+        })
+        .collect()
+}
+
+fn drop_event(
+    c: &Candidate,
+    stage: Stage,
+    reason: ReasonCode,
+    detail: String,
+    numbers: Vec<Evidence>,
+) -> DropEvent {
+    DropEvent {
+        id: c.id,
+        of: c.of,
+        stage,
+        reason,
+        detail,
+        evidence: numbers,
+    }
+}
+
+impl GroundTruth {
+    /// Registers the part behind `id`.
+    pub fn insert(&mut self, id: ObjectId, part: PlacedPart) {
+        self.parts.insert(id, part);
+    }
+
+    fn part(&self, id: CandidateId) -> Option<&PlacedPart> {
+        self.parts.get(&id.object)
+    }
+
+    fn grasp(placed: &PlacedPart, c: &Candidate, pose: &GripperPose) -> Grasp {
+        let p = placed.camera.px_to_m(c.point_px);
+        Grasp {
+            point: [p.x, p.y],
+            theta_rad: pose.theta_rad,
+            b_m: pose.b_m,
+            t_m: pose.t_m,
+        }
+    }
+
+    fn invalid(c: &Candidate, stage: Stage, what: &str) -> Verdict {
+        Verdict::Drop(drop_event(
+            c,
+            stage,
+            ReasonCode::InvalidCandidate,
+            format!("{}: {what}", c.id),
+            Vec::new(),
+        ))
+    }
+
+    /// Step 1: with a pose on the candidate, whether those open tips touch
+    /// the part; without one, the exhaustive grid search for the smallest
+    /// collision-free opening.
+    pub fn lowering(&self, c: &Candidate) -> Verdict {
+        let Some(placed) = self.part(c.id) else {
+            return Self::invalid(c, Stage::Lowering, "unknown object to the simulator");
+        };
+        let geo = &self.gripper.geometry;
+        let pieces = placed.part.polygon.convex_pieces();
+        let p = placed.camera.px_to_m(c.point_px);
+        let overlap = |theta: Real, b: Real, t: Real| {
+            let pose = graspline_geometry::GripperPose2 {
+                centre: p + unit(theta) * t,
+                theta_rad: theta,
+                b_m: b,
+            };
+            geo.overlap_tips_polygon(&pieces, &pose)
+        };
+        if let Some(pose) = c.pose {
+            let area = overlap(pose.theta_rad, pose.b_m, pose.t_m);
+            return self.lowering_verdict(c, (area == 0.0).then_some(pose), area);
+        }
+        let g = &self.grid;
+        let thetas: Vec<Real> = (0..)
+            .map(|i| i as Real * g.theta_step_rad)
+            .take_while(|&th| th < std::f32::consts::PI)
+            .collect();
+        let steps = (g.t_max_m / g.t_step_m).round() as i32;
+        let ts: Vec<Real> = (-steps..=steps).map(|i| i as Real * g.t_step_m).collect();
+        let mut best_overlap = Real::INFINITY;
+        let mut b = 0.0;
+        while b <= geo.b_max_m + 1e-6 {
+            for &theta in &thetas {
+                for &t in &ts {
+                    let area = overlap(theta, b, t);
+                    if area == 0.0 {
+                        let pose = GripperPose {
+                            b_m: b,
+                            theta_rad: theta,
+                            t_m: t,
+                        };
+                        return self.lowering_verdict(c, Some(pose), 0.0);
+                    }
+                    if b + g.b_step_m > geo.b_max_m + 1e-6 {
+                        best_overlap = best_overlap.min(area);
+                    }
+                }
+            }
+            b += g.b_step_m;
+        }
+        self.lowering_verdict(c, None, best_overlap)
+    }
+
+    fn lowering_verdict(
+        &self,
+        c: &Candidate,
+        pose: Option<GripperPose>,
+        overlap_m2: Real,
+    ) -> Verdict {
+        let Some(placed) = self.part(c.id) else {
+            return Self::invalid(c, Stage::Lowering, "unknown object to the simulator");
+        };
+        match pose {
+            Some(pose) => {
+                let mut next = c.clone();
+                next.pose = Some(pose);
+                next.evidence.extend(evidence(
+                    Stage::Lowering,
+                    &[("b_m", pose.b_m), ("overlap_m2", 0.0)],
+                ));
+                let grasp = Self::grasp(placed, c, &pose);
+                next.image = self.view_before(placed, &grasp).ok();
+                Verdict::Pass(Box::new(next))
+            }
+            None => {
+                let px = overlap_m2 / (placed.camera.m_per_px * placed.camera.m_per_px);
+                Verdict::Drop(drop_event(
+                    c,
+                    Stage::Lowering,
+                    ReasonCode::NoCollisionFreePose,
+                    format!(
+                        "no collision-free pose within b_max = {:.3} m: the open tips overlap the part by at least {px:.1} px",
+                        self.gripper.geometry.b_max_m
+                    ),
+                    evidence(
+                        Stage::Lowering,
+                        &[
+                            ("min_overlap_m2", overlap_m2),
+                            ("min_overlap_px", px),
+                            ("b_max_m", self.gripper.geometry.b_max_m),
+                        ],
+                    ),
+                ))
+            }
+        }
+    }
+
+    fn view_before(
+        &self,
+        placed: &PlacedPart,
+        grasp: &Grasp,
+    ) -> Result<graspline_proto::TwoChannelImage, ImageError> {
+        let mask = placed
+            .camera
+            .render(&placed.part.polygon, &Isometry::identity())?;
+        Ok(self.view.render(
+            &mask,
+            placed.camera.m_per_px,
+            &grasp.pose(),
+            &self.gripper.geometry,
+            grasp.b_m,
+        ))
+    }
+
+    fn simulate_closing(
+        &self,
+        c: &Candidate,
+        stage: Stage,
+    ) -> Result<(&PlacedPart, Grasp, ClosingResult), Verdict> {
+        let Some(placed) = self.part(c.id) else {
+            return Err(Self::invalid(c, stage, "unknown object to the simulator"));
+        };
+        let Some(pose) = c.pose else {
+            return Err(Self::invalid(
+                c,
+                stage,
+                "no gripper pose (it has not passed Lowering)",
+            ));
+        };
+        let grasp = Self::grasp(placed, c, &pose);
+        let result = closing::close(&placed.part, &grasp, &self.gripper, &self.config);
+        Ok((placed, grasp, result))
+    }
+
+    fn closing_evidence(r: &ClosingResult) -> Vec<Evidence> {
+        evidence(
+            Stage::Closing,
+            &[
+                ("final_width_m", r.final_width_m),
+                ("object_shift_x_m", r.object_shift_m[0]),
+                ("object_shift_y_m", r.object_shift_m[1]),
+                ("object_turn_rad", r.object_turn_rad),
+                (
+                    "normal_force_n",
+                    r.contacts[0]
+                        .normal_force_n
+                        .min(r.contacts[1].normal_force_n),
+                ),
+            ],
+        )
+    }
+
+    /// Step 2: what the part does while the tips close.
+    pub fn closing(&self, c: &Candidate) -> Verdict {
+        let (placed, grasp, r) = match self.simulate_closing(c, Stage::Closing) {
+            Ok(x) => x,
+            Err(v) => return v,
+        };
+        if r.pushed_out {
+            return Verdict::Drop(drop_event(
+                c,
+                Stage::Closing,
+                ReasonCode::PushedOut,
+                format!(
+                    "pushed out of the gripper: the tips closed to {:.4} m on nothing",
+                    r.final_width_m
+                ),
+                Self::closing_evidence(&r),
+            ));
+        }
+        let mut next = c.clone();
+        next.evidence.extend(Self::closing_evidence(&r));
+        let moved = placed.part.polygon.transformed(&r.object_motion(&grasp));
+        next.image = placed
+            .camera
+            .render(&moved, &Isometry::identity())
+            .ok()
+            .map(|mask| {
+                self.view.render(
+                    &mask,
+                    placed.camera.m_per_px,
+                    &grasp.pose(),
+                    &self.gripper.geometry,
+                    r.final_width_m,
+                )
+            });
+        Verdict::Pass(Box::new(next))
+    }
+
+    /// Step 3: whether the part stays between the tips when lifted.
+    pub fn lifting(&self, c: &Candidate) -> Verdict {
+        let (placed, grasp, r) = match self.simulate_closing(c, Stage::Lifting) {
+            Ok(x) => x,
+            Err(v) => return v,
+        };
+        if r.pushed_out {
+            return Self::invalid(
+                c,
+                Stage::Lifting,
+                "the tips close on nothing here (it should have dropped at Closing)",
+            );
+        }
+        let l = lifting::lift(&placed.part, &r, &self.gripper, &self.config);
+        let numbers = evidence(
+            Stage::Lifting,
+            &[
+                ("utilisation", l.utilisation),
+                ("weight_n", l.weight_n),
+                ("com_offset_m", l.com_offset_m),
+                ("moment_nm", l.moment_nm),
+                ("torsion_capacity_nm", l.torsion_capacity_nm),
+            ],
+        );
+        if !l.holds {
+            return Verdict::Drop(drop_event(
+                c,
+                Stage::Lifting,
+                ReasonCode::SlipsWhileLifting,
+                format!(
+                    "slips while lifting: the weight's moment {:.4} N m about the contact axis needs {:.0} % of what the grip holds",
+                    l.moment_nm,
+                    l.utilisation * 100.0
+                ),
+                numbers,
+            ));
+        }
+        // The grasp point on the part as it lay before closing: the point
+        // that the closing moved under the gripper centre.
+        let centre = grasp.pose().centre;
+        let on_part: Point = r.object_motion(&grasp).inverse() * centre;
+        let mut all = c.evidence.clone();
+        all.extend(Self::closing_evidence(&r));
+        all.extend(numbers);
+        let pose = c.pose.expect("checked in simulate_closing");
+        Verdict::Accept(AcceptedGrasp {
+            id: c.id,
+            of: c.of,
+            grasp_px: placed.camera.m_to_px(&on_part),
+            grasp_m: [on_part.x, on_part.y],
+            pose,
+            evidence: all,
+        })
+    }
+}
