@@ -136,7 +136,7 @@ impl GripperView {
         let mut image =
             TwoChannelImage::new(self.out_px, self.out_px).expect("out_px is a valid size");
         let (gripper, object) = image.planes_mut();
-        let full = (ss * ss) as u32;
+        let full = ss * ss;
         for oy in 0..self.out_px {
             for ox in 0..self.out_px {
                 let (mut g, mut o) = (0u32, 0u32);

@@ -8,6 +8,7 @@ pub mod calibrate;
 pub mod closing;
 pub mod grasp;
 pub mod lifting;
+pub mod load;
 pub mod lowering;
 pub mod objects;
 pub mod stage;

@@ -1,0 +1,272 @@
+//! Parts from outside: a binary top-view PNG mask (object pixels white) at
+//! a given scale, or a polygon JSON file. Every refusal names the file and
+//! what is wrong with it.
+
+use std::path::Path;
+
+use graspline_geometry::math::{Point, Real};
+use graspline_geometry::{Polygon, ShapeError, ShapeLimits};
+use graspline_proto::{Material, PhysicalParams};
+use imageproc::contours::{BorderType, find_contours};
+
+use crate::objects::Part;
+
+/// Why a part could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The PNG does not decode.
+    #[error("{path}: not a readable image ({reason})")]
+    Decode {
+        /// The file.
+        path: String,
+        /// The decoder's words.
+        reason: String,
+    },
+    /// Grey pixels in what should be a mask.
+    #[error(
+        "{path}: not a binary mask: {count} pixels are neither black nor white (first at ({x}, {y}), value {value}); threshold it first"
+    )]
+    NotBinary {
+        /// The file.
+        path: String,
+        /// How many grey pixels.
+        count: usize,
+        /// First one, column.
+        x: u32,
+        /// First one, row.
+        y: u32,
+        /// Its grey value.
+        value: u8,
+    },
+    /// No object pixels.
+    #[error("{path}: the mask is empty (no white pixels): nothing to grasp")]
+    Empty {
+        /// The file.
+        path: String,
+    },
+    /// More than one separate blob.
+    #[error("{path}: the mask holds {count} separate parts; give one part per image")]
+    SeveralParts {
+        /// The file.
+        path: String,
+        /// How many.
+        count: usize,
+    },
+    /// The scale is not a positive number.
+    #[error("{path}: the scale must be a positive number of mm per pixel, got {mm_per_px}")]
+    BadScale {
+        /// The file.
+        path: String,
+        /// The scale given.
+        mm_per_px: Real,
+    },
+    /// The outline breaks the shape rules.
+    #[error("{path}: {source}")]
+    Shape {
+        /// The file.
+        path: String,
+        /// Which rule.
+        source: ShapeError,
+    },
+    /// The JSON does not parse or lacks fields.
+    #[error("{path}: {reason}")]
+    Json {
+        /// The file.
+        path: String,
+        /// What serde said.
+        reason: String,
+    },
+}
+
+/// Grey values within this distance of 0 or 255 still count as binary
+/// (PNG encoders and resizers leave such noise at edges).
+const BINARY_TOLERANCE: u8 = 16;
+
+/// Ramer-Douglas-Peucker simplification of a closed outline (in pixels):
+/// a traced contour has a vertex per boundary pixel, mostly collinear.
+fn simplify(points: &[Point], tolerance: Real) -> Vec<Point> {
+    fn rdp(points: &[Point], tolerance: Real, out: &mut Vec<Point>) {
+        let (first, last) = (points[0], points[points.len() - 1]);
+        let chord = last - first;
+        let len = chord.norm();
+        let (mut far, mut far_d) = (0, 0.0);
+        for (i, p) in points
+            .iter()
+            .enumerate()
+            .skip(1)
+            .take(points.len().saturating_sub(2))
+        {
+            let d = if len > 0.0 {
+                (chord.x * (p - first).y - chord.y * (p - first).x).abs() / len
+            } else {
+                (p - first).norm()
+            };
+            if d > far_d {
+                (far, far_d) = (i, d);
+            }
+        }
+        if far_d > tolerance {
+            rdp(&points[..=far], tolerance, out);
+            out.pop();
+            rdp(&points[far..], tolerance, out);
+        } else {
+            out.push(first);
+            out.push(last);
+        }
+    }
+    if points.len() < 4 {
+        return points.to_vec();
+    }
+    // Split the loop at its farthest point from the start, simplify halves.
+    let far = (1..points.len())
+        .max_by(|&a, &b| {
+            (points[a] - points[0])
+                .norm()
+                .total_cmp(&(points[b] - points[0]).norm())
+        })
+        .unwrap_or(1);
+    let mut out = Vec::new();
+    rdp(&points[..=far], tolerance, &mut out);
+    out.pop();
+    let mut tail: Vec<Point> = points[far..].to_vec();
+    tail.push(points[0]);
+    rdp(&tail, tolerance, &mut out);
+    out.pop();
+    out
+}
+
+/// Loads a part from a top-view mask: object pixels white (>= 240), the
+/// rest black (<= 15), any size, `mm_per_px` millimetres per pixel.
+///
+/// A traced contour runs through the centres of the boundary pixels, half
+/// a pixel inside the true edge (1 mm a side at 2 mm/px: too much for a
+/// gripper opening). The mask is therefore traced at `k` times its size
+/// (k = 4 while that stays under 16 M pixels), which leaves 1/(2k) px,
+/// and the outline is simplified to within half an original pixel.
+pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result<Part, LoadError> {
+    let name = path.display().to_string();
+    if !(mm_per_px.is_finite() && mm_per_px > 0.0) {
+        return Err(LoadError::BadScale {
+            path: name,
+            mm_per_px,
+        });
+    }
+    let bytes = std::fs::read(path).map_err(|source| LoadError::Io {
+        path: name.clone(),
+        source,
+    })?;
+    let image = image::load_from_memory(&bytes).map_err(|e| LoadError::Decode {
+        path: name.clone(),
+        reason: e.to_string(),
+    })?;
+    let grey = image.to_luma8();
+    let mut grey_pixels = grey
+        .enumerate_pixels()
+        .filter(|(_, _, p)| p.0[0] > BINARY_TOLERANCE && p.0[0] < 255 - BINARY_TOLERANCE);
+    if let Some((x, y, p)) = grey_pixels.next() {
+        return Err(LoadError::NotBinary {
+            path: name,
+            count: 1 + grey_pixels.count(),
+            x,
+            y,
+            value: p.0[0],
+        });
+    }
+    let (w, h) = grey.dimensions();
+    let k = [4u32, 2, 1]
+        .into_iter()
+        .find(|k| (w * k) as u64 * (h * k) as u64 <= 16_000_000)
+        .unwrap_or(1);
+    let binary = image::GrayImage::from_fn(w * k, h * k, |x, y| {
+        image::Luma([if grey.get_pixel(x / k, y / k).0[0] >= 128 {
+            255
+        } else {
+            0
+        }])
+    });
+    let contours = find_contours::<i32>(&binary);
+    let outers: Vec<_> = contours
+        .iter()
+        .filter(|c| c.border_type == BorderType::Outer)
+        .collect();
+    match outers.len() {
+        0 => return Err(LoadError::Empty { path: name }),
+        1 => {}
+        n => {
+            return Err(LoadError::SeveralParts {
+                path: name,
+                count: n,
+            });
+        }
+    }
+    let holes = contours
+        .iter()
+        .filter(|c| c.border_type == BorderType::Hole)
+        .count();
+    if holes > 0 {
+        return Err(LoadError::Shape {
+            path: name,
+            source: ShapeError::Holed(holes),
+        });
+    }
+    let traced: Vec<Point> = outers[0]
+        .points
+        .iter()
+        .map(|p| Point::new(p.x as Real, p.y as Real))
+        .collect();
+    // Traced pixel (i, j) of the k-times image has its centre at
+    // ((i + 0.5) / k) original pixels, i.e. that times the scale in metres.
+    let scale = mm_per_px / 1000.0 / k as Real;
+    let outline: Vec<Point> = simplify(&traced, 0.5 * k as Real)
+        .into_iter()
+        .map(|p| Point::new((p.x + 0.5) * scale, (p.y + 0.5) * scale))
+        .collect();
+    let polygon = Polygon::new(outline, &ShapeLimits::default())
+        .map_err(|source| LoadError::Shape { path: name, source })?;
+    Ok(Part {
+        family: None,
+        polygon,
+        physics: PhysicalParams::preset(material),
+    })
+}
+
+/// A polygon file: `{"points_mm": [[x, y], ...]}`, any orientation.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PolygonFile {
+    points_mm: Vec<[Real; 2]>,
+}
+
+/// Loads a part from a polygon JSON file (see [`PolygonFile`]'s format:
+/// `{"points_mm": [[x, y], ...]}`).
+pub fn part_from_json(path: &Path, material: Material) -> Result<Part, LoadError> {
+    let name = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| LoadError::Io {
+        path: name.clone(),
+        source,
+    })?;
+    let file: PolygonFile = serde_json::from_str(&text).map_err(|e| LoadError::Json {
+        path: name.clone(),
+        reason: e.to_string(),
+    })?;
+    let points = file
+        .points_mm
+        .iter()
+        .map(|&[x, y]| Point::new(x / 1000.0, y / 1000.0))
+        .collect();
+    let polygon = Polygon::new(points, &ShapeLimits::default())
+        .map_err(|source| LoadError::Shape { path: name, source })?;
+    Ok(Part {
+        family: None,
+        polygon,
+        physics: PhysicalParams::preset(material),
+    })
+}

@@ -1,0 +1,162 @@
+//! Parts from PNG masks and polygon files, and the refusals a user sees.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+use graspline_proto::Material;
+use graspline_sim::load::{LoadError, part_from_json, part_from_png};
+use image::{GrayImage, Luma};
+
+fn temp_path(name: &str) -> PathBuf {
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let dir = std::env::temp_dir().join(format!(
+        "graspline-loaders-{}-{}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn png(w: u32, h: u32, white: impl Fn(u32, u32) -> bool) -> PathBuf {
+    let path = temp_path("mask.png");
+    GrayImage::from_fn(w, h, |x, y| Luma([if white(x, y) { 255 } else { 0 }]))
+        .save(&path)
+        .unwrap();
+    path
+}
+
+#[test]
+fn a_15_x_30_px_rectangle_at_2_mm_per_px_is_a_3_x_6_cm_part() {
+    let path = png(64, 64, |x, y| {
+        (10..25).contains(&x) && (20..50).contains(&y)
+    });
+    let part = part_from_png(&path, 2.0, Material::Steel).unwrap();
+    let (lo, hi) = part.polygon.bounds();
+    let size = hi - lo;
+    // Traced at 4x, the outline sits 1/8 px (0.25 mm) inside each edge.
+    assert!(
+        (size.x - 0.03).abs() < 0.0006 && (size.y - 0.06).abs() < 0.0006,
+        "{size:?}"
+    );
+    assert!(
+        (lo.x - 0.020).abs() < 0.0006 && (lo.y - 0.040).abs() < 0.0006,
+        "{lo:?}"
+    );
+    assert!(
+        part.polygon.points().len() <= 8,
+        "simplified to its corners: {:?}",
+        part.polygon.points()
+    );
+}
+
+#[test]
+fn any_image_size_and_scale_works() {
+    // A 1000 x 700 px image of a disc 400 px across at 0.1 mm/px: 4 cm.
+    let path = png(1000, 700, |x, y| {
+        let (dx, dy) = (x as f32 - 500.0, y as f32 - 350.0);
+        dx * dx + dy * dy <= 200.0 * 200.0
+    });
+    let part = part_from_png(&path, 0.1, Material::Plastic).unwrap();
+    let area = part.polygon.area();
+    let expected = std::f32::consts::PI * 0.02 * 0.02;
+    assert!(
+        (area - expected).abs() / expected < 0.01,
+        "{area} vs {expected}"
+    );
+}
+
+#[test]
+fn bad_masks_are_refused_with_what_is_wrong() {
+    let grey = temp_path("grey.png");
+    GrayImage::from_fn(20, 20, |x, _| Luma([if x < 10 { 0 } else { 128 }]))
+        .save(&grey)
+        .unwrap();
+    let err = part_from_png(&grey, 2.0, Material::Steel).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            LoadError::NotBinary {
+                count: 200,
+                x: 10,
+                y: 0,
+                value: 128,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("not a binary mask"), "{err}");
+
+    let empty = png(20, 20, |_, _| false);
+    assert!(matches!(
+        part_from_png(&empty, 2.0, Material::Steel),
+        Err(LoadError::Empty { .. })
+    ));
+
+    let two = png(60, 30, |x, y| {
+        (5..20).contains(&y) && ((5..20).contains(&x) || (35..50).contains(&x))
+    });
+    assert!(matches!(
+        part_from_png(&two, 2.0, Material::Steel),
+        Err(LoadError::SeveralParts { count: 2, .. })
+    ));
+
+    let ring = png(40, 40, |x, y| {
+        (5..35).contains(&x)
+            && (5..35).contains(&y)
+            && !((15..25).contains(&x) && (15..25).contains(&y))
+    });
+    let err = part_from_png(&ring, 2.0, Material::Steel).unwrap_err();
+    assert!(err.to_string().contains("has a hole"), "{err}");
+
+    let big = png(80, 80, |x, y| (5..75).contains(&x) && (5..75).contains(&y));
+    let err = part_from_png(&big, 2.0, Material::Steel).unwrap_err();
+    assert!(
+        err.to_string().contains("must fit a 100 mm square"),
+        "{err}"
+    );
+
+    let junk = temp_path("junk.png");
+    std::fs::write(&junk, b"not a png at all").unwrap();
+    assert!(matches!(
+        part_from_png(&junk, 2.0, Material::Steel),
+        Err(LoadError::Decode { .. })
+    ));
+    assert!(matches!(
+        part_from_png(&junk, 0.0, Material::Steel),
+        Err(LoadError::BadScale { .. })
+    ));
+    let missing = temp_path("missing.png");
+    let err = part_from_png(&missing, 2.0, Material::Steel).unwrap_err();
+    assert!(
+        err.to_string().starts_with(&missing.display().to_string()),
+        "{err}"
+    );
+}
+
+#[test]
+fn polygon_files_load_and_bad_ones_say_why() {
+    let good = temp_path("part.json");
+    std::fs::write(
+        &good,
+        r#"{"points_mm": [[0, 0], [40, 0], [40, 20], [0, 20]]}"#,
+    )
+    .unwrap();
+    let part = part_from_json(&good, Material::Aluminium).unwrap();
+    assert!((part.polygon.area() - 0.0008).abs() < 1e-9);
+
+    let crossed = temp_path("crossed.json");
+    std::fs::write(
+        &crossed,
+        r#"{"points_mm": [[0, 0], [40, 40], [40, 0], [0, 40]]}"#,
+    )
+    .unwrap();
+    let err = part_from_json(&crossed, Material::Aluminium).unwrap_err();
+    assert!(err.to_string().contains("crosses itself"), "{err}");
+
+    let typo = temp_path("typo.json");
+    std::fs::write(&typo, r#"{"points": [[0, 0], [40, 0], [40, 20]]}"#).unwrap();
+    let err = part_from_json(&typo, Material::Aluminium).unwrap_err();
+    assert!(err.to_string().contains("points"), "{err}");
+}
