@@ -14,6 +14,37 @@ pub enum SimCommand {
     Calibrate(CalibrateArgs),
     /// Grasp simulations per second on one core.
     Bench(BenchArgs),
+    /// Write a training and test set for one model.
+    Dataset(DatasetArgs),
+}
+
+#[derive(clap::Args)]
+pub struct DatasetArgs {
+    /// Which model the data is for.
+    #[arg(long, value_enum)]
+    kind: KindArg,
+    /// Training samples, half positive (default: the paper's size).
+    #[arg(long)]
+    n: Option<usize>,
+    /// Test samples (default: the paper's size).
+    #[arg(long)]
+    n_test: Option<usize>,
+    /// Seed; the same seed writes byte-identical files.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory.
+    #[arg(long)]
+    out: std::path::PathBuf,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum KindArg {
+    Lowering,
+    Closing,
+    Lifting,
 }
 
 #[derive(clap::Args)]
@@ -61,6 +92,7 @@ pub fn run(command: &SimCommand) -> anyhow::Result<()> {
     match command {
         SimCommand::Calibrate(args) => calibrate(args),
         SimCommand::Bench(args) => bench(args),
+        SimCommand::Dataset(args) => dataset(args),
     }
 }
 
@@ -185,5 +217,55 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
             println!("{name:<12} {:>5.1}%", share * 100.0);
         }
     }
+    Ok(())
+}
+
+fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
+    use anyhow::Context;
+    use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
+
+    let kind = match args.kind {
+        KindArg::Lowering => DatasetKind::Lowering,
+        KindArg::Closing => DatasetKind::Closing,
+        KindArg::Lifting => DatasetKind::Lifting,
+    };
+    let mut spec = DatasetSpec::new(kind, args.seed);
+    spec.n_train = args.n.unwrap_or(spec.n_train);
+    spec.n_test = args.n_test.unwrap_or(spec.n_test);
+    if let Some(t) = args.threads {
+        spec.threads = t.max(1);
+    }
+    if spec.n_train + spec.n_test == 0 {
+        bail!("nothing to write: --n and --n-test are both 0");
+    }
+    let progress = ProgressBar::new((spec.n_train + spec.n_test) as u64).with_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} samples {per_sec} eta {eta}")
+            .expect("valid template"),
+    );
+    let started = Instant::now();
+    let manifest = write_dataset(&spec, &args.out, &|n| progress.inc(n as u64))
+        .with_context(|| format!("writing the {kind:?} dataset to {}", args.out.display()))?;
+    progress.finish_and_clear();
+    println!(
+        "{:?} dataset in {} ({:.0} s)",
+        kind,
+        args.out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    println!(
+        "{:<6} {:>8} {:>9} {:>9} {:>8} {:>7}",
+        "split", "samples", "positive", "negative", "drawn", "parts"
+    );
+    for (name, s) in [("train", &manifest.train), ("test", &manifest.test)] {
+        println!(
+            "{name:<6} {:>8} {:>9} {:>9} {:>8} {:>7}",
+            s.samples,
+            s.positives,
+            s.negatives,
+            s.drawn,
+            s.object_ids.len()
+        );
+    }
+    println!("manifest.json and contact_sheet.png beside the shards");
     Ok(())
 }

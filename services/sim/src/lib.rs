@@ -6,6 +6,7 @@
 
 pub mod calibrate;
 pub mod closing;
+pub mod dataset;
 pub mod grasp;
 pub mod lifting;
 pub mod load;

@@ -1,0 +1,615 @@
+//! Training and test sets for the three models, straight from the
+//! simulator: safetensors shards plus a JSON manifest recording how they
+//! were made. Train and test parts are drawn from different seeds and carry
+//! different object ids, so no test part is ever seen in training.
+//!
+//! Determinism: sample `i` of a split is drawn from a generator seeded by
+//! (seed, split, i) and samples are kept in index order, so the files are
+//! byte-identical for a seed whatever the number of threads.
+
+use std::path::{Path, PathBuf};
+
+use graspline_camera::{CeilingCamera, GripperView};
+use graspline_geometry::GripperPose2;
+use graspline_geometry::math::{Isometry, Point, Real, unit};
+use graspline_proto::{BinaryMask, CandidateId, Material, ObjectId, PhysicalParams};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use safetensors::{Dtype, tensor::TensorView};
+use serde::Serialize;
+
+use crate::calibrate::random_point;
+use crate::closing;
+use crate::grasp::{Grasp, GripperSpec, SimConfig};
+use crate::lifting;
+use crate::objects::{Part, default_set};
+use crate::stage::{GroundTruth, LoweringGrid, PlacedPart, Verdict};
+
+/// Which model a dataset is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DatasetKind {
+    /// 51 x 51 ceiling patches with the grid-search lowering truth.
+    Lowering,
+    /// Gripper images before and after closing, final width, closed or not.
+    Closing,
+    /// Gripper images after closing, held or slipped.
+    Lifting,
+}
+
+impl DatasetKind {
+    /// The paper's sizes: (train, test) samples, half positive each.
+    pub fn paper_sizes(self) -> (usize, usize) {
+        match self {
+            DatasetKind::Lowering => (0, 343),
+            DatasetKind::Closing => (30_000, 5_000),
+            DatasetKind::Lifting => (10_000, 2_000),
+        }
+    }
+}
+
+/// How to make a dataset.
+#[derive(Debug, Clone, Serialize)]
+pub struct DatasetSpec {
+    /// Which model.
+    pub kind: DatasetKind,
+    /// Training samples (half positive, half negative).
+    pub n_train: usize,
+    /// Test samples.
+    pub n_test: usize,
+    /// Master seed.
+    pub seed: u64,
+    /// Parts in the training set (default 110).
+    pub parts_train: usize,
+    /// Parts in the test set, disjoint from training (default 44).
+    pub parts_test: usize,
+    /// Samples per shard file (default 5000).
+    pub shard_size: usize,
+    /// Worker threads (not recorded: it changes nothing in the output).
+    #[serde(skip)]
+    pub threads: usize,
+    /// The gripper.
+    pub gripper: GripperSpec,
+    /// Physics integration.
+    pub sim: SimConfig,
+    /// The gripper-camera view (model input size).
+    #[serde(skip)]
+    pub view: GripperView,
+    /// Side of the model input image (from `view`), for the manifest.
+    pub image_px: u32,
+    /// Lowering search grid.
+    #[serde(skip)]
+    pub grid: LoweringGrid,
+}
+
+impl DatasetSpec {
+    /// The paper's sizes for `kind` with the default world.
+    pub fn new(kind: DatasetKind, seed: u64) -> Self {
+        let (n_train, n_test) = kind.paper_sizes();
+        let view = GripperView::default();
+        Self {
+            kind,
+            n_train,
+            n_test,
+            seed,
+            parts_train: 110,
+            parts_test: 44,
+            shard_size: 5000,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            gripper: GripperSpec::default(),
+            sim: SimConfig::default(),
+            image_px: view.out_px,
+            view,
+            grid: LoweringGrid::default(),
+        }
+    }
+}
+
+/// Object ids of test parts start here; training parts count from 0.
+pub const TEST_OBJECT_ID_BASE: u64 = 1_000_000;
+
+/// What a split holds, for the manifest.
+#[derive(Debug, Clone, Serialize)]
+pub struct SplitSummary {
+    /// Samples written.
+    pub samples: usize,
+    /// Of which positive (closed / held / a collision-free pose exists).
+    pub positives: usize,
+    /// Of which negative.
+    pub negatives: usize,
+    /// Candidates drawn to fill the quotas.
+    pub drawn: usize,
+    /// Object ids of the parts used.
+    pub object_ids: Vec<u64>,
+    /// Shard files, relative to the manifest.
+    pub shards: Vec<String>,
+}
+
+/// The manifest written beside the shards.
+#[derive(Debug, Clone, Serialize)]
+pub struct Manifest {
+    /// Format version of this manifest and its shards.
+    pub format: u32,
+    /// How the data was made.
+    pub spec: DatasetSpec,
+    /// Tensors in every shard: name, dtype, shape per sample.
+    pub tensors: Vec<(String, String, Vec<usize>)>,
+    /// The training split.
+    pub train: SplitSummary,
+    /// The test split.
+    pub test: SplitSummary,
+}
+
+/// Why a dataset could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// File system trouble.
+    #[error("{path}: {source}")]
+    Io {
+        /// Where.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A shard could not be serialised.
+    #[error("serialising {path}: {reason}")]
+    Encode {
+        /// Where.
+        path: String,
+        /// Why.
+        reason: String,
+    },
+    /// Asked for an impossible split.
+    #[error("the quota cannot be met: {0}")]
+    Quota(String),
+}
+
+/// One generated sample, before it is known whether the quota wants it.
+#[derive(Debug, Clone)]
+struct Sample {
+    positive: bool,
+    object_id: u64,
+    /// Image tensors, each flattened (closing: input then target).
+    images: Vec<Vec<u8>>,
+    /// Float features (closing: width; lowering: b, theta, t).
+    floats: Vec<f32>,
+}
+
+struct World {
+    parts: Vec<PlacedPart>,
+    ids: Vec<u64>,
+    masks: Vec<BinaryMask>,
+    truth: GroundTruth,
+}
+
+fn world(spec: &DatasetSpec, test: bool) -> World {
+    let (n, seed, base) = if test {
+        (
+            spec.parts_test,
+            spec.seed.wrapping_mul(2).wrapping_add(1),
+            TEST_OBJECT_ID_BASE,
+        )
+    } else {
+        (spec.parts_train, spec.seed.wrapping_mul(2), 0)
+    };
+    let camera = CeilingCamera::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
+    let mut truth = GroundTruth::default();
+    truth.gripper = spec.gripper;
+    truth.config = spec.sim;
+    truth.view = spec.view;
+    truth.grid = spec.grid;
+    let mut parts = Vec::new();
+    let mut ids = Vec::new();
+    let mut masks = Vec::new();
+    for (i, mut part) in default_set(n, seed).into_iter().enumerate() {
+        if spec.kind == DatasetKind::Lowering {
+            // Lowering only fails where a part is wider than the opening
+            // every way: grow each part to fill the 10 cm box so that such
+            // places exist (grown parts stay valid: same shape, in bounds).
+            let (lo, hi) = part.polygon.bounds();
+            let grow = 0.098 / (hi - lo).max();
+            let points = part
+                .polygon
+                .points()
+                .iter()
+                .map(|p| Point::from(p.coords * grow))
+                .collect();
+            part.polygon = graspline_geometry::Polygon::new(
+                points,
+                &graspline_geometry::ShapeLimits::default(),
+            )
+            .expect("a scaled valid part within the box stays valid");
+        }
+        // Anywhere near the image centre, so patches see the part whole.
+        let shift =
+            Isometry::translation(rng.random_range(-0.01..0.01), rng.random_range(-0.01..0.01));
+        let placed = PlacedPart::new(&part, &(shift * CeilingCamera::default().centred()), camera);
+        masks.push(
+            camera
+                .render(&placed.part.polygon, &Isometry::identity())
+                .expect("128 px is a valid size"),
+        );
+        let id = base + i as u64;
+        truth.insert(ObjectId(id), placed.clone());
+        parts.push(placed);
+        ids.push(id);
+    }
+    World {
+        parts,
+        ids,
+        masks,
+        truth,
+    }
+}
+
+/// The smallest opening at (p, theta, t) whose open tips clear the part,
+/// scanning 1 mm steps: the pose the Lowering stage would choose there.
+fn smallest_free_b(
+    part: &Part,
+    p: Point,
+    theta: Real,
+    t: Real,
+    gripper: &GripperSpec,
+) -> Option<Real> {
+    let pieces = part.polygon.convex_pieces();
+    let steps = (gripper.geometry.b_max_m / 0.001).round() as usize;
+    (0..=steps).map(|k| k as Real * 0.001).find(|&b| {
+        let pose = GripperPose2 {
+            centre: p + unit(theta) * t,
+            theta_rad: theta,
+            b_m: b,
+        };
+        gripper.geometry.overlap_tips_polygon(&pieces, &pose) == 0.0
+    })
+}
+
+fn patch(mask: &BinaryMask, centre_px: [Real; 2], side: u32) -> Vec<u8> {
+    let (cu, cv) = (centre_px[0].round() as i64, centre_px[1].round() as i64);
+    let half = side as i64 / 2;
+    let mut out = Vec::with_capacity((side * side) as usize);
+    for dv in -half..=half {
+        for du in -half..=half {
+            let (u, v) = (cu + du, cv + dv);
+            let inside = u >= 0 && v >= 0 && mask.get(u as u32, v as u32);
+            out.push(inside as u8);
+        }
+    }
+    out
+}
+
+fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
+    let k = i % w.parts.len();
+    let placed = &w.parts[k];
+    let split = if test { 0xdead_beef } else { 0x00dd_ba11 };
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        spec.seed ^ split ^ (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+    );
+    let p = random_point(&placed.part, &mut rng);
+    let theta = rng.random_range(0.0..std::f32::consts::PI);
+    let object_id = w.ids[k];
+    if spec.kind == DatasetKind::Lowering {
+        let px = placed.camera.m_to_px(&p);
+        let candidate = graspline_proto::Candidate {
+            id: CandidateId {
+                object: ObjectId(object_id),
+                index: 0,
+            },
+            of: 1,
+            point_px: px,
+            m_per_px: placed.camera.m_per_px,
+            physics: PhysicalParams::preset(Material::Steel),
+            patch: None,
+            pose: None,
+            image: None,
+            evidence: Vec::new(),
+        };
+        let (positive, floats) = match w.truth.lowering(&candidate) {
+            Verdict::Pass(c) => {
+                let pose = c.pose.expect("lowering sets the pose");
+                (true, vec![pose.b_m, pose.theta_rad, pose.t_m])
+            }
+            _ => (false, vec![f32::NAN; 3]),
+        };
+        return Some(Sample {
+            positive,
+            object_id,
+            images: vec![patch(&w.masks[k], px, 51)],
+            floats,
+        });
+    }
+    let t = rng.random_range(-0.01..0.01);
+    let b = smallest_free_b(&placed.part, p, theta, t, &spec.gripper)?;
+    let grasp = Grasp {
+        point: [p.x, p.y],
+        theta_rad: theta,
+        b_m: b,
+        t_m: t,
+    };
+    let m_per_px = placed.camera.m_per_px;
+    let r = closing::close(&placed.part, &grasp, &spec.gripper, &spec.sim);
+    let moved = placed.part.polygon.transformed(&r.object_motion(&grasp));
+    let after_mask = placed
+        .camera
+        .render(&moved, &Isometry::identity())
+        .expect("valid size");
+    let after = spec.view.render(
+        &after_mask,
+        m_per_px,
+        &grasp.pose(),
+        &spec.gripper.geometry,
+        r.final_width_m,
+    );
+    match spec.kind {
+        DatasetKind::Closing => {
+            let before = spec.view.render(
+                &w.masks[k],
+                m_per_px,
+                &grasp.pose(),
+                &spec.gripper.geometry,
+                b,
+            );
+            Some(Sample {
+                positive: !r.pushed_out,
+                object_id,
+                images: vec![before.as_bytes().to_vec(), after.as_bytes().to_vec()],
+                floats: vec![r.final_width_m],
+            })
+        }
+        DatasetKind::Lifting => {
+            if r.pushed_out {
+                return None;
+            }
+            let l = lifting::lift(&placed.part, &r, &spec.gripper, &spec.sim);
+            Some(Sample {
+                positive: l.holds,
+                object_id,
+                images: vec![after.as_bytes().to_vec()],
+                floats: vec![l.utilisation],
+            })
+        }
+        DatasetKind::Lowering => unreachable!("handled above"),
+    }
+}
+
+/// Tensor names, dtypes and per-sample shapes of a kind.
+fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
+    let s = spec.image_px as usize;
+    let t = |n: &str, d: &str, shape: Vec<usize>| (n.to_owned(), d.to_owned(), shape);
+    match spec.kind {
+        DatasetKind::Lowering => vec![
+            t("patch", "U8", vec![51, 51]),
+            t("label", "U8", vec![]),
+            t("pose", "F32", vec![3]),
+            t("object_id", "U64", vec![]),
+        ],
+        DatasetKind::Closing => vec![
+            t("input", "U8", vec![2, s, s]),
+            t("target", "U8", vec![2, s, s]),
+            t("label", "U8", vec![]),
+            t("width_m", "F32", vec![]),
+            t("object_id", "U64", vec![]),
+        ],
+        DatasetKind::Lifting => vec![
+            t("input", "U8", vec![2, s, s]),
+            t("label", "U8", vec![]),
+            t("utilisation", "F32", vec![]),
+            t("object_id", "U64", vec![]),
+        ],
+    }
+}
+
+fn write_shard(path: &Path, spec: &DatasetSpec, samples: &[Sample]) -> Result<(), DatasetError> {
+    let name = path.display().to_string();
+    let n = samples.len();
+    let mut buffers: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+    let mut image_slot = 0;
+    for (tensor, dtype, shape) in layout(spec) {
+        let mut full = vec![n];
+        full.extend(&shape);
+        let bytes: Vec<u8> = match (tensor.as_str(), dtype.as_str()) {
+            ("label", _) => samples.iter().map(|s| s.positive as u8).collect(),
+            ("object_id", _) => samples
+                .iter()
+                .flat_map(|s| s.object_id.to_le_bytes())
+                .collect(),
+            (_, "F32") => samples
+                .iter()
+                .flat_map(|s| s.floats.iter().flat_map(|f| f.to_le_bytes()))
+                .collect(),
+            _ => {
+                let slot = image_slot;
+                image_slot += 1;
+                samples
+                    .iter()
+                    .flat_map(|s| s.images[slot].iter().copied())
+                    .collect()
+            }
+        };
+        let dtype = match dtype.as_str() {
+            "U8" => Dtype::U8,
+            "F32" => Dtype::F32,
+            _ => Dtype::U64,
+        };
+        buffers.push((tensor, dtype, full, bytes));
+    }
+    let views: Vec<(String, TensorView<'_>)> = buffers
+        .iter()
+        .map(|(name, dtype, shape, bytes)| {
+            let view = TensorView::new(*dtype, shape.clone(), bytes)
+                .expect("shape matches the bytes by construction");
+            (name.clone(), view)
+        })
+        .collect();
+    let bytes = safetensors::serialize(views, None).map_err(|e| DatasetError::Encode {
+        path: name.clone(),
+        reason: e.to_string(),
+    })?;
+    std::fs::write(path, bytes).map_err(|source| DatasetError::Io { path: name, source })
+}
+
+fn make_split(
+    spec: &DatasetSpec,
+    test: bool,
+    out: &Path,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<(SplitSummary, Vec<Sample>), DatasetError> {
+    let w = world(spec, test);
+    let target = if test { spec.n_test } else { spec.n_train };
+    let balanced = true;
+    let (want_pos, want_neg) = (target / 2, target - target / 2);
+    let (mut pos, mut neg) = (Vec::new(), Vec::new());
+    let mut kept: Vec<Sample> = Vec::new();
+    let mut next = 0usize;
+    // Fixed, not per thread: `drawn` in the manifest must not depend on
+    // the thread count.
+    let batch = 128;
+    let limit = 200 * target.max(1) + 10_000;
+    while if balanced {
+        pos.len() < want_pos || neg.len() < want_neg
+    } else {
+        kept.len() < target
+    } {
+        if next > limit {
+            return Err(DatasetError::Quota(format!(
+                "{} of {want_pos} positives and {} of {want_neg} negatives after {next} draws",
+                pos.len(),
+                neg.len()
+            )));
+        }
+        let mut results: Vec<Option<Sample>> = vec![None; batch];
+        std::thread::scope(|scope| {
+            for (c, chunk) in results
+                .chunks_mut(batch.div_ceil(spec.threads.max(1)))
+                .enumerate()
+            {
+                let w = &w;
+                let first = next + c * batch.div_ceil(spec.threads.max(1));
+                scope.spawn(move || {
+                    for (j, slot) in chunk.iter_mut().enumerate() {
+                        *slot = draw(spec, w, test, first + j);
+                    }
+                });
+            }
+        });
+        next += batch;
+        for s in results.into_iter().flatten() {
+            if !balanced {
+                if kept.len() < target {
+                    kept.push(s);
+                    progress(1);
+                }
+            } else if s.positive && pos.len() < want_pos {
+                pos.push(kept.len());
+                kept.push(s);
+                progress(1);
+            } else if !s.positive && neg.len() < want_neg {
+                neg.push(kept.len());
+                kept.push(s);
+                progress(1);
+            }
+        }
+    }
+    let split_name = if test { "test" } else { "train" };
+    let mut shards = Vec::new();
+    for (k, chunk) in kept.chunks(spec.shard_size.max(1)).enumerate() {
+        let file = format!("{split_name}-{k:05}.safetensors");
+        write_shard(&out.join(&file), spec, chunk)?;
+        shards.push(file);
+    }
+    let positives = kept.iter().filter(|s| s.positive).count();
+    Ok((
+        SplitSummary {
+            samples: kept.len(),
+            positives,
+            negatives: kept.len() - positives,
+            drawn: next,
+            object_ids: w.ids.clone(),
+            shards,
+        },
+        kept,
+    ))
+}
+
+fn contact_sheet(path: &Path, spec: &DatasetSpec, samples: &[Sample]) -> Result<(), DatasetError> {
+    // Up to 8 positives then 8 negatives, one row each way; each image
+    // tile: gripper in red, object in green (patches: object in white).
+    let pick: Vec<&Sample> = samples
+        .iter()
+        .filter(|s| s.positive)
+        .take(8)
+        .chain(samples.iter().filter(|s| !s.positive).take(8))
+        .collect();
+    let (side, per) = match spec.kind {
+        DatasetKind::Lowering => (51u32, 1u32),
+        DatasetKind::Closing => (spec.image_px, 2),
+        DatasetKind::Lifting => (spec.image_px, 1),
+    };
+    let (scale, gap) = (2u32, 4u32);
+    let tile = side * scale * per + gap;
+    let rows = 2u32;
+    let mut img = image::RgbImage::from_pixel(
+        tile * 8 + gap,
+        (side * scale + gap) * rows + gap,
+        image::Rgb([40, 40, 40]),
+    );
+    for (n, s) in pick.iter().enumerate() {
+        let row = if s.positive { 0 } else { 1 };
+        let col = (n % 8) as u32;
+        for (k, data) in s.images.iter().take(per as usize).enumerate() {
+            let plane = (side * side) as usize;
+            for y in 0..side * scale {
+                for x in 0..side * scale {
+                    let i = ((y / scale) * side + x / scale) as usize;
+                    let px = if spec.kind == DatasetKind::Lowering {
+                        let v = data[i] * 255;
+                        image::Rgb([v, v, v])
+                    } else {
+                        image::Rgb([data[i], data[plane + i], 0])
+                    };
+                    let ox = gap + col * tile + k as u32 * side * scale + x;
+                    let oy = gap + row * (side * scale + gap) + y;
+                    img.put_pixel(ox, oy, px);
+                }
+            }
+        }
+    }
+    img.save(path).map_err(|e| DatasetError::Io {
+        path: path.display().to_string(),
+        source: std::io::Error::other(e.to_string()),
+    })
+}
+
+/// Writes the train and test splits of `spec` under `out`, with
+/// `manifest.json` and `contact_sheet.png`; `progress` is called once per
+/// kept sample.
+pub fn write_dataset(
+    spec: &DatasetSpec,
+    out: &Path,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Manifest, DatasetError> {
+    let io = |path: &PathBuf| {
+        let path = path.display().to_string();
+        move |source| DatasetError::Io { path, source }
+    };
+    std::fs::create_dir_all(out).map_err(io(&out.to_path_buf()))?;
+    let (train, train_samples) = make_split(spec, false, out, progress)?;
+    let (test, test_samples) = make_split(spec, true, out, progress)?;
+    let sheet_from = if train_samples.is_empty() {
+        &test_samples
+    } else {
+        &train_samples
+    };
+    contact_sheet(&out.join("contact_sheet.png"), spec, sheet_from)?;
+    let manifest = Manifest {
+        format: 1,
+        spec: spec.clone(),
+        tensors: layout(spec),
+        train,
+        test,
+    };
+    let path = out.join("manifest.json");
+    let text = serde_json::to_string_pretty(&manifest).expect("the manifest serialises");
+    std::fs::write(&path, text).map_err(io(&path))?;
+    Ok(manifest)
+}

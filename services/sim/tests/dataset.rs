@@ -1,0 +1,153 @@
+//! Datasets: balanced, split by part, readable, and byte-identical for a
+//! seed whatever the number of threads.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU32, Ordering};
+
+use graspline_sim::dataset::{DatasetKind, DatasetSpec, TEST_OBJECT_ID_BASE, write_dataset};
+use safetensors::SafeTensors;
+
+fn temp_dir(tag: &str) -> PathBuf {
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let dir = std::env::temp_dir().join(format!(
+        "graspline-ds-{}-{tag}-{}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn small(kind: DatasetKind, threads: usize) -> DatasetSpec {
+    let mut spec = DatasetSpec::new(kind, 7);
+    spec.n_train = 24;
+    spec.n_test = 8;
+    spec.parts_train = 11;
+    spec.parts_test = 11;
+    spec.shard_size = 10;
+    spec.threads = threads;
+    spec
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                std::fs::read(e.path()).unwrap(),
+            )
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+#[test]
+fn the_same_seed_writes_byte_identical_files_on_one_or_two_threads() {
+    for kind in [DatasetKind::Closing, DatasetKind::Lifting] {
+        let (a, b) = (temp_dir("a"), temp_dir("b"));
+        write_dataset(&small(kind, 1), &a, &|_| {}).unwrap();
+        write_dataset(&small(kind, 2), &b, &|_| {}).unwrap();
+        let (fa, fb) = (files(&a), files(&b));
+        assert_eq!(
+            fa.iter().map(|f| &f.0).collect::<Vec<_>>(),
+            fb.iter().map(|f| &f.0).collect::<Vec<_>>()
+        );
+        for ((name, x), (_, y)) in fa.iter().zip(&fb) {
+            if name == "manifest.json" {
+                // The thread count is recorded; everything else must match.
+                let strip = |s: &[u8]| {
+                    String::from_utf8_lossy(s)
+                        .lines()
+                        .filter(|l| !l.contains("\"threads\""))
+                        .collect::<Vec<_>>()
+                        .join("\n")
+                };
+                assert_eq!(strip(x), strip(y), "{kind:?} {name}");
+            } else {
+                assert!(x == y, "{kind:?}: {name} differs");
+            }
+        }
+        let other = temp_dir("c");
+        let mut spec = small(kind, 2);
+        spec.seed = 8;
+        write_dataset(&spec, &other, &|_| {}).unwrap();
+        let shard = |d: &Path| std::fs::read(d.join("train-00000.safetensors")).unwrap();
+        assert_ne!(shard(&a), shard(&other), "another seed, other data");
+    }
+}
+
+#[test]
+fn closing_sets_are_balanced_split_by_part_and_hold_what_the_manifest_says() {
+    let dir = temp_dir("closing");
+    let manifest = write_dataset(&small(DatasetKind::Closing, 2), &dir, &|_| {}).unwrap();
+    assert_eq!(
+        (manifest.train.positives, manifest.train.negatives),
+        (12, 12)
+    );
+    assert_eq!((manifest.test.positives, manifest.test.negatives), (4, 4));
+    assert!(
+        manifest
+            .train
+            .object_ids
+            .iter()
+            .all(|&id| id < TEST_OBJECT_ID_BASE)
+    );
+    assert!(
+        manifest
+            .test
+            .object_ids
+            .iter()
+            .all(|&id| id >= TEST_OBJECT_ID_BASE)
+    );
+    assert_eq!(
+        manifest.train.shards,
+        [
+            "train-00000.safetensors",
+            "train-00001.safetensors",
+            "train-00002.safetensors"
+        ]
+    );
+    let bytes = std::fs::read(dir.join("train-00000.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    assert_eq!(st.tensor("input").unwrap().shape(), [10, 2, 64, 64]);
+    assert_eq!(st.tensor("target").unwrap().shape(), [10, 2, 64, 64]);
+    let labels = st.tensor("label").unwrap();
+    assert_eq!(labels.shape(), [10]);
+    let widths = st.tensor("width_m").unwrap();
+    for (label, w) in labels.data().iter().zip(widths.data().chunks(4)) {
+        let w = f32::from_le_bytes(w.try_into().unwrap());
+        // Closed means the tips stopped on the part, pushed out on nothing.
+        assert_eq!(*label == 1, w >= 0.0005, "label {label} width {w}");
+    }
+    let ids = st.tensor("object_id").unwrap();
+    for id in ids.data().chunks(8) {
+        assert!(u64::from_le_bytes(id.try_into().unwrap()) < TEST_OBJECT_ID_BASE);
+    }
+    assert!(dir.join("contact_sheet.png").exists());
+}
+
+#[test]
+fn lowering_patches_are_51_px_with_the_grid_search_pose() {
+    let dir = temp_dir("lowering");
+    let mut spec = small(DatasetKind::Lowering, 2);
+    spec.n_train = 0;
+    spec.n_test = 2;
+    let manifest = write_dataset(&spec, &dir, &|_| {}).unwrap();
+    assert_eq!((manifest.test.positives, manifest.test.negatives), (1, 1));
+    let bytes = std::fs::read(dir.join("test-00000.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    assert_eq!(st.tensor("patch").unwrap().shape(), [2, 51, 51]);
+    let labels = st.tensor("label").unwrap().data().to_vec();
+    let poses = st.tensor("pose").unwrap();
+    for (label, pose) in labels.iter().zip(poses.data().chunks(12)) {
+        let b = f32::from_le_bytes(pose[..4].try_into().unwrap());
+        if *label == 1 {
+            assert!((0.0..=0.08).contains(&b), "{b}");
+        } else {
+            assert!(b.is_nan(), "no pose for a negative");
+        }
+    }
+}
