@@ -47,7 +47,7 @@ pub enum LoadError {
         value: u8,
     },
     /// No object pixels.
-    #[error("{path}: the mask is empty (no white pixels): nothing to grasp")]
+    #[error("{path}: the mask is empty (no part pixels): nothing to grasp")]
     Empty {
         /// The file.
         path: String,
@@ -143,8 +143,10 @@ fn simplify(points: &[Point], tolerance: Real) -> Vec<Point> {
     out
 }
 
-/// Loads a part from a top-view mask: object pixels white (>= 240), the
-/// rest black (<= 15), any size, `mm_per_px` millimetres per pixel.
+/// Loads a part from a top-view mask of any size at `mm_per_px`
+/// millimetres per pixel: black and white (within 16 grey levels), the
+/// part being the colour that does not own the image border, or the
+/// opaque pixels of an image with a transparent background.
 ///
 /// A traced contour runs through the centres of the boundary pixels, half
 /// a pixel inside the true edge (1 mm a side at 2 mm/px: too much for a
@@ -167,7 +169,17 @@ pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result
         path: name.clone(),
         reason: e.to_string(),
     })?;
-    let grey = image.to_luma8();
+    // A transparent background marks the part by its alpha; otherwise the
+    // part is whichever colour does not own the image border (white parts
+    // on black and black parts on white both load).
+    let rgba = image.to_rgba8();
+    let grey = if image.color().has_alpha() && rgba.pixels().any(|p| p.0[3] < 255) {
+        image::GrayImage::from_fn(rgba.width(), rgba.height(), |x, y| {
+            image::Luma([rgba.get_pixel(x, y).0[3]])
+        })
+    } else {
+        image.to_luma8()
+    };
     let mut grey_pixels = grey
         .enumerate_pixels()
         .filter(|(_, _, p)| p.0[0] > BINARY_TOLERANCE && p.0[0] < 255 - BINARY_TOLERANCE);
@@ -181,16 +193,19 @@ pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result
         });
     }
     let (w, h) = grey.dimensions();
+    let border: Vec<bool> = (0..w)
+        .flat_map(|x| [(x, 0), (x, h - 1)])
+        .chain((0..h).flat_map(|y| [(0, y), (w - 1, y)]))
+        .map(|(x, y)| grey.get_pixel(x, y).0[0] >= 128)
+        .collect();
+    let invert = border.iter().filter(|&&white| white).count() * 2 > border.len();
     let k = [4u32, 2, 1]
         .into_iter()
         .find(|k| (w * k) as u64 * (h * k) as u64 <= 16_000_000)
         .unwrap_or(1);
     let binary = image::GrayImage::from_fn(w * k, h * k, |x, y| {
-        image::Luma([if grey.get_pixel(x / k, y / k).0[0] >= 128 {
-            255
-        } else {
-            0
-        }])
+        let white = grey.get_pixel(x / k, y / k).0[0] >= 128;
+        image::Luma([if white != invert { 255 } else { 0 }])
     });
     let contours = find_contours::<i32>(&binary);
     let outers: Vec<_> = contours

@@ -51,6 +51,23 @@ fn a_15_x_30_px_rectangle_at_2_mm_per_px_is_a_3_x_6_cm_part() {
 }
 
 #[test]
+fn a_black_part_on_white_and_a_part_on_a_transparent_background_load_alike() {
+    let inside = |x: u32, y: u32| (10..25).contains(&x) && (20..50).contains(&y);
+    let white_on_black = part_from_png(&png(64, 64, inside), 2.0, Material::Steel).unwrap();
+    let black_on_white =
+        part_from_png(&png(64, 64, |x, y| !inside(x, y)), 2.0, Material::Steel).unwrap();
+    assert_eq!(white_on_black.polygon, black_on_white.polygon);
+    let path = temp_path("alpha.png");
+    image::RgbaImage::from_fn(64, 64, |x, y| {
+        image::Rgba([200, 30, 30, if inside(x, y) { 255 } else { 0 }])
+    })
+    .save(&path)
+    .unwrap();
+    let alpha = part_from_png(&path, 2.0, Material::Steel).unwrap();
+    assert_eq!(alpha.polygon, white_on_black.polygon);
+}
+
+#[test]
 fn any_image_size_and_scale_works() {
     // A 1000 x 700 px image of a disc 400 px across at 0.1 mm/px: 4 cm.
     let path = png(1000, 700, |x, y| {
