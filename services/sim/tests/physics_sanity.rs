@@ -162,7 +162,7 @@ fn bar_threshold_n(d: Real) -> Real {
 
 #[test]
 fn a_steel_bar_grasped_4_cm_from_its_centre_slips_at_2_n_where_the_centre_grasp_holds() {
-    // Weight 0.77 N, e = 5.5 mm: the threshold is ~4.7 N per tip, so 2 N
+    // Weight 0.77 N, e = 5.3 mm: the threshold is 4.9 N per tip, so 2 N
     // holds the bar at its centre but not 4 cm out.
     let threshold = bar_threshold_n(0.04);
     assert!(
