@@ -193,6 +193,9 @@ pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result
         });
     }
     let (w, h) = grey.dimensions();
+    if w == 0 || h == 0 {
+        return Err(LoadError::Empty { path: name });
+    }
     let border: Vec<bool> = (0..w)
         .flat_map(|x| [(x, 0), (x, h - 1)])
         .chain((0..h).flat_map(|y| [(0, y), (w - 1, y)]))
