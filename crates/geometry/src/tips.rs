@@ -1,6 +1,4 @@
-use parry2d::query;
 use parry2d::shape::{Cuboid, SharedShape};
-use parry2d::transformation::convex_polygons_intersection_points;
 
 use crate::math::{Isometry, Point, Real, Vector, unit};
 
@@ -79,23 +77,78 @@ impl GripperGeometry {
         pieces: &[(Isometry, SharedShape)],
         pose: &GripperPose2,
     ) -> Real {
-        let tip = self.tip_cuboid();
-        let corners = self.tip_corners(pose);
+        // Clipping every piece is exact and cheap (four half-planes); parry's
+        // GJK intersection test as a pre-filter missed penetrations of a few
+        // tens of micrometres, so only a bounding-box test is used.
         let mut area = 0.0;
-        for (tip_iso, tip_corners) in self.tip_poses(pose).iter().zip(corners.iter()) {
+        for tip_corners in self.tip_corners(pose).iter() {
+            let (tlo, thi) = bounds(tip_corners);
             for (piece_iso, piece) in pieces {
-                if !query::intersection_test(tip_iso, &tip, piece_iso, piece.as_ref())
-                    .unwrap_or(true)
-                {
+                let piece_points = convex_outline(piece_iso, piece);
+                let (plo, phi) = bounds(&piece_points);
+                if plo.x > thi.x || plo.y > thi.y || phi.x < tlo.x || phi.y < tlo.y {
                     continue;
                 }
-                let piece_points = convex_outline(piece_iso, piece);
-                let mut clipped = Vec::new();
-                convex_polygons_intersection_points(tip_corners, &piece_points, &mut clipped);
-                area += polygon_area(&clipped);
+                area += polygon_area(&clip_convex(&piece_points, tip_corners));
             }
         }
         area
+    }
+}
+
+impl GripperGeometry {
+    /// The smallest opening b in [0, b_max] at which the open tips around
+    /// `centre`, closing along `theta_rad`, clear the part (given as its
+    /// convex pieces), or `None` if none does. Exact over continuous b:
+    /// each piece is clipped to the strip the tips sweep (|y| <= width/2 in
+    /// the gripper frame); the tips clear it unless their x-ranges overlap
+    /// a clipped piece's, which forbids an open interval of half-openings.
+    /// Touching (zero overlap area) counts as clear, as in
+    /// [`GripperGeometry::overlap_tips_polygon`].
+    pub fn smallest_free_opening(
+        &self,
+        pieces: &[(Isometry, SharedShape)],
+        centre: Point,
+        theta_rad: Real,
+    ) -> Option<Real> {
+        let to_gripper = Isometry::new(centre.coords, theta_rad).inverse();
+        let (d, hw) = (self.tip_depth_m, self.tip_width_m / 2.0);
+        let strip = [
+            Point::new(-1.0, -hw),
+            Point::new(1.0, -hw),
+            Point::new(1.0, hw),
+            Point::new(-1.0, hw),
+        ];
+        // Forbidden open intervals of s = b / 2.
+        let mut forbidden: Vec<(Real, Real)> = Vec::new();
+        for (iso, piece) in pieces {
+            let outline: Vec<Point> = convex_outline(iso, piece)
+                .iter()
+                .map(|p| to_gripper * p)
+                .collect();
+            let clipped = clip_convex(&outline, &strip);
+            if polygon_area(&clipped) <= 0.0 {
+                continue;
+            }
+            let (lo, hi) = clipped
+                .iter()
+                .fold((Real::INFINITY, Real::NEG_INFINITY), |(lo, hi), p| {
+                    (lo.min(p.x), hi.max(p.x))
+                });
+            // Right tip [s, s + d] overlaps (lo, hi) iff s in (lo - d, hi);
+            // left tip [-s - d, -s] iff s in (-hi - d, -lo).
+            forbidden.push((lo - d, hi));
+            forbidden.push((-hi - d, -lo));
+        }
+        forbidden.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut s: Real = 0.0;
+        for (a, b) in forbidden {
+            if a < s && s < b {
+                s = b;
+            }
+        }
+        let b = 2.0 * s;
+        (b <= self.b_max_m + 1e-7).then_some(b)
     }
 }
 
@@ -109,6 +162,40 @@ fn convex_outline(iso: &Isometry, shape: &SharedShape) -> Vec<Point> {
     // Pieces come from `Polygon::convex_pieces`: triangles and convex
     // polygons only.
     unreachable!("unexpected piece shape {:?}", shape.shape_type())
+}
+
+/// Sutherland-Hodgman: `subject` clipped by the convex, counter-clockwise
+/// `clip`. Ours rather than parry's `convex_polygons_intersection_points`,
+/// which returned a degenerate two-point result for a tip corner 0.3 mm
+/// inside an L bracket (see the scan test below) and so hid a collision.
+fn clip_convex(subject: &[Point], clip: &[Point]) -> Vec<Point> {
+    let mut out = subject.to_vec();
+    for i in 0..clip.len() {
+        if out.is_empty() {
+            break;
+        }
+        let (a, b) = (clip[i], clip[(i + 1) % clip.len()]);
+        let edge = b - a;
+        let side = |p: &Point| edge.x * (p.y - a.y) - edge.y * (p.x - a.x);
+        let input = std::mem::take(&mut out);
+        for j in 0..input.len() {
+            let (p, q) = (input[j], input[(j + 1) % input.len()]);
+            let (sp, sq) = (side(&p), side(&q));
+            if sp >= 0.0 {
+                out.push(p);
+            }
+            if (sp >= 0.0) != (sq >= 0.0) {
+                out.push(p + (q - p) * (sp / (sp - sq)));
+            }
+        }
+    }
+    out
+}
+
+fn bounds(points: &[Point]) -> (Point, Point) {
+    points
+        .iter()
+        .fold((points[0], points[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)))
 }
 
 fn polygon_area(points: &[Point]) -> Real {
@@ -150,6 +237,73 @@ mod tests {
             b_m: 0.05,
         };
         assert_eq!(g.overlap_tips_polygon(&part, &pose), 0.0);
+    }
+
+    #[test]
+    fn the_smallest_free_opening_is_the_part_width_across_the_axis() {
+        let g = GripperGeometry::default();
+        let part = rect(0.03, 0.06).convex_pieces();
+        let b = g
+            .smallest_free_opening(&part, Point::origin(), 0.0)
+            .unwrap();
+        assert!((b - 0.03).abs() < 1e-6, "{b}");
+        // Across the long side the part is 6 cm: still under b_max.
+        let b = g
+            .smallest_free_opening(&part, Point::origin(), std::f32::consts::FRAC_PI_2)
+            .unwrap();
+        assert!((b - 0.06).abs() < 1e-6, "{b}");
+        // Off-centre by 1 cm along the axis: the far edge sets it.
+        let b = g
+            .smallest_free_opening(&part, Point::new(0.01, 0.0), 0.0)
+            .unwrap();
+        assert!((b - 0.05).abs() < 1e-6, "{b}");
+        assert_eq!(
+            g.smallest_free_opening(&rect(0.09, 0.09).convex_pieces(), Point::origin(), 0.3),
+            None
+        );
+    }
+
+    #[test]
+    fn the_smallest_free_opening_agrees_with_a_fine_scan_of_the_overlap() {
+        let g = GripperGeometry::default();
+        let l = Polygon::new(
+            vec![
+                Point::new(0.0, 0.0),
+                Point::new(0.06, 0.0),
+                Point::new(0.06, 0.02),
+                Point::new(0.02, 0.02),
+                Point::new(0.02, 0.06),
+                Point::new(0.0, 0.06),
+            ],
+            &ShapeLimits::default(),
+        )
+        .unwrap()
+        .convex_pieces();
+        for k in 0..40 {
+            let theta = k as Real * 0.0785;
+            let centre = Point::new(0.01 + 0.0007 * k as Real, 0.012);
+            let exact = g.smallest_free_opening(&l, centre, theta);
+            let scan = (0..=800).map(|i| i as Real * 0.0001).find(|&b| {
+                g.overlap_tips_polygon(
+                    &l,
+                    &GripperPose2 {
+                        centre,
+                        theta_rad: theta,
+                        b_m: b,
+                    },
+                ) == 0.0
+            });
+            match (exact, scan) {
+                // f32 loses overlaps of a few micrometres; 50 um is far
+                // below a 2 mm pixel.
+                (Some(e), Some(s)) => assert!(
+                    s >= e - 5e-5 && s - e <= 1.5e-4,
+                    "theta {theta}: exact {e}, scan {s}"
+                ),
+                (None, None) => {}
+                other => panic!("theta {theta}: {other:?}"),
+            }
+        }
     }
 
     #[test]

@@ -10,7 +10,6 @@
 use std::path::{Path, PathBuf};
 
 use graspline_camera::{CeilingCamera, GripperView};
-use graspline_geometry::GripperPose2;
 use graspline_geometry::math::{Isometry, Point, Real, unit};
 use graspline_proto::{BinaryMask, CandidateId, Material, ObjectId, PhysicalParams};
 use rand::{Rng, SeedableRng};
@@ -243,8 +242,8 @@ fn world(spec: &DatasetSpec, test: bool) -> World {
     }
 }
 
-/// The smallest opening at (p, theta, t) whose open tips clear the part,
-/// scanning 1 mm steps: the pose the Lowering stage would choose there.
+/// The smallest opening at (p, theta, t) whose open tips clear the part:
+/// the pose the Lowering stage would choose there.
 fn smallest_free_b(
     part: &Part,
     p: Point,
@@ -253,15 +252,9 @@ fn smallest_free_b(
     gripper: &GripperSpec,
 ) -> Option<Real> {
     let pieces = part.polygon.convex_pieces();
-    let steps = (gripper.geometry.b_max_m / 0.001).round() as usize;
-    (0..=steps).map(|k| k as Real * 0.001).find(|&b| {
-        let pose = GripperPose2 {
-            centre: p + unit(theta) * t,
-            theta_rad: theta,
-            b_m: b,
-        };
-        gripper.geometry.overlap_tips_polygon(&pieces, &pose) == 0.0
-    })
+    gripper
+        .geometry
+        .smallest_free_opening(&pieces, p + unit(theta) * t, theta)
 }
 
 fn patch(mask: &BinaryMask, centre_px: [Real; 2], side: u32) -> Vec<u8> {

@@ -66,16 +66,15 @@ pub enum Verdict {
     Drop(DropEvent),
 }
 
-/// The exhaustive grid of the lowering search: the smallest collision-free
-/// opening over every angle and translation.
+/// The grid of the lowering search over angle and translation; at each
+/// grid pose the smallest collision-free opening is found exactly
+/// (`GripperGeometry::smallest_free_opening`), not on a grid.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoweringGrid {
     /// Angle step, rad (default 5 degrees over [0, pi)).
     pub theta_step_rad: Real,
     /// Translation step, m (default 2.5 mm over [-2, 2] cm).
     pub t_step_m: Real,
-    /// Opening step, m (default 2 mm over [0, b_max]).
-    pub b_step_m: Real,
     /// Largest |t|, m (default 0.02).
     pub t_max_m: Real,
 }
@@ -85,7 +84,6 @@ impl Default for LoweringGrid {
         Self {
             theta_step_rad: 5f32.to_radians(),
             t_step_m: 0.0025,
-            b_step_m: 0.002,
             t_max_m: 0.02,
         }
     }
@@ -164,8 +162,8 @@ impl GroundTruth {
     }
 
     /// Step 1: with a pose on the candidate, whether those open tips touch
-    /// the part; without one, the exhaustive grid search for the smallest
-    /// collision-free opening.
+    /// the part; without one, the search for the smallest collision-free
+    /// opening over the angle and translation grid.
     pub fn lowering(&self, c: &Candidate) -> Verdict {
         let Some(placed) = self.part(c.id) else {
             return Self::invalid(c, Stage::Lowering, "unknown object to the simulator");
@@ -192,28 +190,30 @@ impl GroundTruth {
             .collect();
         let steps = (g.t_max_m / g.t_step_m).round() as i32;
         let ts: Vec<Real> = (-steps..=steps).map(|i| i as Real * g.t_step_m).collect();
-        let mut best_overlap = Real::INFINITY;
-        let mut b = 0.0;
-        while b <= geo.b_max_m + 1e-6 {
-            for &theta in &thetas {
-                for &t in &ts {
-                    let area = overlap(theta, b, t);
-                    if area == 0.0 {
-                        let pose = GripperPose {
-                            b_m: b,
-                            theta_rad: theta,
-                            t_m: t,
-                        };
-                        return self.lowering_verdict(c, Some(pose), 0.0);
-                    }
-                    if b + g.b_step_m > geo.b_max_m + 1e-6 {
-                        best_overlap = best_overlap.min(area);
-                    }
+        // Exact smallest opening per (theta, t); the best over the grid.
+        let mut best: Option<GripperPose> = None;
+        for &theta in &thetas {
+            for &t in &ts {
+                if let Some(b) = geo.smallest_free_opening(&pieces, p + unit(theta) * t, theta)
+                    && best.is_none_or(|pose| b < pose.b_m)
+                {
+                    best = Some(GripperPose {
+                        b_m: b,
+                        theta_rad: theta,
+                        t_m: t,
+                    });
                 }
             }
-            b += g.b_step_m;
         }
-        self.lowering_verdict(c, None, best_overlap)
+        if best.is_some() {
+            return self.lowering_verdict(c, best, 0.0);
+        }
+        let min_overlap = thetas
+            .iter()
+            .flat_map(|&theta| ts.iter().map(move |&t| (theta, t)))
+            .map(|(theta, t)| overlap(theta, geo.b_max_m, t))
+            .fold(Real::INFINITY, Real::min);
+        self.lowering_verdict(c, None, min_overlap)
     }
 
     fn lowering_verdict(
