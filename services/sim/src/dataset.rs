@@ -143,12 +143,13 @@ pub struct Manifest {
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     /// File system trouble.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// Where.
         path: String,
-        /// Why.
-        source: std::io::Error,
+        /// Why (part of the message, not a separate cause, so a printed
+        /// chain says it once).
+        error: std::io::Error,
     },
     /// A shard could not be serialised.
     #[error("serialising {path}: {reason}")]
@@ -438,7 +439,7 @@ fn write_shard(path: &Path, spec: &DatasetSpec, samples: &[Sample]) -> Result<()
         path: name.clone(),
         reason: e.to_string(),
     })?;
-    std::fs::write(path, bytes).map_err(|source| DatasetError::Io { path: name, source })
+    std::fs::write(path, bytes).map_err(|error| DatasetError::Io { path: name, error })
 }
 
 fn make_split(
@@ -569,7 +570,7 @@ fn contact_sheet(path: &Path, spec: &DatasetSpec, samples: &[Sample]) -> Result<
     }
     img.save(path).map_err(|e| DatasetError::Io {
         path: path.display().to_string(),
-        source: std::io::Error::other(e.to_string()),
+        error: std::io::Error::other(e.to_string()),
     })
 }
 
@@ -583,7 +584,7 @@ pub fn write_dataset(
 ) -> Result<Manifest, DatasetError> {
     let io = |path: &PathBuf| {
         let path = path.display().to_string();
-        move |source| DatasetError::Io { path, source }
+        move |error| DatasetError::Io { path, error }
     };
     std::fs::create_dir_all(out).map_err(io(&out.to_path_buf()))?;
     let (train, train_samples) = make_split(spec, false, out, progress)?;

@@ -15,12 +15,13 @@ use crate::objects::Part;
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
     /// The file could not be read.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: String,
-        /// Why.
-        source: std::io::Error,
+        /// Why (part of the message, not a separate cause, so a printed
+        /// chain says it once).
+        error: std::io::Error,
     },
     /// The PNG does not decode.
     #[error("{path}: not a readable image ({reason})")]
@@ -69,12 +70,12 @@ pub enum LoadError {
         mm_per_px: Real,
     },
     /// The outline breaks the shape rules.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Shape {
         /// The file.
         path: String,
         /// Which rule.
-        source: ShapeError,
+        error: ShapeError,
     },
     /// The JSON does not parse or lacks fields.
     #[error("{path}: {reason}")]
@@ -161,9 +162,9 @@ pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result
             mm_per_px,
         });
     }
-    let bytes = std::fs::read(path).map_err(|source| LoadError::Io {
+    let bytes = std::fs::read(path).map_err(|error| LoadError::Io {
         path: name.clone(),
-        source,
+        error,
     })?;
     let image = image::load_from_memory(&bytes).map_err(|e| LoadError::Decode {
         path: name.clone(),
@@ -232,7 +233,7 @@ pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result
     if holes > 0 {
         return Err(LoadError::Shape {
             path: name,
-            source: ShapeError::Holed(holes),
+            error: ShapeError::Holed(holes),
         });
     }
     let traced: Vec<Point> = outers[0]
@@ -248,7 +249,7 @@ pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result
         .map(|p| Point::new((p.x + 0.5) * scale, (p.y + 0.5) * scale))
         .collect();
     let polygon = Polygon::new(outline, &ShapeLimits::default())
-        .map_err(|source| LoadError::Shape { path: name, source })?;
+        .map_err(|error| LoadError::Shape { path: name, error })?;
     Ok(Part {
         family: None,
         polygon,
@@ -267,9 +268,9 @@ struct PolygonFile {
 /// `{"points_mm": [[x, y], ...]}`).
 pub fn part_from_json(path: &Path, material: Material) -> Result<Part, LoadError> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| LoadError::Io {
+    let text = std::fs::read_to_string(path).map_err(|error| LoadError::Io {
         path: name.clone(),
-        source,
+        error,
     })?;
     let file: PolygonFile = serde_json::from_str(&text).map_err(|e| LoadError::Json {
         path: name.clone(),
@@ -281,7 +282,7 @@ pub fn part_from_json(path: &Path, material: Material) -> Result<Part, LoadError
         .map(|&[x, y]| Point::new(x / 1000.0, y / 1000.0))
         .collect();
     let polygon = Polygon::new(points, &ShapeLimits::default())
-        .map_err(|source| LoadError::Shape { path: name, source })?;
+        .map_err(|error| LoadError::Shape { path: name, error })?;
     Ok(Part {
         family: None,
         polygon,
