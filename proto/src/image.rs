@@ -174,6 +174,20 @@ impl BinaryMask {
         }
     }
 
+    /// The `side` x `side` window centred on pixel (u, v) (`side` odd;
+    /// pixels outside this mask read as unset): the Lowering patch.
+    pub fn crop_centred(&self, u: i64, v: i64, side: u32) -> Result<Self, ImageError> {
+        let half = i64::from(side / 2);
+        Self::from_fn(side, side, |x, y| {
+            let (su, sv) = (u - half + i64::from(x), v - half + i64::from(y));
+            su >= 0
+                && sv >= 0
+                && su <= i64::from(u32::MAX)
+                && sv <= i64::from(u32::MAX)
+                && self.get(su as u32, sv as u32)
+        })
+    }
+
     /// Number of set pixels.
     pub fn count_ones(&self) -> u32 {
         // A peer may send set padding bits past width*height: mask them off.
@@ -287,6 +301,13 @@ mod tests {
         assert_eq!(m.packed(), &[0b0000_1010, 0]);
         assert!(m.get(1, 0) && m.get(0, 1) && !m.get(2, 2));
         assert_eq!(m.count_ones(), 2);
+    }
+
+    #[test]
+    fn a_centred_crop_reads_outside_pixels_as_unset() {
+        let m = BinaryMask::from_fn(4, 4, |u, v| u == 0 && v == 0).unwrap();
+        let c = m.crop_centred(0, 0, 3).unwrap();
+        assert!(c.get(1, 1) && !c.get(0, 0) && c.count_ones() == 1);
     }
 
     #[test]

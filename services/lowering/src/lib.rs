@@ -2,8 +2,13 @@
 //! around a candidate without touching the object? (gripper-image extreme
 //! learning machine + bi-objective search, and its exact geometric twin).
 //!
-//! Not built yet: this crate reserves its place in the workspace and names
-//! the streams it will own. See issue 4.
+//! Built so far: candidate selection on the ceiling mask and the paper's
+//! patch noise. The ELM, the optimisers, the exact twin on patches, the
+//! evaluation and the stage process are issue 4's remaining work.
+#![warn(missing_docs)]
+
+pub mod candidates;
+pub mod noise;
 
 use graspline_proto::{Candidate, Topic, topics};
 

@@ -259,17 +259,16 @@ fn smallest_free_b(
 }
 
 fn patch(mask: &BinaryMask, centre_px: [Real; 2], side: u32) -> Vec<u8> {
-    let (cu, cv) = (centre_px[0].round() as i64, centre_px[1].round() as i64);
-    let half = side as i64 / 2;
-    let mut out = Vec::with_capacity((side * side) as usize);
-    for dv in -half..=half {
-        for du in -half..=half {
-            let (u, v) = (cu + du, cv + dv);
-            let inside = u >= 0 && v >= 0 && mask.get(u as u32, v as u32);
-            out.push(inside as u8);
-        }
-    }
-    out
+    let crop = mask
+        .crop_centred(
+            centre_px[0].round() as i64,
+            centre_px[1].round() as i64,
+            side,
+        )
+        .expect("the patch side is a valid size");
+    (0..side * side)
+        .map(|i| crop.get(i % side, i / side) as u8)
+        .collect()
 }
 
 fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
