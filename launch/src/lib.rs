@@ -4,6 +4,7 @@
 mod bench_bus;
 mod peers;
 mod sim;
+mod train;
 
 use std::ffi::OsString;
 
@@ -33,6 +34,11 @@ enum Command {
     Sim {
         #[command(subcommand)]
         what: sim::SimCommand,
+    },
+    /// Train a model from the simulator (seeded, reproducible).
+    Train {
+        #[command(subcommand)]
+        what: train::TrainCommand,
     },
 }
 
@@ -73,6 +79,7 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
         } => bench_bus::echo(&args),
         Command::Peers(args) => peers::run(&args),
         Command::Sim { what } => sim::run(&what),
+        Command::Train { what } => train::run(&what),
     };
     match result {
         Ok(()) => 0,

@@ -2,13 +2,16 @@
 //! around a candidate without touching the object? (gripper-image extreme
 //! learning machine + bi-objective search, and its exact geometric twin).
 //!
-//! Built so far: candidate selection on the ceiling mask and the paper's
-//! patch noise. The ELM, the optimisers, the exact twin on patches, the
-//! evaluation and the stage process are issue 4's remaining work.
+//! Built so far: candidate selection on the ceiling mask, the paper's patch
+//! noise, the exact tip image and the gripper-image ELM. The optimisers,
+//! the exact twin on patches, the evaluation and the stage process are
+//! issue 4's remaining work.
 #![warn(missing_docs)]
 
 pub mod candidates;
+pub mod elm;
 pub mod noise;
+pub mod tip_image;
 
 use graspline_proto::{Candidate, Topic, topics};
 
