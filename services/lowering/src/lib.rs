@@ -3,13 +3,14 @@
 //! learning machine + bi-objective search, and its exact geometric twin).
 //!
 //! Built so far: candidate selection on the ceiling mask, the paper's patch
-//! noise, the exact tip image and the gripper-image ELM. The optimisers,
-//! the exact twin on patches, the evaluation and the stage process are
-//! issue 4's remaining work.
+//! noise, the exact tip image, the gripper-image ELM and the exact twin.
+//! The optimisers (NSGA-II/III, GDE3), the evaluation against grid search
+//! and the stage process are issue 4's remaining work.
 #![warn(missing_docs)]
 
 pub mod candidates;
 pub mod elm;
+pub mod exact;
 pub mod noise;
 pub mod tip_image;
 
