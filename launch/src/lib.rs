@@ -2,6 +2,7 @@
 //! subcommand lives in its own module; this file only parses and dispatches.
 
 mod bench_bus;
+mod bench_lowering;
 mod peers;
 mod sim;
 mod train;
@@ -46,6 +47,8 @@ enum Command {
 enum BenchCommand {
     /// Cross-process latency and throughput of the bus, both transports.
     Bus(bench_bus::BenchBusArgs),
+    /// Time per candidate of the Lowering exact twin on simulated parts.
+    Lowering(bench_lowering::BenchLoweringArgs),
     /// The echo half of `bench bus` (started by it; not for people).
     #[command(hide = true)]
     BusEcho(bench_bus::EchoArgs),
@@ -77,6 +80,9 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
         Command::Bench {
             what: BenchCommand::BusEcho(args),
         } => bench_bus::echo(&args),
+        Command::Bench {
+            what: BenchCommand::Lowering(args),
+        } => bench_lowering::run(&args),
         Command::Peers(args) => peers::run(&args),
         Command::Sim { what } => sim::run(&what),
         Command::Train { what } => train::run(&what),

@@ -17,10 +17,10 @@ use graspline_proto::BinaryMask;
 /// The angle and translation grid searched.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SearchGrid {
-    /// Angle step over [0, pi), rad (default 3 degrees; rounded so that a
-    /// whole number of steps spans pi).
+    /// Angle step over [0, pi), rad (default 5 degrees, as the simulator's
+    /// ground truth; rounded so that a whole number of steps spans pi).
     pub theta_step_rad: Real,
-    /// Translation step over [-t_max, t_max], m (default 2 mm).
+    /// Translation step over [-t_max, t_max], m (default 2.5 mm).
     pub t_step_m: Real,
     /// Largest |t|, m (default 0.02).
     pub t_max_m: Real,
@@ -29,8 +29,8 @@ pub struct SearchGrid {
 impl Default for SearchGrid {
     fn default() -> Self {
         Self {
-            theta_step_rad: 3f32.to_radians(),
-            t_step_m: 0.002,
+            theta_step_rad: 5f32.to_radians(),
+            t_step_m: 0.0025,
             t_max_m: 0.02,
         }
     }
@@ -56,17 +56,44 @@ fn object_points(patch: &BinaryMask, m_per_px: Real) -> Vec<(Real, Real)> {
         .collect()
 }
 
-/// Smallest half-opening s >= 0 outside the closed `forbidden` intervals.
-fn first_free(forbidden: &mut [(Real, Real)]) -> Real {
-    forbidden.sort_by(|a, b| a.0.total_cmp(&b.0));
+/// Smallest half-opening s >= 0 outside the closed intervals
+/// [r - d, r] for every reach r in `reaches` (ascending).
+fn first_free(reaches: impl Iterator<Item = Real>, d: Real) -> Real {
     let mut s: Real = 0.0;
-    for &(a, b) in forbidden.iter() {
-        if a <= s && s <= b {
+    for r in reaches {
+        if r - d > s {
+            // Intervals come by ascending start: none further can hold s.
+            break;
+        }
+        if s <= r {
             // Just past the interval: the first half-opening it leaves free.
-            s = b + 1e-6;
+            s = r + 1e-6;
         }
     }
     s
+}
+
+/// Two ascending sequences merged into one.
+fn merge(
+    mut a: impl Iterator<Item = Real>,
+    mut b: impl Iterator<Item = Real>,
+) -> impl Iterator<Item = Real> {
+    let (mut x, mut y) = (a.next(), b.next());
+    std::iter::from_fn(move || match (x, y) {
+        (Some(p), Some(q)) if p <= q => {
+            x = a.next();
+            Some(p)
+        }
+        (_, Some(q)) => {
+            y = b.next();
+            Some(q)
+        }
+        (Some(p), None) => {
+            x = a.next();
+            Some(p)
+        }
+        (None, None) => None,
+    })
 }
 
 /// The exact-twin decision for a patch whose centre pixel is the
@@ -86,32 +113,31 @@ pub fn decide(
     let angles = (std::f32::consts::PI / grid.theta_step_rad)
         .round()
         .max(1.0) as usize;
-    let mut rotated = Vec::with_capacity(points.len());
-    let mut forbidden = Vec::with_capacity(2 * points.len());
+    let mut xs: Vec<Real> = Vec::with_capacity(points.len());
     for i in 0..angles {
         let theta = i as Real * grid.theta_step_rad;
         let (c, s) = (theta.cos(), theta.sin());
-        rotated.clear();
-        rotated.extend(
+        // Object pixels in the strip the tips sweep, by position along the
+        // closing axis. Sorted once per angle: every shift t then gives the
+        // pixels' reaches |x - t| in order by merging the two sides.
+        xs.clear();
+        xs.extend(
             points
                 .iter()
-                .map(|&(x, y)| (c * x + s * y, -s * x + c * y))
-                .filter(|&(_, y)| y.abs() <= hw),
+                .filter(|&&(x, y)| (-s * x + c * y).abs() <= hw)
+                .map(|&(x, y)| c * x + s * y),
         );
+        xs.sort_by(Real::total_cmp);
         for k in -steps..=steps {
             let t = k as Real * grid.t_step_m;
-            forbidden.clear();
-            let mut covered_at_max = 0;
-            for &(x, _) in &rotated {
-                let x = x - t;
-                let reach = x.abs();
-                forbidden.push((reach - d, reach));
-                if (s_max..=s_max + d).contains(&reach) {
-                    covered_at_max += 1;
-                }
-            }
+            let split = xs.partition_point(|&x| x < t);
+            let right = xs[split..].iter().map(|&x| x - t);
+            let left = xs[..split].iter().rev().map(|&x| t - x);
+            let covered_at_max = merge(right.clone(), left.clone())
+                .filter(|r| (s_max..=s_max + d).contains(r))
+                .count() as u32;
             min_collision = min_collision.min(covered_at_max);
-            let half = first_free(&mut forbidden);
+            let half = first_free(merge(right, left), d);
             if half <= s_max && best.is_none_or(|(b, _, _)| 2.0 * half < b) {
                 best = Some((2.0 * half, theta, t));
             }
