@@ -57,10 +57,14 @@ fn object_points(patch: &BinaryMask, m_per_px: Real) -> Vec<(Real, Real)> {
 }
 
 /// Smallest half-opening s >= 0 outside the closed intervals
-/// [r - d, r] for every reach r in `reaches` (ascending).
-fn first_free(reaches: impl Iterator<Item = Real>, d: Real) -> Real {
+/// [r - d, r] for every reach r in `reaches` (ascending); gives up with
+/// some value above `limit` once the answer cannot be at or below it.
+fn first_free(reaches: impl Iterator<Item = Real>, d: Real, limit: Real) -> Real {
     let mut s: Real = 0.0;
     for r in reaches {
+        if s > limit {
+            break;
+        }
         if r - d > s {
             // Intervals come by ascending start: none further can hold s.
             break;
@@ -137,7 +141,9 @@ pub fn decide(
                 .filter(|r| (s_max..=s_max + d).contains(r))
                 .count() as u32;
             min_collision = min_collision.min(covered_at_max);
-            let half = first_free(merge(right, left), d);
+            // Poses that cannot beat the best so far stop early.
+            let limit = best.map_or(s_max, |(b, _, _)| b / 2.0);
+            let half = first_free(merge(right, left), d, limit);
             if half <= s_max && best.is_none_or(|(b, _, _)| 2.0 * half < b) {
                 best = Some((2.0 * half, theta, t));
             }
