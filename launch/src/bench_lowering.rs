@@ -6,7 +6,6 @@ use std::time::Instant;
 use anyhow::bail;
 use graspline_camera::CeilingCamera;
 use graspline_geometry::GripperGeometry;
-use graspline_geometry::math::Isometry;
 use graspline_lowering::candidates::{CandidateConfig, patch_at, pick_candidates};
 use graspline_lowering::exact::{SearchGrid, decide};
 use graspline_proto::ObjectId;
@@ -38,7 +37,7 @@ pub fn run(args: &BenchLoweringArgs) -> anyhow::Result<()> {
     let mut times_ms = Vec::new();
     let mut passed = 0;
     for (i, part) in default_set(args.objects, args.seed).iter().enumerate() {
-        let mask = camera.render(&part.polygon, &(camera.centred() * Isometry::identity()))?;
+        let mask = camera.render(&part.polygon, &camera.centred())?;
         for c in pick_candidates(&mask, ObjectId(i as u64), args.seed, &config) {
             let patch = patch_at(&mask, c, &config)?;
             let t0 = Instant::now();

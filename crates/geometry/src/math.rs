@@ -13,3 +13,15 @@ pub type Isometry = nalgebra::Isometry2<Real>;
 pub fn unit(theta_rad: Real) -> Vector {
     Vector::new(theta_rad.cos(), theta_rad.sin())
 }
+
+/// Signed area of a closed outline (positive when counter-clockwise), m^2.
+pub fn signed_area(points: &[Point]) -> Real {
+    let n = points.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (points[i], points[(i + 1) % n]);
+            a.x * b.y - a.y * b.x
+        })
+        .sum::<Real>()
+        / 2.0
+}

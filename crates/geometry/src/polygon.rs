@@ -162,11 +162,7 @@ impl Polygon {
     }
 
     fn signed_area(&self) -> Real {
-        let n = self.points.len();
-        (0..n)
-            .map(|i| cross(self.points[i].coords, self.points[(i + 1) % n].coords))
-            .sum::<Real>()
-            / 2.0
+        crate::math::signed_area(&self.points)
     }
 
     /// Area in m^2.

@@ -199,17 +199,7 @@ fn bounds(points: &[Point]) -> (Point, Point) {
 }
 
 fn polygon_area(points: &[Point]) -> Real {
-    let n = points.len();
-    if n < 3 {
-        return 0.0;
-    }
-    let twice: Real = (0..n)
-        .map(|i| {
-            let (a, b) = (points[i], points[(i + 1) % n]);
-            a.x * b.y - a.y * b.x
-        })
-        .sum();
-    twice.abs() / 2.0
+    crate::math::signed_area(points).abs()
 }
 
 #[cfg(test)]

@@ -181,7 +181,7 @@ impl GroundTruth {
         };
         if let Some(pose) = c.pose {
             let area = overlap(pose.theta_rad, pose.b_m, pose.t_m);
-            return self.lowering_verdict(c, (area == 0.0).then_some(pose), area);
+            return self.lowering_verdict(placed, c, (area == 0.0).then_some(pose), area);
         }
         let g = &self.grid;
         let thetas: Vec<Real> = (0..)
@@ -206,25 +206,23 @@ impl GroundTruth {
             }
         }
         if best.is_some() {
-            return self.lowering_verdict(c, best, 0.0);
+            return self.lowering_verdict(placed, c, best, 0.0);
         }
         let min_overlap = thetas
             .iter()
             .flat_map(|&theta| ts.iter().map(move |&t| (theta, t)))
             .map(|(theta, t)| overlap(theta, geo.b_max_m, t))
             .fold(Real::INFINITY, Real::min);
-        self.lowering_verdict(c, None, min_overlap)
+        self.lowering_verdict(placed, c, None, min_overlap)
     }
 
     fn lowering_verdict(
         &self,
+        placed: &PlacedPart,
         c: &Candidate,
         pose: Option<GripperPose>,
         overlap_m2: Real,
     ) -> Verdict {
-        let Some(placed) = self.part(c.id) else {
-            return Self::invalid(c, Stage::Lowering, "unknown object to the simulator");
-        };
         match pose {
             Some(pose) => {
                 let mut next = c.clone();
