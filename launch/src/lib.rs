@@ -3,6 +3,7 @@
 
 mod bench_bus;
 mod bench_lowering;
+mod eval;
 mod peers;
 mod sim;
 mod train;
@@ -28,6 +29,11 @@ enum Command {
     Bench {
         #[command(subcommand)]
         what: BenchCommand,
+    },
+    /// Score a model against the simulator's truth.
+    Eval {
+        #[command(subcommand)]
+        what: eval::EvalCommand,
     },
     /// List the pipeline nodes alive on the bus.
     Peers(peers::PeersArgs),
@@ -83,6 +89,7 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
         Command::Bench {
             what: BenchCommand::Lowering(args),
         } => bench_lowering::run(&args),
+        Command::Eval { what } => eval::run(&what),
         Command::Peers(args) => peers::run(&args),
         Command::Sim { what } => sim::run(&what),
         Command::Train { what } => train::run(&what),

@@ -34,7 +34,7 @@ pub use ids::{CandidateId, ObjectId};
 pub use image::{BinaryMask, ImageError, TwoChannelImage};
 pub use messages::{
     AcceptedGrasp, Candidate, DropEvent, Evidence, GripperPose, Material, ObjectImage,
-    PhysicalParams, Stage,
+    PhysicalParams, Stage, Verdict,
 };
 pub use reason::ReasonCode;
 pub use topic::{Root, RootError, Topic, topics};

@@ -185,6 +185,19 @@ pub struct DropEvent {
     pub evidence: Vec<Evidence>,
 }
 
+/// What a stage says about one candidate: it goes on, it is accepted (the
+/// last stage), or it is dropped. Not a wire message: each arm is sent as
+/// its own message on its own topic.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Verdict {
+    /// The step passed; the candidate goes on, filled in.
+    Pass(Box<Candidate>),
+    /// The last step passed: a terminal accepted grasp.
+    Accept(AcceptedGrasp),
+    /// The step failed: a terminal drop-out.
+    Drop(DropEvent),
+}
+
 impl Message for ObjectImage {
     const KIND: MessageKind = MessageKind::ObjectImage;
 }

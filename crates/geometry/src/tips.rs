@@ -111,6 +111,19 @@ impl GripperGeometry {
         centre: Point,
         theta_rad: Real,
     ) -> Option<Real> {
+        self.smallest_free_opening_from(pieces, centre, theta_rad, 0.0)
+    }
+
+    /// The same, among openings of at least `from_b_m` (a gripper
+    /// translated by t must open at least 2 |t| to keep its grasp point
+    /// between the tips).
+    pub fn smallest_free_opening_from(
+        &self,
+        pieces: &[(Isometry, SharedShape)],
+        centre: Point,
+        theta_rad: Real,
+        from_b_m: Real,
+    ) -> Option<Real> {
         let to_gripper = Isometry::new(centre.coords, theta_rad).inverse();
         let (d, hw) = (self.tip_depth_m, self.tip_width_m / 2.0);
         let strip = [
@@ -141,7 +154,7 @@ impl GripperGeometry {
             forbidden.push((-hi - d, -lo));
         }
         forbidden.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let mut s: Real = 0.0;
+        let mut s: Real = from_b_m.max(0.0) / 2.0;
         for (a, b) in forbidden {
             if a < s && s < b {
                 s = b;

@@ -18,6 +18,17 @@ use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 
 use crate::tip_image::{PatchSpec, render_tips};
 
+/// Where the committed model is: `$GRASPLINE_MODELS/lowering_elm.safetensors`
+/// when that is set, else the source tree's `models/` (so `cargo run`
+/// finds it from any directory).
+pub fn default_model_path() -> std::path::PathBuf {
+    let dir = std::env::var_os("GRASPLINE_MODELS").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models"),
+        std::path::PathBuf::from,
+    );
+    dir.join("lowering_elm.safetensors")
+}
+
 /// Sizes and training settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ElmConfig {
@@ -31,6 +42,11 @@ pub struct ElmConfig {
     pub seed: u64,
     /// Training grid step of b, m (default 1 mm).
     pub b_step_m: Real,
+    /// Largest b trained, m (default 0.12: the gripper's 8 cm plus twice
+    /// the 2 cm translation, because the search scores each tip of a
+    /// translated gripper on its own and the far tip's inner face then
+    /// sits up to b_max / 2 + t_max from the candidate).
+    pub b_max_m: Real,
     /// Training grid step of theta, degrees (default 1).
     pub theta_step_deg: Real,
 }
@@ -43,6 +59,7 @@ impl Default for ElmConfig {
             ridge: 1e-6,
             seed: 1,
             b_step_m: 0.001,
+            b_max_m: 0.12,
             theta_step_deg: 1.0,
         }
     }
@@ -91,7 +108,7 @@ pub struct Elm {
     beta: DMatrix<f32>,
     /// The patch it predicts.
     pub patch: PatchSpec,
-    /// The largest opening it was trained for, m.
+    /// The largest opening it was trained for, m (beyond the gripper's).
     pub b_max_m: Real,
 }
 
@@ -127,7 +144,7 @@ impl Elm {
         let c = DVector::from_fn(l, |_, _| {
             config.input_scale * (rng.random::<f64>() * 2.0 - 1.0)
         });
-        let bs: Vec<Real> = (0..=(geometry.b_max_m / config.b_step_m).round() as usize)
+        let bs: Vec<Real> = (0..=(config.b_max_m / config.b_step_m).round() as usize)
             .map(|i| i as Real * config.b_step_m)
             .collect();
         let thetas: Vec<Real> = (0..(180.0 / config.theta_step_deg).round() as usize)
@@ -139,7 +156,7 @@ impl Elm {
         let mut done = 0;
         for &b in &bs {
             for &theta in &thetas {
-                let h = Self::hidden64(&w, &c, features(b, theta, geometry.b_max_m));
+                let h = Self::hidden64(&w, &c, features(b, theta, config.b_max_m));
                 hth.ger(1.0, &h, &h, 1.0);
                 for (p, on) in render_tips(geometry, &patch, b, theta)
                     .into_iter()
@@ -170,18 +187,41 @@ impl Elm {
             c: c.map(|v| v as f32),
             beta: beta.map(|v| v as f32),
             patch,
-            b_max_m: geometry.b_max_m,
+            b_max_m: config.b_max_m,
         }
     }
 
-    /// The predicted tip image (row-major, set where the output > 0.5).
-    pub fn predict(&self, b_m: Real, theta_rad: Real) -> Vec<bool> {
+    /// The raw outputs for one pose, row-major (a pixel is set above 0.5).
+    pub fn outputs(&self, b_m: Real, theta_rad: Real) -> Vec<f32> {
         let x = features(b_m, theta_rad, self.b_max_m).map(|v| v as f32);
         let h = DVector::from_fn(self.w.nrows(), |j, _| {
             (self.w[(j, 0)] * x[0] + self.w[(j, 1)] * x[1] + self.w[(j, 2)] * x[2] + self.c[j])
                 .tanh()
         });
-        self.beta.tr_mul(&h).iter().map(|&y| y > 0.5).collect()
+        self.beta.tr_mul(&h).iter().copied().collect()
+    }
+
+    /// The predicted tip image (row-major, set where the output > 0.5).
+    pub fn predict(&self, b_m: Real, theta_rad: Real) -> Vec<bool> {
+        self.outputs(b_m, theta_rad)
+            .iter()
+            .map(|&y| y > 0.5)
+            .collect()
+    }
+
+    /// Raw outputs (pixels x poses) for a batch of (b, theta): one matrix
+    /// product for the whole batch.
+    pub fn forward_batch(&self, poses: &[(Real, Real)]) -> DMatrix<f32> {
+        let x = DMatrix::from_fn(3, poses.len(), |r, k| {
+            let (b, theta) = poses[k];
+            features(b, theta, self.b_max_m)[r] as f32
+        });
+        let mut h = &self.w * x;
+        for (mut col, _) in h.column_iter_mut().zip(0..) {
+            col += &self.c;
+            col.apply(|v| *v = v.tanh());
+        }
+        self.beta.tr_mul(&h)
     }
 
     /// Hidden units.
@@ -294,7 +334,7 @@ pub fn pixel_errors(
     let mut total = 0usize;
     let mut worst = 0usize;
     for _ in 0..samples {
-        let b = rng.random_range(0.0..=geometry.b_max_m);
+        let b = rng.random_range(0.0..=elm.b_max_m);
         let theta = rng.random_range(0.0..std::f32::consts::PI);
         let truth = render_tips(geometry, &elm.patch, b, theta);
         let wrong = elm

@@ -7,8 +7,9 @@
 //! closing axis, centre shifted by t) an object pixel at (x, y) with
 //! |y| <= width/2 is covered by the right tip for half-openings s in
 //! [x - d, x] and by the left one for s in [-x - d, -x]; the answer is the
-//! smallest s >= 0 outside all those intervals, exact for every grid angle
-//! and shift, in O(object pixels) each.
+//! smallest s >= |t| (the candidate between the tips, as in the search)
+//! outside all those intervals, exact for every grid angle and shift, in
+//! O(object pixels) each.
 
 use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
@@ -17,10 +18,11 @@ use graspline_proto::BinaryMask;
 /// The angle and translation grid searched.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SearchGrid {
-    /// Angle step over [0, pi), rad (default 5 degrees, as the simulator's
-    /// ground truth; rounded so that a whole number of steps spans pi).
+    /// Angle step over [0, pi), rad (default 1 degree; rounded so that a
+    /// whole number of steps spans pi).
     pub theta_step_rad: Real,
-    /// Translation step over [-t_max, t_max], m (default 2.5 mm).
+    /// Translation step over [-t_max, t_max] of the grid search, m
+    /// (default 2.5 mm; the twin's `decide` is continuous in t).
     pub t_step_m: Real,
     /// Largest |t|, m (default 0.02).
     pub t_max_m: Real,
@@ -29,7 +31,7 @@ pub struct SearchGrid {
 impl Default for SearchGrid {
     fn default() -> Self {
         Self {
-            theta_step_rad: 5f32.to_radians(),
+            theta_step_rad: 1f32.to_radians(),
             t_step_m: 0.0025,
             t_max_m: 0.02,
         }
@@ -56,11 +58,11 @@ fn object_points(patch: &BinaryMask, m_per_px: Real) -> Vec<(Real, Real)> {
         .collect()
 }
 
-/// Smallest half-opening s >= 0 outside the closed intervals
+/// Smallest half-opening s >= `from` outside the closed intervals
 /// [r - d, r] for every reach r in `reaches` (ascending); gives up with
 /// some value above `limit` once the answer cannot be at or below it.
-fn first_free(reaches: impl Iterator<Item = Real>, d: Real, limit: Real) -> Real {
-    let mut s: Real = 0.0;
+fn first_free(reaches: impl Iterator<Item = Real>, d: Real, from: Real, limit: Real) -> Real {
+    let mut s: Real = from;
     for r in reaches {
         if s > limit {
             break;
@@ -100,9 +102,158 @@ fn merge(
     })
 }
 
-/// The exact-twin decision for a patch whose centre pixel is the
-/// candidate.
+/// Clusters of the strip's object pixels along the closing axis: (first,
+/// last) position of each maximal run whose neighbours are at most d
+/// apart, ascending. Pixels go into bins of d/2 (tracking each bin's least
+/// and greatest position), so no sort: two pixels in one bin or in
+/// neighbouring bins are within d and always share a run; only across an
+/// empty bin can a run end.
+fn runs(
+    points: &[(Real, Real)],
+    (c, s): (Real, Real),
+    hw: Real,
+    d: Real,
+    bins: &mut Vec<(Real, Real)>,
+    out: &mut Vec<(Real, Real)>,
+) {
+    let w = d / 2.0;
+    // Patch pixels lie within 8 cm of the centre for patches up to 57 px
+    // at 2 mm; anything further lands in the end bins, still exactly.
+    let reach: Real = 0.08;
+    let n = (2.0 * reach / w).ceil() as usize + 1;
+    bins.clear();
+    bins.resize(n, (Real::INFINITY, Real::NEG_INFINITY));
+    for &(x, y) in points {
+        if (-s * x + c * y).abs() <= hw {
+            let along = c * x + s * y;
+            let k = (((along + reach) / w).max(0.0) as usize).min(n - 1);
+            let bin = &mut bins[k];
+            bin.0 = bin.0.min(along);
+            bin.1 = bin.1.max(along);
+        }
+    }
+    out.clear();
+    for &(lo, hi) in bins.iter().filter(|b| b.0 <= b.1) {
+        match out.last_mut() {
+            // The next pixel's interval [x - d, x] starts within this run's.
+            Some(run) if lo - d <= run.1 + 1e-6 => run.1 = run.1.max(hi),
+            _ => out.push((lo, hi)),
+        }
+    }
+}
+
+/// Free gaps of u >= 0 outside the closed intervals [lo - d, hi] of
+/// `runs` (ascending): (start, end), the start itself free.
+fn gaps(runs: impl Iterator<Item = (Real, Real)>, d: Real, out: &mut Vec<(Real, Real)>) {
+    out.clear();
+    let mut free_from: Real = 0.0;
+    for (lo, hi) in runs {
+        if hi < free_from {
+            continue;
+        }
+        if lo - d > free_from {
+            out.push((free_from, lo - d));
+        }
+        // Just past this run (pixel centres on a tip's edge count as
+        // covered).
+        free_from = free_from.max(hi + 1e-6);
+    }
+    out.push((free_from, Real::INFINITY));
+}
+
+/// The smallest u + w with u in a gap of `right`, w in a gap of `left`
+/// and |u - w| <= 2 t_max: (u, w).
+fn lowest_pair(right: &[(Real, Real)], left: &[(Real, Real)], t2: Real) -> Option<(Real, Real)> {
+    let mut best: Option<(Real, Real)> = None;
+    for &(a1, a2) in right {
+        if best.is_some_and(|(u, w)| a1 >= u + w) {
+            break;
+        }
+        for &(c1, c2) in left {
+            if best.is_some_and(|(u, w)| a1 + c1 >= u + w) {
+                break;
+            }
+            let pair = if (a1 - c1).abs() <= t2 {
+                Some((a1, c1))
+            } else if a1 > c1 {
+                // w must come up to within 2 t_max of u.
+                (a1 - t2 < c2).then_some((a1, a1 - t2))
+            } else {
+                (c1 - t2 < a2).then_some((c1 - t2, c1))
+            };
+            if let Some((u, w)) = pair
+                && best.is_none_or(|(bu, bw)| u + w < bu + bw)
+            {
+                best = Some((u, w));
+            }
+        }
+    }
+    best
+}
+
+/// The exact twin, the Lowering stage's fast path: at every grid angle
+/// the smallest collision-free opening over every b and every t in
+/// [-t_max, t_max] (continuous, not a grid) with |t| <= b / 2. In the
+/// tips' own coordinates u = s + t (right inner face) and w = s - t (left)
+/// each object pixel forbids one interval of u or of w; the answer is the
+/// lowest u + w over pairs of free gaps, |u - w| <= 2 t_max.
 pub fn decide(
+    patch: &BinaryMask,
+    m_per_px: Real,
+    geometry: &GripperGeometry,
+    grid: &SearchGrid,
+) -> LoweringDecision {
+    let points = object_points(patch, m_per_px);
+    let (d, hw) = (geometry.tip_depth_m, geometry.tip_width_m / 2.0);
+    let s_max = geometry.b_max_m / 2.0;
+    let angles = (std::f32::consts::PI / grid.theta_step_rad)
+        .round()
+        .max(1.0) as usize;
+    let mut best: Option<(Real, Real, Real)> = None;
+    let (mut bins, mut clusters) = (Vec::new(), Vec::new());
+    let (mut right, mut left) = (Vec::new(), Vec::new());
+    for i in 0..angles {
+        let theta = i as Real * grid.theta_step_rad;
+        runs(
+            &points,
+            (theta.cos(), theta.sin()),
+            hw,
+            d,
+            &mut bins,
+            &mut clusters,
+        );
+        gaps(clusters.iter().copied(), d, &mut right);
+        // The left tip sees the same runs mirrored.
+        gaps(
+            clusters.iter().rev().map(|&(lo, hi)| (-hi, -lo)),
+            d,
+            &mut left,
+        );
+        if let Some((u, w)) = lowest_pair(&right, &left, 2.0 * grid.t_max_m) {
+            let b = u + w;
+            if b <= 2.0 * s_max && best.is_none_or(|(bb, _, _)| b < bb) {
+                best = Some((b, theta, (u - w) / 2.0));
+            }
+        }
+    }
+    if best.is_some() {
+        return LoweringDecision {
+            pose: best,
+            min_collision_px: 0,
+        };
+    }
+    // No free pose: the evidence (fewest pixels under the widest-open
+    // tips) from a grid search at no finer than 5 degrees.
+    let coarse = SearchGrid {
+        theta_step_rad: grid.theta_step_rad.max(5f32.to_radians()),
+        ..*grid
+    };
+    decide_on_grid(patch, m_per_px, geometry, &coarse)
+}
+
+/// Grid search: every grid angle and every grid shift t, with the exact
+/// smallest opening at each (the ground truth, on a fine grid).
+pub fn decide_on_grid(
     patch: &BinaryMask,
     m_per_px: Real,
     geometry: &GripperGeometry,
@@ -143,7 +294,8 @@ pub fn decide(
             min_collision = min_collision.min(covered_at_max);
             // Poses that cannot beat the best so far stop early.
             let limit = best.map_or(s_max, |(b, _, _)| b / 2.0);
-            let half = first_free(merge(right, left), d, limit);
+            // The candidate stays between the tips: s >= |t|.
+            let half = first_free(merge(right, left), d, t.abs(), limit);
             if half <= s_max && best.is_none_or(|(b, _, _)| 2.0 * half < b) {
                 best = Some((2.0 * half, theta, t));
             }
@@ -172,22 +324,25 @@ mod tests {
     fn scan(patch: &BinaryMask, theta: Real, t: Real) -> Option<Real> {
         let geometry = GripperGeometry::default();
         let spec = PatchSpec::default();
-        (0..=800).map(|i| i as Real * 0.0001).find(|&b| {
-            // Shift the patch by -t along theta instead of the tips by t.
-            let tips = render_tips(&geometry, &spec, b, theta);
-            (0..51u32 * 51).all(|i| {
-                let (u, v) = (i % 51, i / 51);
-                let (x, y) = (
-                    (u as Real - 25.0) * 0.002 + t * theta.cos(),
-                    (v as Real - 25.0) * 0.002 + t * theta.sin(),
-                );
-                let (pu, pv) = (
-                    (x / 0.002 + 25.0).round() as i64,
-                    (y / 0.002 + 25.0).round() as i64,
-                );
-                !tips[i as usize] || pu < 0 || pv < 0 || !patch.get(pu as u32, pv as u32)
+        (0..=800)
+            .map(|i| i as Real * 0.0001)
+            .filter(|&b| b >= 2.0 * t.abs())
+            .find(|&b| {
+                // Shift the patch by -t along theta instead of the tips by t.
+                let tips = render_tips(&geometry, &spec, b, theta);
+                (0..51u32 * 51).all(|i| {
+                    let (u, v) = (i % 51, i / 51);
+                    let (x, y) = (
+                        (u as Real - 25.0) * 0.002 + t * theta.cos(),
+                        (v as Real - 25.0) * 0.002 + t * theta.sin(),
+                    );
+                    let (pu, pv) = (
+                        (x / 0.002 + 25.0).round() as i64,
+                        (y / 0.002 + 25.0).round() as i64,
+                    );
+                    !tips[i as usize] || pu < 0 || pv < 0 || !patch.get(pu as u32, pv as u32)
+                })
             })
-        })
     }
 
     #[test]
@@ -218,20 +373,16 @@ mod tests {
     }
 
     #[test]
-    fn the_exact_opening_agrees_with_a_scan_of_rendered_tips() {
+    fn the_grid_search_agrees_with_a_scan_of_rendered_tips() {
         // An L-shaped patch, theta = 0 and a 4 mm shift (whole pixels, so
         // the brute force can shift the patch exactly).
-        let l = BinaryMask::from_fn(51, 51, |u, v| {
-            (10..40).contains(&u) && (20..30).contains(&v)
-                || (10..20).contains(&u) && (20..45).contains(&v)
-        })
-        .unwrap();
+        let l = l_patch();
         let grid = SearchGrid {
             theta_step_rad: 10.0,
             t_step_m: 0.004,
             t_max_m: 0.004,
         };
-        let exact = decide(&l, 0.002, &GripperGeometry::default(), &grid)
+        let exact = decide_on_grid(&l, 0.002, &GripperGeometry::default(), &grid)
             .pose
             .unwrap();
         let brute = [-0.004, 0.0, 0.004].map(|t| (scan(&l, 0.0, t), t));
@@ -244,5 +395,52 @@ mod tests {
             (exact.0 - b).abs() <= 1.1e-4,
             "exact {exact:?} vs scan b {b} at t {t}"
         );
+    }
+
+    fn l_patch() -> BinaryMask {
+        BinaryMask::from_fn(51, 51, |u, v| {
+            (10..40).contains(&u) && (20..30).contains(&v)
+                || (10..20).contains(&u) && (20..45).contains(&v)
+        })
+        .unwrap()
+    }
+
+    /// Whether the open tips at (b, theta, t) cover an object pixel centre.
+    fn collides(patch: &BinaryMask, b: Real, theta: Real, t: Real) -> bool {
+        let g = GripperGeometry::default();
+        let (c, s) = (theta.cos(), theta.sin());
+        object_points(patch, 0.002).iter().any(|&(x, y)| {
+            let (along, across) = (c * x + s * y - t, -s * x + c * y);
+            across.abs() <= g.tip_width_m / 2.0
+                && (along.abs() - b / 2.0 - g.tip_depth_m / 2.0).abs() <= g.tip_depth_m / 2.0
+        })
+    }
+
+    #[test]
+    fn the_twin_is_exact_in_t_against_a_fine_scan() {
+        let l = l_patch();
+        let grid = SearchGrid {
+            theta_step_rad: 10.0,
+            t_step_m: 1.0,
+            t_max_m: 0.004,
+        };
+        let (b, theta, t) = decide(&l, 0.002, &GripperGeometry::default(), &grid)
+            .pose
+            .unwrap();
+        assert_eq!(theta, 0.0);
+        assert!(t.abs() <= 0.004 && t.abs() <= b / 2.0, "{t}");
+        assert!(!collides(&l, b, 0.0, t), "the twin's pose is free");
+        // No free pose on a 0.1 mm scan of (b, t) is narrower.
+        let scanned = (0..=800)
+            .map(|i| i as Real * 0.0001)
+            .find(|&bb| {
+                (-40..=40).any(|k| {
+                    let tt = k as Real * 0.0001;
+                    tt.abs() <= bb / 2.0 && !collides(&l, bb, 0.0, tt)
+                })
+            })
+            .unwrap();
+        assert!(b <= scanned + 1e-5, "twin {b} vs scan {scanned}");
+        assert!(b >= scanned - 2e-4, "twin {b} vs scan {scanned}");
     }
 }

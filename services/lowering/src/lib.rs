@@ -2,16 +2,28 @@
 //! around a candidate without touching the object? (gripper-image extreme
 //! learning machine + bi-objective search, and its exact geometric twin).
 //!
-//! Built so far: candidate selection on the ceiling mask, the paper's patch
-//! noise, the exact tip image, the gripper-image ELM and the exact twin.
-//! The optimisers (NSGA-II/III, GDE3), the evaluation against grid search
-//! and the stage process are issue 4's remaining work.
+//! - [`candidates`]: up to 30 points per object and their 51 x 51 patches;
+//! - [`elm`]: the gripper-image ELM ((b, theta) to the tip image), trained
+//!   by `graspline train lowering`;
+//! - [`bits`]: its tips on a lattice, bit-packed, for fast collision counts;
+//! - [`search`]: the bi-objective search (NSGA-II and our NSGA-III survival
+//!   on moors, [`gde3`] our own) and the paper's decision rule;
+//! - [`exact`]: the exact twin (continuous in t) and the grid-search truth;
+//! - [`noise`]: the paper's patch morphing; [`eval`]: Tables 1 and 2;
+//! - [`stage`]: one candidate in, a pass (pose + gripper image) or a drop
+//!   with its reason and evidence out.
 #![warn(missing_docs)]
 
+pub mod bits;
 pub mod candidates;
 pub mod elm;
+pub mod eval;
 pub mod exact;
+pub mod gde3;
 pub mod noise;
+pub mod nsga3;
+pub mod search;
+pub mod stage;
 pub mod tip_image;
 
 use graspline_proto::{Candidate, Topic, topics};

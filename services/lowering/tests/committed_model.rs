@@ -17,7 +17,8 @@ fn the_committed_elm_predicts_tip_images_within_the_reported_error() {
     assert_eq!((elm.hidden(), elm.patch.side_px), (400, 51));
     // A test seed the training report never used.
     let (mean, worst) = pixel_errors(&elm, &GripperGeometry::default(), 400, 777);
-    assert!(mean < 6.0, "mean wrong pixels {mean}");
+    // Over b in [0, 12 cm] (the trained range; tips partly off the patch).
+    assert!(mean < 7.0, "mean wrong pixels {mean}");
     assert!(worst <= 30, "worst pattern {worst} px (paper: 26)");
 }
 

@@ -255,7 +255,7 @@ fn smallest_free_b(
     let pieces = part.polygon.convex_pieces();
     gripper
         .geometry
-        .smallest_free_opening(&pieces, p + unit(theta) * t, theta)
+        .smallest_free_opening_from(&pieces, p + unit(theta) * t, theta, 2.0 * t.abs())
 }
 
 fn patch(mask: &BinaryMask, centre_px: [Real; 2], side: u32) -> Vec<u8> {
@@ -444,7 +444,7 @@ fn write_shard(path: &Path, spec: &DatasetSpec, samples: &[Sample]) -> Result<()
 fn make_split(
     spec: &DatasetSpec,
     test: bool,
-    out: &Path,
+    out: Option<&Path>,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<(SplitSummary, Vec<Sample>), DatasetError> {
     let w = world(spec, test);
@@ -505,10 +505,12 @@ fn make_split(
     }
     let split_name = if test { "test" } else { "train" };
     let mut shards = Vec::new();
-    for (k, chunk) in kept.chunks(spec.shard_size.max(1)).enumerate() {
-        let file = format!("{split_name}-{k:05}.safetensors");
-        write_shard(&out.join(&file), spec, chunk)?;
-        shards.push(file);
+    if let Some(out) = out {
+        for (k, chunk) in kept.chunks(spec.shard_size.max(1)).enumerate() {
+            let file = format!("{split_name}-{k:05}.safetensors");
+            write_shard(&out.join(&file), spec, chunk)?;
+            shards.push(file);
+        }
     }
     let positives = kept.iter().filter(|s| s.positive).count();
     Ok((
@@ -586,8 +588,8 @@ pub fn write_dataset(
         move |error| DatasetError::Io { path, error }
     };
     std::fs::create_dir_all(out).map_err(io(&out.to_path_buf()))?;
-    let (train, train_samples) = make_split(spec, false, out, progress)?;
-    let (test, test_samples) = make_split(spec, true, out, progress)?;
+    let (train, train_samples) = make_split(spec, false, Some(out), progress)?;
+    let (test, test_samples) = make_split(spec, true, Some(out), progress)?;
     let sheet_from = if train_samples.is_empty() {
         &test_samples
     } else {
@@ -605,4 +607,44 @@ pub fn write_dataset(
     let text = serde_json::to_string_pretty(&manifest).expect("the manifest serialises");
     std::fs::write(&path, text).map_err(io(&path))?;
     Ok(manifest)
+}
+
+/// One lowering test patch, as `write_dataset` stores it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoweringPatch {
+    /// The 51 x 51 ceiling patch, the candidate at its centre.
+    pub patch: BinaryMask,
+    /// Metres per patch pixel.
+    pub m_per_px: Real,
+    /// Whether the whole part (not just the patch) lets the open gripper
+    /// down: the simulator's grid-search truth.
+    pub part_truth: bool,
+    /// The part's object id.
+    pub object_id: u64,
+}
+
+/// The test split of the lowering dataset of `seed` with `n` patches, in
+/// memory: the same patches, in the same order, that
+/// `graspline sim dataset --kind lowering --n-test n --seed seed` writes.
+pub fn lowering_test_patches(
+    seed: u64,
+    n: usize,
+    threads: usize,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Vec<LoweringPatch>, DatasetError> {
+    let mut spec = DatasetSpec::new(DatasetKind::Lowering, seed);
+    spec.n_test = n;
+    spec.threads = threads;
+    let (_, samples) = make_split(&spec, true, None, progress)?;
+    let m_per_px = CeilingCamera::default().m_per_px;
+    Ok(samples
+        .into_iter()
+        .map(|s| LoweringPatch {
+            patch: BinaryMask::from_fn(51, 51, |u, v| s.images[0][(v * 51 + u) as usize] != 0)
+                .expect("51 px is a valid size"),
+            m_per_px,
+            part_truth: s.positive,
+            object_id: s.object_id,
+        })
+        .collect())
 }

@@ -55,16 +55,9 @@ impl PlacedPart {
     }
 }
 
-/// What the twin says about a candidate at one step.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Verdict {
-    /// The step passed; the candidate goes on, filled in.
-    Pass(Box<Candidate>),
-    /// The last step passed: a terminal accepted grasp.
-    Accept(AcceptedGrasp),
-    /// The step failed: a terminal drop-out.
-    Drop(DropEvent),
-}
+/// What the twin says about a candidate at one step (the pipeline's
+/// common stage answer).
+pub use graspline_proto::Verdict;
 
 /// The grid of the lowering search over angle and translation; at each
 /// grid pose the smallest collision-free opening is found exactly
@@ -194,8 +187,13 @@ impl GroundTruth {
         let mut best: Option<GripperPose> = None;
         for &theta in &thetas {
             for &t in &ts {
-                if let Some(b) = geo.smallest_free_opening(&pieces, p + unit(theta) * t, theta)
-                    && best.is_none_or(|pose| b < pose.b_m)
+                // The candidate stays between the tips: b >= 2 |t|.
+                if let Some(b) = geo.smallest_free_opening_from(
+                    &pieces,
+                    p + unit(theta) * t,
+                    theta,
+                    2.0 * t.abs(),
+                ) && best.is_none_or(|pose| b < pose.b_m)
                 {
                     best = Some(GripperPose {
                         b_m: b,

@@ -1,0 +1,274 @@
+//! The Lowering stage's logic, one candidate at a time: the learned model
+//! (ELM + an optimiser) or the exact twin, swappable behind one type. A
+//! pass carries the pose and the gripper image after lowering on to
+//! Closing; a drop says why with the numbers behind it; a malformed
+//! candidate is dropped as invalid, never a panic.
+
+use std::sync::Arc;
+
+use graspline_camera::GripperView;
+use graspline_geometry::math::{Point, Real, unit};
+use graspline_geometry::{GripperGeometry, GripperPose2};
+use graspline_proto::{
+    BinaryMask, Candidate, DropEvent, Evidence, GripperPose, ReasonCode, Stage, Verdict,
+};
+
+use crate::bits::{TipTable, check_patch};
+use crate::elm::Elm;
+use crate::exact::{SearchGrid, decide};
+use crate::search::{Optimiser, Problem, SearchConfig, search};
+
+/// Which implementation decides.
+#[derive(Debug)]
+pub enum Implementation {
+    /// The Lowering Model: the ELM's tip images searched by an optimiser.
+    Learned {
+        /// The model.
+        elm: Arc<Elm>,
+        /// Its tips on the search lattice, built once at start.
+        table: Arc<TipTable>,
+        /// The optimiser.
+        optimiser: Optimiser,
+    },
+    /// The exact twin (no model).
+    Exact,
+}
+
+/// The stage.
+#[derive(Debug)]
+pub struct LoweringStage {
+    /// Who decides.
+    pub implementation: Implementation,
+    /// Optimiser budget.
+    pub search: SearchConfig,
+    /// The twin's angle grid.
+    pub grid: SearchGrid,
+    /// The gripper.
+    pub geometry: GripperGeometry,
+    /// The gripper-camera view made for Closing.
+    pub view: GripperView,
+    /// Base seed; each candidate's search is seeded by it and its id, so a
+    /// replayed candidate gets the same answer.
+    pub seed: u64,
+}
+
+impl LoweringStage {
+    /// The learned stage with `optimiser`.
+    pub fn learned(elm: Elm, optimiser: Optimiser) -> Self {
+        let table = TipTable::for_elm(&elm);
+        Self::learned_shared(Arc::new(elm), Arc::new(table), optimiser)
+    }
+
+    /// The learned stage on a model and table already loaded (several
+    /// stages in one process share them).
+    pub fn learned_shared(elm: Arc<Elm>, table: Arc<TipTable>, optimiser: Optimiser) -> Self {
+        Self::with(Implementation::Learned {
+            elm,
+            table,
+            optimiser,
+        })
+    }
+
+    /// The exact twin.
+    pub fn exact() -> Self {
+        Self::with(Implementation::Exact)
+    }
+
+    fn with(implementation: Implementation) -> Self {
+        Self {
+            implementation,
+            search: SearchConfig::default(),
+            grid: SearchGrid::default(),
+            geometry: GripperGeometry::default(),
+            view: GripperView::default(),
+            seed: 1,
+        }
+    }
+
+    /// A short name: "nsga2", "gde3", "nsga3" or "exact".
+    pub fn name(&self) -> &'static str {
+        match &self.implementation {
+            Implementation::Learned { optimiser, .. } => optimiser.name(),
+            Implementation::Exact => "exact",
+        }
+    }
+
+    /// Decides one candidate.
+    pub fn process(&self, c: &Candidate) -> Verdict {
+        let Some(patch) = &c.patch else {
+            return invalid(c, "no ceiling patch".into());
+        };
+        let side = match &self.implementation {
+            Implementation::Learned { table, .. } => table.side(),
+            Implementation::Exact => 51,
+        };
+        // A larger patch is welcome (the gripper view sees further); the
+        // decision uses its centre.
+        let centre = if patch.width() >= side && patch.height() >= side {
+            match patch.crop_centred(
+                i64::from(patch.width() / 2),
+                i64::from(patch.height() / 2),
+                side,
+            ) {
+                Ok(p) => p,
+                Err(e) => return invalid(c, format!("patch: {e}")),
+            }
+        } else {
+            patch.clone()
+        };
+        if let Err(e) = check_patch(&centre, side, c.m_per_px) {
+            return invalid(c, e.to_string());
+        }
+        let (pose, evidence) = match &self.implementation {
+            Implementation::Learned {
+                elm,
+                table,
+                optimiser,
+            } => {
+                if (c.m_per_px - elm.patch.m_per_px).abs() > 0.01 * elm.patch.m_per_px {
+                    return invalid(
+                        c,
+                        format!(
+                            "patch at {:.2} mm/px; the Lowering model was trained at {:.2} mm/px (resample the image, or use the exact twin)",
+                            c.m_per_px * 1e3,
+                            elm.patch.m_per_px * 1e3
+                        ),
+                    );
+                }
+                let problem = match Problem::new(
+                    table,
+                    &centre,
+                    c.m_per_px,
+                    &self.geometry,
+                    self.search.t_max_m,
+                ) {
+                    Ok(p) => p,
+                    Err(e) => return invalid(c, e.to_string()),
+                };
+                let seed = self.seed
+                    ^ c.id.object.0.wrapping_mul(0x9e37_79b9_7f4a_7c15)
+                    ^ u64::from(c.id.index);
+                let found = match search(&problem, *optimiser, &self.search, seed) {
+                    Ok(f) => f,
+                    Err(e) => return invalid(c, e.to_string()),
+                };
+                let pose = found.pose.map(|p| (p.b_m, p.theta_rad, p.t_m));
+                (
+                    pose,
+                    vec![
+                        ("min_collision_px", found.min_collision_px as Real),
+                        ("min_collision_b_m", found.min_collision_b_m),
+                        ("evaluations", found.evaluations as Real),
+                    ],
+                )
+            }
+            Implementation::Exact => {
+                let d = decide(&centre, c.m_per_px, &self.geometry, &self.grid);
+                (
+                    d.pose,
+                    vec![("min_collision_px", d.min_collision_px as Real)],
+                )
+            }
+        };
+        match pose {
+            Some((b, theta, t)) => self.pass(c, patch, (b, theta, t), &evidence),
+            None => self.drop_out(c, &centre, &evidence),
+        }
+    }
+
+    fn pass(
+        &self,
+        c: &Candidate,
+        patch: &BinaryMask,
+        (b, theta, t): (Real, Real, Real),
+        numbers: &[(&str, Real)],
+    ) -> Verdict {
+        let mut next = c.clone();
+        next.pose = Some(GripperPose {
+            b_m: b,
+            theta_rad: theta,
+            t_m: t,
+        });
+        next.evidence.extend(evidence(
+            &[("b_m", b), ("theta_rad", theta), ("t_m", t)]
+                .into_iter()
+                .chain(numbers.iter().copied())
+                .collect::<Vec<_>>(),
+        ));
+        // The gripper view Closing reads, over whatever the patch shows
+        // (pixel (u, v) covers [u, u + 1) x [v, v + 1) patch pixels).
+        let mpp = c.m_per_px;
+        let centre = Point::new(
+            (patch.width() / 2) as Real * mpp + mpp / 2.0,
+            (patch.height() / 2) as Real * mpp + mpp / 2.0,
+        ) + unit(theta) * t;
+        let pose = GripperPose2 {
+            centre,
+            theta_rad: theta,
+            b_m: b,
+        };
+        next.image = Some(self.view.render(patch, mpp, &pose, &self.geometry, b));
+        Verdict::Pass(Box::new(next))
+    }
+
+    fn drop_out(&self, c: &Candidate, patch: &BinaryMask, numbers: &[(&str, Real)]) -> Verdict {
+        // The opening it would need: the twin with a gripper that opens
+        // as wide as the patch.
+        let wide = GripperGeometry {
+            b_max_m: patch.width() as Real * c.m_per_px * 2.0,
+            ..self.geometry
+        };
+        let needed = decide(patch, c.m_per_px, &wide, &self.grid)
+            .pose
+            .map(|(b, _, _)| b);
+        let least = numbers
+            .iter()
+            .find(|(n, _)| *n == "min_collision_px")
+            .map_or(0.0, |&(_, v)| v);
+        let mut all: Vec<(&str, Real)> = numbers.to_vec();
+        all.push(("b_max_m", self.geometry.b_max_m));
+        if let Some(b) = needed {
+            all.push(("needed_b_m", b));
+        }
+        let detail = match needed {
+            Some(b) => format!(
+                "no collision-free pose within b_max = {:.3} m: at best the open tips cover {least:.0} object px; this point needs an opening of {b:.3} m",
+                self.geometry.b_max_m
+            ),
+            None => format!(
+                "no collision-free pose within b_max = {:.3} m: at best the open tips cover {least:.0} object px, and no opening clears the part within the patch",
+                self.geometry.b_max_m
+            ),
+        };
+        Verdict::Drop(DropEvent {
+            id: c.id,
+            of: c.of,
+            stage: Stage::Lowering,
+            reason: ReasonCode::NoCollisionFreePose,
+            detail,
+            evidence: evidence(&all),
+        })
+    }
+}
+
+fn evidence(items: &[(&str, Real)]) -> Vec<Evidence> {
+    items
+        .iter()
+        .map(|&(name, value)| Evidence {
+            stage: Stage::Lowering,
+            name: name.to_owned(),
+            value,
+        })
+        .collect()
+}
+
+fn invalid(c: &Candidate, why: String) -> Verdict {
+    Verdict::Drop(DropEvent {
+        id: c.id,
+        of: c.of,
+        stage: Stage::Lowering,
+        reason: ReasonCode::InvalidCandidate,
+        detail: format!("{}: {why}", c.id),
+        evidence: Vec::new(),
+    })
+}

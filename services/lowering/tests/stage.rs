@@ -1,0 +1,157 @@
+//! The Lowering stage with the committed model and with the exact twin:
+//! a narrow part passes, a part wider than the gripper drops with its
+//! reason and evidence, malformed candidates are refused by name.
+
+use std::sync::{Arc, OnceLock};
+
+use graspline_lowering::bits::TipTable;
+use graspline_lowering::elm::{Elm, default_model_path};
+use graspline_lowering::search::Optimiser;
+use graspline_lowering::stage::LoweringStage;
+use graspline_proto::{
+    BinaryMask, Candidate, CandidateId, Material, ObjectId, PhysicalParams, ReasonCode, Stage,
+    Verdict,
+};
+
+fn candidate(patch: Option<BinaryMask>, m_per_px: f32) -> Candidate {
+    Candidate {
+        id: CandidateId {
+            object: ObjectId(9),
+            index: 4,
+        },
+        of: 30,
+        point_px: [64.0, 64.0],
+        m_per_px,
+        physics: PhysicalParams::preset(Material::Steel),
+        patch,
+        pose: None,
+        image: None,
+        evidence: Vec::new(),
+    }
+}
+
+/// The committed model and its tip table, built once for every test.
+fn model() -> (Arc<Elm>, Arc<TipTable>) {
+    static MODEL: OnceLock<(Arc<Elm>, Arc<TipTable>)> = OnceLock::new();
+    MODEL
+        .get_or_init(|| {
+            let elm = Elm::load(&default_model_path()).expect("the committed model loads");
+            let table = TipTable::for_elm(&elm);
+            (Arc::new(elm), Arc::new(table))
+        })
+        .clone()
+}
+
+fn stages() -> Vec<LoweringStage> {
+    let (elm, table) = model();
+    vec![
+        LoweringStage::learned_shared(elm.clone(), table.clone(), Optimiser::Nsga2),
+        LoweringStage::learned_shared(elm, table, Optimiser::Gde3),
+        LoweringStage::exact(),
+    ]
+}
+
+/// A 3 cm wide bar, 4 cm long, free space all round.
+fn narrow() -> BinaryMask {
+    BinaryMask::from_fn(51, 51, |u, v| u.abs_diff(25) <= 7 && v.abs_diff(25) <= 10).unwrap()
+}
+
+#[test]
+fn a_part_narrower_than_the_gripper_passes_with_a_pose_and_the_gripper_image() {
+    for stage in stages() {
+        match stage.process(&candidate(Some(narrow()), 0.002)) {
+            Verdict::Pass(c) => {
+                let pose = c.pose.expect("a pose");
+                // 15 px = 3 cm across one way, 21 px = 4.2 cm the other.
+                assert!(
+                    (0.028..=0.08).contains(&pose.b_m),
+                    "{}: {pose:?}",
+                    stage.name()
+                );
+                assert!(pose.t_m.abs() <= pose.b_m / 2.0 + 1e-6);
+                let image = c.image.expect("the gripper view for Closing");
+                assert_eq!((image.width(), image.height()), (64, 64));
+                assert!(image.gripper().iter().any(|&g| g > 0));
+                assert!(image.object().iter().any(|&o| o > 0));
+                assert!(
+                    c.evidence
+                        .iter()
+                        .any(|e| e.stage == Stage::Lowering && e.name == "b_m")
+                );
+            }
+            other => panic!("{}: {other:?}", stage.name()),
+        }
+    }
+}
+
+#[test]
+fn a_part_wider_than_the_gripper_drops_with_its_reason_and_the_opening_it_needs() {
+    // 10 cm x 10 cm: no opening up to 8 cm clears it, every way.
+    let wide = BinaryMask::from_fn(51, 51, |_, _| true).unwrap();
+    for stage in stages() {
+        match stage.process(&candidate(Some(wide.clone()), 0.002)) {
+            Verdict::Drop(d) => {
+                assert_eq!(
+                    d.reason,
+                    ReasonCode::NoCollisionFreePose,
+                    "{}",
+                    stage.name()
+                );
+                assert_eq!(d.stage, Stage::Lowering);
+                let value = |n: &str| d.evidence.iter().find(|e| e.name == n).map(|e| e.value);
+                assert!(value("min_collision_px").unwrap() > 0.0, "{d:?}");
+                assert!(value("needed_b_m").unwrap() > 0.08, "{d:?}");
+                assert!(d.detail.contains("needs an opening"), "{}", d.detail);
+            }
+            other => panic!("{}: {other:?}", stage.name()),
+        }
+    }
+}
+
+#[test]
+fn malformed_candidates_are_dropped_as_invalid_with_what_is_wrong() {
+    let cases = [
+        (candidate(None, 0.002), "no ceiling patch"),
+        (
+            candidate(
+                Some(BinaryMask::from_fn(31, 31, |_, _| true).unwrap()),
+                0.002,
+            ),
+            "31 x 31",
+        ),
+        (
+            candidate(Some(BinaryMask::new(51, 51).unwrap()), 0.002),
+            "no object pixel",
+        ),
+        (candidate(Some(narrow()), f32::NAN), "not a positive number"),
+    ];
+    for stage in stages() {
+        for (c, says) in &cases {
+            match stage.process(c) {
+                Verdict::Drop(d) => {
+                    assert_eq!(d.reason, ReasonCode::InvalidCandidate);
+                    assert!(d.detail.contains(says), "{}: {}", stage.name(), d.detail);
+                }
+                other => panic!("{}: {other:?}", stage.name()),
+            }
+        }
+    }
+    // The model knows its scale; the twin does not need one.
+    let coarse = candidate(Some(narrow()), 0.004);
+    let [nsga2, _, exact] = &stages()[..] else {
+        unreachable!()
+    };
+    match nsga2.process(&coarse) {
+        Verdict::Drop(d) => assert!(d.detail.contains("trained at 2.00 mm/px"), "{}", d.detail),
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(exact.process(&coarse), Verdict::Pass(_)));
+}
+
+#[test]
+fn a_replayed_candidate_gets_the_same_answer() {
+    let (elm, table) = model();
+    let stage = LoweringStage::learned_shared(elm, table, Optimiser::Nsga2);
+    let c = candidate(Some(narrow()), 0.002);
+    assert_eq!(stage.process(&c), stage.process(&c));
+}
