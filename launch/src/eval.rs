@@ -4,7 +4,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
+use graspline_closing::net::ClosingModel;
 use graspline_geometry::GripperGeometry;
+use graspline_lifting::net::{LiftingModel, confusion};
 use graspline_lowering::bits::TipTable;
 use graspline_lowering::elm::{Elm, default_model_path};
 use graspline_lowering::eval::{EvalPatch, Method, evaluate, truth_grid};
@@ -17,6 +19,52 @@ pub enum EvalCommand {
     /// The Lowering Model (GDE3, NSGA-II, NSGA-III) and the exact twin
     /// against grid search, on clean and noisy patches.
     Lowering(LoweringArgs),
+    /// The Closing network on the closing dataset's test split.
+    Closing(ClosingArgs),
+    /// The Lifting network on the simulator's images after closing and on
+    /// the Closing network's predictions.
+    Lifting(LiftingArgs),
+}
+
+#[derive(clap::Args)]
+pub struct ClosingArgs {
+    /// The dataset (`graspline sim dataset --kind closing --out DIR`).
+    #[arg(long)]
+    data: PathBuf,
+    /// The weights (default: the committed model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// First-layer channels the weights were trained with.
+    #[arg(long, default_value_t = 16)]
+    width: usize,
+    /// Most test samples.
+    #[arg(long, default_value_t = usize::MAX)]
+    limit: usize,
+    /// A PNG of examples: input | prediction | simulator, one row each.
+    #[arg(long)]
+    png: Option<PathBuf>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct LiftingArgs {
+    /// The dataset (`graspline sim dataset --kind lifting --out DIR`).
+    #[arg(long)]
+    data: PathBuf,
+    /// The Lifting weights (default: the committed model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// The Closing weights whose predictions it is also scored on.
+    #[arg(long)]
+    closing_model: Option<PathBuf>,
+    /// First-layer channels of both networks.
+    #[arg(long, default_value_t = 16)]
+    width: usize,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -47,6 +95,8 @@ pub struct LoweringArgs {
 pub fn run(command: &EvalCommand) -> anyhow::Result<()> {
     match command {
         EvalCommand::Lowering(args) => lowering(args),
+        EvalCommand::Closing(args) => closing(args),
+        EvalCommand::Lifting(args) => lifting(args),
     }
 }
 
@@ -133,6 +183,159 @@ fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
         println!(
             "{:<7} {:<6} {:>5} {:>5} {:>5} {:>5} {:>7.3} {:>10.3} {:>10.3}",
             r.method, r.noisy, r.tp, r.fp, r.fn_, r.tn, r.mcc, r.median_ms, r.p99_ms
+        );
+    }
+    Ok(())
+}
+
+fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
+    let path = args
+        .model
+        .clone()
+        .unwrap_or_else(graspline_closing::net::default_model_path);
+    let model = ClosingModel::load(&path, args.width)?;
+    let scores = graspline_closing::eval::evaluate(&model, &args.data, args.limit)?;
+    if let Some(png) = &args.png {
+        closing_examples(&model, &args.data, png)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&scores)?);
+        return Ok(());
+    }
+    println!("{} test samples; model {}", scores.samples, path.display());
+    println!(
+        "IoU both channels {:.4}, gripper {:.4}, object {:.4}",
+        scores.iou, scores.iou_gripper, scores.iou_object
+    );
+    println!(
+        "closed vs pushed out: tp {} fp {} fn {} tn {}, MCC {:.4}",
+        scores.tp, scores.fp, scores.fn_, scores.tn, scores.mcc
+    );
+    Ok(())
+}
+
+/// Eight test samples, half closed, half pushed out: input | predicted |
+/// simulator, gripper in red, object in green.
+fn closing_examples(
+    model: &ClosingModel,
+    dir: &std::path::Path,
+    out: &std::path::Path,
+) -> anyhow::Result<()> {
+    let split = graspline_nets::data::Split::open(dir, "test")?;
+    let (inputs, _) = split.u8s("input")?;
+    let (targets, _) = split.u8s("target")?;
+    let (labels, _) = split.u8s("label")?;
+    let pick: Vec<usize> = (0..split.len)
+        .filter(|&i| labels[i] == 1)
+        .take(4)
+        .chain((0..split.len).filter(|&i| labels[i] == 0).take(4))
+        .collect();
+    let side = graspline_closing::net::SIDE as u32;
+    let plane = (side * side) as usize;
+    let (gap, scale) = (4u32, 2u32);
+    let tile = side * scale;
+    let mut img = image::RgbImage::from_pixel(
+        3 * (tile + gap) + gap,
+        pick.len() as u32 * (tile + gap) + gap,
+        image::Rgb([40, 40, 40]),
+    );
+    let outcomes = model.predict_bytes(inputs, &pick)?;
+    let (view, geometry) = (
+        graspline_camera::GripperView::default(),
+        GripperGeometry::default(),
+    );
+    for (row, (&i, o)) in pick.iter().zip(&outcomes).enumerate() {
+        let before = &inputs[i * 2 * plane..(i + 1) * 2 * plane];
+        let after = graspline_closing::after::render(&before[plane..], o, &view, &geometry, 0.002);
+        let target = &targets[i * 2 * plane..(i + 1) * 2 * plane];
+        for (col, data) in [before, &after[..], target].iter().enumerate() {
+            for y in 0..tile {
+                for x in 0..tile {
+                    let k = ((y / scale) * side + x / scale) as usize;
+                    img.put_pixel(
+                        gap + col as u32 * (tile + gap) + x,
+                        gap + row as u32 * (tile + gap) + y,
+                        image::Rgb([data[k], data[plane + k], 0]),
+                    );
+                }
+            }
+        }
+    }
+    img.save(out)
+        .with_context(|| format!("writing {}", out.display()))?;
+    Ok(())
+}
+
+fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
+    let path = args
+        .model
+        .clone()
+        .unwrap_or_else(graspline_lifting::net::default_model_path);
+    let model = LiftingModel::load(&path, args.width)?;
+    let closing_path = args
+        .closing_model
+        .clone()
+        .unwrap_or_else(graspline_closing::net::default_model_path);
+    let closing = ClosingModel::load(&closing_path, args.width)?;
+    let split = graspline_nets::data::Split::open(&args.data, "test")?;
+    let (after, _) = split.u8s("input")?;
+    let (before, _) = split.u8s("before")?;
+    let (labels, _) = split.u8s("label")?;
+    let on_sim = confusion(&model, after, labels)?;
+    // What the Lifting stage sees when serving: the Closing network's
+    // rendering of the image after closing.
+    let plane = graspline_closing::net::SIDE * graspline_closing::net::SIDE;
+    let (view, geometry) = (
+        graspline_camera::GripperView::default(),
+        GripperGeometry::default(),
+    );
+    let mut predicted = Vec::with_capacity(before.len());
+    let idx: Vec<usize> = (0..split.len).collect();
+    for chunk in idx.chunks(64) {
+        for (&i, o) in chunk.iter().zip(closing.predict_bytes(before, chunk)?) {
+            let b = &before[i * 2 * plane..(i + 1) * 2 * plane];
+            predicted.extend(graspline_closing::after::render(
+                &b[plane..],
+                &o,
+                &view,
+                &geometry,
+                0.002,
+            ));
+        }
+    }
+    let on_predicted = confusion(&model, &predicted, labels)?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "mcc": on_sim.mcc(), "mcc_on_predicted": on_predicted.mcc(),
+                "tp": on_sim.tp, "fp": on_sim.fp, "fn": on_sim.fn_, "tn": on_sim.tn,
+                "predicted": on_predicted, "samples": split.len,
+            })
+        );
+        return Ok(());
+    }
+    println!(
+        "{} test samples; model {}, closing model {}",
+        split.len,
+        path.display(),
+        closing_path.display()
+    );
+    println!(
+        "{:<28} {:>5} {:>5} {:>5} {:>5} {:>7}",
+        "images", "tp", "fp", "fn", "tn", "mcc"
+    );
+    for (name, c) in [
+        ("simulator after closing", on_sim),
+        ("Closing network's prediction", on_predicted),
+    ] {
+        println!(
+            "{name:<28} {:>5} {:>5} {:>5} {:>5} {:>7.4}",
+            c.tp,
+            c.fp,
+            c.fn_,
+            c.tn,
+            c.mcc()
         );
     }
     Ok(())

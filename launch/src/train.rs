@@ -7,12 +7,17 @@ use anyhow::Context;
 use graspline_geometry::GripperGeometry;
 use graspline_lowering::elm::{Elm, ElmConfig, pixel_errors};
 use graspline_lowering::tip_image::PatchSpec;
+use graspline_nets::train::{History, TrainConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(clap::Subcommand)]
 pub enum TrainCommand {
     /// The Lowering Model's gripper-image ELM.
     Lowering(LoweringArgs),
+    /// The Closing network, from `graspline sim dataset --kind closing`.
+    Closing(NetArgs),
+    /// The Lifting network, from `graspline sim dataset --kind lifting`.
+    Lifting(NetArgs),
 }
 
 #[derive(clap::Args)]
@@ -40,6 +45,16 @@ pub struct LoweringArgs {
 pub fn run(command: &TrainCommand) -> anyhow::Result<()> {
     match command {
         TrainCommand::Lowering(args) => lowering(args),
+        TrainCommand::Closing(args) => network(
+            args,
+            graspline_closing::net::default_model_path(),
+            graspline_closing::net::train,
+        ),
+        TrainCommand::Lifting(args) => network(
+            args,
+            graspline_lifting::net::default_model_path(),
+            graspline_lifting::net::train,
+        ),
     }
 }
 
@@ -81,5 +96,102 @@ fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
         "wrong pixels per pattern over {} random (b, theta): mean {mean:.2}, max {worst}",
         args.test
     );
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct NetArgs {
+    /// The dataset (`graspline sim dataset --kind <stage> --out DIR`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Where to write the weights.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Channels of the first convolution.
+    #[arg(long, default_value_t = 16)]
+    width: usize,
+    /// Most epochs.
+    #[arg(long, default_value_t = TrainConfig::default().epochs)]
+    epochs: usize,
+    /// Samples per step.
+    #[arg(long, default_value_t = TrainConfig::default().batch)]
+    batch: usize,
+    /// AdamW learning rate.
+    #[arg(long, default_value_t = TrainConfig::default().learning_rate)]
+    lr: f64,
+    /// Seed of the initial weights, split and shuffles.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+impl NetArgs {
+    pub fn config(&self) -> anyhow::Result<TrainConfig> {
+        anyhow::ensure!(
+            self.epochs > 0 && self.batch > 0 && self.width > 0 && self.lr > 0.0,
+            "--epochs, --batch, --width and --lr must be positive"
+        );
+        Ok(TrainConfig {
+            epochs: self.epochs,
+            batch: self.batch,
+            learning_rate: self.lr,
+            seed: self.seed,
+            ..TrainConfig::default()
+        })
+    }
+}
+
+/// A bar for epochs and steps.
+pub fn epoch_bar(epochs: usize) -> ProgressBar {
+    ProgressBar::new(0)
+        .with_style(
+            ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} steps, eta {eta}")
+                .expect("valid template"),
+        )
+        .with_message(format!("epoch 1/{epochs}"))
+}
+
+/// The training function both networks expose.
+type TrainFn = fn(
+    &std::path::Path,
+    usize,
+    &TrainConfig,
+    &dyn Fn(usize, usize, usize),
+) -> Result<(graspline_nets::VarMap, History), graspline_nets::NetError>;
+
+fn network(args: &NetArgs, default_out: PathBuf, train: TrainFn) -> anyhow::Result<()> {
+    let config = args.config()?;
+    let out = args.out.clone().unwrap_or(default_out);
+    let bar = epoch_bar(config.epochs);
+    let started = Instant::now();
+    let (vars, history) = train(&args.data, args.width, &config, &|e, k, n| {
+        bar.set_length(n as u64);
+        bar.set_position(k as u64);
+        bar.set_message(format!("epoch {}/{}", e + 1, config.epochs));
+    })?;
+    bar.finish_and_clear();
+    report(&vars, &history, &out, started)
+}
+
+fn report(
+    vars: &graspline_nets::VarMap,
+    history: &History,
+    out: &std::path::Path,
+    started: Instant,
+) -> anyhow::Result<()> {
+    graspline_nets::weights::save(vars, out)?;
+    let curve = out.with_extension("loss.png");
+    graspline_nets::train::loss_curve(history, &curve)?;
+    println!(
+        "trained in {:.0} s, {} epochs, kept epoch {} (validation loss {:.4}); weights {}, loss curve {}",
+        started.elapsed().as_secs_f64(),
+        history.train.len(),
+        history.best + 1,
+        history.validation[history.best],
+        out.display(),
+        curve.display()
+    );
+    for (e, (t, v)) in history.train.iter().zip(&history.validation).enumerate() {
+        println!("epoch {:>2}: train {t:.4}  validation {v:.4}", e + 1);
+    }
     Ok(())
 }

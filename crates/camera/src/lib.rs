@@ -108,6 +108,31 @@ impl GripperView {
         )
     }
 
+    /// The gripper channel alone: the two tips with their inner faces
+    /// `tip_gap_m` apart, coverage 0-255, row-major (as in [`Self::render`]).
+    pub fn tips_plane(&self, m_per_px: Real, tips: &GripperGeometry, tip_gap_m: Real) -> Vec<u8> {
+        let fov = self.fov_m(m_per_px);
+        let ss = self.supersample.max(1);
+        let n = self.out_px * ss;
+        let (hd, hw) = (tips.tip_depth_m / 2.0, tips.tip_width_m / 2.0);
+        let tip_x = tip_gap_m / 2.0 + hd;
+        let full = ss * ss;
+        let mut plane = vec![0u8; (self.out_px * self.out_px) as usize];
+        for oy in 0..self.out_px {
+            for ox in 0..self.out_px {
+                let mut g = 0u32;
+                for sy in 0..ss {
+                    for sx in 0..ss {
+                        let p = self.sample_point(fov, ox * ss + sx, oy * ss + sy, n);
+                        g += ((p.x.abs() - tip_x).abs() <= hd && p.y.abs() <= hw) as u32;
+                    }
+                }
+                plane[(oy * self.out_px + ox) as usize] = ((g * 255 + full / 2) / full) as u8;
+            }
+        }
+        plane
+    }
+
     /// The 2-channel image at gripper `pose` (image metres) over the
     /// ceiling `mask`: the gripper channel shows the two tips with their
     /// inner faces `tip_gap_m` apart, the object channel the mask, both as
@@ -124,9 +149,6 @@ impl GripperView {
         let ss = self.supersample.max(1);
         let n = self.out_px * ss;
         let frame = pose.frame();
-        let (hd, hw) = (tips.tip_depth_m / 2.0, tips.tip_width_m / 2.0);
-        let tip_x = tip_gap_m / 2.0 + hd;
-        let on_tip = |p: &Point| (p.x.abs() - tip_x).abs() <= hd && p.y.abs() <= hw;
         let on_object = |p: &Point| {
             let w = frame * p;
             let (u, v) = ((w.x / m_per_px).floor(), (w.y / m_per_px).floor());
@@ -136,20 +158,18 @@ impl GripperView {
         let mut image =
             TwoChannelImage::new(self.out_px, self.out_px).expect("out_px is a valid size");
         let (gripper, object) = image.planes_mut();
+        gripper.copy_from_slice(&self.tips_plane(m_per_px, tips, tip_gap_m));
         let full = ss * ss;
         for oy in 0..self.out_px {
             for ox in 0..self.out_px {
-                let (mut g, mut o) = (0u32, 0u32);
+                let mut o = 0u32;
                 for sy in 0..ss {
                     for sx in 0..ss {
                         let p = self.sample_point(fov, ox * ss + sx, oy * ss + sy, n);
-                        g += on_tip(&p) as u32;
                         o += on_object(&p) as u32;
                     }
                 }
-                let k = oy as usize * side + ox as usize;
-                gripper[k] = ((g * 255 + full / 2) / full) as u8;
-                object[k] = ((o * 255 + full / 2) / full) as u8;
+                object[oy as usize * side + ox as usize] = ((o * 255 + full / 2) / full) as u8;
             }
         }
         image

@@ -1,9 +1,14 @@
 //! Step 2 of the model, Closing: what does the object do while the tips
-//! close? (a CNN from the 2-channel image after lowering to the image after
-//! closing and the final opening width).
-//!
-//! Not built yet: this crate reserves its place in the workspace and names
-//! the streams it will own. See issue 5.
+//! close? A CNN reads the 2-channel gripper image after lowering and
+//! predicts whether the tips stop on the part, the final opening, and the
+//! part's rigid motion in the gripper frame; the image after closing is
+//! then rendered from those numbers (tips at the predicted width, the
+//! object channel moved rigidly), since a rigid part moves rigidly.
+#![warn(missing_docs)]
+
+pub mod after;
+pub mod eval;
+pub mod net;
 
 use graspline_proto::{Candidate, Topic, topics};
 

@@ -1,8 +1,9 @@
-//! Step 3 of the model, Lifting: does the object stay between the tips when
-//! lifted? (a CNN classifier on the 2-channel image after closing).
-//!
-//! Not built yet: this crate reserves its place in the workspace and names
-//! the streams it will own. See issue 5.
+//! Step 3 of the model, Lifting: does the object stay between the tips
+//! when lifted? A CNN classifier on the 2-channel gripper image after
+//! closing (sigmoid output: the probability that the part stays).
+#![warn(missing_docs)]
+
+pub mod net;
 
 use graspline_proto::{AcceptedGrasp, Candidate, Topic, topics};
 

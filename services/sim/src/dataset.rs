@@ -10,8 +10,9 @@
 use std::path::{Path, PathBuf};
 
 use graspline_camera::{CeilingCamera, GripperView};
-use graspline_geometry::math::{Isometry, Point, Real, unit};
+use graspline_geometry::math::{Isometry, Point, Real, Vector, unit};
 use graspline_proto::{BinaryMask, CandidateId, Material, ObjectId, PhysicalParams};
+use nalgebra::Rotation2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use safetensors::{Dtype, tensor::TensorView};
@@ -342,11 +343,16 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
                 &spec.gripper.geometry,
                 b,
             );
+            // The part's rigid motion in the gripper frame about the
+            // gripper centre: q -> R(turn) q + shift.
+            let com = Vector::new(r.object_com[0], r.object_com[1]);
+            let com0 = com - Vector::new(r.object_shift_m[0], r.object_shift_m[1]);
+            let shift = com - Rotation2::new(r.object_turn_rad) * com0;
             Some(Sample {
                 positive: !r.pushed_out,
                 object_id,
                 images: vec![before.as_bytes().to_vec(), after.as_bytes().to_vec()],
-                floats: vec![r.final_width_m],
+                floats: vec![r.final_width_m, shift.x, shift.y, r.object_turn_rad],
             })
         }
         DatasetKind::Lifting => {
@@ -354,10 +360,19 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
                 return None;
             }
             let l = lifting::lift(&placed.part, &r, &spec.gripper, &spec.sim);
+            // The image before closing too: what the Closing Model reads,
+            // so the Lifting Model can be scored on its predictions.
+            let before = spec.view.render(
+                &w.masks[k],
+                m_per_px,
+                &grasp.pose(),
+                &spec.gripper.geometry,
+                b,
+            );
             Some(Sample {
                 positive: l.holds,
                 object_id,
-                images: vec![after.as_bytes().to_vec()],
+                images: vec![after.as_bytes().to_vec(), before.as_bytes().to_vec()],
                 floats: vec![l.utilisation],
             })
         }
@@ -380,11 +395,14 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
             t("input", "U8", vec![2, s, s]),
             t("target", "U8", vec![2, s, s]),
             t("label", "U8", vec![]),
-            t("width_m", "F32", vec![]),
+            // final_width_m, then the part's motion in the gripper frame
+            // about its centre: shift_x_m, shift_y_m, turn_rad.
+            t("outcome", "F32", vec![4]),
             t("object_id", "U64", vec![]),
         ],
         DatasetKind::Lifting => vec![
             t("input", "U8", vec![2, s, s]),
+            t("before", "U8", vec![2, s, s]),
             t("label", "U8", vec![]),
             t("utilisation", "F32", vec![]),
             t("object_id", "U64", vec![]),

@@ -116,9 +116,10 @@ fn closing_sets_are_balanced_split_by_part_and_hold_what_the_manifest_says() {
     assert_eq!(st.tensor("target").unwrap().shape(), [10, 2, 64, 64]);
     let labels = st.tensor("label").unwrap();
     assert_eq!(labels.shape(), [10]);
-    let widths = st.tensor("width_m").unwrap();
-    for (label, w) in labels.data().iter().zip(widths.data().chunks(4)) {
-        let w = f32::from_le_bytes(w.try_into().unwrap());
+    let outcomes = st.tensor("outcome").unwrap();
+    assert_eq!(outcomes.shape(), [10, 4]);
+    for (label, w) in labels.data().iter().zip(outcomes.data().chunks(16)) {
+        let w = f32::from_le_bytes(w[..4].try_into().unwrap());
         // Closed means the tips stopped on the part, pushed out on nothing.
         assert_eq!(*label == 1, w >= 0.0005, "label {label} width {w}");
     }

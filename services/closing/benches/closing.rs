@@ -1,0 +1,37 @@
+//! The Closing network on one batch of 30 candidates (one object), one
+//! thread: `RAYON_NUM_THREADS=1 cargo bench -p graspline-closing`.
+//! Prints the parameter count and multiply-adds per candidate first.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use graspline_closing::net::{ClosingModel, ClosingNet};
+use graspline_nets::{DType, Device, VarMap};
+use graspline_proto::TwoChannelImage;
+
+fn bench(c: &mut Criterion) {
+    let vars = VarMap::new();
+    ClosingNet::new(
+        candle_nn::VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu),
+        16,
+    )
+    .expect("the network builds");
+    let params: usize = vars.all_vars().iter().map(|v| v.elem_count()).sum();
+    println!(
+        "closing network (width 16): {params} parameters, {} multiply-adds per candidate",
+        ClosingNet::multiply_adds(16)
+    );
+    let model = ClosingModel::from_vars(&vars, 16).unwrap();
+    let images: Vec<TwoChannelImage> = (0..30)
+        .map(|_| TwoChannelImage::new(64, 64).unwrap())
+        .collect();
+    let batch: Vec<&TwoChannelImage> = images.iter().collect();
+    c.bench_function("closing network, batch of 30", |b| {
+        b.iter(|| model.predict(&batch).unwrap())
+    });
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(20);
+    targets = bench
+}
+criterion_main!(benches);

@@ -1,0 +1,120 @@
+//! The image after closing, from the numbers the network predicts.
+
+use graspline_camera::GripperView;
+use graspline_geometry::GripperGeometry;
+use graspline_geometry::math::Real;
+
+/// What closing did, in the gripper frame.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ClosingOutcome {
+    /// The tips stopped on the part (did not close on nothing).
+    pub closed: bool,
+    /// Probability of `closed`.
+    pub p_closed: Real,
+    /// Gap between the inner tip faces at the end, m.
+    pub width_m: Real,
+    /// The part's motion: q -> R(turn) q + shift, about the gripper centre.
+    pub shift_m: [Real; 2],
+    /// Rotation of that motion, rad.
+    pub turn_rad: Real,
+}
+
+/// The 2-channel image after closing (row-major planes: gripper, object):
+/// the tips `width_m` apart (closed on each other when pushed out) and the
+/// object plane of `before` moved by the outcome's motion (bilinear).
+pub fn render(
+    before_object: &[u8],
+    outcome: &ClosingOutcome,
+    view: &GripperView,
+    geometry: &GripperGeometry,
+    m_per_px: Real,
+) -> Vec<u8> {
+    let side = view.out_px as usize;
+    let fov = view.fov_m(m_per_px);
+    let step = fov / side as Real;
+    let gap = if outcome.closed { outcome.width_m } else { 0.0 };
+    let mut out = view.tips_plane(m_per_px, geometry, gap);
+    let (c, s) = (outcome.turn_rad.cos(), outcome.turn_rad.sin());
+    let sample = |x: Real, y: Real| -> Real {
+        // Pixel coordinates of a gripper-frame point in the before image.
+        let (u, v) = ((x + fov / 2.0) / step - 0.5, (y + fov / 2.0) / step - 0.5);
+        let (u0, v0) = (u.floor(), v.floor());
+        let (fu, fv) = (u - u0, v - v0);
+        let at = |uu: Real, vv: Real| -> Real {
+            if uu < 0.0 || vv < 0.0 || uu >= side as Real || vv >= side as Real {
+                0.0
+            } else {
+                before_object[vv as usize * side + uu as usize] as Real
+            }
+        };
+        at(u0, v0) * (1.0 - fu) * (1.0 - fv)
+            + at(u0 + 1.0, v0) * fu * (1.0 - fv)
+            + at(u0, v0 + 1.0) * (1.0 - fu) * fv
+            + at(u0 + 1.0, v0 + 1.0) * fu * fv
+    };
+    out.reserve(side * side);
+    for oy in 0..side {
+        for ox in 0..side {
+            let (x, y) = (
+                (ox as Real + 0.5) * step - fov / 2.0 - outcome.shift_m[0],
+                (oy as Real + 0.5) * step - fov / 2.0 - outcome.shift_m[1],
+            );
+            // The inverse motion: where this point of the part was.
+            let (bx, by) = (c * x + s * y, -s * x + c * y);
+            out.push(sample(bx, by).round().clamp(0.0, 255.0) as u8);
+        }
+    }
+    out
+}
+
+/// Intersection over union of two planes thresholded at half coverage.
+pub fn iou(a: &[u8], b: &[u8]) -> (u32, u32) {
+    a.iter().zip(b).fold((0, 0), |(i, u), (&x, &y)| {
+        let (x, y) = (x >= 128, y >= 128);
+        (i + (x && y) as u32, u + (x || y) as u32)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_motion_reproduces_the_object_and_a_shift_moves_it() {
+        let view = GripperView::default();
+        let side = view.out_px as usize;
+        let object: Vec<u8> = (0..side * side)
+            .map(|k| {
+                if (20..40).contains(&(k % side)) && (10..50).contains(&(k / side)) {
+                    255
+                } else {
+                    0
+                }
+            })
+            .collect();
+        let still = ClosingOutcome {
+            closed: true,
+            p_closed: 1.0,
+            width_m: 0.02,
+            shift_m: [0.0, 0.0],
+            turn_rad: 0.0,
+        };
+        let g = GripperGeometry::default();
+        let out = render(&object, &still, &view, &g, 0.002);
+        assert_eq!(&out[side * side..], &object[..]);
+        let step = view.fov_m(0.002) / side as Real;
+        let moved = render(
+            &object,
+            &ClosingOutcome {
+                shift_m: [3.0 * step, 0.0],
+                ..still
+            },
+            &view,
+            &g,
+            0.002,
+        );
+        let o = &moved[side * side..];
+        assert!(o[30 * side + 21] < 128 && o[30 * side + 23] >= 128 && o[30 * side + 42] >= 128);
+        assert_eq!(iou(&object, &object), (800, 800));
+    }
+}

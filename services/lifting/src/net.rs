@@ -1,0 +1,176 @@
+//! The Lifting network: strided convolutions to one logit, trained with
+//! binary cross-entropy on the simulator's lifting dataset (held or
+//! slipped).
+
+use std::path::Path;
+
+use candle_core::{D, DType, Device, Module, Tensor};
+use candle_nn::{Linear, VarBuilder, VarMap, linear};
+use graspline_nets::data::Split;
+use graspline_nets::encoder::{Encoder, batch, mcc, pack};
+use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
+use graspline_nets::{NetError, weights};
+use graspline_proto::TwoChannelImage;
+use serde::Serialize;
+
+pub use graspline_nets::encoder::SIDE;
+/// The command that makes the committed weights.
+pub const TRAIN_COMMAND: &str = "graspline train lifting";
+
+/// `$GRASPLINE_MODELS/lifting.safetensors`, else the source tree's
+/// `models/`.
+pub fn default_model_path() -> std::path::PathBuf {
+    std::env::var_os("GRASPLINE_MODELS")
+        .map_or_else(
+            || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models"),
+            std::path::PathBuf::from,
+        )
+        .join("lifting.safetensors")
+}
+
+/// The network.
+#[derive(Debug)]
+pub struct LiftingNet {
+    encoder: Encoder,
+    hidden: Linear,
+    head: Linear,
+}
+
+impl LiftingNet {
+    /// Builds (or loads) the network of `width` first-layer channels.
+    pub fn new(vb: VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
+        Ok(Self {
+            encoder: Encoder::new(&vb, width)?,
+            hidden: linear(Encoder::features(width), 64, vb.pp("fc"))?,
+            head: linear(64, 1, vb.pp("head"))?,
+        })
+    }
+
+    /// Multiply-adds of one forward pass for one candidate.
+    pub fn multiply_adds(width: usize) -> usize {
+        Encoder::multiply_adds(width) + Encoder::features(width) * 64 + 64
+    }
+
+    /// [N, 2, 64, 64] in [0, 1] to logits [N].
+    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let h = self.encoder.forward(x)?;
+        self.head
+            .forward(&self.hidden.forward(&h)?.relu()?)?
+            .squeeze(D::Minus1)
+    }
+}
+
+/// Trains on `dir`'s train split.
+pub fn train(
+    dir: &Path,
+    width: usize,
+    config: &TrainConfig,
+    progress: &dyn Fn(usize, usize, usize),
+) -> Result<(VarMap, History), NetError> {
+    let split = Split::open(dir, "train")?;
+    let (inputs, shape) = split.u8s("input")?;
+    if shape != [2, SIDE, SIDE] {
+        return Err(NetError::Input(format!(
+            "{}: inputs are {shape:?}, the Lifting network reads [2, {SIDE}, {SIDE}]",
+            dir.display()
+        )));
+    }
+    let (labels, _) = split.u8s("label")?;
+    let device = Device::Cpu;
+    let vars = VarMap::new();
+    let net = LiftingNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), width)?;
+    weights::seeded_init(&vars, config.seed)?;
+    let loss = |idx: &[usize], _training: bool| -> Result<Tensor, NetError> {
+        let logit = net.forward(&batch(inputs, idx, &device)?)?;
+        let held: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
+        let held = Tensor::from_vec(held, idx.len(), &device)?;
+        Ok(bce_with_logits(&logit, &held)?)
+    };
+    let history = fit(&vars, split.len, config, &loss, progress)?;
+    Ok((vars, history))
+}
+
+/// The trained network, ready to serve.
+#[derive(Debug)]
+pub struct LiftingModel {
+    net: LiftingNet,
+    device: Device,
+}
+
+impl LiftingModel {
+    /// Loads weights, refusing a file that does not fit the network.
+    pub fn load(path: &Path, width: usize) -> Result<Self, NetError> {
+        let device = Device::Cpu;
+        let vb = weights::load(path, &device)?;
+        let net =
+            LiftingNet::new(vb, width).map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
+        Ok(Self { net, device })
+    }
+
+    /// Wraps a freshly trained network.
+    pub fn from_vars(vars: &VarMap, width: usize) -> Result<Self, NetError> {
+        let device = Device::Cpu;
+        let net = LiftingNet::new(VarBuilder::from_varmap(vars, DType::F32, &device), width)?;
+        Ok(Self { net, device })
+    }
+
+    /// Probability that the part stays, per image (one batch).
+    pub fn predict(&self, batch: &[&TwoChannelImage]) -> Result<Vec<f32>, NetError> {
+        let bytes = pack(batch, "Lifting")?;
+        let idx: Vec<usize> = (0..batch.len()).collect();
+        self.predict_bytes(&bytes, &idx)
+    }
+
+    /// Probabilities for samples `idx` of packed U8 images.
+    pub fn predict_bytes(&self, bytes: &[u8], idx: &[usize]) -> Result<Vec<f32>, NetError> {
+        if idx.is_empty() {
+            return Ok(Vec::new());
+        }
+        let logit = self.net.forward(&batch(bytes, idx, &self.device)?)?;
+        Ok(candle_nn::ops::sigmoid(&logit)?.to_vec1()?)
+    }
+}
+
+/// Confusion of held / slipped and its MCC.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Confusion {
+    /// Held, predicted held.
+    pub tp: u32,
+    /// Slipped, predicted held.
+    pub fp: u32,
+    /// Held, predicted slipped.
+    #[serde(rename = "fn")]
+    pub fn_: u32,
+    /// Slipped, predicted slipped.
+    pub tn: u32,
+}
+
+impl Confusion {
+    /// Matthews correlation coefficient (0 when a margin is empty).
+    pub fn mcc(&self) -> f64 {
+        mcc(self.tp, self.fp, self.fn_, self.tn)
+    }
+
+    /// Counts one decision.
+    pub fn add(&mut self, truth: bool, predicted: bool) {
+        match (truth, predicted) {
+            (true, true) => self.tp += 1,
+            (false, true) => self.fp += 1,
+            (true, false) => self.fn_ += 1,
+            (false, false) => self.tn += 1,
+        }
+    }
+}
+
+/// The confusion of `model` on packed images `bytes` (N x 2 x 64 x 64)
+/// against `labels`.
+pub fn confusion(model: &LiftingModel, bytes: &[u8], labels: &[u8]) -> Result<Confusion, NetError> {
+    let mut c = Confusion::default();
+    let idx: Vec<usize> = (0..labels.len()).collect();
+    for chunk in idx.chunks(64) {
+        for (&i, p) in chunk.iter().zip(model.predict_bytes(bytes, chunk)?) {
+            c.add(labels[i] == 1, p >= 0.5);
+        }
+    }
+    Ok(c)
+}

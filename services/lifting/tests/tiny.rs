@@ -1,0 +1,70 @@
+//! A tiny Lifting network trained here on a tiny simulated dataset beats
+//! chance on held-out parts; bad weights files and inputs get clear errors.
+
+use std::path::PathBuf;
+
+use graspline_lifting::net::{LiftingModel, confusion, train};
+use graspline_nets::data::Split;
+use graspline_nets::train::TrainConfig;
+use graspline_proto::TwoChannelImage;
+use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("graspline-lifting-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
+    let data = dir("tiny");
+    let mut spec = DatasetSpec::new(DatasetKind::Lifting, 3);
+    (spec.n_train, spec.n_test) = (400, 100);
+    write_dataset(&spec, &data, &|_| {}).unwrap();
+    let config = TrainConfig {
+        epochs: 6,
+        batch: 32,
+        ..TrainConfig::default()
+    };
+    let (vars, _) = train(&data, 4, &config, &|_, _, _| {}).unwrap();
+    let model = LiftingModel::from_vars(&vars, 4).unwrap();
+    let test = Split::open(&data, "test").unwrap();
+    let (images, _) = test.u8s("input").unwrap();
+    let (labels, _) = test.u8s("label").unwrap();
+    let c = confusion(&model, images, labels).unwrap();
+    std::fs::remove_dir_all(&data).ok();
+    assert_eq!(c.tp + c.fp + c.fn_ + c.tn, 100);
+    assert!(c.mcc() > 0.2, "{c:?} mcc {}", c.mcc());
+}
+
+#[test]
+fn missing_weights_and_wrong_inputs_are_refused_by_name() {
+    let d = dir("bad");
+    let missing = LiftingModel::load(&d.join("none.safetensors"), 16).unwrap_err();
+    assert!(
+        missing.to_string().contains("none.safetensors"),
+        "{missing}"
+    );
+    let vars = graspline_nets::VarMap::new();
+    let _ = graspline_lifting::net::LiftingNet::new(
+        candle_nn::VarBuilder::from_varmap(
+            &vars,
+            candle_core::DType::F32,
+            &candle_core::Device::Cpu,
+        ),
+        4,
+    )
+    .unwrap();
+    graspline_nets::weights::save(&vars, &d.join("w4.safetensors")).unwrap();
+    let wrong = LiftingModel::load(&d.join("w4.safetensors"), 8).unwrap_err();
+    assert!(
+        wrong.to_string().contains("graspline train lifting"),
+        "{wrong}"
+    );
+    let model = LiftingModel::load(&d.join("w4.safetensors"), 4).unwrap();
+    let err = model
+        .predict(&[&TwoChannelImage::new(48, 64).unwrap()])
+        .unwrap_err();
+    assert!(err.to_string().contains("48 x 64"), "{err}");
+    std::fs::remove_dir_all(&d).ok();
+}
