@@ -226,8 +226,9 @@ fn genes3(row: ArrayView1<'_, f64>) -> [f64; 3] {
 /// collision-free pose, when one exists, is most often found widest open,
 /// and some exist only in a window of a few degrees: stratifying samples
 /// such a window at once, and evolution then closes b down. (Measured on
-/// the 343 test patches, NSGA-II 60 x 40: uniform start MCC 0.95, half
-/// open 0.97, all open 1.00; RESULTS.md.)
+/// the 343 test patches, clean MCC of NSGA-II: uniform start 0.75 and half
+/// open 0.96 at 40 x 40; three quarters open 0.98 and all open 1.00 at
+/// 60 x 40; RESULTS.md.)
 #[derive(Debug, Clone, Copy)]
 pub struct OpenStart;
 
