@@ -3,10 +3,17 @@
 
 mod bench_bus;
 mod bench_lowering;
+mod demo;
 mod eval;
+pub mod launchfile;
 mod peers;
+pub mod plan;
+mod report;
 mod sim;
+pub mod stages;
+pub mod supervisor;
 mod train;
+mod up;
 
 use std::ffi::OsString;
 
@@ -25,6 +32,21 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The main job: stream simulated objects through the local pipeline
+    /// and show what happened to every candidate.
+    Demo(demo::DemoArgs),
+    /// Plan grasps on one part image through the pipeline.
+    Plan(plan::PlanArgs),
+    /// Run the processes of a launch file (supervised).
+    Up(up::UpArgs),
+    /// Replace a running stage's implementation, losing nothing.
+    Swap(up::SwapArgs),
+    /// Change how many instances of a stage run.
+    Scale(up::ScaleArgs),
+    /// What a recording says: counts, reasons, latency, overlays.
+    Report(report::ReportArgs),
+    /// Run one pipeline process (what `up` starts; by hand on other hosts).
+    Stage(stages::StageArgs),
     /// Measure parts of the system.
     Bench {
         #[command(subcommand)]
@@ -90,6 +112,13 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
             what: BenchCommand::Lowering(args),
         } => bench_lowering::run(&args),
         Command::Eval { what } => eval::run(&what),
+        Command::Demo(args) => demo::run(&args),
+        Command::Plan(args) => plan::run(&args),
+        Command::Up(args) => up::up(&args),
+        Command::Swap(args) => up::swap(&args),
+        Command::Scale(args) => up::scale(&args),
+        Command::Report(args) => report::run(&args),
+        Command::Stage(args) => stages::run(&args),
         Command::Peers(args) => peers::run(&args),
         Command::Sim { what } => sim::run(&what),
         Command::Train { what } => train::run(&what),

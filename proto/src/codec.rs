@@ -16,7 +16,8 @@ use serde::{Serialize, de::DeserializeOwned};
 
 /// Version of the wire format. Bump on any change an old peer would misread.
 /// - 1: first version.
-pub const WIRE_VERSION: u8 = 1;
+/// - 2: candidates carry their route and attempt; control messages.
+pub const WIRE_VERSION: u8 = 2;
 
 const MAGIC: [u8; 2] = *b"GL";
 
@@ -35,6 +36,34 @@ pub enum MessageKind {
     AcceptedGrasp = 3,
     /// [`crate::DropEvent`]
     DropEvent = 4,
+    /// [`crate::MemberBeat`]
+    MemberBeat = 5,
+    /// [`crate::LedgerStatus`]
+    LedgerStatus = 6,
+    /// [`crate::Terminal`]
+    Terminal = 7,
+    /// [`crate::ControlRequest`]
+    ControlRequest = 8,
+    /// [`crate::ControlReply`]
+    ControlReply = 9,
+    /// [`crate::ObjectDone`]
+    ObjectDone = 10,
+}
+
+impl MessageKind {
+    /// Every kind, in tag order.
+    pub const ALL: [MessageKind; 10] = [
+        MessageKind::ObjectImage,
+        MessageKind::Candidate,
+        MessageKind::AcceptedGrasp,
+        MessageKind::DropEvent,
+        MessageKind::MemberBeat,
+        MessageKind::LedgerStatus,
+        MessageKind::Terminal,
+        MessageKind::ControlRequest,
+        MessageKind::ControlReply,
+        MessageKind::ObjectDone,
+    ];
 }
 
 impl MessageKind {
@@ -44,6 +73,12 @@ impl MessageKind {
             2 => MessageKind::Candidate,
             3 => MessageKind::AcceptedGrasp,
             4 => MessageKind::DropEvent,
+            5 => MessageKind::MemberBeat,
+            6 => MessageKind::LedgerStatus,
+            7 => MessageKind::Terminal,
+            8 => MessageKind::ControlRequest,
+            9 => MessageKind::ControlReply,
+            10 => MessageKind::ObjectDone,
             _ => return None,
         })
     }
@@ -55,6 +90,12 @@ impl MessageKind {
             MessageKind::Candidate => "Candidate",
             MessageKind::AcceptedGrasp => "AcceptedGrasp",
             MessageKind::DropEvent => "DropEvent",
+            MessageKind::MemberBeat => "MemberBeat",
+            MessageKind::LedgerStatus => "LedgerStatus",
+            MessageKind::Terminal => "Terminal",
+            MessageKind::ControlRequest => "ControlRequest",
+            MessageKind::ControlReply => "ControlReply",
+            MessageKind::ObjectDone => "ObjectDone",
         }
     }
 }

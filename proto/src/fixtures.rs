@@ -4,7 +4,7 @@
 
 use crate::{
     AcceptedGrasp, BinaryMask, Candidate, CandidateId, DropEvent, Evidence, GripperPose, Material,
-    ObjectId, ObjectImage, PhysicalParams, ReasonCode, Stage, TwoChannelImage,
+    ObjectId, ObjectImage, PhysicalParams, ReasonCode, Route, Stage, TwoChannelImage,
 };
 
 fn id(seq: u64, index: u16) -> CandidateId {
@@ -55,6 +55,8 @@ pub fn candidate_with_image(seq: u64, index: u16, side: u32) -> Candidate {
             name: "min_b_m".into(),
             value: 0.05,
         }],
+        route: Route::default(),
+        attempt: 0,
     }
 }
 
@@ -72,6 +74,8 @@ pub fn candidate_with_patch(seq: u64, index: u16) -> Candidate {
         pose: None,
         image: None,
         evidence: Vec::new(),
+        route: Route::default(),
+        attempt: 0,
     }
 }
 

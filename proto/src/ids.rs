@@ -3,12 +3,36 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 
 /// One object image entering the pipeline; unique per source run.
-#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(
+    Serialize,
+    Deserialize,
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    schemars::JsonSchema,
+)]
 pub struct ObjectId(pub u64);
 
 /// One candidate grasp point of one object. A replayed candidate keeps its
 /// id, which is what lets terminal events be deduplicated.
-#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(
+    Serialize,
+    Deserialize,
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    schemars::JsonSchema,
+)]
 pub struct CandidateId {
     /// The object the candidate lies on.
     pub object: ObjectId,

@@ -289,6 +289,62 @@ impl TwoChannelImage {
     }
 }
 
+/// JSON shape of an image as the recorder writes it: the postcard bytes
+/// become one base64 string (`field`), so Foxglove and the `mcap` reader
+/// see a compact, typed record.
+fn image_schema(title: &str, field: &str, what: &str) -> schemars::Schema {
+    let mut properties = serde_json::Map::new();
+    properties.insert(
+        "width".into(),
+        serde_json::json!({"type": "integer", "minimum": 1}),
+    );
+    properties.insert(
+        "height".into(),
+        serde_json::json!({"type": "integer", "minimum": 1}),
+    );
+    properties.insert(
+        field.into(),
+        serde_json::json!({"type": "string", "contentEncoding": "base64", "description": what}),
+    );
+    schemars::Schema::from(
+        serde_json::json!({
+            "title": title,
+            "type": "object",
+            "properties": properties,
+            "required": ["width", "height", field],
+        })
+        .as_object()
+        .expect("an object literal")
+        .clone(),
+    )
+}
+
+impl schemars::JsonSchema for BinaryMask {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "BinaryMask".into()
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        image_schema(
+            "BinaryMask",
+            "bits",
+            "row-major bits, least significant bit first, packed across rows (ceil(width * height / 8) bytes)",
+        )
+    }
+}
+
+impl schemars::JsonSchema for TwoChannelImage {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "TwoChannelImage".into()
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        image_schema(
+            "TwoChannelImage",
+            "data",
+            "two row-major u8 planes back to back: gripper, then object",
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -22,6 +22,7 @@
 #![warn(missing_docs)]
 
 pub mod codec;
+mod control;
 pub mod fixtures;
 mod ids;
 mod image;
@@ -30,11 +31,15 @@ mod reason;
 mod topic;
 
 pub use codec::{DecodeError, EncodeError, Message, MessageKind, WIRE_VERSION};
+pub use control::{
+    ControlReply, ControlRequest, LedgerStatus, MemberBeat, MemberLoad, MemberState, ObjectDone,
+    Outcome, ReasonCount, Terminal,
+};
 pub use ids::{CandidateId, ObjectId};
 pub use image::{BinaryMask, ImageError, TwoChannelImage};
 pub use messages::{
     AcceptedGrasp, Candidate, DropEvent, Evidence, GripperPose, Material, ObjectImage,
-    PhysicalParams, Stage, Verdict,
+    PhysicalParams, Route, Stage, Verdict,
 };
 pub use reason::ReasonCode;
 pub use topic::{Root, RootError, Topic, topics};

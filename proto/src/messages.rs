@@ -9,7 +9,19 @@ use crate::image::{BinaryMask, TwoChannelImage};
 use crate::reason::ReasonCode;
 
 /// A pipeline stage, as named in events and evidence.
-#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(
+    Serialize,
+    Deserialize,
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    schemars::JsonSchema,
+)]
 pub enum Stage {
     /// The object source (simulator or camera); makes the candidates.
     Source,
@@ -35,7 +47,7 @@ impl Stage {
 
 /// Material preset of a plate; the density travels separately in
 /// [`PhysicalParams`] so that `Custom` needs no table.
-#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq, Hash, schemars::JsonSchema)]
 pub enum Material {
     /// 7850 kg/m^3.
     Steel,
@@ -48,7 +60,7 @@ pub enum Material {
 }
 
 /// The physics assumed for an object. SI units.
-#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, schemars::JsonSchema)]
 pub struct PhysicalParams {
     /// Material preset.
     pub material: Material,
@@ -88,7 +100,7 @@ impl PhysicalParams {
 /// Frame: pixel (u, v) has u to the right and v down; its centre lies at
 /// metres `((u + 0.5) * m_per_px, (v + 0.5) * m_per_px)` from the image's
 /// top-left corner.
-#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq, schemars::JsonSchema)]
 pub struct ObjectImage {
     /// Id of this object in this run.
     pub object_id: ObjectId,
@@ -102,7 +114,7 @@ pub struct ObjectImage {
 
 /// Gripper parameters of one grasp: opening width, closing-axis angle and
 /// translation along that axis (the gripper centre is `p + t * u(theta)`).
-#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, schemars::JsonSchema)]
 pub struct GripperPose {
     /// Opening width b in m, in [0, 0.08].
     pub b_m: f32,
@@ -114,7 +126,7 @@ pub struct GripperPose {
 
 /// One number behind a decision ("min_overlap_px" = 3), named by the stage
 /// that measured it.
-#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq, schemars::JsonSchema)]
 pub struct Evidence {
     /// Stage that measured it.
     pub stage: Stage,
@@ -126,7 +138,7 @@ pub struct Evidence {
 
 /// A candidate grasp as it travels from stage to stage; each stage fills in
 /// what it learned and passes it on.
-#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq, schemars::JsonSchema)]
 pub struct Candidate {
     /// Which candidate this is.
     pub id: CandidateId,
@@ -148,10 +160,42 @@ pub struct Candidate {
     pub image: Option<TwoChannelImage>,
     /// Numbers each stage measured so far.
     pub evidence: Vec<Evidence>,
+    /// Which instance of each stage is to take it (set by the source).
+    pub route: Route,
+    /// 0 the first time; the source's replays count up.
+    pub attempt: u8,
+}
+
+/// The instance ("member") of each stage a candidate is addressed to.
+/// Every instance of a stage hears every candidate on the stage's topic
+/// and takes only those addressed to it: load is shared with no
+/// duplicates, and a swap is the source addressing a new member.
+#[derive(
+    Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq, Hash, Default, schemars::JsonSchema,
+)]
+pub struct Route {
+    /// Member id of the Lowering instance.
+    pub lowering: u32,
+    /// Member id of the Closing instance.
+    pub closing: u32,
+    /// Member id of the Lifting instance.
+    pub lifting: u32,
+}
+
+impl Route {
+    /// The member addressed at `stage` (`None` for the source).
+    pub fn member(&self, stage: Stage) -> Option<u32> {
+        match stage {
+            Stage::Source => None,
+            Stage::Lowering => Some(self.lowering),
+            Stage::Closing => Some(self.closing),
+            Stage::Lifting => Some(self.lifting),
+        }
+    }
 }
 
 /// Terminal event: the candidate passed all three steps.
-#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq, schemars::JsonSchema)]
 pub struct AcceptedGrasp {
     /// Which candidate.
     pub id: CandidateId,
@@ -169,7 +213,7 @@ pub struct AcceptedGrasp {
 }
 
 /// Terminal event: the candidate was dropped by `stage` for `reason`.
-#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq, schemars::JsonSchema)]
 pub struct DropEvent {
     /// Which candidate.
     pub id: CandidateId,

@@ -7,7 +7,19 @@ use crate::messages::Stage;
 /// Why a candidate left the pipeline. A stable code: append variants only
 /// (the encoding is positional) and never reuse a retired one. The numbers
 /// behind the decision travel beside it as `Evidence`.
-#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(
+    Serialize,
+    Deserialize,
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    schemars::JsonSchema,
+)]
 pub enum ReasonCode {
     /// Lowering: no collision-free pose of the open gripper within b_max
     /// (object too wide or crowded there).

@@ -5,6 +5,9 @@ use std::fmt;
 use std::marker::PhantomData;
 
 use crate::codec::Message;
+use crate::control::{
+    ControlReply, ControlRequest, LedgerStatus, MemberBeat, ObjectDone, Terminal,
+};
 use crate::messages::{AcceptedGrasp, Candidate, DropEvent, ObjectImage};
 
 /// The root prefix of every topic (`graspline` by default): slash-separated
@@ -124,15 +127,38 @@ pub mod topics {
     /// Terminal: drop-outs with their reasons, from every stage.
     pub const DROPPED: Topic<DropEvent> = Topic::new("dropped");
 
+    /// The one deduplicated terminal record per candidate (the source).
+    pub const TERMINAL: Topic<Terminal> = Topic::new("terminal");
+    /// Objects whose every candidate is terminal (the source).
+    pub const OBJECTS_DONE: Topic<ObjectDone> = Topic::new("objects/done");
+    /// Object images sent by clients (`graspline plan`) for the source to
+    /// put through the pipeline; answered on `terminal` and `objects/done`.
+    pub const REQUESTS: Topic<ObjectImage> = Topic::new("requests");
+    /// Stage instances' heartbeats.
+    pub const MEMBERS: Topic<MemberBeat> = Topic::new("control/members");
+    /// The source's ledger.
+    pub const LEDGER: Topic<LedgerStatus> = Topic::new("control/ledger");
+    /// Requests to the supervisor (`graspline swap`).
+    pub const CONTROL: Topic<ControlRequest> = Topic::new("control/requests");
+    /// The supervisor's answers.
+    pub const CONTROL_REPLIES: Topic<ControlReply> = Topic::new("control/replies");
+
     /// Every topic suffix with the message kind it carries, for recorders
     /// and docs.
-    pub const ALL: [(&str, crate::MessageKind); 6] = [
+    pub const ALL: [(&str, crate::MessageKind); 13] = [
         (OBJECTS.suffix, crate::MessageKind::ObjectImage),
         (LOWERING_IN.suffix, crate::MessageKind::Candidate),
         (CLOSING_IN.suffix, crate::MessageKind::Candidate),
         (LIFTING_IN.suffix, crate::MessageKind::Candidate),
         (ACCEPTED.suffix, crate::MessageKind::AcceptedGrasp),
         (DROPPED.suffix, crate::MessageKind::DropEvent),
+        (TERMINAL.suffix, crate::MessageKind::Terminal),
+        (OBJECTS_DONE.suffix, crate::MessageKind::ObjectDone),
+        (REQUESTS.suffix, crate::MessageKind::ObjectImage),
+        (MEMBERS.suffix, crate::MessageKind::MemberBeat),
+        (LEDGER.suffix, crate::MessageKind::LedgerStatus),
+        (CONTROL.suffix, crate::MessageKind::ControlRequest),
+        (CONTROL_REPLIES.suffix, crate::MessageKind::ControlReply),
     ];
 }
 

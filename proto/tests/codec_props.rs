@@ -102,6 +102,12 @@ fn candidate() -> impl Strategy<Value = Candidate> {
                 pose,
                 image,
                 evidence,
+                route: graspline_proto::Route {
+                    lowering: u32::from(of),
+                    closing: 2,
+                    lifting: u32::MAX,
+                },
+                attempt: (of % 7) as u8,
             },
         )
 }

@@ -100,6 +100,11 @@ impl IoxBus {
     pub(crate) fn publisher(&self, topic: &str) -> Result<IoxPublisher, BusError> {
         let service = self.pubsub(topic)?;
         let stall = self.config.stall_timeout;
+        let watch = DeadReceiverWatch {
+            service: self.pubsub(topic)?,
+            config: self.node.config().clone(),
+            last_check: std::sync::Mutex::new(None),
+        };
         let publisher = service
             .publisher_builder()
             // Static, not growing: iceoryx2 drops ("Lost chunk") a sample
@@ -111,6 +116,13 @@ impl IoxBus {
             // Wait (iceoryx2 spins, then yields, then sleeps) while a
             // subscriber is full; give up loudly after the stall timeout.
             .set_backpressure_handler(move |info: &BackpressureInfo| {
+                // A subscriber of a killed process never drains: once its
+                // node is reaped its port leaves the service, and the data
+                // meant for it is dropped (the process is gone) instead of
+                // stalling every live receiver behind it.
+                if watch.receiver_gone(info) {
+                    return BackpressureAction::DiscardData;
+                }
                 if info.elapsed_time < stall {
                     BackpressureAction::Retry
                 } else {
@@ -184,6 +196,51 @@ impl IoxBus {
     }
 }
 
+/// Finds out, at most every half second of a blocked send, whether the
+/// full receiver belongs to a dead process.
+struct DeadReceiverWatch {
+    service: PubSubFactory<Svc, [u8], ()>,
+    config: Config,
+    last_check: std::sync::Mutex<Option<Instant>>,
+}
+
+/// A live subscriber drains its queue within this long.
+const DEAD_CHECK_AFTER: Duration = Duration::from_millis(500);
+
+impl DeadReceiverWatch {
+    fn receiver_gone(&self, info: &BackpressureInfo) -> bool {
+        if info.elapsed_time < DEAD_CHECK_AFTER {
+            return false;
+        }
+        {
+            let Ok(mut last) = self.last_check.lock() else {
+                return false;
+            };
+            if last.is_some_and(|t| t.elapsed() < DEAD_CHECK_AFTER) {
+                return false;
+            }
+            *last = Some(Instant::now());
+        }
+        // Reaping is what removes a dead node's ports from the service.
+        let _ = Node::<Svc>::list(&self.config, |state| {
+            if let NodeState::Dead(view) = state {
+                let _ = view.try_remove_stale_resources();
+            }
+            CallbackProgression::Continue
+        });
+        let mut present = false;
+        self.service.dynamic_config().list_subscribers(|d| {
+            if d.subscriber_id.value() == info.receiver_port_id {
+                present = true;
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        !present
+    }
+}
+
 pub(crate) struct IoxPublisher {
     topic: String,
     max_len: usize,
@@ -233,7 +290,8 @@ impl IoxPublisher {
             self.notifier
                 .notify()
                 .map_err(|e| BusError::iox(&self.topic, e))?;
-            if delivered >= expected {
+            // A receiver of a dead process may have left during the send.
+            if delivered >= expected || delivered >= self.subscriber_count() {
                 return Ok(());
             }
             // iceoryx2 silently skips a subscriber whose queue is full while

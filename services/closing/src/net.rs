@@ -30,6 +30,10 @@ const TURN_SCALE: f32 = 0.5;
 /// The command that makes the committed weights.
 pub const TRAIN_COMMAND: &str = "graspline train closing";
 
+/// First-layer channels of the shipped weights (the files do not record
+/// it; `graspline train` takes `--width`, 16 by default).
+pub const DEFAULT_WIDTH: usize = 16;
+
 /// `$GRASPLINE_MODELS/closing.safetensors`, else the source tree's
 /// `models/`.
 pub fn default_model_path() -> std::path::PathBuf {

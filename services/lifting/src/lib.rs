@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod net;
+pub mod stage;
 
 use graspline_proto::{AcceptedGrasp, Candidate, Topic, topics};
 

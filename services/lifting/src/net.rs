@@ -17,6 +17,10 @@ pub use graspline_nets::encoder::SIDE;
 /// The command that makes the committed weights.
 pub const TRAIN_COMMAND: &str = "graspline train lifting";
 
+/// First-layer channels of the shipped weights (the files do not record
+/// it; `graspline train` takes `--width`, 16 by default).
+pub const DEFAULT_WIDTH: usize = 16;
+
 /// `$GRASPLINE_MODELS/lifting.safetensors`, else the source tree's
 /// `models/`.
 pub fn default_model_path() -> std::path::PathBuf {

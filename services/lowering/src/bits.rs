@@ -225,6 +225,11 @@ impl TipTable {
         Self::build(elm, Self::B_STEP_M, Self::THETA_STEP_DEG)
     }
 
+    /// Radii on the lattice (inner-face distances 0, step, ...).
+    pub fn radii(&self) -> usize {
+        self.n_r
+    }
+
     /// The nearest lattice index of distance `r_m` (None beyond the table,
     /// where a tip lies off the patch), and of direction `phi_rad`.
     pub fn snap(&self, r_m: Real, phi_rad: Real) -> (Option<usize>, usize) {

@@ -207,12 +207,65 @@ impl<'a> Problem<'a> {
                 best = Some(pose);
             }
         }
+        let best = best.map(|p| self.closed_down(p));
         let (least, least_b) = self.least.get();
         SearchOutcome {
             pose: best,
             min_collision_px: if best.is_some() { 0 } else { least },
             min_collision_b_m: least_b,
             evaluations: self.evaluations.get(),
+        }
+    }
+}
+
+impl Problem<'_> {
+    /// Closes a collision-free pose's tips towards the candidate, one
+    /// lattice step at a time and each tip on its own, while they stay
+    /// free and |t| within t_max. The objective b is separable per tip at a
+    /// fixed angle, and an evolutionary search stops short of it: GDE3's
+    /// differences are all zero in b on the open-face start, NSGA-II's
+    /// mutation only approaches it (the first pipeline run showed GDE3
+    /// poses at b_max on 1 cm wide parts).
+    fn closed_down(&self, pose: LatticePose) -> LatticePose {
+        let n = self.table.radii();
+        let step = self.table.r_step_m;
+        let [(right, j), (left, k)] = pose.tips;
+        let mut at = [right.unwrap_or(n), left.unwrap_or(n)];
+        let angle = [j, k];
+        let free = |i: usize, a: usize| {
+            self.object
+                .overlap(&self.table.tip(Some(i).filter(|&i| i < n), a))
+                == 0
+        };
+        loop {
+            let mut moved = false;
+            for side in 0..2 {
+                let (mine, other) = (at[side], at[1 - side]);
+                if mine == 0 {
+                    continue;
+                }
+                let t = (mine as Real - 1.0 - other as Real).abs() * step / 2.0;
+                if t <= self.t_max_m + 1e-6 && free(mine - 1, angle[side]) {
+                    at[side] = mine - 1;
+                    moved = true;
+                }
+            }
+            if !moved {
+                break;
+            }
+        }
+        if at == [right.unwrap_or(n), left.unwrap_or(n)] {
+            return pose;
+        }
+        let (r, l) = (at[0] as Real * step, at[1] as Real * step);
+        LatticePose {
+            b_m: r + l,
+            theta_rad: pose.theta_rad,
+            t_m: (r - l) / 2.0,
+            tips: [
+                (Some(at[0]).filter(|&i| i < n), j),
+                (Some(at[1]).filter(|&i| i < n), k),
+            ],
         }
     }
 }
@@ -407,9 +460,10 @@ mod tests {
             let pose = found
                 .pose
                 .unwrap_or_else(|| panic!("{optimiser:?} {found:?}"));
-            // 11 px = 2.2 cm: the tips must straddle it, across the bar.
+            // 11 px = 2.2 cm: the tips must straddle it, across the bar,
+            // and close down to it (within the lattice and a pixel a side).
             assert!(
-                pose.b_m > 0.02 && pose.b_m <= 0.08,
+                pose.b_m > 0.02 && pose.b_m <= 0.03,
                 "{optimiser:?} {pose:?}"
             );
             let across = pose.theta_rad.cos().abs();

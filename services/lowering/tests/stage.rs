@@ -27,6 +27,8 @@ fn candidate(patch: Option<BinaryMask>, m_per_px: f32) -> Candidate {
         pose: None,
         image: None,
         evidence: Vec::new(),
+        route: Default::default(),
+        attempt: 0,
     }
 }
 

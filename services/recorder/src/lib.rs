@@ -1,5 +1,294 @@
-//! The recorder: every stream of a run into MCAP (Foxglove-readable), and
-//! the reports that explain each drop-out from it.
+//! The recorder: every stream of a run into one MCAP file that Foxglove
+//! opens, and the report that explains each drop-out from it.
 //!
-//! Not built yet: this crate reserves its place in the workspace. It will
-//! record every entry of [`graspline_proto::topics::ALL`]. See issue 6.
+//! Channels are the bus topics (`/objects`, `/lowering/in`, ...,
+//! `/terminal`, `/control/ledger`), each message as JSON with a JSON
+//! Schema derived from the wire types (images as base64 strings), plus two
+//! Foxglove views: `/objects/image` (foxglove.RawImage of each object)
+//! and `/objects/annotations` (foxglove.ImageAnnotations: every candidate
+//! of a finished object as a circle coloured by the stage that dropped
+//! it, green when accepted). Chunks are closed every 250 ms, so a killed
+//! recorder leaves a file readable up to its last quarter second.
+#![warn(missing_docs)]
+
+mod json;
+pub mod overlay;
+pub mod report;
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use graspline_bus::{Bus, BusError};
+use graspline_pipeline::StopFlag;
+use graspline_proto::{CandidateId, MessageKind, ObjectId, ObjectImage, Outcome, Stage, topics};
+
+pub use json::{message_json, schema_json};
+
+/// Why a recording failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The bus refused a subscription.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// The file could not be written.
+    #[error("{path}: {error}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// The MCAP writer failed.
+    #[error("{path}: MCAP: {error}")]
+    Mcap {
+        /// The file.
+        path: String,
+        /// Why.
+        error: mcap::McapError,
+    },
+}
+
+/// What the recorder wrote.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RecordReport {
+    /// Messages written, all channels.
+    pub messages: u64,
+    /// Messages that did not decode (written nowhere, counted here).
+    pub undecodable: u64,
+}
+
+/// How often a chunk is closed and flushed.
+const FLUSH_EVERY: Duration = Duration::from_millis(250);
+
+struct Channels {
+    ids: HashMap<&'static str, u16>,
+    image: u16,
+    annotations: u16,
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// A path not yet taken: `run.mcap`, else `run-1.mcap`, `run-2.mcap`...
+/// (a restarted recorder never overwrites its predecessor's file).
+pub fn fresh_path(path: &Path) -> PathBuf {
+    if !path.exists() {
+        return path.to_owned();
+    }
+    let stem = path
+        .file_stem()
+        .map_or("run".into(), |s| s.to_string_lossy().into_owned());
+    let ext = path
+        .extension()
+        .map_or("mcap".into(), |s| s.to_string_lossy().into_owned());
+    (1..)
+        .map(|i| path.with_file_name(format!("{stem}-{i}.{ext}")))
+        .find(|p| !p.exists())
+        .expect("some suffix is free")
+}
+
+/// The candidates of objects not yet finished, for the annotations.
+#[derive(Default)]
+struct Pending {
+    points: HashMap<CandidateId, [f32; 2]>,
+    outcomes: HashMap<CandidateId, Option<Stage>>,
+    sizes: HashMap<ObjectId, (u32, u32)>,
+}
+
+/// Records every topic of `bus` into `path` until `stop` is set.
+pub fn record(bus: &Bus, path: &Path, stop: &StopFlag) -> Result<RecordReport, RecordError> {
+    let path = fresh_path(path);
+    let name = path.display().to_string();
+    let io = |error| RecordError::Io {
+        path: name.clone(),
+        error,
+    };
+    let mc = |error| RecordError::Mcap {
+        path: name.clone(),
+        error,
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    let file = File::create(&path).map_err(io)?;
+    let mut writer = mcap::WriteOptions::new()
+        .profile("graspline")
+        .compression(Some(mcap::Compression::Zstd))
+        .create(BufWriter::new(file))
+        .map_err(mc)?;
+    let mut channels = Channels {
+        ids: HashMap::new(),
+        image: 0,
+        annotations: 0,
+    };
+    for (suffix, kind) in topics::ALL {
+        let schema = writer
+            .add_schema(kind.name(), "jsonschema", &schema_json(kind))
+            .map_err(mc)?;
+        let id = writer
+            .add_channel(schema, &format!("/{suffix}"), "json", &Default::default())
+            .map_err(mc)?;
+        channels.ids.insert(suffix, id);
+    }
+    let raw = writer
+        .add_schema(
+            "foxglove.RawImage",
+            "jsonschema",
+            json::RAW_IMAGE_SCHEMA.as_bytes(),
+        )
+        .map_err(mc)?;
+    channels.image = writer
+        .add_channel(raw, "/objects/image", "json", &Default::default())
+        .map_err(mc)?;
+    let ann = writer
+        .add_schema(
+            "foxglove.ImageAnnotations",
+            "jsonschema",
+            json::IMAGE_ANNOTATIONS_SCHEMA.as_bytes(),
+        )
+        .map_err(mc)?;
+    channels.annotations = writer
+        .add_channel(ann, "/objects/annotations", "json", &Default::default())
+        .map_err(mc)?;
+
+    // One raw subscriber per topic, all pumped into one channel; the
+    // subscribers push back on publishers rather than overflow, so under
+    // load the pipeline slows down instead of the recording losing events.
+    let (tx, rx) = mpsc::channel::<(usize, u64, Vec<u8>)>();
+    let quit = Arc::new(AtomicBool::new(false));
+    let mut pumps = Vec::new();
+    for (i, (suffix, _)) in topics::ALL.iter().enumerate() {
+        let mut sub = bus.raw_subscriber(&format!("{}/{suffix}", bus.config().root))?;
+        let (tx, quit) = (tx.clone(), Arc::clone(&quit));
+        pumps.push(std::thread::spawn(move || -> Result<(), BusError> {
+            while !quit.load(Ordering::Relaxed) {
+                let deadline = Some(Instant::now() + Duration::from_millis(50));
+                if let Some(bytes) = sub.recv_with(deadline, <[u8]>::to_vec)?
+                    && tx.send((i, now_ns(), bytes)).is_err()
+                {
+                    break;
+                }
+            }
+            Ok(())
+        }));
+    }
+    drop(tx);
+
+    let mut report = RecordReport::default();
+    let mut pending = Pending::default();
+    let mut sequence = 0u32;
+    let mut last_flush = Instant::now();
+    let mut stopping_since: Option<Instant> = None;
+    loop {
+        if stopping_since.is_none() && stop.is_set() {
+            stopping_since = Some(Instant::now());
+        }
+        let wait = if stopping_since.is_some() {
+            Duration::from_millis(200)
+        } else {
+            Duration::from_millis(50)
+        };
+        match rx.recv_timeout(wait) {
+            Ok((i, t, bytes)) => {
+                let (suffix, kind) = topics::ALL[i];
+                let Ok(value) = message_json(kind, &bytes) else {
+                    report.undecodable += 1;
+                    continue;
+                };
+                let mut write = |channel: u16, data: &[u8]| {
+                    sequence = sequence.wrapping_add(1);
+                    writer.write_to_known_channel(
+                        &mcap::records::MessageHeader {
+                            channel_id: channel,
+                            sequence,
+                            log_time: t,
+                            publish_time: t,
+                        },
+                        data,
+                    )
+                };
+                let data = serde_json::to_vec(&value).expect("JSON values serialise");
+                write(channels.ids[suffix], &data).map_err(mc)?;
+                report.messages += 1;
+                // The Foxglove views.
+                if suffix == topics::OBJECTS.suffix() || suffix == topics::REQUESTS.suffix() {
+                    if let Ok(o) = graspline_proto::codec::decode::<ObjectImage>(&bytes) {
+                        pending
+                            .sizes
+                            .insert(o.object_id, (o.mask.width(), o.mask.height()));
+                        let image = json::raw_image(&o, t);
+                        write(channels.image, &serde_json::to_vec(&image).expect("JSON"))
+                            .map_err(mc)?;
+                    }
+                } else if suffix == topics::LOWERING_IN.suffix() {
+                    if let Some(id) = json::candidate_id(&value) {
+                        let p = &value["point_px"];
+                        let point = [
+                            p[0].as_f64().unwrap_or(0.0) as f32,
+                            p[1].as_f64().unwrap_or(0.0) as f32,
+                        ];
+                        pending.points.insert(id, point);
+                    }
+                } else if suffix == topics::TERMINAL.suffix() {
+                    if let Ok(term) =
+                        graspline_proto::codec::decode::<graspline_proto::Terminal>(&bytes)
+                    {
+                        let stage = match &term.outcome {
+                            Outcome::Accepted(_) => None,
+                            Outcome::Dropped(d) => Some(d.stage),
+                        };
+                        pending.outcomes.insert(term.outcome.id(), stage);
+                    }
+                } else if suffix == topics::OBJECTS_DONE.suffix()
+                    && let Ok(done) =
+                        graspline_proto::codec::decode::<graspline_proto::ObjectDone>(&bytes)
+                {
+                    let ann = json::annotations(
+                        done.object_id,
+                        &mut pending.points,
+                        &mut pending.outcomes,
+                        t,
+                    );
+                    pending.sizes.remove(&done.object_id);
+                    write(
+                        channels.annotations,
+                        &serde_json::to_vec(&ann).expect("JSON"),
+                    )
+                    .map_err(mc)?;
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                // Stopping: once the queues have been quiet for a while,
+                // everything published before the stop is in.
+                if stopping_since.is_some() {
+                    break;
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        if last_flush.elapsed() >= FLUSH_EVERY {
+            writer.flush().map_err(mc)?;
+            last_flush = Instant::now();
+        }
+    }
+    quit.store(true, Ordering::Relaxed);
+    for p in pumps {
+        let _ = p.join();
+    }
+    writer.finish().map_err(mc)?;
+    Ok(report)
+}
+
+/// The kinds the recorder knows, for docs and tests.
+pub fn kinds() -> &'static [MessageKind] {
+    &MessageKind::ALL
+}

@@ -297,6 +297,8 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
             pose: None,
             image: None,
             evidence: Vec::new(),
+            route: Default::default(),
+            attempt: 0,
         };
         let (positive, floats) = match w.truth.lowering(&candidate) {
             Verdict::Pass(c) => {

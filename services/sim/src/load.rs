@@ -181,6 +181,41 @@ pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result
     } else {
         image.to_luma8()
     };
+    part_from_grey(name, &grey, mm_per_px, material)
+}
+
+/// A part from an object mask as it travels on the bus: what the
+/// simulator twins simulate when they stand in for a learned stage.
+pub fn part_from_mask(
+    mask: &graspline_proto::BinaryMask,
+    m_per_px: Real,
+    physics: PhysicalParams,
+) -> Result<Part, LoadError> {
+    let grey = image::GrayImage::from_fn(mask.width(), mask.height(), |u, v| {
+        image::Luma([if mask.get(u, v) { 255 } else { 0 }])
+    });
+    let mut part = part_from_grey(
+        "object image".into(),
+        &grey,
+        m_per_px * 1000.0,
+        physics.material,
+    )?;
+    part.physics = physics;
+    Ok(part)
+}
+
+fn part_from_grey(
+    name: String,
+    grey: &image::GrayImage,
+    mm_per_px: Real,
+    material: Material,
+) -> Result<Part, LoadError> {
+    if !(mm_per_px.is_finite() && mm_per_px > 0.0) {
+        return Err(LoadError::BadScale {
+            path: name,
+            mm_per_px,
+        });
+    }
     let mut grey_pixels = grey
         .enumerate_pixels()
         .filter(|(_, _, p)| p.0[0] > BINARY_TOLERANCE && p.0[0] < 255 - BINARY_TOLERANCE);

@@ -130,6 +130,11 @@ impl GroundTruth {
         self.parts.insert(id, part);
     }
 
+    /// Forgets the part behind `id`.
+    pub fn remove(&mut self, id: ObjectId) {
+        self.parts.remove(&id);
+    }
+
     fn part(&self, id: CandidateId) -> Option<&PlacedPart> {
         self.parts.get(&id.object)
     }
@@ -227,7 +232,12 @@ impl GroundTruth {
                 next.pose = Some(pose);
                 next.evidence.extend(evidence(
                     Stage::Lowering,
-                    &[("b_m", pose.b_m), ("overlap_m2", 0.0)],
+                    &[
+                        ("b_m", pose.b_m),
+                        ("theta_rad", pose.theta_rad),
+                        ("t_m", pose.t_m),
+                        ("overlap_m2", 0.0),
+                    ],
                 ));
                 let grasp = Self::grasp(placed, c, &pose);
                 next.image = self.view_before(placed, &grasp).ok();
@@ -294,10 +304,18 @@ impl GroundTruth {
     }
 
     fn closing_evidence(r: &ClosingResult) -> Vec<Evidence> {
+        // The rigid motion about the gripper centre, as the Closing
+        // network predicts it: q -> R(turn) q + shift, gripper frame.
+        let com = nalgebra::Vector2::new(r.object_com[0], r.object_com[1]);
+        let com0 = com - nalgebra::Vector2::new(r.object_shift_m[0], r.object_shift_m[1]);
+        let shift = com - nalgebra::Rotation2::new(r.object_turn_rad) * com0;
         evidence(
             Stage::Closing,
             &[
                 ("final_width_m", r.final_width_m),
+                ("motion_shift_x_m", shift.x),
+                ("motion_shift_y_m", shift.y),
+                ("motion_turn_rad", r.object_turn_rad),
                 ("object_shift_x_m", r.object_shift_m[0]),
                 ("object_shift_y_m", r.object_shift_m[1]),
                 ("object_turn_rad", r.object_turn_rad),

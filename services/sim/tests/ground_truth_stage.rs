@@ -52,6 +52,8 @@ fn candidate_at_centre(id: u64) -> Candidate {
         pose: None,
         image: None,
         evidence: Vec::new(),
+        route: Default::default(),
+        attempt: 0,
     }
 }
 

@@ -1,0 +1,649 @@
+//! The source's ledger: which candidates are in flight, where each is and
+//! which member holds it; which to send again; the one terminal record of
+//! each. Pure logic over messages and instants, so every rule is tested
+//! in-process without a bus or a clock.
+//!
+//! The rules (ARCHITECTURE.md, "Candidate accounting"):
+//! - a candidate is addressed to one serving member of every stage when
+//!   sent (the least loaded; ties to the lowest member id);
+//! - its position is followed on the stage topics; it is sent again from
+//!   the start, to live members, when the member holding it is no longer
+//!   heard from or it has made no progress for `replay_after`;
+//! - the first terminal event of a candidate becomes its [`Terminal`]
+//!   record; later ones (a replay racing a slow original) are counted as
+//!   duplicates and go no further.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::time::{Duration, Instant};
+
+use graspline_proto::{
+    Candidate, CandidateId, LedgerStatus, MemberBeat, MemberLoad, MemberState, ObjectDone,
+    ObjectId, ObjectImage, Outcome, ReasonCount, Route, Stage, Terminal,
+};
+
+/// Limits and timeouts of the ledger.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LedgerConfig {
+    /// Most candidates in flight before the source holds back new objects
+    /// (default 240: eight objects of 30).
+    pub window: usize,
+    /// A member not heard from for this long is gone (default 1 s; it
+    /// beats every 100 ms). Only speed depends on it: a member wrongly
+    /// declared gone costs a replay, and dedup absorbs the duplicate.
+    pub member_timeout: Duration,
+    /// A candidate that made no progress for this long is sent again
+    /// (default 10 s).
+    pub replay_after: Duration,
+}
+
+impl Default for LedgerConfig {
+    fn default() -> Self {
+        Self {
+            window: 240,
+            member_timeout: Duration::from_secs(1),
+            replay_after: Duration::from_secs(10),
+        }
+    }
+}
+
+/// The stages a candidate visits, in order.
+pub const STAGES: [Stage; 3] = [Stage::Lowering, Stage::Closing, Stage::Lifting];
+
+#[derive(Debug)]
+struct Member {
+    state: MemberState,
+    implementation: String,
+    last_heard: Instant,
+}
+
+#[derive(Debug)]
+struct Track {
+    /// As first sent (patch, no pose): what a replay sends again.
+    original: Candidate,
+    stage: Stage,
+    route: Route,
+    first_sent: Instant,
+    progressed: Instant,
+    attempts: u8,
+}
+
+#[derive(Debug)]
+struct ObjectTrack {
+    image: ObjectImage,
+    candidates: u16,
+    remaining: u16,
+    accepted: u16,
+    started: Instant,
+}
+
+/// What the source must publish: the object (for the simulator twins)
+/// and its candidates, addressed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Send {
+    /// The object the candidates lie on.
+    pub object: ObjectImage,
+    /// The candidates, routed.
+    pub candidates: Vec<Candidate>,
+}
+
+/// What a terminal event led to.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Heard {
+    /// The first terminal event of a candidate in flight: its record, and
+    /// the object's summary when it was its last candidate.
+    Recorded(Terminal, Option<ObjectDone>),
+    /// A second terminal event of a candidate already recorded.
+    Duplicate,
+    /// A candidate this ledger never sent (another run's, a restarted
+    /// source's predecessor's).
+    Unknown,
+}
+
+/// The ledger.
+#[derive(Debug)]
+pub struct Ledger {
+    config: LedgerConfig,
+    members: BTreeMap<(Stage, u32), Member>,
+    tracks: HashMap<CandidateId, Track>,
+    objects: HashMap<ObjectId, ObjectTrack>,
+    recorded: HashSet<CandidateId>,
+    next_seq: u64,
+    objects_admitted: u64,
+    objects_done: u64,
+    accepted: u64,
+    dropped: BTreeMap<(Stage, graspline_proto::ReasonCode), u64>,
+    replays: u64,
+    duplicates: u64,
+}
+
+impl Ledger {
+    /// An empty ledger.
+    pub fn new(config: LedgerConfig) -> Self {
+        Self {
+            config,
+            members: BTreeMap::new(),
+            tracks: HashMap::new(),
+            objects: HashMap::new(),
+            recorded: HashSet::new(),
+            next_seq: 0,
+            objects_admitted: 0,
+            objects_done: 0,
+            accepted: 0,
+            dropped: BTreeMap::new(),
+            replays: 0,
+            duplicates: 0,
+        }
+    }
+
+    /// Notes a member's heartbeat. True when the member set or a state
+    /// changed (worth publishing the status at once).
+    pub fn hear_member(&mut self, beat: &MemberBeat, now: Instant) -> bool {
+        let key = (beat.stage, beat.member);
+        let changed = self.members.get(&key).is_none_or(|m| m.state != beat.state);
+        self.members.insert(
+            key,
+            Member {
+                state: beat.state,
+                implementation: beat.implementation.clone(),
+                last_heard: now,
+            },
+        );
+        changed
+    }
+
+    /// Candidates in flight.
+    pub fn in_flight(&self) -> usize {
+        self.tracks.len()
+    }
+
+    /// Whether an object of `n` candidates may be sent now: a serving
+    /// member for every stage and room in the window (an object larger
+    /// than the window is sent alone).
+    pub fn can_admit(&self, n: usize) -> bool {
+        let room = self.tracks.is_empty() || self.tracks.len() + n <= self.config.window;
+        room && STAGES.iter().all(|&s| self.serving(s).next().is_some())
+    }
+
+    fn serving(&self, stage: Stage) -> impl Iterator<Item = u32> + '_ {
+        self.members
+            .iter()
+            .filter(move |((s, _), m)| *s == stage && m.state == MemberState::Serving)
+            .map(|((_, id), _)| *id)
+    }
+
+    fn loads(&self) -> HashMap<(Stage, u32), u32> {
+        let mut loads = HashMap::new();
+        for t in self.tracks.values() {
+            // A candidate will still visit every stage from its current
+            // one on; it loads each member it is addressed to until then.
+            for &s in STAGES.iter().filter(|&&s| s >= t.stage) {
+                if let Some(m) = t.route.member(s) {
+                    *loads.entry((s, m)).or_insert(0) += 1;
+                }
+            }
+        }
+        loads
+    }
+
+    fn pick(&self, stage: Stage, loads: &mut HashMap<(Stage, u32), u32>) -> Option<u32> {
+        let best = self
+            .serving(stage)
+            .min_by_key(|&m| (loads.get(&(stage, m)).copied().unwrap_or(0), m))?;
+        *loads.entry((stage, best)).or_insert(0) += 1;
+        Some(best)
+    }
+
+    fn route(&self, loads: &mut HashMap<(Stage, u32), u32>) -> Option<Route> {
+        Some(Route {
+            lowering: self.pick(Stage::Lowering, loads)?,
+            closing: self.pick(Stage::Closing, loads)?,
+            lifting: self.pick(Stage::Lifting, loads)?,
+        })
+    }
+
+    /// Takes an object and its candidates into the ledger and addresses
+    /// them. `None` (and nothing taken) without a serving member for
+    /// every stage. An object without candidates is done at once: the
+    /// returned summary says so.
+    pub fn admit(
+        &mut self,
+        object: ObjectImage,
+        candidates: Vec<Candidate>,
+        now: Instant,
+    ) -> Option<(Send, Option<ObjectDone>)> {
+        let mut loads = self.loads();
+        let mut routed = Vec::with_capacity(candidates.len());
+        for mut c in candidates {
+            c.route = self.route(&mut loads)?;
+            c.attempt = 0;
+            routed.push(c);
+        }
+        self.objects_admitted += 1;
+        let n = routed.len() as u16;
+        if n == 0 {
+            self.objects_done += 1;
+            let done = ObjectDone {
+                object_id: object.object_id,
+                candidates: 0,
+                accepted: 0,
+                latency_us: 0,
+            };
+            return Some((
+                Send {
+                    object,
+                    candidates: routed,
+                },
+                Some(done),
+            ));
+        }
+        for c in &routed {
+            self.tracks.insert(
+                c.id,
+                Track {
+                    original: c.clone(),
+                    stage: Stage::Lowering,
+                    route: c.route,
+                    first_sent: now,
+                    progressed: now,
+                    attempts: 1,
+                },
+            );
+        }
+        self.objects.insert(
+            object.object_id,
+            ObjectTrack {
+                image: object.clone(),
+                candidates: n,
+                remaining: n,
+                accepted: 0,
+                started: now,
+            },
+        );
+        Some((
+            Send {
+                object,
+                candidates: routed,
+            },
+            None,
+        ))
+    }
+
+    /// A candidate was seen entering `stage` (on its input topic).
+    pub fn progress(&mut self, id: CandidateId, stage: Stage, attempt: u8, now: Instant) {
+        if let Some(t) = self.tracks.get_mut(&id) {
+            // An older attempt still travelling must not move the newer one.
+            if attempt + 1 == t.attempts && stage > t.stage {
+                t.stage = stage;
+                t.progressed = now;
+            }
+        }
+    }
+
+    /// A terminal event from a stage.
+    pub fn terminal(&mut self, outcome: Outcome, now: Instant) -> Heard {
+        let id = outcome.id();
+        let Some(track) = self.tracks.remove(&id) else {
+            return if self.recorded.contains(&id) {
+                self.duplicates += 1;
+                Heard::Duplicate
+            } else {
+                Heard::Unknown
+            };
+        };
+        self.recorded.insert(id);
+        let record = Terminal {
+            seq: self.next_seq,
+            attempts: track.attempts,
+            latency_us: now.duration_since(track.first_sent).as_micros() as u64,
+            outcome,
+        };
+        self.next_seq += 1;
+        match &record.outcome {
+            Outcome::Accepted(_) => self.accepted += 1,
+            Outcome::Dropped(d) => *self.dropped.entry((d.stage, d.reason)).or_insert(0) += 1,
+        }
+        let mut done = None;
+        if let Some(o) = self.objects.get_mut(&id.object) {
+            o.remaining -= 1;
+            o.accepted += matches!(record.outcome, Outcome::Accepted(_)) as u16;
+            if o.remaining == 0 {
+                done = Some(ObjectDone {
+                    object_id: id.object,
+                    candidates: o.candidates,
+                    accepted: o.accepted,
+                    latency_us: now.duration_since(o.started).as_micros() as u64,
+                });
+                self.objects.remove(&id.object);
+                self.objects_done += 1;
+            }
+        }
+        Heard::Recorded(record, done)
+    }
+
+    /// Forgets members not heard from, and returns what must be sent
+    /// again: candidates held by a gone member or stalled, readdressed to
+    /// live members and starting over at Lowering. Candidates that cannot
+    /// be readdressed yet (no serving member of some stage) wait.
+    pub fn tick(&mut self, now: Instant) -> Vec<Send> {
+        let timeout = self.config.member_timeout;
+        self.members
+            .retain(|_, m| now.duration_since(m.last_heard) <= timeout);
+        let stuck: Vec<CandidateId> = self
+            .tracks
+            .iter()
+            .filter(|(_, t)| {
+                let holder = t.route.member(t.stage).map(|m| (t.stage, m));
+                holder.is_none_or(|k| !self.members.contains_key(&k))
+                    || now.duration_since(t.progressed) > self.config.replay_after
+            })
+            .map(|(id, _)| *id)
+            .collect();
+        let mut loads = self.loads();
+        let mut by_object: BTreeMap<ObjectId, Vec<Candidate>> = BTreeMap::new();
+        for id in stuck {
+            let Some(route) = self.route(&mut loads) else {
+                break;
+            };
+            let t = self.tracks.get_mut(&id).expect("listed above");
+            t.route = route;
+            t.stage = Stage::Lowering;
+            t.progressed = now;
+            let mut c = t.original.clone();
+            c.route = route;
+            c.attempt = t.attempts;
+            t.attempts = t.attempts.saturating_add(1);
+            self.replays += 1;
+            by_object.entry(id.object).or_default().push(c);
+        }
+        by_object
+            .into_iter()
+            .filter_map(|(object, mut candidates)| {
+                candidates.sort_by_key(|c| c.id);
+                let image = self.objects.get(&object)?.image.clone();
+                Some(Send {
+                    object: image,
+                    candidates,
+                })
+            })
+            .collect()
+    }
+
+    /// The ledger as published.
+    pub fn status(&self, objects_left: u64) -> LedgerStatus {
+        let mut in_flight: HashMap<(Stage, u32), u32> = HashMap::new();
+        for t in self.tracks.values() {
+            if let Some(m) = t.route.member(t.stage) {
+                *in_flight.entry((t.stage, m)).or_insert(0) += 1;
+            }
+        }
+        LedgerStatus {
+            pid: std::process::id(),
+            objects_admitted: self.objects_admitted,
+            objects_done: self.objects_done,
+            objects_left,
+            candidates_in_flight: self.tracks.len() as u32,
+            accepted: self.accepted,
+            dropped: self
+                .dropped
+                .iter()
+                .map(|(&(stage, reason), &count)| ReasonCount {
+                    stage,
+                    reason,
+                    count,
+                })
+                .collect(),
+            replays: self.replays,
+            duplicates: self.duplicates,
+            members: self
+                .members
+                .iter()
+                .map(|(&(stage, member), m)| MemberLoad {
+                    stage,
+                    member,
+                    state: m.state,
+                    implementation: m.implementation.clone(),
+                    in_flight: in_flight.get(&(stage, member)).copied().unwrap_or(0),
+                })
+                .collect(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use graspline_proto::{AcceptedGrasp, DropEvent, GripperPose, ReasonCode, fixtures};
+
+    use super::*;
+
+    fn beat(stage: Stage, member: u32, state: MemberState) -> MemberBeat {
+        MemberBeat {
+            stage,
+            member,
+            implementation: "test".into(),
+            state,
+            pid: 1,
+            processed: 0,
+            rejected: 0,
+        }
+    }
+
+    fn all_serving(ledger: &mut Ledger, lowering: &[u32], now: Instant) {
+        for &m in lowering {
+            ledger.hear_member(&beat(Stage::Lowering, m, MemberState::Serving), now);
+        }
+        ledger.hear_member(&beat(Stage::Closing, 10, MemberState::Serving), now);
+        ledger.hear_member(&beat(Stage::Lifting, 20, MemberState::Serving), now);
+    }
+
+    fn object(id: u64, n: u16) -> (ObjectImage, Vec<Candidate>) {
+        let mut image = fixtures::object_image(id);
+        image.object_id = ObjectId(id);
+        let candidates = (0..n)
+            .map(|i| {
+                let mut c = fixtures::candidate_with_patch(id, i);
+                c.of = n;
+                c
+            })
+            .collect();
+        (image, candidates)
+    }
+
+    fn dropped(c: &Candidate) -> Outcome {
+        Outcome::Dropped(DropEvent {
+            id: c.id,
+            of: c.of,
+            stage: Stage::Lowering,
+            reason: ReasonCode::NoCollisionFreePose,
+            detail: String::new(),
+            evidence: Vec::new(),
+        })
+    }
+
+    fn accepted(c: &Candidate) -> Outcome {
+        Outcome::Accepted(AcceptedGrasp {
+            id: c.id,
+            of: c.of,
+            grasp_px: [0.0; 2],
+            grasp_m: [0.0; 2],
+            pose: GripperPose {
+                b_m: 0.02,
+                theta_rad: 0.0,
+                t_m: 0.0,
+            },
+            evidence: Vec::new(),
+        })
+    }
+
+    #[test]
+    fn nothing_is_sent_until_every_stage_has_a_serving_member() {
+        let now = Instant::now();
+        let mut ledger = Ledger::new(LedgerConfig::default());
+        let (o, cs) = object(1, 3);
+        assert!(!ledger.can_admit(3));
+        assert!(ledger.admit(o.clone(), cs.clone(), now).is_none());
+        ledger.hear_member(&beat(Stage::Lowering, 1, MemberState::Serving), now);
+        assert!(!ledger.can_admit(3));
+        all_serving(&mut ledger, &[1], now);
+        assert!(ledger.can_admit(3));
+        assert!(ledger.admit(o, cs, now).is_some());
+        assert_eq!(ledger.in_flight(), 3);
+    }
+
+    #[test]
+    fn two_members_share_the_load_evenly_and_each_candidate_goes_to_one() {
+        let now = Instant::now();
+        let mut ledger = Ledger::new(LedgerConfig::default());
+        all_serving(&mut ledger, &[1, 2], now);
+        let (o, cs) = object(1, 30);
+        let (send, _) = ledger.admit(o, cs, now).unwrap();
+        let to_1 = send
+            .candidates
+            .iter()
+            .filter(|c| c.route.lowering == 1)
+            .count();
+        assert_eq!(to_1, 15);
+        assert!(send.candidates.iter().all(|c| c.route.closing == 10));
+    }
+
+    #[test]
+    fn the_first_terminal_event_is_recorded_once_and_the_object_completes() {
+        let now = Instant::now();
+        let mut ledger = Ledger::new(LedgerConfig::default());
+        all_serving(&mut ledger, &[1], now);
+        let (o, cs) = object(7, 2);
+        ledger.admit(o, cs.clone(), now).unwrap();
+        let later = now + Duration::from_millis(5);
+        let Heard::Recorded(first, None) = ledger.terminal(dropped(&cs[0]), later) else {
+            panic!("not recorded");
+        };
+        assert_eq!((first.seq, first.attempts, first.latency_us), (0, 1, 5000));
+        assert_eq!(ledger.terminal(dropped(&cs[0]), later), Heard::Duplicate);
+        let Heard::Recorded(second, Some(done)) = ledger.terminal(accepted(&cs[1]), later) else {
+            panic!("object not done");
+        };
+        assert_eq!(second.seq, 1);
+        assert_eq!((done.candidates, done.accepted), (2, 1));
+        let other = fixtures::candidate_with_patch(99, 0);
+        assert_eq!(ledger.terminal(dropped(&other), later), Heard::Unknown);
+        let status = ledger.status(0);
+        assert_eq!(
+            (status.objects_done, status.accepted, status.duplicates),
+            (1, 1, 1)
+        );
+        assert_eq!(status.candidates_in_flight, 0);
+    }
+
+    #[test]
+    fn work_of_a_member_that_falls_silent_is_sent_again_to_a_live_one() {
+        let t0 = Instant::now();
+        let mut ledger = Ledger::new(LedgerConfig::default());
+        all_serving(&mut ledger, &[1, 2], t0);
+        let (o, cs) = object(3, 4);
+        let (send, _) = ledger.admit(o, cs, t0).unwrap();
+        // Member 1 dies; the others keep beating.
+        let t1 = t0 + Duration::from_millis(1500);
+        ledger.hear_member(&beat(Stage::Lowering, 2, MemberState::Serving), t1);
+        ledger.hear_member(&beat(Stage::Closing, 10, MemberState::Serving), t1);
+        ledger.hear_member(&beat(Stage::Lifting, 20, MemberState::Serving), t1);
+        let replays = ledger.tick(t1);
+        assert_eq!(replays.len(), 1);
+        let again = &replays[0].candidates;
+        let lost: Vec<_> = send
+            .candidates
+            .iter()
+            .filter(|c| c.route.lowering == 1)
+            .map(|c| c.id)
+            .collect();
+        assert_eq!(again.iter().map(|c| c.id).collect::<Vec<_>>(), lost);
+        assert!(
+            again
+                .iter()
+                .all(|c| c.route.lowering == 2 && c.attempt == 1)
+        );
+        // The member-2 candidates were not touched.
+        assert_eq!(ledger.status(0).replays, 2);
+        // A late answer of the dead member's first attempt still counts
+        // once; the replay's answer is then a duplicate.
+        let c = &again[0];
+        assert!(matches!(
+            ledger.terminal(dropped(c), t1),
+            Heard::Recorded(..)
+        ));
+        assert_eq!(ledger.terminal(dropped(c), t1), Heard::Duplicate);
+    }
+
+    #[test]
+    fn a_candidate_that_moved_on_is_not_replayed_for_its_old_stage_member() {
+        let t0 = Instant::now();
+        let mut ledger = Ledger::new(LedgerConfig::default());
+        all_serving(&mut ledger, &[1], t0);
+        let (o, cs) = object(4, 1);
+        ledger.admit(o, cs.clone(), t0).unwrap();
+        ledger.progress(cs[0].id, Stage::Closing, 0, t0);
+        let t1 = t0 + Duration::from_millis(1500);
+        // Lowering member 1 is gone, Closing's member is alive.
+        ledger.hear_member(&beat(Stage::Lowering, 2, MemberState::Serving), t1);
+        ledger.hear_member(&beat(Stage::Closing, 10, MemberState::Serving), t1);
+        ledger.hear_member(&beat(Stage::Lifting, 20, MemberState::Serving), t1);
+        assert!(ledger.tick(t1).is_empty());
+        let status = ledger.status(0);
+        let closing = status
+            .members
+            .iter()
+            .find(|m| m.stage == Stage::Closing)
+            .unwrap();
+        assert_eq!(closing.in_flight, 1);
+    }
+
+    #[test]
+    fn a_draining_member_gets_no_new_work_but_keeps_what_it_has() {
+        let t0 = Instant::now();
+        let mut ledger = Ledger::new(LedgerConfig::default());
+        all_serving(&mut ledger, &[1], t0);
+        let (o, cs) = object(5, 2);
+        ledger.admit(o, cs, t0).unwrap();
+        ledger.hear_member(&beat(Stage::Lowering, 1, MemberState::Draining), t0);
+        assert!(!ledger.can_admit(1));
+        ledger.hear_member(&beat(Stage::Lowering, 2, MemberState::Serving), t0);
+        let (o, cs) = object(6, 2);
+        let (send, _) = ledger.admit(o, cs, t0).unwrap();
+        assert!(send.candidates.iter().all(|c| c.route.lowering == 2));
+        assert!(ledger.tick(t0).is_empty());
+        let status = ledger.status(0);
+        let old = status.members.iter().find(|m| m.member == 1).unwrap();
+        assert_eq!((old.state, old.in_flight), (MemberState::Draining, 2));
+    }
+
+    #[test]
+    fn a_stalled_candidate_is_replayed_after_the_timeout() {
+        let t0 = Instant::now();
+        let config = LedgerConfig {
+            member_timeout: Duration::from_secs(100),
+            ..LedgerConfig::default()
+        };
+        let mut ledger = Ledger::new(config);
+        all_serving(&mut ledger, &[1], t0);
+        let (o, cs) = object(8, 1);
+        ledger.admit(o, cs, t0).unwrap();
+        assert!(ledger.tick(t0 + Duration::from_secs(9)).is_empty());
+        assert_eq!(ledger.tick(t0 + Duration::from_secs(11)).len(), 1);
+    }
+
+    #[test]
+    fn the_window_holds_back_objects_and_an_empty_object_is_done_at_once() {
+        let t0 = Instant::now();
+        let config = LedgerConfig {
+            window: 40,
+            ..LedgerConfig::default()
+        };
+        let mut ledger = Ledger::new(config);
+        all_serving(&mut ledger, &[1], t0);
+        let (o, cs) = object(1, 30);
+        ledger.admit(o, cs, t0).unwrap();
+        assert!(!ledger.can_admit(30));
+        assert!(ledger.can_admit(10));
+        let (o, _) = object(2, 0);
+        let (_, done) = ledger.admit(o, Vec::new(), t0).unwrap();
+        assert_eq!(done.unwrap().candidates, 0);
+    }
+}

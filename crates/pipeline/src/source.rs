@@ -1,0 +1,265 @@
+//! The source process's loop: objects in (a feed, and clients' requests),
+//! candidates out, addressed; the ledger fed from the stage topics; one
+//! terminal record per candidate and a summary per object out; replays
+//! of lost work.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use graspline_bus::{Bus, BusError};
+use graspline_proto::{Candidate, MemberBeat, ObjectImage, Outcome, Stage, topics};
+
+use crate::ledger::{Heard, Ledger, LedgerConfig, Send};
+use crate::pump::pump;
+use crate::stop::StopFlag;
+
+/// Where the source's own objects come from.
+pub trait ObjectFeed {
+    /// The next object, or `None` when there are no more (now).
+    fn next_object(&mut self) -> Option<ObjectImage>;
+    /// How many are still to come (`u64::MAX`: endless).
+    fn left(&self) -> u64;
+}
+
+/// Makes the candidates of an object (point, patch; no route yet).
+pub type CandidateMaker<'a> = dyn Fn(&ObjectImage) -> Vec<Candidate> + 'a;
+
+/// Settings of the source loop.
+#[derive(Debug, Clone)]
+pub struct SourceOptions {
+    /// The ledger's limits.
+    pub ledger: LedgerConfig,
+    /// How often the ledger is published and replays are looked for
+    /// (default 100 ms).
+    pub tick: Duration,
+    /// Exit once the feed is exhausted and nothing is in flight (default
+    /// false: keep serving requests until stopped).
+    pub exit_when_done: bool,
+    /// On a stop request, how long to wait for the work in flight
+    /// (default 30 s).
+    pub drain_limit: Duration,
+}
+
+impl Default for SourceOptions {
+    fn default() -> Self {
+        Self {
+            ledger: LedgerConfig::default(),
+            tick: Duration::from_millis(100),
+            exit_when_done: false,
+            drain_limit: Duration::from_secs(30),
+        }
+    }
+}
+
+/// What the source did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SourceReport {
+    /// Objects sent.
+    pub objects: u64,
+    /// Objects finished.
+    pub objects_done: u64,
+    /// Terminal records published.
+    pub terminals: u64,
+    /// Candidates sent again.
+    pub replays: u64,
+    /// Terminal events heard twice.
+    pub duplicates: u64,
+    /// Messages that did not decode.
+    pub rejected: u64,
+}
+
+enum Event {
+    Member(MemberBeat),
+    Request(Box<ObjectImage>),
+    Progress(graspline_proto::CandidateId, Stage, u8),
+    Terminal(Box<Outcome>),
+}
+
+/// Runs the source until the feed is done (with `exit_when_done`) or
+/// `stop` is set and the work in flight has ended.
+pub fn run_source(
+    bus: &Bus,
+    feed: &mut dyn ObjectFeed,
+    make: &CandidateMaker<'_>,
+    stop: &StopFlag,
+    options: &SourceOptions,
+) -> Result<SourceReport, BusError> {
+    let objects = bus.publisher(topics::OBJECTS)?;
+    let lowering = bus.publisher(topics::LOWERING_IN)?;
+    let terminals = bus.publisher(topics::TERMINAL)?;
+    let done_objects = bus.publisher(topics::OBJECTS_DONE)?;
+    let ledger_pub = bus.publisher(topics::LEDGER)?;
+    let (tx, rx) = mpsc::channel();
+    let quit = Arc::new(AtomicBool::new(false));
+    let rejected = Arc::new(AtomicU64::new(0));
+    let q = || Arc::clone(&quit);
+    let r = || Arc::clone(&rejected);
+    let pumps = vec![
+        pump(
+            bus.subscriber(topics::MEMBERS)?,
+            tx.clone(),
+            |b| Some(Event::Member(b)),
+            q(),
+            r(),
+        ),
+        pump(
+            bus.subscriber(topics::REQUESTS)?,
+            tx.clone(),
+            |o| Some(Event::Request(Box::new(o))),
+            q(),
+            r(),
+        ),
+        pump(
+            bus.subscriber(topics::CLOSING_IN)?,
+            tx.clone(),
+            |c: Candidate| Some(Event::Progress(c.id, Stage::Closing, c.attempt)),
+            q(),
+            r(),
+        ),
+        pump(
+            bus.subscriber(topics::LIFTING_IN)?,
+            tx.clone(),
+            |c: Candidate| Some(Event::Progress(c.id, Stage::Lifting, c.attempt)),
+            q(),
+            r(),
+        ),
+        pump(
+            bus.subscriber(topics::ACCEPTED)?,
+            tx.clone(),
+            |a| Some(Event::Terminal(Box::new(Outcome::Accepted(a)))),
+            q(),
+            r(),
+        ),
+        pump(
+            bus.subscriber(topics::DROPPED)?,
+            tx.clone(),
+            |d| Some(Event::Terminal(Box::new(Outcome::Dropped(d)))),
+            q(),
+            r(),
+        ),
+    ];
+    drop(tx);
+
+    let mut ledger = Ledger::new(options.ledger.clone());
+    let mut report = SourceReport::default();
+    let mut requests: std::collections::VecDeque<ObjectImage> = Default::default();
+    // The next object and its candidates, made but not yet admitted.
+    let mut pending: Option<(ObjectImage, Vec<Candidate>)> = None;
+    let mut next_tick = Instant::now();
+    let mut stopping: Option<Instant> = None;
+    let send = |s: &Send| -> Result<(), BusError> {
+        objects.publish(&s.object)?;
+        for c in &s.candidates {
+            lowering.publish(c)?;
+        }
+        Ok(())
+    };
+    let result = 'run: loop {
+        let now = Instant::now();
+        if stopping.is_none() && stop.is_set() {
+            stopping = Some(now);
+        }
+        if stopping.is_none() {
+            // Requests first: a person is waiting on them.
+            loop {
+                if pending.is_none() {
+                    pending = requests
+                        .pop_front()
+                        .or_else(|| feed.next_object())
+                        .map(|o| {
+                            let cs = make(&o);
+                            (o, cs)
+                        });
+                }
+                let Some((_, cs)) = &pending else { break };
+                if !ledger.can_admit(cs.len()) {
+                    break;
+                }
+                let (o, cs) = pending.take().expect("checked above");
+                let Some((s, done)) = ledger.admit(o, cs, now) else {
+                    break;
+                };
+                report.objects += 1;
+                if let Err(e) = send(&s) {
+                    break 'run Err(e);
+                }
+                if let Some(d) = done {
+                    report.objects_done += 1;
+                    if let Err(e) = done_objects.publish(&d) {
+                        tracing::warn!("objects/done: {e}");
+                    }
+                }
+            }
+        }
+        if now >= next_tick {
+            for s in ledger.tick(now) {
+                report.replays += s.candidates.len() as u64;
+                tracing::info!(
+                    object = s.object.object_id.0,
+                    n = s.candidates.len(),
+                    "replaying"
+                );
+                if let Err(e) = send(&s) {
+                    tracing::warn!("replay: {e}");
+                }
+            }
+            let left = feed
+                .left()
+                .saturating_add(requests.len() as u64 + pending.is_some() as u64);
+            if let Err(e) = ledger_pub.publish(&ledger.status(left)) {
+                break Err(e);
+            }
+            next_tick = now + options.tick;
+            let idle = ledger.in_flight() == 0 && pending.is_none() && requests.is_empty();
+            if idle && (stopping.is_some() || (options.exit_when_done && feed.left() == 0)) {
+                break Ok(());
+            }
+            if stopping.is_some_and(|t| now.duration_since(t) > options.drain_limit) {
+                tracing::warn!(
+                    in_flight = ledger.in_flight(),
+                    "stopping with work in flight"
+                );
+                break Ok(());
+            }
+        }
+        let event = match rx.recv_timeout(next_tick.saturating_duration_since(Instant::now())) {
+            Ok(e) => e,
+            Err(mpsc::RecvTimeoutError::Timeout) => continue,
+            Err(mpsc::RecvTimeoutError::Disconnected) => break Ok(()),
+        };
+        let now = Instant::now();
+        match event {
+            Event::Member(b) => {
+                if ledger.hear_member(&b, now) {
+                    next_tick = now;
+                }
+            }
+            Event::Request(o) => requests.push_back(*o),
+            Event::Progress(id, stage, attempt) => ledger.progress(id, stage, attempt, now),
+            Event::Terminal(outcome) => match ledger.terminal(*outcome, now) {
+                Heard::Recorded(t, done) => {
+                    report.terminals += 1;
+                    if let Err(e) = terminals.publish(&t) {
+                        break Err(e);
+                    }
+                    if let Some(d) = done {
+                        report.objects_done += 1;
+                        if let Err(e) = done_objects.publish(&d) {
+                            break Err(e);
+                        }
+                    }
+                }
+                Heard::Duplicate => report.duplicates += 1,
+                Heard::Unknown => {}
+            },
+        }
+    };
+    quit.store(true, Ordering::Relaxed);
+    for p in pumps {
+        let _ = p.join();
+    }
+    report.rejected = rejected.load(Ordering::Relaxed);
+    result.map(|()| report)
+}

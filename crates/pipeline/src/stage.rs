@@ -1,0 +1,351 @@
+//! The loop every stage process runs: take the candidates addressed to
+//! this member from the stage's topic, decide them in batches, publish
+//! each verdict (the pass downstream, a drop-out as a reason event, an
+//! accepted grasp), beat every 100 ms, and on a stop request drain: take
+//! nothing new, finish what the source says is still addressed here,
+//! then exit.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use graspline_bus::{Bus, BusError, Publisher};
+use graspline_proto::{
+    AcceptedGrasp, Candidate, DropEvent, LedgerStatus, MemberBeat, MemberState, ObjectId,
+    ObjectImage, ReasonCode, Stage, Verdict, topics,
+};
+
+use crate::pump::pump;
+use crate::stop::StopFlag;
+
+/// What a stage decides with. Implementations are deterministic per
+/// candidate (a replay gets the same answer) and keep no per-candidate
+/// state.
+pub trait Decider {
+    /// Decides a batch (the candidates of one object that arrived
+    /// together, at most [`StageOptions::max_batch`]); one verdict per
+    /// candidate, in order.
+    fn decide(&mut self, batch: &[Candidate]) -> Vec<Verdict>;
+
+    /// Whether the decider needs the object images (the simulator twins
+    /// do: they simulate the part, not the candidate's pixels).
+    fn wants_objects(&self) -> bool {
+        false
+    }
+
+    /// An object image from the source (only if `wants_objects`).
+    fn object(&mut self, _object: ObjectImage) {}
+
+    /// Whether the object a candidate lies on is known (always, unless
+    /// `wants_objects`).
+    fn knows(&self, _object: ObjectId) -> bool {
+        true
+    }
+}
+
+/// Who this instance is.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MemberSpec {
+    /// The stage.
+    pub stage: Stage,
+    /// Member id, unique in the run.
+    pub member: u32,
+    /// Implementation name, reported in heartbeats.
+    pub implementation: String,
+}
+
+/// Timing of the loop.
+#[derive(Debug, Clone)]
+pub struct StageOptions {
+    /// Heartbeat period (default 100 ms).
+    pub beat: Duration,
+    /// Most candidates decided together (default 32).
+    pub max_batch: usize,
+    /// How long a candidate waits for its object image (twins only;
+    /// default 5 s). Past it the candidate is left to the source's replay,
+    /// which sends the object again.
+    pub object_wait: Duration,
+    /// A draining member with no ledger to tell it its work is done exits
+    /// after this long without hearing one (default 2 s).
+    pub orphan_after: Duration,
+    /// A draining member exits after this long whatever the ledger says
+    /// (default 60 s); what it held is replayed.
+    pub drain_limit: Duration,
+}
+
+impl Default for StageOptions {
+    fn default() -> Self {
+        Self {
+            beat: Duration::from_millis(100),
+            max_batch: 32,
+            object_wait: Duration::from_secs(5),
+            orphan_after: Duration::from_secs(2),
+            drain_limit: Duration::from_secs(60),
+        }
+    }
+}
+
+/// What a stage did, returned when it exits.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StageReport {
+    /// Candidates decided.
+    pub processed: u64,
+    /// Verdicts that were drops of malformed candidates, plus messages
+    /// that did not decode.
+    pub rejected: u64,
+    /// Candidates abandoned waiting for their object (replayed later).
+    pub abandoned: u64,
+}
+
+enum Event {
+    Candidate(Box<Candidate>),
+    Object(Box<ObjectImage>),
+    Ledger(LedgerStatus),
+}
+
+/// The topic a stage reads.
+pub fn input_topic(stage: Stage) -> Option<graspline_proto::Topic<Candidate>> {
+    match stage {
+        Stage::Source => None,
+        Stage::Lowering => Some(topics::LOWERING_IN),
+        Stage::Closing => Some(topics::CLOSING_IN),
+        Stage::Lifting => Some(topics::LIFTING_IN),
+    }
+}
+
+fn output_topic(stage: Stage) -> Option<graspline_proto::Topic<Candidate>> {
+    match stage {
+        Stage::Lowering => Some(topics::CLOSING_IN),
+        Stage::Closing => Some(topics::LIFTING_IN),
+        Stage::Source | Stage::Lifting => None,
+    }
+}
+
+struct Outputs {
+    next: Option<Publisher<Candidate>>,
+    accepted: Publisher<AcceptedGrasp>,
+    dropped: Publisher<DropEvent>,
+}
+
+impl Outputs {
+    fn publish(&self, stage: Stage, verdict: Verdict) -> Result<bool, BusError> {
+        match verdict {
+            Verdict::Pass(c) => match &self.next {
+                Some(p) => p.publish(&c)?,
+                None => {
+                    // The last stage passing a candidate on is a bug of
+                    // its decider; the candidate still ends, loudly.
+                    self.dropped.publish(&DropEvent {
+                        id: c.id,
+                        of: c.of,
+                        stage,
+                        reason: ReasonCode::InvalidCandidate,
+                        detail: format!(
+                            "{}: the {} stage passed it on to nothing",
+                            c.id,
+                            stage.as_str()
+                        ),
+                        evidence: Vec::new(),
+                    })?;
+                    return Ok(true);
+                }
+            },
+            Verdict::Accept(a) => self.accepted.publish(&a)?,
+            Verdict::Drop(d) => {
+                let invalid = d.reason == ReasonCode::InvalidCandidate;
+                self.dropped.publish(&d)?;
+                return Ok(invalid);
+            }
+        }
+        Ok(false)
+    }
+}
+
+/// Runs the stage until `stop` is set and its work is drained.
+pub fn run_stage(
+    bus: &Bus,
+    spec: &MemberSpec,
+    decider: &mut dyn Decider,
+    stop: &StopFlag,
+    options: &StageOptions,
+) -> Result<StageReport, BusError> {
+    let input = input_topic(spec.stage).ok_or(BusError::BadNodeName(
+        "the source is not a stage with an input topic".into(),
+    ))?;
+    let outputs = Outputs {
+        next: output_topic(spec.stage)
+            .map(|t| bus.publisher(t))
+            .transpose()?,
+        accepted: bus.publisher(topics::ACCEPTED)?,
+        dropped: bus.publisher(topics::DROPPED)?,
+    };
+    let beats = bus.publisher(topics::MEMBERS)?;
+    let (tx, rx) = mpsc::channel();
+    let quit = Arc::new(AtomicBool::new(false));
+    let undecodable = Arc::new(AtomicU64::new(0));
+    let member = spec.member;
+    let stage = spec.stage;
+    // Subscribe to everything before the first beat: the source sends
+    // nothing to a member it has not heard from, so nothing is missed.
+    let mut pumps = vec![pump(
+        bus.subscriber(input)?,
+        tx.clone(),
+        move |c: Candidate| {
+            (c.route.member(stage) == Some(member)).then(|| Event::Candidate(Box::new(c)))
+        },
+        Arc::clone(&quit),
+        Arc::clone(&undecodable),
+    )];
+    pumps.push(pump(
+        bus.subscriber(topics::LEDGER)?,
+        tx.clone(),
+        |s| Some(Event::Ledger(s)),
+        Arc::clone(&quit),
+        Arc::clone(&undecodable),
+    ));
+    if decider.wants_objects() {
+        pumps.push(pump(
+            bus.subscriber(topics::OBJECTS)?,
+            tx.clone(),
+            |o| Some(Event::Object(Box::new(o))),
+            Arc::clone(&quit),
+            Arc::clone(&undecodable),
+        ));
+    }
+    drop(tx);
+
+    let mut report = StageReport::default();
+    let mut state = MemberState::Serving;
+    let mut drain_started: Option<Instant> = None;
+    let mut last_ledger: Option<Instant> = None;
+    let mut waiting: HashMap<ObjectId, Vec<(Instant, Candidate)>> = HashMap::new();
+    let mut next_beat = Instant::now();
+    let result = loop {
+        let now = Instant::now();
+        if state == MemberState::Serving && stop.is_set() {
+            state = MemberState::Draining;
+            drain_started = Some(now);
+            next_beat = now;
+            tracing::info!(stage = stage.as_str(), member, "draining");
+        }
+        if now >= next_beat {
+            let beat = MemberBeat {
+                stage,
+                member,
+                implementation: spec.implementation.clone(),
+                state,
+                pid: std::process::id(),
+                processed: report.processed,
+                rejected: report.rejected + undecodable.load(Ordering::Relaxed),
+            };
+            if let Err(e) = beats.publish(&beat) {
+                break Err(e);
+            }
+            next_beat = now + options.beat;
+        }
+        if let Some(started) = drain_started {
+            let orphaned = last_ledger
+                .is_none_or(|t| now.duration_since(t.max(started)) > options.orphan_after)
+                && now.duration_since(started) > options.orphan_after;
+            if orphaned || now.duration_since(started) > options.drain_limit {
+                break Ok(());
+            }
+        }
+        // Candidates whose object never came are left to the replay.
+        waiting.retain(|_, list| {
+            let before = list.len();
+            list.retain(|(since, _)| now.duration_since(*since) < options.object_wait);
+            report.abandoned += (before - list.len()) as u64;
+            !list.is_empty()
+        });
+
+        let event = match rx.recv_timeout(next_beat.saturating_duration_since(Instant::now())) {
+            Ok(e) => e,
+            Err(mpsc::RecvTimeoutError::Timeout) => continue,
+            Err(mpsc::RecvTimeoutError::Disconnected) => break Ok(()),
+        };
+        let mut batch = Vec::new();
+        let mut handle = |event: Event,
+                          batch: &mut Vec<Candidate>,
+                          decider: &mut dyn Decider,
+                          drained: &mut bool| match event {
+            Event::Candidate(c) => {
+                if decider.knows(c.id.object) {
+                    batch.push(*c);
+                } else {
+                    waiting
+                        .entry(c.id.object)
+                        .or_default()
+                        .push((Instant::now(), *c));
+                }
+            }
+            Event::Object(o) => {
+                let id = o.object_id;
+                decider.object(*o);
+                if let Some(list) = waiting.remove(&id) {
+                    batch.extend(list.into_iter().map(|(_, c)| c));
+                }
+            }
+            Event::Ledger(status) => {
+                last_ledger = Some(Instant::now());
+                let mine = status
+                    .members
+                    .iter()
+                    .find(|m| m.stage == stage && m.member == member);
+                // Done draining once the ledger has seen this member
+                // draining and holds nothing for it any more.
+                if state == MemberState::Draining
+                    && mine.is_some_and(|m| m.state == MemberState::Draining && m.in_flight == 0)
+                {
+                    *drained = true;
+                }
+            }
+        };
+        let mut drained = false;
+        handle(event, &mut batch, decider, &mut drained);
+        while batch.len() < options.max_batch {
+            match rx.try_recv() {
+                Ok(e) => handle(e, &mut batch, decider, &mut drained),
+                Err(_) => break,
+            }
+        }
+        if !batch.is_empty() {
+            let verdicts = decider.decide(&batch);
+            report.processed += batch.len() as u64;
+            let mut failed = None;
+            for (c, mut verdict) in batch.iter().zip(verdicts) {
+                // A drop-out carries every stage's numbers so far (the pose
+                // Lowering found, ...), not only the dropping stage's.
+                if let Verdict::Drop(d) = &mut verdict
+                    && !c.evidence.is_empty()
+                    && d.evidence.first() != c.evidence.first()
+                {
+                    let own = std::mem::take(&mut d.evidence);
+                    d.evidence = c.evidence.iter().cloned().chain(own).collect();
+                }
+                match outputs.publish(stage, verdict) {
+                    Ok(invalid) => report.rejected += invalid as u64,
+                    Err(e) => {
+                        failed = Some(e);
+                        break;
+                    }
+                }
+            }
+            if let Some(e) = failed {
+                break Err(e);
+            }
+        }
+        if drained && waiting.is_empty() {
+            break Ok(());
+        }
+    };
+    quit.store(true, Ordering::Relaxed);
+    for p in pumps {
+        // A pump's own bus error is secondary to the loop's result.
+        let _ = p.join();
+    }
+    report.rejected += undecodable.load(Ordering::Relaxed);
+    result.map(|()| report)
+}

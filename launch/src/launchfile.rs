@@ -1,0 +1,220 @@
+//! The launch file: which stages run, which implementation each runs, how
+//! many instances, on which host, over which transport. See
+//! `launch/local.toml` for the documented example.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use graspline_bus::{BusConfig, Transport, ZenohEndpoints};
+use graspline_proto::Root;
+use serde::Deserialize;
+
+use crate::stages::Role;
+
+/// The whole file.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LaunchFile {
+    /// The bus every process joins.
+    #[serde(default)]
+    pub bus: BusSection,
+    /// The object source.
+    #[serde(default)]
+    pub source: SourceSection,
+    /// lowering, closing, lifting.
+    #[serde(default = "default_stages")]
+    pub stages: BTreeMap<String, StageSection>,
+    /// The recorder (none: no recording).
+    pub recorder: Option<RecorderSection>,
+}
+
+/// `[bus]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct BusSection {
+    /// iceoryx2 (one host) or zenoh (several).
+    pub transport: Transport,
+    /// Topic root; pipelines with different roots never meet.
+    pub root: String,
+    /// zenoh: endpoints this host listens on.
+    pub zenoh_listen: Vec<String>,
+    /// zenoh: peers to connect to.
+    pub zenoh_connect: Vec<String>,
+}
+
+impl Default for BusSection {
+    fn default() -> Self {
+        Self {
+            transport: Transport::Iceoryx2,
+            root: "graspline".into(),
+            zenoh_listen: Vec::new(),
+            zenoh_connect: Vec::new(),
+        }
+    }
+}
+
+/// `[source]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SourceSection {
+    /// Simulated objects to stream (0: only clients' requests).
+    pub objects: u64,
+    /// Seed of the objects and candidates.
+    pub seed: u64,
+    /// The host that runs it.
+    pub host: String,
+}
+
+impl Default for SourceSection {
+    fn default() -> Self {
+        Self {
+            objects: 0,
+            seed: 1,
+            host: "local".into(),
+        }
+    }
+}
+
+/// `[stages.<name>]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct StageSection {
+    /// Implementation (see `graspline stage --help`).
+    pub implementation: String,
+    /// Instances sharing the load.
+    pub instances: u16,
+    /// The host that runs them.
+    pub host: String,
+}
+
+impl Default for StageSection {
+    fn default() -> Self {
+        Self {
+            implementation: "learned".into(),
+            instances: 1,
+            host: "local".into(),
+        }
+    }
+}
+
+/// `[recorder]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RecorderSection {
+    /// The MCAP file (a restarted recorder writes `<stem>-1.mcap`, ...).
+    pub out: PathBuf,
+    /// The host that runs it.
+    #[serde(default = "local")]
+    pub host: String,
+}
+
+fn local() -> String {
+    "local".into()
+}
+
+fn default_stages() -> BTreeMap<String, StageSection> {
+    ["lowering", "closing", "lifting"]
+        .into_iter()
+        .map(|s| (s.to_owned(), StageSection::default()))
+        .collect()
+}
+
+impl Default for LaunchFile {
+    fn default() -> Self {
+        Self {
+            bus: BusSection::default(),
+            source: SourceSection::default(),
+            stages: default_stages(),
+            recorder: None,
+        }
+    }
+}
+
+impl LaunchFile {
+    /// Reads and checks a launch file.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading launch file {}", path.display()))?;
+        let file: LaunchFile = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
+        file.check()
+            .with_context(|| format!("launch file {}", path.display()))?;
+        Ok(file)
+    }
+
+    /// Refuses unknown stages and implementations, and zero instances.
+    pub fn check(&self) -> anyhow::Result<()> {
+        Root::new(&self.bus.root).map_err(|e| anyhow::anyhow!("[bus] root: {e}"))?;
+        for (name, s) in &self.stages {
+            let role = stage_role(name)?;
+            if !role.implementations().contains(&s.implementation.as_str()) {
+                bail!(
+                    "[stages.{name}] implementation {:?} is not one of {:?}",
+                    s.implementation,
+                    role.implementations()
+                );
+            }
+            if s.instances == 0 {
+                bail!("[stages.{name}] instances must be at least 1");
+            }
+        }
+        for required in ["lowering", "closing", "lifting"] {
+            if !self.stages.contains_key(required) {
+                bail!("[stages.{required}] is missing: every step needs a stage");
+            }
+        }
+        Ok(())
+    }
+
+    /// The bus configuration every process of this file uses.
+    pub fn bus_config(&self) -> anyhow::Result<BusConfig> {
+        Ok(BusConfig {
+            transport: self.bus.transport,
+            root: Root::new(&self.bus.root).map_err(|e| anyhow::anyhow!("[bus] root: {e}"))?,
+            zenoh: ZenohEndpoints {
+                listen: self.bus.zenoh_listen.clone(),
+                connect: self.bus.zenoh_connect.clone(),
+            },
+            ..BusConfig::default()
+        })
+    }
+}
+
+/// The role of a `[stages.<name>]` table.
+pub fn stage_role(name: &str) -> anyhow::Result<Role> {
+    Ok(match name {
+        "lowering" => Role::Lowering,
+        "closing" => Role::Closing,
+        "lifting" => Role::Lifting,
+        other => bail!("unknown stage [stages.{other}]: use lowering, closing or lifting"),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_launch_files_parse() {
+        for file in ["local.toml", "zenoh-two-hosts.toml"] {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
+            LaunchFile::load(&path).unwrap();
+        }
+    }
+
+    #[test]
+    fn mistakes_are_named() {
+        let bad = |text: &str| {
+            let f: LaunchFile = toml::from_str(text).unwrap();
+            f.check().unwrap_err().to_string()
+        };
+        assert!(bad("[stages.lowering]\nimplementation = \"magic\"\n[stages.closing]\n[stages.lifting]\n").contains("magic"));
+        assert!(
+            bad("[stages.lowering]\ninstances = 0\n[stages.closing]\n[stages.lifting]\n")
+                .contains("instances")
+        );
+        assert!(bad("[stages.lowering]\n[stages.closing]\n").contains("lifting"));
+        assert!(toml::from_str::<LaunchFile>("[bus]\ncolour = 1\n").is_err());
+    }
+}

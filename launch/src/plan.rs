@@ -1,0 +1,463 @@
+//! `graspline plan part.png`: one object image through the running
+//! pipeline (a local one is started if none runs), every candidate's
+//! outcome as a table, a JSON for the robot program and an overlay.
+//!
+//! The JSON (stable; `"format": "graspline-plan/1"`):
+//! - `image`: `{"width", "height"}` of the input image in pixels, and
+//!   `m_per_px`: its scale;
+//! - `frame`: pixel (u, v) has u right and v down, pixel centres at
+//!   integers; metres are `((u + 0.5) * m_per_px, (v + 0.5) * m_per_px)`
+//!   from the image's top-left corner; angles are radians from +u towards
+//!   +v;
+//! - `physics`: material, density, thickness and friction assumed;
+//! - `gripper`: tip depth and width and the largest opening, m;
+//! - `candidates`: one entry per candidate: `id`, `px` [u, v], `m` [x, y],
+//!   `theta`, `b`, `t` (null when Lowering found no pose), `outcome`
+//!   ("accepted" | "dropped"), `stage` (null | "lowering" | "closing" |
+//!   "lifting"), `reason` (null | reason code), `detail`, `evidence`
+//!   (`{name: value}` of every stage's numbers) and, when accepted,
+//!   `grasp_px` and `grasp_m`: the final grasp point.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use graspline_bus::{Bus, BusArgs, BusConfig};
+use graspline_camera::CeilingCamera;
+use graspline_geometry::GripperGeometry;
+use graspline_geometry::math::{Isometry, Real, Vector};
+use graspline_pipeline::StopFlag;
+use graspline_proto::{
+    Candidate, CandidateId, Evidence, GripperPose, Material, ObjectId, ObjectImage, Outcome,
+    PhysicalParams, Stage, topics,
+};
+use graspline_recorder::overlay::{Mark, draw};
+use serde_json::json;
+
+use crate::launchfile::LaunchFile;
+use crate::supervisor::{Supervisor, SupervisorOptions};
+
+/// The scale the pipeline works at (the Lowering model's training scale).
+pub const PIPELINE_M_PER_PX: Real = 0.002;
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum MaterialArg {
+    Steel,
+    Aluminium,
+    Plastic,
+}
+
+impl MaterialArg {
+    fn material(self) -> Material {
+        match self {
+            MaterialArg::Steel => Material::Steel,
+            MaterialArg::Aluminium => Material::Aluminium,
+            MaterialArg::Plastic => Material::Plastic,
+        }
+    }
+}
+
+#[derive(clap::Args)]
+pub struct PlanArgs {
+    /// Top-view mask of the part (PNG, any size; part white on black,
+    /// black on white, or opaque on transparent).
+    pub image: PathBuf,
+    /// Scale of the image, millimetres per pixel.
+    #[arg(long, default_value_t = 2.0)]
+    pub mm_per_px: f32,
+    /// Material of the part.
+    #[arg(long, value_enum, default_value = "steel")]
+    pub material: MaterialArg,
+    /// Write the JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Write the overlay picture here.
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+    /// How long to wait for the result, s.
+    #[arg(long, default_value_t = 300)]
+    pub timeout: u64,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// The object as the pipeline sees it, and how to map back to the input.
+pub struct Prepared {
+    /// The object image at the pipeline's scale.
+    pub object: ObjectImage,
+    /// Input image size, px.
+    pub input_size: (u32, u32),
+    /// Input scale, m per px.
+    pub input_m_per_px: Real,
+    /// Pipeline metres minus input metres.
+    pub offset_m: Vector,
+}
+
+impl Prepared {
+    /// Pipeline pixels to input pixels.
+    pub fn to_input_px(&self, p: [Real; 2]) -> [Real; 2] {
+        let m = self.to_input_m(p);
+        [
+            m[0] / self.input_m_per_px - 0.5,
+            m[1] / self.input_m_per_px - 0.5,
+        ]
+    }
+
+    /// Pipeline pixels to input metres.
+    pub fn to_input_m(&self, p: [Real; 2]) -> [Real; 2] {
+        let s = PIPELINE_M_PER_PX;
+        [
+            (p[0] + 0.5) * s - self.offset_m.x,
+            (p[1] + 0.5) * s - self.offset_m.y,
+        ]
+    }
+}
+
+/// Loads a part image at any size and scale and redraws it at the
+/// pipeline's 2 mm per pixel, with room around it for the gripper.
+pub fn prepare(
+    path: &Path,
+    mm_per_px: f32,
+    material: Material,
+    id: ObjectId,
+) -> anyhow::Result<Prepared> {
+    let part = graspline_sim::load::part_from_png(path, mm_per_px, material)?;
+    let (w, h) = image::image_dimensions(path)
+        .with_context(|| format!("{}: reading the image size", path.display()))?;
+    let (lo, hi) = part.polygon.points().iter().fold(
+        (
+            Vector::repeat(Real::INFINITY),
+            Vector::repeat(Real::NEG_INFINITY),
+        ),
+        |(lo, hi), p| (lo.inf(&p.coords), hi.sup(&p.coords)),
+    );
+    // A 51 px patch and the open gripper around any point of the part.
+    let margin_px = 40.0;
+    let extent = (hi - lo).max() / PIPELINE_M_PER_PX + 2.0 * margin_px;
+    let side = (extent.ceil() as u32).max(128);
+    let camera = CeilingCamera {
+        size_px: side,
+        m_per_px: PIPELINE_M_PER_PX,
+    };
+    let centre = (lo + hi) / 2.0;
+    let offset = Vector::repeat(side as Real * PIPELINE_M_PER_PX / 2.0) - centre;
+    let mask = camera
+        .render(&part.polygon, &Isometry::translation(offset.x, offset.y))
+        .with_context(|| format!("{}: redrawing at 2 mm/px", path.display()))?;
+    let object = ObjectImage {
+        object_id: id,
+        m_per_px: PIPELINE_M_PER_PX,
+        mask,
+        physics: PhysicalParams::preset(material),
+    };
+    Ok(Prepared {
+        object,
+        input_size: (w, h),
+        input_m_per_px: mm_per_px / 1000.0,
+        offset_m: offset,
+    })
+}
+
+/// One candidate's outcome.
+#[derive(Debug, Clone)]
+pub struct Row {
+    /// Candidate index.
+    pub index: u16,
+    /// Its point, pipeline pixels.
+    pub point_px: [Real; 2],
+    /// What happened.
+    pub outcome: Outcome,
+}
+
+/// Sends `object` through the pipeline on `bus` and collects every
+/// candidate's terminal record; `tick` runs while waiting (a local
+/// supervisor's steps).
+pub fn run_object(
+    bus: &Bus,
+    object: &ObjectImage,
+    timeout: Duration,
+    tick: &mut dyn FnMut() -> anyhow::Result<()>,
+) -> anyhow::Result<Vec<Row>> {
+    let mut terminals = bus.subscriber(topics::TERMINAL)?;
+    let mut done = bus.subscriber(topics::OBJECTS_DONE)?;
+    let mut sent = bus.subscriber(topics::LOWERING_IN)?;
+    let requests = bus.publisher(topics::REQUESTS)?;
+    let deadline = Instant::now() + timeout;
+    while requests
+        .wait_for_subscriber(Duration::from_millis(100))
+        .is_err()
+    {
+        tick()?;
+        if Instant::now() > deadline {
+            bail!("no source on the bus took the request");
+        }
+    }
+    requests.publish(object)?;
+    let id = object.object_id;
+    let mut points: BTreeMap<CandidateId, [Real; 2]> = BTreeMap::new();
+    let mut outcomes: BTreeMap<CandidateId, Outcome> = BTreeMap::new();
+    let mut expected: Option<u16> = None;
+    loop {
+        tick()?;
+        while let Some(c) = sent.recv_timeout(Duration::ZERO)? {
+            let c: Candidate = c;
+            if c.id.object == id {
+                points.insert(c.id, c.point_px);
+            }
+        }
+        while let Some(t) = terminals.recv_timeout(Duration::ZERO)? {
+            if t.outcome.id().object == id {
+                outcomes.insert(t.outcome.id(), t.outcome);
+            }
+        }
+        if let Some(d) = done.recv_timeout(Duration::from_millis(20))?
+            && d.object_id == id
+        {
+            expected = Some(d.candidates);
+        }
+        if let Some(n) = expected
+            && outcomes.len() >= n as usize
+            && points.len() >= n as usize
+        {
+            break;
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "the pipeline answered {} of the candidates within {} s",
+                outcomes.len(),
+                timeout.as_secs()
+            );
+        }
+    }
+    Ok(outcomes
+        .into_iter()
+        .map(|(cid, outcome)| Row {
+            index: cid.index,
+            point_px: points.get(&cid).copied().unwrap_or_default(),
+            outcome,
+        })
+        .collect())
+}
+
+fn evidence_map(evidence: &[Evidence]) -> serde_json::Map<String, serde_json::Value> {
+    evidence
+        .iter()
+        .map(|e| (format!("{}.{}", e.stage.as_str(), e.name), json!(e.value)))
+        .collect()
+}
+
+fn pose_of(evidence: &[Evidence]) -> Option<GripperPose> {
+    let get = |n: &str| {
+        evidence
+            .iter()
+            .find(|e| e.stage == Stage::Lowering && e.name == n)
+            .map(|e| e.value)
+    };
+    Some(GripperPose {
+        b_m: get("b_m")?,
+        theta_rad: get("theta_rad")?,
+        t_m: get("t_m")?,
+    })
+}
+
+/// The documented JSON of a plan.
+pub fn plan_json(p: &Prepared, rows: &[Row], geometry: &GripperGeometry) -> serde_json::Value {
+    let physics = p.object.physics;
+    let candidates: Vec<serde_json::Value> = rows
+        .iter()
+        .map(|r| {
+            let (pose, stage, reason, detail, evidence, grasp) = match &r.outcome {
+                Outcome::Accepted(a) => (
+                    Some(a.pose),
+                    None,
+                    None,
+                    String::new(),
+                    &a.evidence,
+                    Some(a.grasp_px),
+                ),
+                Outcome::Dropped(d) => (
+                    pose_of(&d.evidence),
+                    Some(d.stage.as_str()),
+                    Some(d.reason.as_str()),
+                    d.detail.clone(),
+                    &d.evidence,
+                    None,
+                ),
+            };
+            json!({
+                "id": r.index,
+                "px": p.to_input_px(r.point_px),
+                "m": p.to_input_m(r.point_px),
+                "theta": pose.map(|q| q.theta_rad),
+                "b": pose.map(|q| q.b_m),
+                "t": pose.map(|q| q.t_m),
+                "outcome": if grasp.is_some() { "accepted" } else { "dropped" },
+                "stage": stage,
+                "reason": reason,
+                "detail": detail,
+                "evidence": evidence_map(evidence),
+                "grasp_px": grasp.map(|g| p.to_input_px(g)),
+                "grasp_m": grasp.map(|g| p.to_input_m(g)),
+            })
+        })
+        .collect();
+    json!({
+        "format": "graspline-plan/1",
+        "image": {"width": p.input_size.0, "height": p.input_size.1},
+        "m_per_px": p.input_m_per_px,
+        "frame": "pixel (u, v): u right, v down, centres at integers; metres ((u + 0.5) * m_per_px, (v + 0.5) * m_per_px) from the top-left corner; theta in rad from +u towards +v",
+        "physics": {
+            "material": format!("{:?}", physics.material).to_lowercase(),
+            "density_kg_m3": physics.density_kg_m3,
+            "thickness_m": physics.thickness_m,
+            "mu_table": physics.mu_table,
+            "mu_tip": physics.mu_tip,
+        },
+        "gripper": {
+            "tip_depth_m": geometry.tip_depth_m,
+            "tip_width_m": geometry.tip_width_m,
+            "b_max_m": geometry.b_max_m,
+        },
+        "candidates": candidates,
+    })
+}
+
+/// The overlay of a plan, at the pipeline's scale.
+pub fn plan_overlay(p: &Prepared, rows: &[Row], geometry: &GripperGeometry) -> image::RgbImage {
+    let marks: Vec<Mark> = rows
+        .iter()
+        .map(|r| Mark {
+            point_px: r.point_px,
+            dropped_by: match &r.outcome {
+                Outcome::Accepted(_) => None,
+                Outcome::Dropped(d) => Some(d.stage),
+            },
+            grasp: match &r.outcome {
+                Outcome::Accepted(a) => Some((a.grasp_px, a.pose)),
+                Outcome::Dropped(_) => None,
+            },
+        })
+        .collect();
+    draw(
+        &p.object.mask,
+        PIPELINE_M_PER_PX,
+        &marks,
+        (geometry.tip_depth_m, geometry.tip_width_m),
+    )
+}
+
+fn pipeline_running(bus: &Bus) -> anyhow::Result<bool> {
+    let mut ledger = bus.subscriber(topics::LEDGER)?;
+    Ok(ledger.recv_timeout(Duration::from_millis(600))?.is_some())
+}
+
+/// A plan's object id: unlike the source's own (0, 1, ...), high and
+/// unique per request.
+pub fn request_id() -> ObjectId {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    ObjectId((1 << 63) | (nanos ^ u64::from(std::process::id()) << 40) >> 1)
+}
+
+pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
+    let config = args.bus.to_config()?;
+    let prepared = prepare(
+        &args.image,
+        args.mm_per_px,
+        args.material.material(),
+        request_id(),
+    )?;
+    let bus =
+        Bus::open(&config, &format!("plan-{}", std::process::id())).context("joining the bus")?;
+    let timeout = Duration::from_secs(args.timeout);
+    let rows = if pipeline_running(&bus)? {
+        run_object(&bus, &prepared.object, timeout, &mut || Ok(()))?
+    } else {
+        eprintln!(
+            "graspline plan: no pipeline on root {:?}; starting a local one",
+            config.root.as_str()
+        );
+        let mut supervisor = local_pipeline(&config)?;
+        let stop = StopFlag::from_signals()?;
+        let result = run_object(&bus, &prepared.object, timeout, &mut || {
+            if stop.is_set() {
+                bail!("interrupted");
+            }
+            supervisor.step()
+        });
+        supervisor.shutdown()?;
+        result?
+    };
+    print_table(&prepared, &rows);
+    let geometry = GripperGeometry::default();
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&plan_json(&prepared, &rows, &geometry))?;
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+        println!("JSON: {}", path.display());
+    }
+    if let Some(path) = &args.png {
+        plan_overlay(&prepared, &rows, &geometry)
+            .save(path)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!(
+            "overlay: {} (green accepted; red lowering, orange closing, blue lifting)",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// The built-in local pipeline: learned stages, no recorder, a source
+/// that serves requests only.
+pub fn local_pipeline(config: &BusConfig) -> anyhow::Result<Supervisor> {
+    let mut launch = LaunchFile::default();
+    launch.bus.root = config.root.as_str().to_owned();
+    launch.bus.transport = config.transport;
+    Supervisor::start(
+        launch,
+        SupervisorOptions {
+            host: "local".into(),
+            log_dir: std::env::temp_dir().join(format!("graspline-plan-{}", std::process::id())),
+            until_done: false,
+            status: false,
+        },
+    )
+}
+
+fn print_table(p: &Prepared, rows: &[Row]) {
+    println!(
+        "{:>3} {:>14} {:>9} {:>7} {:>7} {:>9} {:<9} reason",
+        "id", "px (u, v)", "outcome", "b mm", "theta", "t mm", "stage"
+    );
+    let mut accepted = 0;
+    for r in rows {
+        let px = p.to_input_px(r.point_px);
+        let (outcome, stage, reason, pose) = match &r.outcome {
+            Outcome::Accepted(a) => {
+                accepted += 1;
+                ("accepted", "-", "-".to_owned(), Some(a.pose))
+            }
+            Outcome::Dropped(d) => (
+                "dropped",
+                d.stage.as_str(),
+                d.reason.as_str().to_owned(),
+                pose_of(&d.evidence),
+            ),
+        };
+        let f = |x: Option<f32>, k: f32| x.map_or("-".to_owned(), |v| format!("{:.1}", v * k));
+        println!(
+            "{:>3} {:>14} {:>9} {:>7} {:>7} {:>9} {:<9} {}",
+            r.index,
+            format!("({:.0}, {:.0})", px[0], px[1]),
+            outcome,
+            f(pose.map(|q| q.b_m), 1000.0),
+            pose.map_or("-".into(), |q| format!("{:.0}°", q.theta_rad.to_degrees())),
+            f(pose.map(|q| q.t_m), 1000.0),
+            stage,
+            reason
+        );
+    }
+    println!("{accepted} of {} candidates accepted", rows.len());
+}

@@ -1,0 +1,405 @@
+//! `graspline stage <role>`: one pipeline process (what `graspline up`
+//! starts, and what a plant runs by hand on another host). Each role is
+//! the runtime loop of `graspline-pipeline` around a service library's
+//! logic; nothing here decides a candidate.
+
+use std::collections::{HashMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, bail};
+use graspline_bus::{Bus, BusArgs};
+use graspline_camera::CeilingCamera;
+use graspline_closing::net::ClosingModel;
+use graspline_closing::stage::ClosingStage;
+use graspline_lifting::net::LiftingModel;
+use graspline_lifting::stage::LiftingStage;
+use graspline_lowering::bits::TipTable;
+use graspline_lowering::candidates::{CandidateConfig, patch_at, pick_candidates};
+use graspline_lowering::elm::Elm;
+use graspline_lowering::search::Optimiser;
+use graspline_lowering::stage::LoweringStage;
+use graspline_pipeline::{
+    Decider, MemberSpec, ObjectFeed, SourceOptions, StageOptions, StopFlag, run_source, run_stage,
+};
+use graspline_proto::{Candidate, CandidateId, ObjectId, ObjectImage, Stage, Verdict};
+use graspline_sim::objects::default_set;
+use graspline_sim::stage::{GroundTruth, PlacedPart};
+
+/// A process of the pipeline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// Objects in, candidates out; the ledger.
+    Source,
+    /// Step 1.
+    Lowering,
+    /// Step 2.
+    Closing,
+    /// Step 3.
+    Lifting,
+    /// Every stream into MCAP.
+    Recorder,
+}
+
+impl Role {
+    /// Lower-case name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Source => "source",
+            Role::Lowering => "lowering",
+            Role::Closing => "closing",
+            Role::Lifting => "lifting",
+            Role::Recorder => "recorder",
+        }
+    }
+
+    /// The pipeline stage it is, if a deciding one.
+    pub fn stage(self) -> Option<Stage> {
+        match self {
+            Role::Lowering => Some(Stage::Lowering),
+            Role::Closing => Some(Stage::Closing),
+            Role::Lifting => Some(Stage::Lifting),
+            Role::Source | Role::Recorder => None,
+        }
+    }
+
+    /// The role of a deciding stage.
+    pub fn of_stage(stage: Stage) -> Option<Self> {
+        match stage {
+            Stage::Lowering => Some(Role::Lowering),
+            Stage::Closing => Some(Role::Closing),
+            Stage::Lifting => Some(Role::Lifting),
+            Stage::Source => None,
+        }
+    }
+
+    /// Implementations it accepts, the default first.
+    pub fn implementations(self) -> &'static [&'static str] {
+        match self {
+            Role::Lowering => &["learned", "learned-nsga2", "learned-nsga3", "exact", "sim"],
+            Role::Closing | Role::Lifting => &["learned", "sim"],
+            Role::Source => &["sim"],
+            Role::Recorder => &["mcap"],
+        }
+    }
+}
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct StageArgs {
+    /// Which process.
+    #[arg(value_enum)]
+    pub role: Role,
+    /// Implementation (lowering: learned = ELM + GDE3, learned-nsga2,
+    /// learned-nsga3, exact, sim; closing/lifting: learned, sim).
+    #[arg(long = "impl", default_value = "learned")]
+    pub implementation: String,
+    /// Member id, unique in the run (the supervisor numbers them).
+    #[arg(long, default_value_t = 1)]
+    pub member: u32,
+    /// Source: simulated objects to send (0: only clients' requests).
+    #[arg(long, default_value_t = 0)]
+    pub objects: u64,
+    /// Source: seed of the simulated objects and their candidates.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Source: exit once every object is done.
+    #[arg(long)]
+    pub exit_when_done: bool,
+    /// Recorder: the MCAP file to write.
+    #[arg(long, default_value = "runs/latest.mcap")]
+    pub out: PathBuf,
+    /// Weights directory (default: $GRASPLINE_MODELS or the shipped models/).
+    #[arg(long, env = "GRASPLINE_MODELS")]
+    pub models: Option<PathBuf>,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// The simulator's object stream: `n` parts of the default families.
+pub struct SimFeed {
+    parts: Vec<graspline_sim::objects::Part>,
+    next: usize,
+    camera: CeilingCamera,
+}
+
+impl SimFeed {
+    /// `n` simulated parts from `seed`.
+    pub fn new(n: u64, seed: u64) -> Self {
+        Self {
+            parts: default_set(n as usize, seed),
+            next: 0,
+            camera: CeilingCamera::default(),
+        }
+    }
+}
+
+impl ObjectFeed for SimFeed {
+    fn next_object(&mut self) -> Option<ObjectImage> {
+        while self.next < self.parts.len() {
+            let i = self.next;
+            self.next += 1;
+            let placed = PlacedPart::new(&self.parts[i], &self.camera.centred(), self.camera);
+            match placed.object_image(ObjectId(i as u64)) {
+                Ok(o) => return Some(o),
+                Err(e) => tracing::warn!("simulated part {i} skipped: {e}"),
+            }
+        }
+        None
+    }
+
+    fn left(&self) -> u64 {
+        (self.parts.len() - self.next) as u64
+    }
+}
+
+/// The candidates of an object: up to 30 points 1 cm apart and a patch
+/// around each.
+pub fn make_candidates(object: &ObjectImage, seed: u64) -> Vec<Candidate> {
+    let config = CandidateConfig::default();
+    let points = pick_candidates(&object.mask, object.object_id, seed, &config);
+    let of = points.len() as u16;
+    points
+        .into_iter()
+        .enumerate()
+        .filter_map(|(i, p)| {
+            let patch = patch_at(&object.mask, p, &config).ok()?;
+            Some(Candidate {
+                id: CandidateId {
+                    object: object.object_id,
+                    index: i as u16,
+                },
+                of,
+                point_px: [p[0] as f32, p[1] as f32],
+                m_per_px: object.m_per_px,
+                physics: object.physics,
+                patch: Some(patch),
+                pose: None,
+                image: None,
+                evidence: Vec::new(),
+                route: Default::default(),
+                attempt: 0,
+            })
+        })
+        .collect()
+}
+
+struct Lowering(LoweringStage);
+
+impl Decider for Lowering {
+    fn decide(&mut self, batch: &[Candidate]) -> Vec<Verdict> {
+        batch.iter().map(|c| self.0.process(c)).collect()
+    }
+}
+
+struct Closing(ClosingStage);
+
+impl Decider for Closing {
+    fn decide(&mut self, batch: &[Candidate]) -> Vec<Verdict> {
+        self.0.decide(batch)
+    }
+}
+
+struct Lifting(LiftingStage);
+
+impl Decider for Lifting {
+    fn decide(&mut self, batch: &[Candidate]) -> Vec<Verdict> {
+        self.0.decide(batch)
+    }
+}
+
+/// The simulator standing in for a step: it rebuilds each part from its
+/// object image and simulates.
+struct Twin {
+    stage: Stage,
+    truth: GroundTruth,
+    known: VecDeque<ObjectId>,
+    failed: HashMap<ObjectId, String>,
+}
+
+/// Objects a twin remembers (a window's worth, with room for replays).
+const TWIN_MEMORY: usize = 256;
+
+impl Decider for Twin {
+    fn decide(&mut self, batch: &[Candidate]) -> Vec<Verdict> {
+        batch
+            .iter()
+            .map(|c| {
+                if let Some(why) = self.failed.get(&c.id.object) {
+                    return Verdict::Drop(graspline_proto::DropEvent {
+                        id: c.id,
+                        of: c.of,
+                        stage: self.stage,
+                        reason: graspline_proto::ReasonCode::InvalidCandidate,
+                        detail: format!("{}: the simulator cannot rebuild the part: {why}", c.id),
+                        evidence: Vec::new(),
+                    });
+                }
+                match self.stage {
+                    Stage::Lowering => self.truth.lowering(c),
+                    Stage::Closing => self.truth.closing(c),
+                    _ => self.truth.lifting(c),
+                }
+            })
+            .collect()
+    }
+
+    fn wants_objects(&self) -> bool {
+        true
+    }
+
+    fn object(&mut self, object: ObjectImage) {
+        let id = object.object_id;
+        if self.known.contains(&id) {
+            return;
+        }
+        let side = object.mask.width().max(object.mask.height());
+        let camera = CeilingCamera {
+            size_px: side,
+            m_per_px: object.m_per_px,
+        };
+        match graspline_sim::load::part_from_mask(&object.mask, object.m_per_px, object.physics) {
+            Ok(part) => {
+                self.truth.insert(id, PlacedPart { part, camera });
+            }
+            Err(e) => {
+                self.failed.insert(id, e.to_string());
+            }
+        }
+        self.known.push_back(id);
+        if self.known.len() > TWIN_MEMORY
+            && let Some(old) = self.known.pop_front()
+        {
+            self.truth.remove(old);
+            self.failed.remove(&old);
+        }
+    }
+
+    fn knows(&self, object: ObjectId) -> bool {
+        self.known.contains(&object)
+    }
+}
+
+fn model_path(dir: &Option<PathBuf>, file: &str, default: PathBuf) -> PathBuf {
+    dir.as_ref().map_or(default, |d| d.join(file))
+}
+
+/// Builds the decider of `role` running `implementation`.
+fn decider(args: &StageArgs, stage: Stage) -> anyhow::Result<Box<dyn Decider>> {
+    let implementation = args.implementation.as_str();
+    if implementation == "sim" {
+        return Ok(Box::new(Twin {
+            stage,
+            truth: GroundTruth::default(),
+            known: VecDeque::new(),
+            failed: HashMap::new(),
+        }));
+    }
+    Ok(match (stage, implementation) {
+        (Stage::Lowering, "exact") => Box::new(Lowering(LoweringStage::exact())),
+        (Stage::Lowering, learned) => {
+            let optimiser = match learned {
+                "learned" | "learned-gde3" => Optimiser::Gde3,
+                "learned-nsga2" => Optimiser::Nsga2,
+                "learned-nsga3" => Optimiser::Nsga3,
+                other => bail!(
+                    "unknown lowering implementation {other:?}: use one of {:?}",
+                    Role::Lowering.implementations()
+                ),
+            };
+            let path = model_path(
+                &args.models,
+                "lowering_elm.safetensors",
+                graspline_lowering::elm::default_model_path(),
+            );
+            let elm = Elm::load(&path)?;
+            let table = TipTable::for_elm(&elm);
+            Box::new(Lowering(LoweringStage::learned_shared(
+                Arc::new(elm),
+                Arc::new(table),
+                optimiser,
+            )))
+        }
+        (Stage::Closing, "learned") => {
+            let path = model_path(
+                &args.models,
+                "closing.safetensors",
+                graspline_closing::net::default_model_path(),
+            );
+            Box::new(Closing(ClosingStage::new(ClosingModel::load(
+                &path,
+                graspline_closing::net::DEFAULT_WIDTH,
+            )?)))
+        }
+        (Stage::Lifting, "learned") => {
+            let path = model_path(
+                &args.models,
+                "lifting.safetensors",
+                graspline_lifting::net::default_model_path(),
+            );
+            Box::new(Lifting(LiftingStage::new(LiftingModel::load(
+                &path,
+                graspline_lifting::net::DEFAULT_WIDTH,
+            )?)))
+        }
+        (stage, other) => bail!(
+            "unknown {} implementation {other:?}: use one of {:?}",
+            stage.as_str(),
+            Role::of_stage(stage).map_or(&[][..], |r| r.implementations())
+        ),
+    })
+}
+
+pub fn run(args: &StageArgs) -> anyhow::Result<()> {
+    let config = args.bus.to_config()?;
+    let stop = StopFlag::from_signals().context("installing the signal handlers")?;
+    let node = format!("{}-{}", args.role.as_str(), args.member);
+    match args.role {
+        Role::Source => {
+            let bus = Bus::open(&config, &node).context("joining the bus")?;
+            let mut feed = SimFeed::new(args.objects, args.seed);
+            let seed = args.seed;
+            let options = SourceOptions {
+                exit_when_done: args.exit_when_done,
+                ..SourceOptions::default()
+            };
+            let report = run_source(
+                &bus,
+                &mut feed,
+                &|o| make_candidates(o, seed),
+                &stop,
+                &options,
+            )?;
+            tracing::info!(?report, "source done");
+            Ok(())
+        }
+        Role::Recorder => {
+            let bus = Bus::open(&config, &node).context("joining the bus")?;
+            let report = graspline_recorder::record(&bus, &args.out, &stop)
+                .with_context(|| format!("recording to {}", args.out.display()))?;
+            tracing::info!(?report, "recorder done");
+            Ok(())
+        }
+        role => {
+            let stage = role.stage().expect("deciding roles have a stage");
+            // Load before joining: a missing weights file fails at once,
+            // and the source never addresses a member that is not ready.
+            let mut decider = decider(args, stage)?;
+            let bus = Bus::open(&config, &node).context("joining the bus")?;
+            let spec = MemberSpec {
+                stage,
+                member: args.member,
+                implementation: args.implementation.clone(),
+            };
+            let report = run_stage(
+                &bus,
+                &spec,
+                decider.as_mut(),
+                &stop,
+                &StageOptions::default(),
+            )?;
+            tracing::info!(?report, "stage done");
+            Ok(())
+        }
+    }
+}

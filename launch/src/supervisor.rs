@@ -1,0 +1,538 @@
+//! The supervisor behind `graspline up`, `demo` and `plan`: starts the
+//! processes a launch file names for this host, restarts a crashed one
+//! with backoff, swaps and scales stages on request with nothing lost,
+//! shows a status line, and stops everything in order: the source first
+//! (it finishes the work in flight), then the stages (they drain), the
+//! recorder last (it takes in the final events).
+
+use std::collections::VecDeque;
+use std::fs::{File, OpenOptions};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use graspline_bus::{Bus, BusArgs, BusConfig, Subscriber};
+use graspline_pipeline::{SUPERVISED_ENV, StopFlag};
+use graspline_proto::{ControlReply, ControlRequest, LedgerStatus, MemberState, Stage, topics};
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+
+use crate::launchfile::{LaunchFile, stage_role};
+use crate::stages::Role;
+
+/// One process under supervision.
+#[derive(Debug)]
+struct Proc {
+    role: Role,
+    member: u32,
+    implementation: String,
+    child: Option<Child>,
+    started: Instant,
+    restarts: u32,
+    restart_at: Option<Instant>,
+    /// Asked to stop (swap, scale down, shutdown): its exit is expected.
+    retiring: bool,
+}
+
+#[derive(Debug)]
+struct Swap {
+    request: ControlRequest,
+    stage: Stage,
+    new_members: Vec<u32>,
+    old_members: Vec<u32>,
+    retired: bool,
+    deadline: Instant,
+}
+
+/// Options beside the launch file.
+#[derive(Debug, Clone)]
+pub struct SupervisorOptions {
+    /// This host's name in the launch file (default "local").
+    pub host: String,
+    /// Where each process's stderr goes.
+    pub log_dir: PathBuf,
+    /// Source: stop once every object is done (demo).
+    pub until_done: bool,
+    /// Print a status line.
+    pub status: bool,
+}
+
+/// The running pipeline.
+pub struct Supervisor {
+    exe: PathBuf,
+    launch: LaunchFile,
+    config: BusConfig,
+    options: SupervisorOptions,
+    procs: Vec<Proc>,
+    next_member: u32,
+    _bus: Bus,
+    ledger: Subscriber<LedgerStatus>,
+    control: Subscriber<ControlRequest>,
+    replies: graspline_bus::Publisher<ControlReply>,
+    last: Option<(Instant, LedgerStatus)>,
+    swaps: VecDeque<Swap>,
+    rate: VecDeque<(Instant, u64)>,
+    started: Instant,
+    status_bar: indicatif::ProgressBar,
+}
+
+fn backoff(restarts: u32) -> Duration {
+    Duration::from_millis(100u64.saturating_mul(1 << restarts.min(6))).min(Duration::from_secs(5))
+}
+
+fn signal(child: &Child, sig: Signal) {
+    // The process may already be gone; nothing to do then.
+    let _ = kill(Pid::from_raw(child.id() as i32), sig);
+}
+
+impl Supervisor {
+    /// Starts every process `launch` puts on this host.
+    pub fn start(launch: LaunchFile, options: SupervisorOptions) -> anyhow::Result<Self> {
+        let config = launch.bus_config()?;
+        let exe = std::env::current_exe().context("finding the graspline executable")?;
+        std::fs::create_dir_all(&options.log_dir)
+            .with_context(|| format!("creating {}", options.log_dir.display()))?;
+        let bus = Bus::open(&config, &format!("supervisor-{}", std::process::id()))
+            .context("joining the bus")?;
+        bus.reap_dead_nodes();
+        let status_bar = if options.status {
+            indicatif::ProgressBar::new_spinner()
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        let mut s = Self {
+            exe,
+            ledger: bus.subscriber(topics::LEDGER)?,
+            control: bus.subscriber(topics::CONTROL)?,
+            replies: bus.publisher(topics::CONTROL_REPLIES)?,
+            _bus: bus,
+            config,
+            options,
+            procs: Vec::new(),
+            next_member: 1,
+            last: None,
+            swaps: VecDeque::new(),
+            rate: VecDeque::new(),
+            started: Instant::now(),
+            status_bar,
+            launch,
+        };
+        let here = s.options.host.clone();
+        if let Some(r) = s.launch.recorder.clone().filter(|r| r.host == here) {
+            let _ = r;
+            s.spawn(Role::Recorder, "mcap".into())?;
+        }
+        let stages: Vec<(String, crate::launchfile::StageSection)> = s
+            .launch
+            .stages
+            .iter()
+            .filter(|(_, st)| st.host == here)
+            .map(|(n, st)| (n.clone(), st.clone()))
+            .collect();
+        for (name, st) in stages {
+            let role = stage_role(&name)?;
+            for _ in 0..st.instances {
+                s.spawn(role, st.implementation.clone())?;
+            }
+        }
+        if s.launch.source.host == here {
+            s.spawn(Role::Source, "sim".into())?;
+        }
+        Ok(s)
+    }
+
+    /// The bus configuration of the pipeline.
+    pub fn bus_config(&self) -> &BusConfig {
+        &self.config
+    }
+
+    fn command(&self, role: Role, member: u32, implementation: &str) -> anyhow::Result<Command> {
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg("stage")
+            .arg(role.as_str())
+            .args(["--impl", implementation, "--member", &member.to_string()])
+            .args(BusArgs::to_flags(&self.config))
+            .env(SUPERVISED_ENV, "1")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null());
+        match role {
+            Role::Source => {
+                cmd.args(["--objects", &self.launch.source.objects.to_string()])
+                    .args(["--seed", &self.launch.source.seed.to_string()]);
+            }
+            Role::Recorder => {
+                let out = self
+                    .launch
+                    .recorder
+                    .as_ref()
+                    .map(|r| r.out.clone())
+                    .unwrap_or_default();
+                cmd.arg("--out").arg(out);
+            }
+            _ => {}
+        }
+        let log = self
+            .options
+            .log_dir
+            .join(format!("{}-{member}.log", role.as_str()));
+        let file: File = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log)
+            .with_context(|| format!("opening {}", log.display()))?;
+        cmd.stderr(file);
+        Ok(cmd)
+    }
+
+    fn spawn(&mut self, role: Role, implementation: String) -> anyhow::Result<u32> {
+        let member = self.next_member;
+        self.next_member += 1;
+        let child = self
+            .command(role, member, &implementation)?
+            .spawn()
+            .with_context(|| format!("starting {} {member}", role.as_str()))?;
+        self.procs.push(Proc {
+            role,
+            member,
+            implementation,
+            child: Some(child),
+            started: Instant::now(),
+            restarts: 0,
+            restart_at: None,
+            retiring: false,
+        });
+        Ok(member)
+    }
+
+    /// The latest ledger heard, if fresh.
+    pub fn ledger(&self) -> Option<&LedgerStatus> {
+        self.last
+            .as_ref()
+            .filter(|(t, _)| t.elapsed() < Duration::from_secs(2))
+            .map(|(_, s)| s)
+    }
+
+    /// Process ids of the running processes of `role`.
+    pub fn pids(&self, role: Role) -> Vec<u32> {
+        self.procs
+            .iter()
+            .filter(|p| p.role == role && !p.retiring)
+            .filter_map(|p| p.child.as_ref().map(Child::id))
+            .collect()
+    }
+
+    /// Processes restarted after a crash, so far.
+    pub fn restarts(&self) -> u32 {
+        self.procs.iter().map(|p| p.restarts).sum()
+    }
+
+    /// One round of supervision (call every ~100 ms).
+    pub fn step(&mut self) -> anyhow::Result<()> {
+        let now = Instant::now();
+        while let Some(s) = self.ledger.recv_timeout(Duration::ZERO)? {
+            self.rate.push_back((now, s.objects_done));
+            self.last = Some((now, s));
+        }
+        while self
+            .rate
+            .front()
+            .is_some_and(|(t, _)| now.duration_since(*t) > Duration::from_secs(5))
+        {
+            self.rate.pop_front();
+        }
+        // Crashes and restarts.
+        let mut restart = Vec::new();
+        for (i, p) in self.procs.iter_mut().enumerate() {
+            if let Some(child) = &mut p.child
+                && let Some(status) = child.try_wait()?
+            {
+                p.child = None;
+                if !p.retiring {
+                    let delay = backoff(p.restarts);
+                    eprintln!(
+                        "graspline up: {} {} exited ({status}); restarting in {} ms",
+                        p.role.as_str(),
+                        p.member,
+                        delay.as_millis()
+                    );
+                    p.restart_at = Some(now + delay);
+                }
+            }
+            if p.child.is_none() && p.restart_at.is_some_and(|t| now >= t) {
+                restart.push(i);
+            }
+        }
+        for i in restart {
+            // A restarted stage is a new member: the source then tells the
+            // dead one's work from the new one's and replays it.
+            let member = self.next_member;
+            self.next_member += 1;
+            let (role, implementation) = (self.procs[i].role, self.procs[i].implementation.clone());
+            let child = self.command(role, member, &implementation)?.spawn()?;
+            let p = &mut self.procs[i];
+            // Backoff grows with crashes in a row; a run of 10 s resets it.
+            p.restarts = if p.started.elapsed() > Duration::from_secs(10) {
+                1
+            } else {
+                p.restarts + 1
+            };
+            p.member = member;
+            p.child = Some(child);
+            p.started = now;
+            p.restart_at = None;
+        }
+        self.procs
+            .retain(|p| p.child.is_some() || p.restart_at.is_some());
+        // Requests.
+        while let Some(request) = self.control.recv_timeout(Duration::ZERO)? {
+            if let Err(e) = self.begin(request.clone()) {
+                self.replies.publish(&ControlReply {
+                    request,
+                    error: Some(format!("{e:#}")),
+                })?;
+            }
+        }
+        self.advance_swaps(now)?;
+        self.show();
+        Ok(())
+    }
+
+    fn begin(&mut self, request: ControlRequest) -> anyhow::Result<()> {
+        let (stage, implementation, count) = match &request {
+            ControlRequest::Swap {
+                stage,
+                implementation,
+            } => {
+                let role = Role::of_stage(*stage).context("the source cannot be swapped")?;
+                if !role.implementations().contains(&implementation.as_str()) {
+                    anyhow::bail!(
+                        "{} has no implementation {implementation:?}: use one of {:?}",
+                        stage.as_str(),
+                        role.implementations()
+                    );
+                }
+                let n = self.members_of(*stage).len().max(1);
+                (*stage, implementation.clone(), n)
+            }
+            ControlRequest::Scale { stage, instances } => {
+                let role = Role::of_stage(*stage).context("the source cannot be scaled")?;
+                anyhow::ensure!(*instances > 0, "at least one instance");
+                let current = self.members_of(*stage);
+                let implementation = self
+                    .procs
+                    .iter()
+                    .find(|p| p.role == role && !p.retiring)
+                    .map(|p| p.implementation.clone())
+                    .unwrap_or_else(|| "learned".into());
+                let want = *instances as usize;
+                if want < current.len() {
+                    // Scale down: retire the newest; they drain.
+                    let old = current[want..].to_vec();
+                    let stage = *stage;
+                    self.swaps.push_back(Swap {
+                        request,
+                        stage,
+                        new_members: Vec::new(),
+                        old_members: old,
+                        retired: false,
+                        deadline: Instant::now() + Duration::from_secs(120),
+                    });
+                    return Ok(());
+                }
+                (*stage, implementation, want - current.len())
+            }
+        };
+        let role = Role::of_stage(stage).expect("checked");
+        let old = match request {
+            ControlRequest::Swap { .. } => self.members_of(stage),
+            ControlRequest::Scale { .. } => Vec::new(),
+        };
+        let mut new_members = Vec::new();
+        for _ in 0..count {
+            new_members.push(self.spawn(role, implementation.clone())?);
+        }
+        self.swaps.push_back(Swap {
+            request,
+            stage,
+            new_members,
+            old_members: old,
+            retired: false,
+            deadline: Instant::now() + Duration::from_secs(120),
+        });
+        Ok(())
+    }
+
+    fn members_of(&self, stage: Stage) -> Vec<u32> {
+        let role = Role::of_stage(stage);
+        self.procs
+            .iter()
+            .filter(|p| Some(p.role) == role && !p.retiring)
+            .map(|p| p.member)
+            .collect()
+    }
+
+    fn advance_swaps(&mut self, now: Instant) -> anyhow::Result<()> {
+        let Some(swap) = self.swaps.front_mut() else {
+            return Ok(());
+        };
+        if !swap.retired {
+            // The old ones go only once the source addresses the new ones.
+            let serving = |m: u32| {
+                self.last.as_ref().is_some_and(|(_, s)| {
+                    s.members.iter().any(|l| {
+                        l.stage == swap.stage && l.member == m && l.state == MemberState::Serving
+                    })
+                })
+            };
+            if swap.new_members.iter().all(|&m| serving(m)) {
+                for p in self
+                    .procs
+                    .iter_mut()
+                    .filter(|p| swap.old_members.contains(&p.member))
+                {
+                    p.retiring = true;
+                    if let Some(c) = &p.child {
+                        signal(c, Signal::SIGTERM);
+                    }
+                }
+                swap.retired = true;
+            }
+        }
+        let old_gone = swap.retired
+            && !self
+                .procs
+                .iter()
+                .any(|p| swap.old_members.contains(&p.member) && p.child.is_some());
+        let timed_out = now > swap.deadline;
+        if old_gone || timed_out {
+            let swap = self.swaps.pop_front().expect("front exists");
+            self.replies.publish(&ControlReply {
+                request: swap.request,
+                error: timed_out.then(|| "timed out waiting for the new instances to serve".into()),
+            })?;
+        }
+        Ok(())
+    }
+
+    fn show(&self) {
+        let Some(s) = self.ledger() else {
+            self.status_bar
+                .set_message("waiting for the source's ledger...");
+            self.status_bar.tick();
+            return;
+        };
+        let rate = match (self.rate.front(), self.rate.back()) {
+            (Some((t0, n0)), Some((t1, n1))) if t1 > t0 => {
+                (n1 - n0) as f64 / t1.duration_since(*t0).as_secs_f64()
+            }
+            _ => 0.0,
+        };
+        let drops: Vec<String> = s
+            .dropped
+            .iter()
+            .map(|d| format!("{} {}", d.reason.as_str(), d.count))
+            .collect();
+        let members = s.members.len();
+        self.status_bar.set_message(format!(
+            "{:.1} objects/s | {} done | {} in flight | {} accepted | dropped: {} | {} members | {} replays | up {:.0} s",
+            rate,
+            s.objects_done,
+            s.candidates_in_flight,
+            s.accepted,
+            if drops.is_empty() { "none".into() } else { drops.join(", ") },
+            members,
+            s.replays,
+            self.started.elapsed().as_secs_f64()
+        ));
+        self.status_bar.tick();
+    }
+
+    /// Whether a finite source has finished every object.
+    pub fn done(&self) -> bool {
+        self.ledger().is_some_and(|s| {
+            s.objects_left == 0
+                && s.candidates_in_flight == 0
+                && s.objects_done >= self.launch.source.objects
+                && s.objects_done == s.objects_admitted
+        })
+    }
+
+    /// Runs until `stop` (or, with `until_done`, until every object is
+    /// done), then shuts down.
+    pub fn run(&mut self, stop: &StopFlag) -> anyhow::Result<()> {
+        while !stop.is_set() && !(self.options.until_done && self.done()) {
+            self.step()?;
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.shutdown()
+    }
+
+    /// Stops every process in order and waits for each.
+    pub fn shutdown(&mut self) -> anyhow::Result<()> {
+        self.status_bar.finish_and_clear();
+        for (roles, limit) in [
+            (&[Role::Source][..], Duration::from_secs(40)),
+            (
+                &[Role::Lowering, Role::Closing, Role::Lifting][..],
+                Duration::from_secs(15),
+            ),
+            (&[Role::Recorder][..], Duration::from_secs(15)),
+        ] {
+            for p in self.procs.iter_mut().filter(|p| roles.contains(&p.role)) {
+                p.retiring = true;
+                p.restart_at = None;
+                if let Some(c) = &p.child {
+                    signal(c, Signal::SIGTERM);
+                }
+            }
+            let deadline = Instant::now() + limit;
+            for p in self.procs.iter_mut().filter(|p| roles.contains(&p.role)) {
+                if let Some(mut c) = p.child.take() {
+                    loop {
+                        if c.try_wait()?.is_some() {
+                            break;
+                        }
+                        if Instant::now() > deadline {
+                            eprintln!(
+                                "graspline up: {} {} did not stop in {} s; killed",
+                                p.role.as_str(),
+                                p.member,
+                                limit.as_secs()
+                            );
+                            let _ = c.kill();
+                            let _ = c.wait();
+                            break;
+                        }
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                }
+            }
+        }
+        self.procs.clear();
+        Ok(())
+    }
+}
+
+impl Drop for Supervisor {
+    fn drop(&mut self) {
+        // An error path must not leave processes behind.
+        for p in &mut self.procs {
+            if let Some(c) = &mut p.child {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+}
+
+/// Where a run's logs go by default: next to its recording, or `runs/`.
+pub fn default_log_dir(launch: &LaunchFile) -> PathBuf {
+    launch
+        .recorder
+        .as_ref()
+        .and_then(|r| r.out.parent().map(Path::to_owned))
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or_else(|| PathBuf::from("runs"))
+        .join("logs")
+}

@@ -1,0 +1,161 @@
+//! `graspline up`, `graspline swap` and `graspline scale`: run a launch
+//! file's processes, and change a running pipeline's stages.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use graspline_bus::{Bus, BusArgs};
+use graspline_pipeline::StopFlag;
+use graspline_proto::{ControlRequest, Stage, topics};
+
+use crate::launchfile::{LaunchFile, stage_role};
+use crate::supervisor::{Supervisor, SupervisorOptions, default_log_dir};
+
+#[derive(clap::Args)]
+pub struct UpArgs {
+    /// The launch file (e.g. launch/local.toml).
+    pub launch: PathBuf,
+    /// This host's name: only the processes the file puts on it start.
+    #[arg(long, default_value = "local")]
+    pub host: String,
+    /// Stop once the source's objects are all done.
+    #[arg(long)]
+    pub until_done: bool,
+    /// Where each process's log goes (default: beside the recording).
+    #[arg(long)]
+    pub logs: Option<PathBuf>,
+}
+
+pub fn up(args: &UpArgs) -> anyhow::Result<()> {
+    let launch = LaunchFile::load(&args.launch)?;
+    let stop = StopFlag::from_signals().context("installing the signal handlers")?;
+    let log_dir = args
+        .logs
+        .clone()
+        .unwrap_or_else(|| default_log_dir(&launch));
+    let mut supervisor = Supervisor::start(
+        launch,
+        SupervisorOptions {
+            host: args.host.clone(),
+            log_dir: log_dir.clone(),
+            until_done: args.until_done,
+            status: true,
+        },
+    )?;
+    eprintln!(
+        "graspline up: pipeline on root {:?} ({}); logs in {}; Ctrl-C stops it",
+        supervisor.bus_config().root.as_str(),
+        supervisor.bus_config().transport.as_str(),
+        log_dir.display()
+    );
+    supervisor.run(&stop)?;
+    if let Some(s) = supervisor.ledger() {
+        eprintln!(
+            "graspline up: stopped; {} objects done, {} accepted, {} replays",
+            s.objects_done, s.accepted, s.replays
+        );
+    }
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct SwapArgs {
+    /// The stage: lowering, closing or lifting.
+    pub stage: String,
+    /// Its new implementation (learned, exact, sim, ...).
+    pub implementation: String,
+    /// How long to wait for the swap to finish, s.
+    #[arg(long, default_value_t = 120)]
+    pub timeout: u64,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+#[derive(clap::Args)]
+pub struct ScaleArgs {
+    /// The stage: lowering, closing or lifting.
+    pub stage: String,
+    /// Instances to run.
+    pub instances: u16,
+    /// How long to wait, s.
+    #[arg(long, default_value_t = 120)]
+    pub timeout: u64,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+fn stage_named(name: &str) -> anyhow::Result<Stage> {
+    stage_role(name)?.stage().context("not a deciding stage")
+}
+
+/// Sends `request` to the running supervisor and waits for its answer.
+pub fn request(
+    bus_args: &BusArgs,
+    request: ControlRequest,
+    timeout: Duration,
+) -> anyhow::Result<()> {
+    let config = bus_args.to_config()?;
+    let bus = Bus::open(&config, &format!("control-{}", std::process::id()))
+        .context("joining the bus")?;
+    let mut replies = bus.subscriber(topics::CONTROL_REPLIES)?;
+    let requests = bus.publisher(topics::CONTROL)?;
+    requests
+        .wait_for_subscriber(Duration::from_secs(5))
+        .with_context(|| {
+            format!(
+                "no pipeline runs on root {:?} (start one with `graspline up`)",
+                config.root.as_str()
+            )
+        })?;
+    requests.publish(&request)?;
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if let Some(reply) = replies.recv_timeout(Duration::from_millis(200))?
+            && reply.request == request
+        {
+            return match reply.error {
+                None => Ok(()),
+                Some(e) => bail!("{e}"),
+            };
+        }
+    }
+    bail!(
+        "no answer from the supervisor within {} s",
+        timeout.as_secs()
+    )
+}
+
+pub fn swap(args: &SwapArgs) -> anyhow::Result<()> {
+    let stage = stage_named(&args.stage)?;
+    let t0 = Instant::now();
+    request(
+        &args.bus,
+        ControlRequest::Swap {
+            stage,
+            implementation: args.implementation.clone(),
+        },
+        Duration::from_secs(args.timeout),
+    )?;
+    println!(
+        "{} now runs {} (swapped in {:.1} s; the old instances drained first)",
+        args.stage,
+        args.implementation,
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+pub fn scale(args: &ScaleArgs) -> anyhow::Result<()> {
+    let stage = stage_named(&args.stage)?;
+    request(
+        &args.bus,
+        ControlRequest::Scale {
+            stage,
+            instances: args.instances,
+        },
+        Duration::from_secs(args.timeout),
+    )?;
+    println!("{} runs {} instance(s)", args.stage, args.instances);
+    Ok(())
+}

@@ -1,0 +1,158 @@
+//! The Closing stage's logic for the running pipeline: the candidates of
+//! one object decided in one batch by the network, each with the evidence
+//! a person checks: the predicted width and motion, and where the object
+//! channel's centre of mass and principal axis sit before and after.
+
+use graspline_camera::{GripperView, channel_pose};
+use graspline_geometry::GripperGeometry;
+use graspline_proto::{
+    Candidate, DropEvent, Evidence, ReasonCode, Stage, TwoChannelImage, Verdict,
+};
+
+use crate::after::{ClosingOutcome, render};
+use crate::net::ClosingModel;
+
+/// The learned Closing stage.
+#[derive(Debug)]
+pub struct ClosingStage {
+    /// The network.
+    pub model: ClosingModel,
+    /// The gripper-camera view its images are in.
+    pub view: GripperView,
+    /// The gripper.
+    pub geometry: GripperGeometry,
+}
+
+fn invalid(c: &Candidate, stage: Stage, what: String) -> Verdict {
+    Verdict::Drop(DropEvent {
+        id: c.id,
+        of: c.of,
+        stage,
+        reason: ReasonCode::InvalidCandidate,
+        detail: format!("{}: {what}", c.id),
+        evidence: Vec::new(),
+    })
+}
+
+/// The gripper image a candidate must carry into Closing or Lifting, or
+/// why it is refused.
+pub fn checked_image(c: &Candidate, side: u32) -> Result<&TwoChannelImage, String> {
+    if c.pose.is_none() {
+        return Err("no gripper pose (it has not passed Lowering)".into());
+    }
+    let image = c.image.as_ref().ok_or("no gripper-camera image")?;
+    if image.width() != side || image.height() != side {
+        return Err(format!(
+            "gripper image is {} x {}, the network reads {side} x {side}",
+            image.width(),
+            image.height()
+        ));
+    }
+    Ok(image)
+}
+
+fn named(stage: Stage, items: &[(&str, f32)]) -> Vec<Evidence> {
+    items
+        .iter()
+        .map(|&(name, value)| Evidence {
+            stage,
+            name: name.to_owned(),
+            value,
+        })
+        .collect()
+}
+
+impl ClosingStage {
+    /// The stage with the default view and gripper.
+    pub fn new(model: ClosingModel) -> Self {
+        Self {
+            model,
+            view: GripperView::default(),
+            geometry: GripperGeometry::default(),
+        }
+    }
+
+    /// Decides a batch; one verdict per candidate, in order.
+    pub fn decide(&self, batch: &[Candidate]) -> Vec<Verdict> {
+        let side = self.view.out_px;
+        let mut verdicts: Vec<Option<Verdict>> = Vec::with_capacity(batch.len());
+        let mut images = Vec::new();
+        for c in batch {
+            match checked_image(c, side) {
+                Ok(image) => {
+                    images.push(image);
+                    verdicts.push(None);
+                }
+                Err(why) => verdicts.push(Some(invalid(c, Stage::Closing, why))),
+            }
+        }
+        let outcomes = match self.model.predict(&images) {
+            Ok(o) => o,
+            Err(e) => {
+                // Sizes were checked above; a failure here is the
+                // network's own and drops the batch loudly, not silently.
+                return batch
+                    .iter()
+                    .map(|c| invalid(c, Stage::Closing, format!("closing network failed: {e}")))
+                    .collect();
+            }
+        };
+        let mut outcomes = outcomes.into_iter();
+        batch
+            .iter()
+            .zip(verdicts)
+            .map(|(c, v)| {
+                v.unwrap_or_else(|| self.verdict(c, outcomes.next().expect("one per image")))
+            })
+            .collect()
+    }
+
+    fn verdict(&self, c: &Candidate, o: ClosingOutcome) -> Verdict {
+        let image = c.image.as_ref().expect("checked");
+        let m_per_px = c.m_per_px;
+        let side = self.view.out_px;
+        let fov = self.view.fov_m(m_per_px);
+        let mut evidence = named(
+            Stage::Closing,
+            &[
+                ("p_closed", o.p_closed),
+                ("final_width_m", if o.closed { o.width_m } else { 0.0 }),
+                ("motion_shift_x_m", o.shift_m[0]),
+                ("motion_shift_y_m", o.shift_m[1]),
+                ("motion_turn_rad", o.turn_rad),
+            ],
+        );
+        if !o.closed {
+            return Verdict::Drop(DropEvent {
+                id: c.id,
+                of: c.of,
+                stage: Stage::Closing,
+                reason: ReasonCode::PushedOut,
+                detail: format!(
+                    "pushed out of the gripper: the network gives the tips a {:.0} % chance of stopping on the part",
+                    o.p_closed * 100.0
+                ),
+                evidence,
+            });
+        }
+        let after = render(image.object(), &o, &self.view, &self.geometry, m_per_px);
+        let before_pose = channel_pose(image.object(), side, fov);
+        let after_pose = channel_pose(&after[after.len() / 2..], side, fov);
+        for (when, pose) in [("before", before_pose), ("after", after_pose)] {
+            if let Some((com, axis)) = pose {
+                evidence.extend(named(
+                    Stage::Closing,
+                    &[
+                        (&format!("object_com_x_m_{when}"), com.x),
+                        (&format!("object_com_y_m_{when}"), com.y),
+                        (&format!("object_axis_rad_{when}"), axis),
+                    ],
+                ));
+            }
+        }
+        let mut next = c.clone();
+        next.evidence.extend(evidence);
+        next.image = TwoChannelImage::from_planes(side, side, after).ok();
+        Verdict::Pass(Box::new(next))
+    }
+}

@@ -1,0 +1,369 @@
+//! `graspline report`: what a recording says. Counts by stage and reason
+//! from the terminal records, latency per stage from the times each
+//! candidate was heard on each stage's topic, and the overlays of its
+//! objects.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::Path;
+
+use graspline_proto::{
+    CandidateId, ObjectId, ObjectImage, Outcome, Stage, Terminal, codec, topics,
+};
+use serde::Serialize;
+
+use crate::overlay::{Mark, draw};
+
+/// Why a recording could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// The file could not be read.
+    #[error("{path}: {error}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// Not an MCAP file, or broken before its first message.
+    #[error("{path}: not a readable MCAP recording: {error}")]
+    Mcap {
+        /// The file.
+        path: String,
+        /// Why.
+        error: mcap::McapError,
+    },
+}
+
+/// Median and 99th percentile, ms.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Latency {
+    /// Samples.
+    pub n: usize,
+    /// Median, ms.
+    pub p50_ms: f64,
+    /// 99th percentile, ms.
+    pub p99_ms: f64,
+}
+
+impl Latency {
+    fn of(mut ms: Vec<f64>) -> Option<Self> {
+        if ms.is_empty() {
+            return None;
+        }
+        ms.sort_by(f64::total_cmp);
+        let at = |p: f64| ms[((ms.len() - 1) as f64 * p).round() as usize];
+        Some(Self {
+            n: ms.len(),
+            p50_ms: at(0.5),
+            p99_ms: at(0.99),
+        })
+    }
+}
+
+/// Drop-outs of one stage for one reason.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct DropCount {
+    /// The stage.
+    pub stage: &'static str,
+    /// The reason code.
+    pub reason: &'static str,
+    /// How many.
+    pub count: u64,
+}
+
+/// What a recording says.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Report {
+    /// The file read.
+    pub file: String,
+    /// Whether it ended cleanly (a killed recorder leaves no summary).
+    pub complete: bool,
+    /// Messages per channel.
+    pub channels: BTreeMap<String, u64>,
+    /// Distinct objects seen.
+    pub objects: usize,
+    /// Objects finished (`objects/done`).
+    pub objects_done: usize,
+    /// Distinct candidates sent to Lowering.
+    pub candidates: usize,
+    /// Terminal records.
+    pub terminal: usize,
+    /// Distinct candidates among the terminal records.
+    pub terminal_unique: usize,
+    /// Candidates sent with no terminal record.
+    pub missing: usize,
+    /// Accepted grasps.
+    pub accepted: u64,
+    /// Drop-outs by stage and reason.
+    pub dropped: Vec<DropCount>,
+    /// Candidates sent more than once.
+    pub replayed: u64,
+    /// Stage terminal events beyond the first per candidate (absorbed).
+    pub duplicate_stage_events: u64,
+    /// Per stage: from entering the stage's topic to leaving it.
+    pub latency: BTreeMap<&'static str, Latency>,
+    /// From the first sending to the terminal record.
+    pub end_to_end: Option<Latency>,
+}
+
+#[derive(Default)]
+struct Seen {
+    at: HashMap<(CandidateId, &'static str), u64>,
+}
+
+impl Seen {
+    fn first(&mut self, id: CandidateId, topic: &'static str, t: u64) {
+        self.at.entry((id, topic)).or_insert(t);
+    }
+    fn get(&self, id: CandidateId, topic: &'static str) -> Option<u64> {
+        self.at.get(&(id, topic)).copied()
+    }
+}
+
+/// Everything needed to draw a recording's objects.
+pub struct Recorded {
+    /// The report.
+    pub report: Report,
+    /// Object images by id.
+    pub objects: BTreeMap<ObjectId, ObjectImage>,
+    /// Marks per object.
+    pub marks: BTreeMap<ObjectId, Vec<Mark>>,
+}
+
+fn id_of(v: &serde_json::Value) -> Option<CandidateId> {
+    crate::json::candidate_id(v)
+}
+
+/// Reads a recording.
+pub fn read(path: &Path) -> Result<Recorded, ReportError> {
+    let name = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|error| ReportError::Io {
+        path: name.clone(),
+        error,
+    })?;
+    let stream = mcap::MessageStream::new(&bytes).map_err(|error| ReportError::Mcap {
+        path: name.clone(),
+        error,
+    })?;
+    let mut complete = true;
+    let mut channels: BTreeMap<String, u64> = BTreeMap::new();
+    let mut seen = Seen::default();
+    let mut objects = BTreeMap::new();
+    let mut done = HashSet::new();
+    let mut sent = HashSet::new();
+    let mut points: HashMap<CandidateId, [f32; 2]> = HashMap::new();
+    let mut terminals: Vec<(u64, Terminal)> = Vec::new();
+    let mut stage_events: HashMap<CandidateId, u64> = HashMap::new();
+    let suffix = |t: &str| -> Option<&'static str> {
+        topics::ALL
+            .iter()
+            .map(|(s, _)| *s)
+            .find(|s| t.strip_prefix('/') == Some(*s))
+    };
+    for message in stream {
+        let message = match message {
+            Ok(m) => m,
+            Err(_) => {
+                // A killed recorder: everything before is good.
+                complete = false;
+                break;
+            }
+        };
+        let topic = message.channel.topic.clone();
+        *channels.entry(topic.clone()).or_insert(0) += 1;
+        let Some(s) = suffix(&topic) else { continue };
+        let t = message.log_time;
+        let Ok(v) = serde_json::from_slice::<serde_json::Value>(&message.data) else {
+            continue;
+        };
+        match s {
+            _ if s == topics::OBJECTS.suffix() || s == topics::REQUESTS.suffix() => {
+                if let Ok(o) = serde_json::from_value::<serde_json::Value>(v.clone())
+                    .map_err(|_| ())
+                    .and_then(|v| object_from_json(&v).ok_or(()))
+                {
+                    objects.entry(o.object_id).or_insert(o);
+                }
+            }
+            _ if s == topics::LOWERING_IN.suffix()
+                || s == topics::CLOSING_IN.suffix()
+                || s == topics::LIFTING_IN.suffix() =>
+            {
+                if let Some(id) = id_of(&v) {
+                    seen.first(id, s, t);
+                    if s == topics::LOWERING_IN.suffix() {
+                        sent.insert(id);
+                        let p = &v["point_px"];
+                        points.insert(
+                            id,
+                            [
+                                p[0].as_f64().unwrap_or(0.0) as f32,
+                                p[1].as_f64().unwrap_or(0.0) as f32,
+                            ],
+                        );
+                    }
+                }
+            }
+            _ if s == topics::ACCEPTED.suffix() || s == topics::DROPPED.suffix() => {
+                if let Some(id) = id_of(&v) {
+                    seen.first(id, "decided", t);
+                    *stage_events.entry(id).or_insert(0) += 1;
+                }
+            }
+            _ if s == topics::TERMINAL.suffix() => {
+                if let Ok(term) = serde_json::from_value::<Terminal>(unbase64(v)) {
+                    terminals.push((t, term));
+                }
+            }
+            _ if s == topics::OBJECTS_DONE.suffix() => {
+                if let Some(o) = v["object_id"].as_u64() {
+                    done.insert(ObjectId(o));
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut unique = HashSet::new();
+    let mut accepted = 0;
+    let mut dropped: BTreeMap<(Stage, &'static str), u64> = BTreeMap::new();
+    let mut replayed = 0;
+    let mut e2e = Vec::new();
+    let mut marks: BTreeMap<ObjectId, Vec<Mark>> = BTreeMap::new();
+    let mut stage_ms: BTreeMap<&'static str, Vec<f64>> = BTreeMap::new();
+    for (_, term) in &terminals {
+        let id = term.outcome.id();
+        unique.insert(id);
+        replayed += (term.attempts > 1) as u64;
+        e2e.push(term.latency_us as f64 / 1e3);
+        let mark = Mark {
+            point_px: points.get(&id).copied().unwrap_or([0.0; 2]),
+            dropped_by: match &term.outcome {
+                Outcome::Accepted(_) => None,
+                Outcome::Dropped(d) => Some(d.stage),
+            },
+            grasp: match &term.outcome {
+                Outcome::Accepted(a) => Some((a.grasp_px, a.pose)),
+                Outcome::Dropped(_) => None,
+            },
+        };
+        marks.entry(id.object).or_default().push(mark);
+        match &term.outcome {
+            Outcome::Accepted(_) => accepted += 1,
+            Outcome::Dropped(d) => *dropped.entry((d.stage, d.reason.as_str())).or_insert(0) += 1,
+        }
+        // Per stage: entering its topic to entering the next (or to the
+        // decision, for the stage that ended it). Replayed candidates are
+        // left out: their first sighting belongs to the lost attempt.
+        if term.attempts > 1 {
+            continue;
+        }
+        let order = [
+            ("lowering", topics::LOWERING_IN.suffix()),
+            ("closing", topics::CLOSING_IN.suffix()),
+            ("lifting", topics::LIFTING_IN.suffix()),
+        ];
+        for (i, (stage, topic)) in order.iter().enumerate() {
+            let Some(t0) = seen.get(id, topic) else { break };
+            let t1 = order
+                .get(i + 1)
+                .and_then(|(_, next)| seen.get(id, next))
+                .or_else(|| seen.get(id, "decided"));
+            if let Some(t1) = t1.filter(|&t1| t1 >= t0) {
+                stage_ms
+                    .entry(stage)
+                    .or_default()
+                    .push((t1 - t0) as f64 / 1e6);
+            }
+        }
+    }
+    let duplicate_stage_events = stage_events.values().map(|&n| n.saturating_sub(1)).sum();
+    let report = Report {
+        file: name,
+        complete,
+        channels,
+        objects: objects.len(),
+        objects_done: done.len(),
+        candidates: sent.len(),
+        terminal: terminals.len(),
+        terminal_unique: unique.len(),
+        missing: sent.difference(&unique).count(),
+        accepted,
+        dropped: dropped
+            .into_iter()
+            .map(|((stage, reason), count)| DropCount {
+                stage: stage.as_str(),
+                reason,
+                count,
+            })
+            .collect(),
+        replayed,
+        duplicate_stage_events,
+        latency: stage_ms
+            .into_iter()
+            .filter_map(|(s, v)| Some((s, Latency::of(v)?)))
+            .collect(),
+        end_to_end: Latency::of(e2e),
+    };
+    Ok(Recorded {
+        report,
+        objects,
+        marks,
+    })
+}
+
+/// Undoes the recorder's base64 of image bytes, so the JSON reads back
+/// into the wire types.
+fn unbase64(mut v: serde_json::Value) -> serde_json::Value {
+    use base64::Engine;
+    fn walk(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Object(map) => {
+                if map.contains_key("width") && map.contains_key("height") {
+                    for field in ["bits", "data"] {
+                        if let Some(serde_json::Value::String(s)) = map.get(field)
+                            && let Ok(bytes) = base64::engine::general_purpose::STANDARD.decode(s)
+                        {
+                            map.insert(field.into(), bytes.into());
+                        }
+                    }
+                }
+                map.values_mut().for_each(walk);
+            }
+            serde_json::Value::Array(items) => items.iter_mut().for_each(walk),
+            _ => {}
+        }
+    }
+    walk(&mut v);
+    v
+}
+
+fn object_from_json(v: &serde_json::Value) -> Option<ObjectImage> {
+    // Through the wire codec: the mask's own checks apply on the way in.
+    let o: ObjectImage = serde_json::from_value(unbase64(v.clone())).ok()?;
+    let bytes = codec::encode(&o);
+    codec::decode(&bytes).ok()
+}
+
+/// Writes one overlay PNG per recorded object into `dir`; returns how
+/// many.
+pub fn write_overlays(recorded: &Recorded, dir: &Path, limit: usize) -> std::io::Result<usize> {
+    std::fs::create_dir_all(dir)?;
+    let tip = graspline_tip();
+    let mut n = 0;
+    for (id, marks) in recorded.marks.iter().take(limit) {
+        let Some(o) = recorded.objects.get(id) else {
+            continue;
+        };
+        let img = draw(&o.mask, o.m_per_px, marks, tip);
+        img.save(dir.join(format!("object-{}.png", id.0)))
+            .map_err(std::io::Error::other)?;
+        n += 1;
+    }
+    Ok(n)
+}
+
+/// Tip depth and width, m (the default gripper's).
+fn graspline_tip() -> (f32, f32) {
+    let g = graspline_geometry::GripperGeometry::default();
+    (g.tip_depth_m, g.tip_width_m)
+}
