@@ -66,7 +66,7 @@ pub struct Supervisor {
     options: SupervisorOptions,
     procs: Vec<Proc>,
     next_member: u32,
-    _bus: Bus,
+    bus: Bus,
     ledger: Subscriber<LedgerStatus>,
     control: Subscriber<ControlRequest>,
     replies: graspline_bus::Publisher<ControlReply>,
@@ -106,7 +106,7 @@ impl Supervisor {
             ledger: bus.subscriber(topics::LEDGER)?,
             control: bus.subscriber(topics::CONTROL)?,
             replies: bus.publisher(topics::CONTROL_REPLIES)?,
-            _bus: bus,
+            bus,
             config,
             options,
             procs: Vec::new(),
@@ -243,11 +243,13 @@ impl Supervisor {
         }
         // Crashes and restarts.
         let mut restart = Vec::new();
+        let mut reap = false;
         for (i, p) in self.procs.iter_mut().enumerate() {
             if let Some(child) = &mut p.child
                 && let Some(status) = child.try_wait()?
             {
                 p.child = None;
+                reap = true;
                 if !p.retiring {
                     let delay = backoff(p.restarts);
                     eprintln!(
@@ -262,6 +264,11 @@ impl Supervisor {
             if p.child.is_none() && p.restart_at.is_some_and(|t| now >= t) {
                 restart.push(i);
             }
+        }
+        if reap {
+            // A killed process leaves its ports in shared memory; removing
+            // them at once keeps publishers from waiting on its queues.
+            self.bus.reap_dead_nodes();
         }
         for i in restart {
             // A restarted stage is a new member: the source then tells the
@@ -450,12 +457,13 @@ impl Supervisor {
 
     /// Whether a finite source has finished every object.
     pub fn done(&self) -> bool {
-        self.ledger().is_some_and(|s| {
-            s.objects_left == 0
-                && s.candidates_in_flight == 0
-                && s.objects_done >= self.launch.source.objects
-                && s.objects_done == s.objects_admitted
-        })
+        self.swaps.is_empty()
+            && self.ledger().is_some_and(|s| {
+                s.objects_left == 0
+                    && s.candidates_in_flight == 0
+                    && s.objects_done >= self.launch.source.objects
+                    && s.objects_done == s.objects_admitted
+            })
     }
 
     /// Runs until `stop` (or, with `until_done`, until every object is

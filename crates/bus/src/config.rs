@@ -55,11 +55,13 @@ pub struct BusConfig {
     /// with room to spare). iceoryx2 reserves this much shared memory per
     /// queued message; zenoh ignores it.
     pub max_message_bytes: usize,
-    /// Publishers allowed per topic (default 4): a stage, its replacement
-    /// during a swap, and room for a scaled-out instance or a probe.
+    /// Publishers allowed per topic (default 16): every instance of every
+    /// stage publishes drop-outs and heartbeats, and a swap doubles a
+    /// stage's instances while the old ones drain.
     pub max_publishers: usize,
-    /// Subscribers allowed per topic (default 8): scaled stages, the
-    /// recorder, the source's accounting and probes.
+    /// Subscribers allowed per topic (default 16): every stage instance
+    /// reads the ledger; scaled and swapping stages, the recorder, the
+    /// source, the supervisor and clients read the rest.
     pub max_subscribers: usize,
     /// How long a publisher waits on a full subscriber before failing with
     /// `BusError::Stalled` (default 30 s).
@@ -81,8 +83,8 @@ impl Default for BusConfig {
             zenoh: ZenohEndpoints::default(),
             queue_depth: 64,
             max_message_bytes: 64 * 1024,
-            max_publishers: 4,
-            max_subscribers: 8,
+            max_publishers: 16,
+            max_subscribers: 16,
             stall_timeout: Duration::from_secs(30),
             spin_before_block: Duration::from_micros(20),
             reply_timeout: Duration::from_secs(1),

@@ -125,7 +125,8 @@ fn output_topic(stage: Stage) -> Option<graspline_proto::Topic<Candidate>> {
 
 struct Outputs {
     next: Option<Publisher<Candidate>>,
-    accepted: Publisher<AcceptedGrasp>,
+    // Only the last stage accepts (publishers per topic are bounded).
+    accepted: Option<Publisher<AcceptedGrasp>>,
     dropped: Publisher<DropEvent>,
 }
 
@@ -152,7 +153,24 @@ impl Outputs {
                     return Ok(true);
                 }
             },
-            Verdict::Accept(a) => self.accepted.publish(&a)?,
+            Verdict::Accept(a) => match &self.accepted {
+                Some(p) => p.publish(&a)?,
+                None => {
+                    self.dropped.publish(&DropEvent {
+                        id: a.id,
+                        of: a.of,
+                        stage,
+                        reason: ReasonCode::InvalidCandidate,
+                        detail: format!(
+                            "{}: the {} stage accepted it before the last step",
+                            a.id,
+                            stage.as_str()
+                        ),
+                        evidence: a.evidence,
+                    })?;
+                    return Ok(true);
+                }
+            },
             Verdict::Drop(d) => {
                 let invalid = d.reason == ReasonCode::InvalidCandidate;
                 self.dropped.publish(&d)?;
@@ -178,7 +196,9 @@ pub fn run_stage(
         next: output_topic(spec.stage)
             .map(|t| bus.publisher(t))
             .transpose()?,
-        accepted: bus.publisher(topics::ACCEPTED)?,
+        accepted: (spec.stage == Stage::Lifting)
+            .then(|| bus.publisher(topics::ACCEPTED))
+            .transpose()?,
         dropped: bus.publisher(topics::DROPPED)?,
     };
     let beats = bus.publisher(topics::MEMBERS)?;

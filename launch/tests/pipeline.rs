@@ -1,0 +1,354 @@
+//! The running pipeline, as real processes: `graspline up` on a launch
+//! file of its own root per test, the recording read back. Nothing here
+//! waits a fixed time for something to happen: every wait is for a state
+//! the pipeline reports (a ledger count, a member's heartbeat, an exit).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use graspline_bus::{Bus, BusConfig};
+use graspline_proto::{LedgerStatus, MemberBeat, Root, Stage, topics};
+
+const EXE: &str = env!("CARGO_BIN_EXE_graspline");
+
+/// A test's own directory and topic root.
+struct Run {
+    root: String,
+    dir: PathBuf,
+}
+
+impl Run {
+    fn new(name: &str) -> Self {
+        let root = format!("t{}-{name}", std::process::id());
+        let dir = std::env::temp_dir().join(format!("graspline-{root}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Self { root, dir }
+    }
+
+    fn launch_file(&self, objects: u64, lowering: &str, lowering_instances: u16) -> PathBuf {
+        let text = format!(
+            r#"
+[bus]
+root = "{root}"
+[source]
+objects = {objects}
+seed = 3
+[stages.lowering]
+implementation = "{lowering}"
+instances = {lowering_instances}
+[stages.closing]
+implementation = "learned"
+[stages.lifting]
+implementation = "learned"
+[recorder]
+out = "{out}"
+"#,
+            root = self.root,
+            out = self.recording().display(),
+        );
+        let path = self.dir.join("launch.toml");
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    fn recording(&self) -> PathBuf {
+        self.dir.join("run.mcap")
+    }
+
+    fn up(&self, launch: &Path) -> Up {
+        let child = Command::new(EXE)
+            .arg("up")
+            .arg(launch)
+            .arg("--until-done")
+            .arg("--logs")
+            .arg(self.dir.join("logs"))
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        Up(Some(child))
+    }
+
+    fn bus(&self) -> Bus {
+        let config = BusConfig {
+            root: Root::new(&self.root).unwrap(),
+            ..BusConfig::default()
+        };
+        Bus::open(&config, &format!("test-{}", std::process::id())).unwrap()
+    }
+}
+
+/// `graspline up`, stopped and reaped whatever happens to the test.
+struct Up(Option<Child>);
+
+impl Up {
+    fn wait(mut self, limit: Duration) -> String {
+        let mut child = self.0.take().unwrap();
+        let deadline = Instant::now() + limit;
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                let mut err = String::new();
+                use std::io::Read;
+                child
+                    .stderr
+                    .take()
+                    .unwrap()
+                    .read_to_string(&mut err)
+                    .unwrap();
+                assert!(status.success(), "graspline up failed: {status}\n{err}");
+                return err;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "graspline up still running after {limit:?}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        if let Some(c) = &mut self.0 {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(c.id() as i32),
+                nix::sys::signal::Signal::SIGTERM,
+            );
+            let deadline = Instant::now() + Duration::from_secs(60);
+            while c.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Waits until the ledger satisfies `pred`; returns that status.
+fn ledger_until(bus: &Bus, limit: Duration, pred: impl Fn(&LedgerStatus) -> bool) -> LedgerStatus {
+    let mut sub = bus.subscriber(topics::LEDGER).unwrap();
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(s) = sub.recv_timeout(Duration::from_millis(200)).unwrap()
+            && pred(&s)
+        {
+            return s;
+        }
+        assert!(Instant::now() < deadline, "ledger never reached the state");
+    }
+}
+
+/// The pid of a member of `stage` that is serving now.
+fn serving_pid(bus: &Bus, stage: Stage, not: &[u32]) -> u32 {
+    let mut sub = bus.subscriber(topics::MEMBERS).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Some(b) = sub.recv_timeout(Duration::from_millis(200)).unwrap() {
+            let b: MemberBeat = b;
+            if b.stage == stage && !not.contains(&b.pid) {
+                return b.pid;
+            }
+        }
+        assert!(Instant::now() < deadline, "no member of {stage:?}");
+    }
+}
+
+/// Every candidate sent has exactly one terminal record.
+fn assert_one_terminal_each(report: &graspline_recorder::report::Report, objects: usize) {
+    assert_eq!(report.objects_done, objects, "{report:?}");
+    assert!(report.candidates > objects, "{report:?}");
+    assert_eq!(report.terminal, report.candidates, "{report:?}");
+    assert_eq!(report.terminal_unique, report.candidates, "{report:?}");
+    assert_eq!(report.missing, 0, "{report:?}");
+}
+
+#[test]
+fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
+    let run = Run::new("e2e");
+    let up = run.up(&run.launch_file(200, "learned", 1));
+    up.wait(Duration::from_secs(900));
+    let recorded = graspline_recorder::report::read(&run.recording()).unwrap();
+    let r = &recorded.report;
+    assert!(r.complete, "{r:?}");
+    assert_one_terminal_each(r, 200);
+    assert_eq!(r.replayed, 0);
+    // Every stage dropped some and some were accepted: all three steps ran.
+    assert!(r.accepted > 0);
+    for stage in ["closing", "lifting"] {
+        assert!(r.dropped.iter().any(|d| d.stage == stage), "{r:?}");
+    }
+
+    // `graspline report --json` says the same.
+    let out = Command::new(EXE)
+        .args(["report", "--json", "--overlays"])
+        .arg(run.dir.join("overlays"))
+        .arg(run.recording())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(json["terminal"], r.terminal);
+    assert_eq!(json["accepted"], r.accepted);
+    assert!(run.dir.join("overlays/object-0.png").exists());
+
+    // The mcap Python package reads every channel, schema and count.
+    let script = r#"
+import json, sys, collections
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    reader = make_reader(f)
+    summary = reader.get_summary()
+    schemas = {s.name: s.encoding for s in summary.schemas.values()}
+    counts = collections.Counter()
+    terminal = set()
+    for schema, channel, message in reader.iter_messages():
+        counts[channel.topic] += 1
+        if channel.topic == "/terminal":
+            t = json.loads(message.data)
+            o = t["outcome"]
+            body = o.get("Accepted") or o.get("Dropped")
+            terminal.add((body["id"]["object"], body["id"]["index"]))
+    print(json.dumps({"schemas": schemas, "counts": counts, "terminal_unique": len(terminal)}))
+"#;
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(run.recording())
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "python mcap reader failed (pip install mcap): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let py: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for (topic, n) in &r.channels {
+        assert_eq!(py["counts"][topic], *n, "{topic}");
+    }
+    assert_eq!(py["terminal_unique"], r.terminal_unique);
+    assert_eq!(py["schemas"]["Terminal"], "jsonschema");
+    assert_eq!(py["schemas"]["foxglove.RawImage"], "jsonschema");
+    assert_eq!(py["counts"]["/objects/image"], 200);
+    assert_eq!(py["counts"]["/objects/annotations"], 200);
+}
+
+#[test]
+fn a_stage_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
+    let run = Run::new("kill");
+    let objects = 60;
+    let up = run.up(&run.launch_file(objects, "learned", 1));
+    let bus = run.bus();
+    let mut killed = Vec::new();
+    for (stage, after) in [
+        (Stage::Lowering, 10),
+        (Stage::Closing, 25),
+        (Stage::Lifting, 40),
+    ] {
+        ledger_until(&bus, Duration::from_secs(300), |s| s.objects_done >= after);
+        let pid = serving_pid(&bus, stage, &killed);
+        nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(pid as i32),
+            nix::sys::signal::Signal::SIGKILL,
+        )
+        .unwrap();
+        killed.push(pid);
+        // The supervisor restarts it: a new member of the stage beats.
+        serving_pid(&bus, stage, &killed);
+    }
+    let last = ledger_until(&bus, Duration::from_secs(300), |s| {
+        s.objects_done == objects
+    });
+    assert!(
+        last.replays > 0,
+        "killing mid-run must have cost replays: {last:?}"
+    );
+    let err = up.wait(Duration::from_secs(120));
+    assert!(err.matches("restarting").count() >= 3, "{err}");
+    let r = graspline_recorder::report::read(&run.recording())
+        .unwrap()
+        .report;
+    assert_one_terminal_each(&r, objects as usize);
+    assert!(r.replayed > 0);
+}
+
+#[test]
+fn swapping_a_stage_mid_run_loses_and_doubles_nothing_and_two_instances_share_the_load() {
+    let run = Run::new("swap");
+    let objects = 40;
+    let up = run.up(&run.launch_file(objects, "learned", 2));
+    let bus = run.bus();
+    // Both learned instances take work.
+    let shared = ledger_until(&bus, Duration::from_secs(300), |s| {
+        s.objects_done >= 5
+            && s.members
+                .iter()
+                .filter(|m| m.stage == Stage::Lowering)
+                .count()
+                == 2
+    });
+    assert!(
+        shared.objects_done < objects,
+        "swap came too late to be mid-run"
+    );
+    let swap = Command::new(EXE)
+        .args(["swap", "lowering", "exact", "--root", &run.root])
+        .output()
+        .unwrap();
+    assert!(
+        swap.status.success(),
+        "{}",
+        String::from_utf8_lossy(&swap.stderr)
+    );
+    let after = ledger_until(&bus, Duration::from_secs(60), |s| {
+        s.members
+            .iter()
+            .filter(|m| m.stage == Stage::Lowering)
+            .all(|m| m.implementation == "exact")
+    });
+    assert!(
+        after.objects_done < objects,
+        "the swap finished after the run: {after:?}"
+    );
+    up.wait(Duration::from_secs(600));
+    let recorded = graspline_recorder::report::read(&run.recording()).unwrap();
+    assert_one_terminal_each(&recorded.report, objects as usize);
+    // Both implementations decided candidates of this run (the learned
+    // one's evidence counts its evaluations, the twin's does not), and
+    // each learned instance took a share before it drained.
+    let bytes = std::fs::read(run.recording()).unwrap();
+    let mut by = [0, 0];
+    let mut learned_processed = std::collections::HashMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        if m.channel.topic == "/terminal" {
+            let text = v.to_string();
+            if text.contains("\"Lowering\"") {
+                by[text.contains("\"evaluations\"") as usize] += 1;
+            }
+        }
+        if m.channel.topic == "/control/members"
+            && v["stage"] == "Lowering"
+            && v["implementation"] == "learned"
+        {
+            let n = v["processed"].as_u64().unwrap();
+            let e = learned_processed
+                .entry(v["member"].as_u64().unwrap())
+                .or_insert(0);
+            *e = n.max(*e);
+        }
+    }
+    assert!(by[0] > 0 && by[1] > 0, "learned {} exact {}", by[1], by[0]);
+    assert_eq!(learned_processed.len(), 2, "{learned_processed:?}");
+    assert!(
+        learned_processed.values().all(|&n| n > 0),
+        "{learned_processed:?}"
+    );
+}
