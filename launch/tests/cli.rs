@@ -148,3 +148,84 @@ fn eval_lowering_with_a_missing_model_fails_naming_the_file() {
         "{err}"
     );
 }
+
+/// A part mask PNG: a `w_mm` x `h_mm` bar at `mm_per_px`, with margin.
+fn bar_png(path: &std::path::Path, w_mm: f32, h_mm: f32, mm_per_px: f32) {
+    let (w, h) = ((w_mm / mm_per_px) as u32, (h_mm / mm_per_px) as u32);
+    let margin = 10;
+    let img = image::GrayImage::from_fn(w + 2 * margin, h + 2 * margin, |x, y| {
+        let inside = (margin..margin + w).contains(&x) && (margin..margin + h).contains(&y);
+        image::Luma([if inside { 255 } else { 0 }])
+    });
+    img.save(path).unwrap();
+}
+
+#[test]
+fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
+    let dir = std::env::temp_dir().join(format!("graspline-plan-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // 1 mm per pixel: the loader redraws it at the pipeline's 2 mm.
+    let png = dir.join("bar.png");
+    bar_png(&png, 20.0, 90.0, 1.0);
+    let (json_path, overlay) = (dir.join("plan.json"), dir.join("plan.png"));
+    let root = format!("plan-{}", std::process::id());
+    let out = Command::new(GRASPLINE)
+        .arg("plan")
+        .arg(&png)
+        .args(["--mm-per-px", "1", "--material", "aluminium", "--root", &root])
+        .arg("--json")
+        .arg(&json_path)
+        .arg("--png")
+        .arg(&overlay)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("candidates accepted"), "{table}");
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json_path).unwrap()).unwrap();
+    assert_eq!(plan["format"], "graspline-plan/1");
+    assert_eq!(plan["image"]["width"], 40);
+    assert_eq!(plan["image"]["height"], 110);
+    assert_eq!(plan["m_per_px"].as_f64().unwrap() as f32, 0.001);
+    assert_eq!(plan["physics"]["material"], "aluminium");
+    let candidates = plan["candidates"].as_array().unwrap();
+    assert!(candidates.len() >= 10, "{}", candidates.len());
+    let mut accepted = 0;
+    for c in candidates {
+        let [u, v] = [c["px"][0].as_f64().unwrap(), c["px"][1].as_f64().unwrap()];
+        // Candidates lie on the bar, in the input image's pixels.
+        assert!((9.0..31.0).contains(&u) && (9.0..101.0).contains(&v), "{c}");
+        let m = c["m"][0].as_f64().unwrap();
+        assert!((m - (u + 0.5) * 0.001).abs() < 1e-4, "{c}");
+        match c["outcome"].as_str().unwrap() {
+            "accepted" => {
+                accepted += 1;
+                assert!(c["stage"].is_null() && c["reason"].is_null(), "{c}");
+                // The tips straddle the 2 cm bar, to within the model's
+                // pixel (2 mm): the pose is the ELM's, not the exact one.
+                let b = c["b"].as_f64().unwrap();
+                assert!((0.018..0.08).contains(&b), "{c}");
+                assert!(c["grasp_px"].is_array() && c["grasp_m"].is_array(), "{c}");
+            }
+            "dropped" => {
+                let stage = c["stage"].as_str().unwrap();
+                assert!(["lowering", "closing", "lifting"].contains(&stage), "{c}");
+                assert!(c["reason"].is_string(), "{c}");
+                assert!(c["evidence"].as_object().is_some_and(|e| !e.is_empty()), "{c}");
+            }
+            other => panic!("outcome {other}"),
+        }
+    }
+    assert!(accepted > 0, "a 2 cm aluminium bar has grasps");
+    assert!(image::open(&overlay).is_ok());
+
+    // A grey picture is refused in one line, before any pipeline starts.
+    let grey = dir.join("grey.png");
+    image::GrayImage::from_pixel(20, 20, image::Luma([100])).save(&grey).unwrap();
+    let out = Command::new(GRASPLINE).arg("plan").arg(&grey).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("not a binary mask") && err.lines().count() == 1, "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
