@@ -3,6 +3,7 @@
 
 mod bench_bus;
 mod bench_lowering;
+mod bench_pipeline;
 mod demo;
 mod eval;
 pub mod launchfile;
@@ -77,6 +78,9 @@ enum BenchCommand {
     Bus(bench_bus::BenchBusArgs),
     /// Time per candidate of the Lowering exact twin on simulated parts.
     Lowering(bench_lowering::BenchLoweringArgs),
+    /// The running pipeline: objects/s with 1 and 2 Lowering instances,
+    /// one object's latency as processes and in-process.
+    Pipeline(bench_pipeline::BenchPipelineArgs),
     /// The echo half of `bench bus` (started by it; not for people).
     #[command(hide = true)]
     BusEcho(bench_bus::EchoArgs),
@@ -111,6 +115,9 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
         Command::Bench {
             what: BenchCommand::Lowering(args),
         } => bench_lowering::run(&args),
+        Command::Bench {
+            what: BenchCommand::Pipeline(args),
+        } => bench_pipeline::run(&args),
         Command::Eval { what } => eval::run(&what),
         Command::Demo(args) => demo::run(&args),
         Command::Plan(args) => plan::run(&args),

@@ -23,14 +23,14 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use graspline_bus::{Bus, BusArgs, BusConfig};
+use graspline_bus::{Bus, BusArgs, BusConfig, Publisher, Subscriber};
 use graspline_camera::CeilingCamera;
 use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::{Isometry, Real, Vector};
 use graspline_pipeline::StopFlag;
 use graspline_proto::{
-    Candidate, CandidateId, Evidence, GripperPose, Material, ObjectId, ObjectImage, Outcome,
-    PhysicalParams, Stage, topics,
+    Candidate, CandidateId, Evidence, GripperPose, Material, ObjectDone, ObjectId, ObjectImage,
+    Outcome, PhysicalParams, Stage, Terminal, topics,
 };
 use graspline_recorder::overlay::{Mark, draw};
 use serde_json::json;
@@ -170,74 +170,95 @@ pub struct Row {
     pub outcome: Outcome,
 }
 
-/// Sends `object` through the pipeline on `bus` and collects every
-/// candidate's terminal record; `tick` runs while waiting (a local
-/// supervisor's steps).
-pub fn run_object(
-    bus: &Bus,
-    object: &ObjectImage,
-    timeout: Duration,
-    tick: &mut dyn FnMut() -> anyhow::Result<()>,
-) -> anyhow::Result<Vec<Row>> {
-    let mut terminals = bus.subscriber(topics::TERMINAL)?;
-    let mut done = bus.subscriber(topics::OBJECTS_DONE)?;
-    let mut sent = bus.subscriber(topics::LOWERING_IN)?;
-    let requests = bus.publisher(topics::REQUESTS)?;
-    let deadline = Instant::now() + timeout;
-    while requests
-        .wait_for_subscriber(Duration::from_millis(100))
-        .is_err()
-    {
-        tick()?;
-        if Instant::now() > deadline {
-            bail!("no source on the bus took the request");
-        }
-    }
-    requests.publish(object)?;
-    let id = object.object_id;
-    let mut points: BTreeMap<CandidateId, [Real; 2]> = BTreeMap::new();
-    let mut outcomes: BTreeMap<CandidateId, Outcome> = BTreeMap::new();
-    let mut expected: Option<u16> = None;
-    loop {
-        tick()?;
-        while let Some(c) = sent.recv_timeout(Duration::ZERO)? {
-            let c: Candidate = c;
-            if c.id.object == id {
-                points.insert(c.id, c.point_px);
-            }
-        }
-        while let Some(t) = terminals.recv_timeout(Duration::ZERO)? {
-            if t.outcome.id().object == id {
-                outcomes.insert(t.outcome.id(), t.outcome);
-            }
-        }
-        if let Some(d) = done.recv_timeout(Duration::from_millis(20))?
-            && d.object_id == id
-        {
-            expected = Some(d.candidates);
-        }
-        if let Some(n) = expected
-            && outcomes.len() >= n as usize
-            && points.len() >= n as usize
-        {
-            break;
-        }
-        if Instant::now() > deadline {
-            bail!(
-                "the pipeline answered {} of the candidates within {} s",
-                outcomes.len(),
-                timeout.as_secs()
-            );
-        }
-    }
-    Ok(outcomes
-        .into_iter()
-        .map(|(cid, outcome)| Row {
-            index: cid.index,
-            point_px: points.get(&cid).copied().unwrap_or_default(),
-            outcome,
+/// A client of the running pipeline: sends object images to the source
+/// and collects each candidate's terminal record. Its ports are made once
+/// (creating iceoryx2 ports costs milliseconds) and reused per object.
+pub struct PlanClient {
+    terminals: Subscriber<Terminal>,
+    done: Subscriber<ObjectDone>,
+    sent: Subscriber<Candidate>,
+    requests: Publisher<ObjectImage>,
+}
+
+impl PlanClient {
+    /// Joins the pipeline on `bus`.
+    pub fn new(bus: &Bus) -> anyhow::Result<Self> {
+        Ok(Self {
+            terminals: bus.subscriber(topics::TERMINAL)?,
+            done: bus.subscriber(topics::OBJECTS_DONE)?,
+            sent: bus.subscriber(topics::LOWERING_IN)?,
+            requests: bus.publisher(topics::REQUESTS)?,
         })
-        .collect())
+    }
+
+    /// Sends `object` and collects every candidate's terminal record;
+    /// `tick` runs while waiting (a local supervisor's steps).
+    pub fn run(
+        &mut self,
+        object: &ObjectImage,
+        timeout: Duration,
+        tick: &mut dyn FnMut() -> anyhow::Result<()>,
+    ) -> anyhow::Result<Vec<Row>> {
+        let deadline = Instant::now() + timeout;
+        while self
+            .requests
+            .wait_for_subscriber(Duration::from_millis(100))
+            .is_err()
+        {
+            tick()?;
+            if Instant::now() > deadline {
+                bail!("no source on the bus took the request");
+            }
+        }
+        self.requests.publish(object)?;
+        let id = object.object_id;
+        let mut points: BTreeMap<CandidateId, [Real; 2]> = BTreeMap::new();
+        let mut outcomes: BTreeMap<CandidateId, Outcome> = BTreeMap::new();
+        let mut expected: Option<u16> = None;
+        let mut last_tick = Instant::now();
+        loop {
+            if last_tick.elapsed() > Duration::from_millis(50) {
+                tick()?;
+                last_tick = Instant::now();
+            }
+            while let Some(c) = self.sent.recv_timeout(Duration::ZERO)? {
+                if c.id.object == id {
+                    points.insert(c.id, c.point_px);
+                }
+            }
+            while let Some(t) = self.terminals.recv_timeout(Duration::ZERO)? {
+                if t.outcome.id().object == id {
+                    outcomes.insert(t.outcome.id(), t.outcome);
+                }
+            }
+            if let Some(d) = self.done.recv_timeout(Duration::from_millis(1))?
+                && d.object_id == id
+            {
+                expected = Some(d.candidates);
+            }
+            if let Some(n) = expected
+                && outcomes.len() >= n as usize
+                && points.len() >= n as usize
+            {
+                break;
+            }
+            if Instant::now() > deadline {
+                bail!(
+                    "the pipeline answered {} of the candidates within {} s",
+                    outcomes.len(),
+                    timeout.as_secs()
+                );
+            }
+        }
+        Ok(outcomes
+            .into_iter()
+            .map(|(cid, outcome)| Row {
+                index: cid.index,
+                point_px: points.get(&cid).copied().unwrap_or_default(),
+                outcome,
+            })
+            .collect())
+    }
 }
 
 fn evidence_map(evidence: &[Evidence]) -> serde_json::Map<String, serde_json::Value> {
@@ -373,7 +394,7 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         Bus::open(&config, &format!("plan-{}", std::process::id())).context("joining the bus")?;
     let timeout = Duration::from_secs(args.timeout);
     let rows = if pipeline_running(&bus)? {
-        run_object(&bus, &prepared.object, timeout, &mut || Ok(()))?
+        PlanClient::new(&bus)?.run(&prepared.object, timeout, &mut || Ok(()))?
     } else {
         eprintln!(
             "graspline plan: no pipeline on root {:?}; starting a local one",
@@ -381,7 +402,7 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         );
         let mut supervisor = local_pipeline(&config)?;
         let stop = StopFlag::from_signals()?;
-        let result = run_object(&bus, &prepared.object, timeout, &mut || {
+        let result = PlanClient::new(&bus)?.run(&prepared.object, timeout, &mut || {
             if stop.is_set() {
                 bail!("interrupted");
             }

@@ -179,6 +179,7 @@ pub fn make_candidates(object: &ObjectImage, seed: u64) -> Vec<Candidate> {
                 evidence: Vec::new(),
                 route: Default::default(),
                 attempt: 0,
+                group: 1,
             })
         })
         .collect()

@@ -90,10 +90,13 @@ impl Supervisor {
     /// Starts every process `launch` puts on this host.
     pub fn start(launch: LaunchFile, options: SupervisorOptions) -> anyhow::Result<Self> {
         let config = launch.bus_config()?;
+        // Dialling its own listener is an error zenoh logs loudly.
+        let mut own = config.clone();
+        own.zenoh.connect.retain(|e| !own.zenoh.listen.contains(e));
         let exe = std::env::current_exe().context("finding the graspline executable")?;
         std::fs::create_dir_all(&options.log_dir)
             .with_context(|| format!("creating {}", options.log_dir.display()))?;
-        let bus = Bus::open(&config, &format!("supervisor-{}", std::process::id()))
+        let bus = Bus::open(&own, &format!("supervisor-{}", std::process::id()))
             .context("joining the bus")?;
         bus.reap_dead_nodes();
         let status_bar = if options.status {
@@ -152,8 +155,15 @@ impl Supervisor {
         cmd.arg("stage")
             .arg(role.as_str())
             .args(["--impl", implementation, "--member", &member.to_string()])
-            .args(BusArgs::to_flags(&self.config))
+            .args(BusArgs::to_flags(&self.child_bus()))
             .env(SUPERVISED_ENV, "1")
+            // Processes are the unit of parallelism: a stage's networks on
+            // one thread each, rather than every process's thread pool
+            // fighting over the same cores (the user's setting wins).
+            .env(
+                "RAYON_NUM_THREADS",
+                std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "1".into()),
+            )
             .stdin(Stdio::null())
             .stdout(Stdio::null());
         match role {
@@ -183,6 +193,24 @@ impl Supervisor {
             .with_context(|| format!("opening {}", log.display()))?;
         cmd.stderr(file);
         Ok(cmd)
+    }
+
+    /// The bus of the processes it starts. Over zenoh the supervisor is
+    /// this host's meeting point: it listens on the launch file's
+    /// endpoints, its children listen on any free port and dial it (and
+    /// the file's peers); zenoh's gossip then connects them directly.
+    fn child_bus(&self) -> BusConfig {
+        let mut c = self.config.clone();
+        if c.transport == graspline_bus::Transport::Zenoh {
+            let hub = c
+                .zenoh
+                .listen
+                .iter()
+                .map(|e| e.replace("0.0.0.0", "127.0.0.1"));
+            c.zenoh.connect = hub.chain(c.zenoh.connect.iter().cloned()).collect();
+            c.zenoh.listen = Vec::new();
+        }
+        c
     }
 
     fn spawn(&mut self, role: Role, implementation: String) -> anyhow::Result<u32> {

@@ -25,10 +25,17 @@ pub struct UpArgs {
     /// Where each process's log goes (default: beside the recording).
     #[arg(long)]
     pub logs: Option<PathBuf>,
+    /// zenoh: this host's listen endpoint (repeatable), replacing the
+    /// file's `zenoh_listen` (one file serves every host).
+    #[arg(long = "zenoh-listen", value_name = "ENDPOINT")]
+    pub zenoh_listen: Vec<String>,
 }
 
 pub fn up(args: &UpArgs) -> anyhow::Result<()> {
-    let launch = LaunchFile::load(&args.launch)?;
+    let mut launch = LaunchFile::load(&args.launch)?;
+    if !args.zenoh_listen.is_empty() {
+        launch.bus.zenoh_listen = args.zenoh_listen.clone();
+    }
     let stop = StopFlag::from_signals().context("installing the signal handlers")?;
     let log_dir = args
         .logs

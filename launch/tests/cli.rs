@@ -172,14 +172,25 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     let out = Command::new(GRASPLINE)
         .arg("plan")
         .arg(&png)
-        .args(["--mm-per-px", "1", "--material", "aluminium", "--root", &root])
+        .args([
+            "--mm-per-px",
+            "1",
+            "--material",
+            "aluminium",
+            "--root",
+            &root,
+        ])
         .arg("--json")
         .arg(&json_path)
         .arg("--png")
         .arg(&overlay)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let table = String::from_utf8_lossy(&out.stdout);
     assert!(table.contains("candidates accepted"), "{table}");
     let plan: serde_json::Value =
@@ -212,7 +223,10 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
                 let stage = c["stage"].as_str().unwrap();
                 assert!(["lowering", "closing", "lifting"].contains(&stage), "{c}");
                 assert!(c["reason"].is_string(), "{c}");
-                assert!(c["evidence"].as_object().is_some_and(|e| !e.is_empty()), "{c}");
+                assert!(
+                    c["evidence"].as_object().is_some_and(|e| !e.is_empty()),
+                    "{c}"
+                );
             }
             other => panic!("outcome {other}"),
         }
@@ -222,10 +236,19 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
 
     // A grey picture is refused in one line, before any pipeline starts.
     let grey = dir.join("grey.png");
-    image::GrayImage::from_pixel(20, 20, image::Luma([100])).save(&grey).unwrap();
-    let out = Command::new(GRASPLINE).arg("plan").arg(&grey).output().unwrap();
+    image::GrayImage::from_pixel(20, 20, image::Luma([100]))
+        .save(&grey)
+        .unwrap();
+    let out = Command::new(GRASPLINE)
+        .arg("plan")
+        .arg(&grey)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("not a binary mask") && err.lines().count() == 1, "{err}");
+    assert!(
+        err.contains("not a binary mask") && err.lines().count() == 1,
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

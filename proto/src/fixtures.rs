@@ -57,6 +57,7 @@ pub fn candidate_with_image(seq: u64, index: u16, side: u32) -> Candidate {
         }],
         route: Route::default(),
         attempt: 0,
+        group: 1,
     }
 }
 
@@ -76,6 +77,7 @@ pub fn candidate_with_patch(seq: u64, index: u16) -> Candidate {
         evidence: Vec::new(),
         route: Route::default(),
         attempt: 0,
+        group: 1,
     }
 }
 

@@ -164,6 +164,10 @@ pub struct Candidate {
     pub route: Route,
     /// 0 the first time; the source's replays count up.
     pub attempt: u8,
+    /// How many candidates of its object were sent to this stage together
+    /// (by the source, or as one batch's passes by the stage before): the
+    /// stage decides them as one batch once all have arrived.
+    pub group: u16,
 }
 
 /// The instance ("member") of each stage a candidate is addressed to.

@@ -108,6 +108,7 @@ fn candidate() -> impl Strategy<Value = Candidate> {
                     lifting: u32::MAX,
                 },
                 attempt: (of % 7) as u8,
+                group: of / 3,
             },
         )
 }

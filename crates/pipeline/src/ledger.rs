@@ -211,11 +211,16 @@ impl Ledger {
         candidates: Vec<Candidate>,
         now: Instant,
     ) -> Option<(Send, Option<ObjectDone>)> {
+        // One route per object: its candidates travel and are decided
+        // together (a batch per stage); objects spread over the members.
         let mut loads = self.loads();
+        let route = self.route(&mut loads)?;
+        let group = candidates.len() as u16;
         let mut routed = Vec::with_capacity(candidates.len());
         for mut c in candidates {
-            c.route = self.route(&mut loads)?;
+            c.route = route;
             c.attempt = 0;
+            c.group = group;
             routed.push(c);
         }
         self.objects_admitted += 1;
@@ -340,9 +345,19 @@ impl Ledger {
             .collect();
         let mut loads = self.loads();
         let mut by_object: BTreeMap<ObjectId, Vec<Candidate>> = BTreeMap::new();
+        let mut routes: HashMap<ObjectId, Route> = HashMap::new();
+        let mut stuck = stuck;
+        stuck.sort();
         for id in stuck {
-            let Some(route) = self.route(&mut loads) else {
-                break;
+            let route = match routes.get(&id.object) {
+                Some(&r) => r,
+                None => {
+                    let Some(r) = self.route(&mut loads) else {
+                        break;
+                    };
+                    routes.insert(id.object, r);
+                    r
+                }
             };
             let t = self.tracks.get_mut(&id).expect("listed above");
             t.route = route;
@@ -359,6 +374,8 @@ impl Ledger {
             .into_iter()
             .filter_map(|(object, mut candidates)| {
                 candidates.sort_by_key(|c| c.id);
+                let group = candidates.len() as u16;
+                candidates.iter_mut().for_each(|c| c.group = group);
                 let image = self.objects.get(&object)?.image.clone();
                 Some(Send {
                     object: image,
@@ -490,19 +507,23 @@ mod tests {
     }
 
     #[test]
-    fn two_members_share_the_load_evenly_and_each_candidate_goes_to_one() {
+    fn two_members_share_the_load_by_object_and_an_object_goes_to_one() {
         let now = Instant::now();
         let mut ledger = Ledger::new(LedgerConfig::default());
         all_serving(&mut ledger, &[1, 2], now);
-        let (o, cs) = object(1, 30);
-        let (send, _) = ledger.admit(o, cs, now).unwrap();
-        let to_1 = send
-            .candidates
-            .iter()
-            .filter(|c| c.route.lowering == 1)
-            .count();
-        assert_eq!(to_1, 15);
-        assert!(send.candidates.iter().all(|c| c.route.closing == 10));
+        let mut to = Vec::new();
+        for id in 1..=4 {
+            let (o, cs) = object(id, 30);
+            let (send, _) = ledger.admit(o, cs, now).unwrap();
+            let first = send.candidates[0].route;
+            assert!(
+                send.candidates
+                    .iter()
+                    .all(|c| c.route == first && c.group == 30)
+            );
+            to.push(first.lowering);
+        }
+        assert_eq!(to, [1, 2, 1, 2]);
     }
 
     #[test]
@@ -540,6 +561,15 @@ mod tests {
         all_serving(&mut ledger, &[1, 2], t0);
         let (o, cs) = object(3, 4);
         let (send, _) = ledger.admit(o, cs, t0).unwrap();
+        let (o, cs) = object(4, 3);
+        let (other, _) = ledger.admit(o, cs, t0).unwrap();
+        assert_eq!(
+            (
+                send.candidates[0].route.lowering,
+                other.candidates[0].route.lowering
+            ),
+            (1, 2)
+        );
         // Member 1 dies; the others keep beating.
         let t1 = t0 + Duration::from_millis(1500);
         ledger.hear_member(&beat(Stage::Lowering, 2, MemberState::Serving), t1);
@@ -558,10 +588,10 @@ mod tests {
         assert!(
             again
                 .iter()
-                .all(|c| c.route.lowering == 2 && c.attempt == 1)
+                .all(|c| c.route.lowering == 2 && c.attempt == 1 && c.group == 4)
         );
-        // The member-2 candidates were not touched.
-        assert_eq!(ledger.status(0).replays, 2);
+        // The member-2 object was not touched.
+        assert_eq!(ledger.status(0).replays, 4);
         // A late answer of the dead member's first attempt still counts
         // once; the replay's answer is then a duplicate.
         let c = &again[0];

@@ -61,8 +61,17 @@ pub struct MemberSpec {
 pub struct StageOptions {
     /// Heartbeat period (default 100 ms).
     pub beat: Duration,
-    /// Most candidates decided together (default 32).
+    /// Most candidates decided together (default 64; whole objects are
+    /// never split).
     pub max_batch: usize,
+    /// Candidates decided and published together (default 8): small
+    /// enough that the next stage starts early, large enough to batch the
+    /// networks.
+    pub chunk: usize,
+    /// How long the first candidates of an object wait for the rest of
+    /// its group (default 50 ms; they normally arrive within a
+    /// millisecond, so only a group broken up by replays waits).
+    pub group_wait: Duration,
     /// How long a candidate waits for its object image (twins only;
     /// default 5 s). Past it the candidate is left to the source's replay,
     /// which sends the object again.
@@ -79,7 +88,9 @@ impl Default for StageOptions {
     fn default() -> Self {
         Self {
             beat: Duration::from_millis(100),
-            max_batch: 32,
+            max_batch: 64,
+            chunk: 8,
+            group_wait: Duration::from_millis(50),
             object_wait: Duration::from_secs(5),
             orphan_after: Duration::from_secs(2),
             drain_limit: Duration::from_secs(60),
@@ -103,6 +114,72 @@ enum Event {
     Candidate(Box<Candidate>),
     Object(Box<ObjectImage>),
     Ledger(LedgerStatus),
+}
+
+/// Candidates of one object arriving for one batch.
+struct Group {
+    since: Instant,
+    expected: u16,
+    candidates: Vec<Candidate>,
+}
+
+impl Group {
+    fn complete(&self) -> bool {
+        self.candidates.len() >= usize::from(self.expected)
+    }
+}
+
+fn add_to_group(groups: &mut HashMap<ObjectId, Group>, c: Candidate) {
+    let g = groups.entry(c.id.object).or_insert_with(|| Group {
+        since: Instant::now(),
+        expected: c.group.max(1),
+        candidates: Vec::new(),
+    });
+    g.expected = g.expected.max(c.group);
+    g.candidates.push(c);
+}
+
+fn decide_and_publish(
+    decider: &mut dyn Decider,
+    chunk: &[Candidate],
+    outputs: &Outputs,
+    stage: Stage,
+    report: &mut StageReport,
+) -> Result<(), BusError> {
+    let t0 = Instant::now();
+    let mut verdicts = decider.decide(chunk);
+    tracing::debug!(
+        stage = stage.as_str(),
+        n = chunk.len(),
+        ms = t0.elapsed().as_secs_f64() * 1e3,
+        "decided"
+    );
+    report.processed += chunk.len() as u64;
+    // The passes of an object in this chunk go on as one group.
+    let mut passes: HashMap<ObjectId, u16> = HashMap::new();
+    for v in &verdicts {
+        if let Verdict::Pass(c) = v {
+            *passes.entry(c.id.object).or_insert(0) += 1;
+        }
+    }
+    for v in &mut verdicts {
+        if let Verdict::Pass(c) = v {
+            c.group = passes[&c.id.object];
+        }
+    }
+    for (c, mut verdict) in chunk.iter().zip(verdicts) {
+        // A drop-out carries every stage's numbers so far (the pose
+        // Lowering found, ...), not only the dropping stage's.
+        if let Verdict::Drop(d) = &mut verdict
+            && !c.evidence.is_empty()
+            && d.evidence.first() != c.evidence.first()
+        {
+            let own = std::mem::take(&mut d.evidence);
+            d.evidence = c.evidence.iter().cloned().chain(own).collect();
+        }
+        report.rejected += outputs.publish(stage, verdict)? as u64;
+    }
+    Ok(())
 }
 
 /// The topic a stage reads.
@@ -241,6 +318,7 @@ pub fn run_stage(
     let mut drain_started: Option<Instant> = None;
     let mut last_ledger: Option<Instant> = None;
     let mut waiting: HashMap<ObjectId, Vec<(Instant, Candidate)>> = HashMap::new();
+    let mut groups: HashMap<ObjectId, Group> = HashMap::new();
     let mut next_beat = Instant::now();
     let result = loop {
         let now = Instant::now();
@@ -281,19 +359,18 @@ pub fn run_stage(
             !list.is_empty()
         });
 
-        let event = match rx.recv_timeout(next_beat.saturating_duration_since(Instant::now())) {
-            Ok(e) => e,
-            Err(mpsc::RecvTimeoutError::Timeout) => continue,
-            Err(mpsc::RecvTimeoutError::Disconnected) => break Ok(()),
-        };
-        let mut batch = Vec::new();
+        let wake = groups
+            .values()
+            .map(|g| g.since + options.group_wait)
+            .fold(next_beat, Instant::min);
+        let mut drained = false;
         let mut handle = |event: Event,
-                          batch: &mut Vec<Candidate>,
+                          groups: &mut HashMap<ObjectId, Group>,
                           decider: &mut dyn Decider,
                           drained: &mut bool| match event {
             Event::Candidate(c) => {
                 if decider.knows(c.id.object) {
-                    batch.push(*c);
+                    add_to_group(groups, *c);
                 } else {
                     waiting
                         .entry(c.id.object)
@@ -304,8 +381,8 @@ pub fn run_stage(
             Event::Object(o) => {
                 let id = o.object_id;
                 decider.object(*o);
-                if let Some(list) = waiting.remove(&id) {
-                    batch.extend(list.into_iter().map(|(_, c)| c));
+                for (_, c) in waiting.remove(&id).unwrap_or_default() {
+                    add_to_group(groups, c);
                 }
             }
             Event::Ledger(status) => {
@@ -323,41 +400,44 @@ pub fn run_stage(
                 }
             }
         };
-        let mut drained = false;
-        handle(event, &mut batch, decider, &mut drained);
-        while batch.len() < options.max_batch {
-            match rx.try_recv() {
-                Ok(e) => handle(e, &mut batch, decider, &mut drained),
-                Err(_) => break,
+        match rx.recv_timeout(wake.saturating_duration_since(Instant::now())) {
+            Ok(e) => handle(e, &mut groups, decider, &mut drained),
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break Ok(()),
+        }
+        while let Ok(e) = rx.try_recv() {
+            handle(e, &mut groups, decider, &mut drained);
+        }
+        // Whole groups are decided together; a group whose rest never
+        // comes (its other candidates were replayed elsewhere) waits
+        // `group_wait` at most.
+        let now = Instant::now();
+        let ready: Vec<ObjectId> = groups
+            .iter()
+            .filter(|(_, g)| g.complete() || now.duration_since(g.since) >= options.group_wait)
+            .map(|(id, _)| *id)
+            .collect();
+        let mut batch: Vec<Candidate> = Vec::new();
+        for id in ready {
+            if batch.len() >= options.max_batch {
+                break;
+            }
+            batch.extend(groups.remove(&id).expect("listed above").candidates);
+        }
+        // Decided a chunk at a time, each chunk's verdicts published at
+        // once: the next stage starts on the first chunk while this one
+        // decides the second (the stages overlap on the cores).
+        let mut failed = None;
+        for chunk in batch.chunks(options.chunk.max(1)) {
+            if let Err(e) = decide_and_publish(decider, chunk, &outputs, stage, &mut report) {
+                failed = Some(e);
+                break;
             }
         }
-        if !batch.is_empty() {
-            let verdicts = decider.decide(&batch);
-            report.processed += batch.len() as u64;
-            let mut failed = None;
-            for (c, mut verdict) in batch.iter().zip(verdicts) {
-                // A drop-out carries every stage's numbers so far (the pose
-                // Lowering found, ...), not only the dropping stage's.
-                if let Verdict::Drop(d) = &mut verdict
-                    && !c.evidence.is_empty()
-                    && d.evidence.first() != c.evidence.first()
-                {
-                    let own = std::mem::take(&mut d.evidence);
-                    d.evidence = c.evidence.iter().cloned().chain(own).collect();
-                }
-                match outputs.publish(stage, verdict) {
-                    Ok(invalid) => report.rejected += invalid as u64,
-                    Err(e) => {
-                        failed = Some(e);
-                        break;
-                    }
-                }
-            }
-            if let Some(e) = failed {
-                break Err(e);
-            }
+        if let Some(e) = failed {
+            break Err(e);
         }
-        if drained && waiting.is_empty() {
+        if drained && waiting.is_empty() && groups.is_empty() {
             break Ok(());
         }
     };

@@ -29,6 +29,7 @@ fn candidate(patch: Option<BinaryMask>, m_per_px: f32) -> Candidate {
         evidence: Vec::new(),
         route: Default::default(),
         attempt: 0,
+        group: 1,
     }
 }
 

@@ -63,6 +63,9 @@ pub struct RecordReport {
     pub undecodable: u64,
 }
 
+/// How long a stopping recorder keeps taking messages at most.
+const STOP_GRACE: Duration = Duration::from_secs(2);
+
 /// How often a chunk is closed and flushed.
 const FLUSH_EVERY: Duration = Duration::from_millis(250);
 
@@ -274,6 +277,11 @@ pub fn record(bus: &Bus, path: &Path, stop: &StopFlag) -> Result<RecordReport, R
                 }
             }
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        // Peers on other hosts may go on beating for ever: past a grace
+        // period after the stop, what still arrives is not this run's.
+        if stopping_since.is_some_and(|t| t.elapsed() > STOP_GRACE) {
+            break;
         }
         if last_flush.elapsed() >= FLUSH_EVERY {
             writer.flush().map_err(mc)?;

@@ -299,6 +299,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
             evidence: Vec::new(),
             route: Default::default(),
             attempt: 0,
+            group: 1,
         };
         let (positive, floats) = match w.truth.lowering(&candidate) {
             Verdict::Pass(c) => {

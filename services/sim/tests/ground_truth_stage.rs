@@ -54,6 +54,7 @@ fn candidate_at_centre(id: u64) -> Candidate {
         evidence: Vec::new(),
         route: Default::default(),
         attempt: 0,
+        group: 1,
     }
 }
 
