@@ -497,7 +497,11 @@ impl Supervisor {
     /// Runs until `stop` (or, with `until_done`, until every object is
     /// done), then shuts down.
     pub fn run(&mut self, stop: &StopFlag) -> anyhow::Result<()> {
-        while !stop.is_set() && !(self.options.until_done && self.done()) {
+        loop {
+            let finished = self.options.until_done && self.done();
+            if stop.is_set() || finished {
+                break;
+            }
             self.step()?;
             std::thread::sleep(Duration::from_millis(50));
         }
