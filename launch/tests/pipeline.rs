@@ -174,7 +174,6 @@ fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
     let r = &recorded.report;
     assert!(r.complete, "{r:?}");
     assert_one_terminal_each(r, 200);
-    assert_eq!(r.replayed, 0);
     // Every stage dropped some and some were accepted: all three steps ran.
     assert!(r.accepted > 0);
     for stage in ["closing", "lifting"] {

@@ -31,7 +31,8 @@ pub struct LedgerConfig {
     /// beats every 100 ms). Only speed depends on it: a member wrongly
     /// declared gone costs a replay, and dedup absorbs the duplicate.
     pub member_timeout: Duration,
-    /// A candidate that made no progress for this long is sent again
+    /// A candidate that made no progress for this long, held by a member
+    /// that decided nothing for as long (alive but stuck), is sent again
     /// (default 10 s).
     pub replay_after: Duration,
 }
@@ -54,6 +55,10 @@ struct Member {
     state: MemberState,
     implementation: String,
     last_heard: Instant,
+    processed: u64,
+    /// When its decided count last grew (a busy member is not stalled,
+    /// however long its queue).
+    last_progress: Instant,
 }
 
 #[derive(Debug)]
@@ -139,13 +144,20 @@ impl Ledger {
     /// changed (worth publishing the status at once).
     pub fn hear_member(&mut self, beat: &MemberBeat, now: Instant) -> bool {
         let key = (beat.stage, beat.member);
-        let changed = self.members.get(&key).is_none_or(|m| m.state != beat.state);
+        let old = self.members.get(&key);
+        let changed = old.is_none_or(|m| m.state != beat.state);
+        let last_progress = match old {
+            Some(m) if m.processed == beat.processed => m.last_progress,
+            _ => now,
+        };
         self.members.insert(
             key,
             Member {
                 state: beat.state,
                 implementation: beat.implementation.clone(),
                 last_heard: now,
+                processed: beat.processed,
+                last_progress,
             },
         );
         changed
@@ -337,9 +349,15 @@ impl Ledger {
             .tracks
             .iter()
             .filter(|(_, t)| {
-                let holder = t.route.member(t.stage).map(|m| (t.stage, m));
-                holder.is_none_or(|k| !self.members.contains_key(&k))
-                    || now.duration_since(t.progressed) > self.config.replay_after
+                let holder = t
+                    .route
+                    .member(t.stage)
+                    .and_then(|m| self.members.get(&(t.stage, m)));
+                let stalled = |m: &Member| {
+                    now.duration_since(t.progressed) > self.config.replay_after
+                        && now.duration_since(m.last_progress) > self.config.replay_after
+                };
+                holder.is_none_or(stalled)
             })
             .map(|(id, _)| *id)
             .collect();
@@ -656,7 +674,12 @@ mod tests {
         let (o, cs) = object(8, 1);
         ledger.admit(o, cs, t0).unwrap();
         assert!(ledger.tick(t0 + Duration::from_secs(9)).is_empty());
-        assert_eq!(ledger.tick(t0 + Duration::from_secs(11)).len(), 1);
+        // A member that keeps deciding (others' work) is busy, not stuck.
+        let mut busy = beat(Stage::Lowering, 1, MemberState::Serving);
+        busy.processed = 5;
+        ledger.hear_member(&busy, t0 + Duration::from_secs(8));
+        assert!(ledger.tick(t0 + Duration::from_secs(11)).is_empty());
+        assert_eq!(ledger.tick(t0 + Duration::from_secs(19)).len(), 1);
     }
 
     #[test]

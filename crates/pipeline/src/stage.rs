@@ -116,6 +116,14 @@ enum Event {
     Ledger(LedgerStatus),
 }
 
+/// What the heartbeat thread reports.
+#[derive(Default)]
+struct Shared {
+    draining: AtomicBool,
+    processed: AtomicU64,
+    rejected: AtomicU64,
+}
+
 /// Candidates of one object arriving for one batch.
 struct Group {
     since: Instant,
@@ -312,6 +320,41 @@ pub fn run_stage(
         ));
     }
     drop(tx);
+    // Beats come from their own thread: a long batch must not make a
+    // live member look dead (that would cost a needless replay).
+    let shared = Arc::new(Shared::default());
+    let beat_thread = {
+        let (shared, quit) = (Arc::clone(&shared), Arc::clone(&quit));
+        let undecodable = Arc::clone(&undecodable);
+        let (implementation, period) = (spec.implementation.clone(), options.beat);
+        std::thread::spawn(move || -> Result<(), BusError> {
+            let mut sent_draining = false;
+            let mut next = Instant::now();
+            while !quit.load(Ordering::Relaxed) {
+                let draining = shared.draining.load(Ordering::Relaxed);
+                if Instant::now() >= next || draining != sent_draining {
+                    beats.publish(&MemberBeat {
+                        stage,
+                        member,
+                        implementation: implementation.clone(),
+                        state: if draining {
+                            MemberState::Draining
+                        } else {
+                            MemberState::Serving
+                        },
+                        pid: std::process::id(),
+                        processed: shared.processed.load(Ordering::Relaxed),
+                        rejected: shared.rejected.load(Ordering::Relaxed)
+                            + undecodable.load(Ordering::Relaxed),
+                    })?;
+                    sent_draining = draining;
+                    next = Instant::now() + period;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            Ok(())
+        })
+    };
 
     let mut report = StageReport::default();
     let mut state = MemberState::Serving;
@@ -324,23 +367,14 @@ pub fn run_stage(
         let now = Instant::now();
         if state == MemberState::Serving && stop.is_set() {
             state = MemberState::Draining;
+            shared.draining.store(true, Ordering::Relaxed);
             drain_started = Some(now);
-            next_beat = now;
             tracing::info!(stage = stage.as_str(), member, "draining");
         }
+        if beat_thread.is_finished() {
+            break Err(BusError::Config("the heartbeat thread stopped".into()));
+        }
         if now >= next_beat {
-            let beat = MemberBeat {
-                stage,
-                member,
-                implementation: spec.implementation.clone(),
-                state,
-                pid: std::process::id(),
-                processed: report.processed,
-                rejected: report.rejected + undecodable.load(Ordering::Relaxed),
-            };
-            if let Err(e) = beats.publish(&beat) {
-                break Err(e);
-            }
             next_beat = now + options.beat;
         }
         if let Some(started) = drain_started {
@@ -429,7 +463,10 @@ pub fn run_stage(
         // decides the second (the stages overlap on the cores).
         let mut failed = None;
         for chunk in batch.chunks(options.chunk.max(1)) {
-            if let Err(e) = decide_and_publish(decider, chunk, &outputs, stage, &mut report) {
+            let result = decide_and_publish(decider, chunk, &outputs, stage, &mut report);
+            shared.processed.store(report.processed, Ordering::Relaxed);
+            shared.rejected.store(report.rejected, Ordering::Relaxed);
+            if let Err(e) = result {
                 failed = Some(e);
                 break;
             }
@@ -446,6 +483,11 @@ pub fn run_stage(
         // A pump's own bus error is secondary to the loop's result.
         let _ = p.join();
     }
+    let beat_result = beat_thread.join();
     report.rejected += undecodable.load(Ordering::Relaxed);
-    result.map(|()| report)
+    // A failed beat publish is the loop's error when the loop had none.
+    match (result, beat_result) {
+        (Ok(()), Ok(Err(e))) => Err(e),
+        (result, _) => result.map(|()| report),
+    }
 }
