@@ -411,6 +411,8 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         supervisor.shutdown()?;
         result?
     };
+    drop(bus);
+    Bus::remove_root_leftovers(&config);
     print_table(&prepared, &rows);
     let geometry = GripperGeometry::default();
     if let Some(path) = &args.json {

@@ -75,6 +75,18 @@ pub struct Supervisor {
     rate: VecDeque<(Instant, u64)>,
     started: Instant,
     status_bar: indicatif::ProgressBar,
+    // Last: dropped after every port and the bus above.
+    _leftovers: RootLeftovers,
+}
+
+/// Removes the root's last trace in shared memory when the supervisor
+/// goes (if no other process of the root remains).
+struct RootLeftovers(BusConfig);
+
+impl Drop for RootLeftovers {
+    fn drop(&mut self) {
+        Bus::remove_root_leftovers(&self.0);
+    }
 }
 
 fn backoff(restarts: u32) -> Duration {
@@ -119,6 +131,7 @@ impl Supervisor {
             rate: VecDeque::new(),
             started: Instant::now(),
             status_bar,
+            _leftovers: RootLeftovers(own.clone()),
             launch,
         };
         let here = s.options.host.clone();

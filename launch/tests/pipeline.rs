@@ -127,6 +127,29 @@ impl Drop for Up {
     }
 }
 
+impl Drop for Run {
+    fn drop(&mut self) {
+        // Every process of the root is gone by now: nothing may be left in
+        // shared memory (the per-root node counter is removed first).
+        let config = BusConfig {
+            root: Root::new(&self.root).unwrap(),
+            ..BusConfig::default()
+        };
+        Bus::remove_root_leftovers(&config);
+        let prefix = format!("gl_{}_", self.root);
+        let left: Vec<String> = std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(&prefix))
+            .collect();
+        if !std::thread::panicking() {
+            assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
 /// Waits until the ledger satisfies `pred`; returns that status.
 fn ledger_until(bus: &Bus, limit: Duration, pred: impl Fn(&LedgerStatus) -> bool) -> LedgerStatus {
     let mut sub = bus.subscriber(topics::LEDGER).unwrap();

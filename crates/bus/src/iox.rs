@@ -33,6 +33,37 @@ fn file_prefix(config: &BusConfig) -> String {
     format!("gl_{}_", config.root.as_str().replace('/', "."))
 }
 
+/// Removes iceoryx2's per-prefix node counter of a root (16 bytes in
+/// /dev/shm that outlive the last node by design) once no node of the
+/// root is left, alive or dead. Returns whether it removed it.
+pub(crate) fn remove_root_counter(config: &BusConfig) -> bool {
+    let mut iox_config = Config::global_config().clone();
+    let prefix = file_prefix(config);
+    let Ok(name) = FileName::new(prefix.as_bytes()) else {
+        return false;
+    };
+    iox_config.global.prefix = name;
+    let mut nodes = 0;
+    let _ = Node::<Svc>::list(&iox_config, |_| {
+        nodes += 1;
+        CallbackProgression::Continue
+    });
+    if nodes > 0 {
+        return false;
+    }
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return false;
+    };
+    let mut removed = false;
+    for entry in entries.flatten() {
+        let file = entry.file_name().to_string_lossy().into_owned();
+        if file.starts_with(&prefix) && file.ends_with(".global_mgmt") {
+            removed |= std::fs::remove_file(entry.path()).is_ok();
+        }
+    }
+    removed
+}
+
 impl IoxBus {
     pub(crate) fn open(config: &BusConfig, node_name: &str) -> Result<Self, BusError> {
         // iceoryx2 logs to stdout at warning level by default, which would

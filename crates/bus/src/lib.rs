@@ -146,6 +146,14 @@ impl Bus {
         }
     }
 
+    /// Leaves no trace of `config`'s root in shared memory once its last
+    /// node is gone (iceoryx2 keeps a 16-byte node counter per root for
+    /// ever otherwise; zenoh has nothing). Call after every bus of the
+    /// root in this process is dropped; a no-op while any node remains.
+    pub fn remove_root_leftovers(config: &BusConfig) -> bool {
+        config.transport == Transport::Iceoryx2 && iox::remove_root_counter(config)
+    }
+
     /// Removes the shared-memory resources of nodes whose process died
     /// without cleaning up (iceoryx2 only; zenoh has none). Returns how many
     /// dead nodes were cleaned.
