@@ -106,6 +106,10 @@ pub struct StageArgs {
     /// Source: exit once every object is done.
     #[arg(long)]
     pub exit_when_done: bool,
+    /// Source: the journal to take over at start and append to (a
+    /// restarted source then loses nothing in flight).
+    #[arg(long)]
+    pub journal: Option<PathBuf>,
     /// Recorder: the MCAP file to write.
     #[arg(long, default_value = "runs/latest.mcap")]
     pub out: PathBuf,
@@ -362,6 +366,7 @@ pub fn run(args: &StageArgs) -> anyhow::Result<()> {
             let seed = args.seed;
             let options = SourceOptions {
                 exit_when_done: args.exit_when_done,
+                journal: args.journal.clone(),
                 ..SourceOptions::default()
             };
             let report = run_source(

@@ -134,9 +134,14 @@ impl Supervisor {
             _leftovers: RootLeftovers(own.clone()),
             launch,
         };
+        match std::fs::remove_file(s.journal()) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(e).with_context(|| format!("removing {}", s.journal().display()));
+            }
+            _ => {}
+        }
         let here = s.options.host.clone();
-        if let Some(r) = s.launch.recorder.clone().filter(|r| r.host == here) {
-            let _ = r;
+        if s.launch.recorder.as_ref().is_some_and(|r| r.host == here) {
             s.spawn(Role::Recorder, "mcap".into())?;
         }
         let stages: Vec<(String, crate::launchfile::StageSection)> = s
@@ -182,7 +187,9 @@ impl Supervisor {
         match role {
             Role::Source => {
                 cmd.args(["--objects", &self.launch.source.objects.to_string()])
-                    .args(["--seed", &self.launch.source.seed.to_string()]);
+                    .args(["--seed", &self.launch.source.seed.to_string()])
+                    .arg("--journal")
+                    .arg(self.journal());
             }
             Role::Recorder => {
                 let out = self
@@ -224,6 +231,12 @@ impl Supervisor {
             c.zenoh.listen = Vec::new();
         }
         c
+    }
+
+    /// The source's journal: a restarted source takes it over; a new run
+    /// starts without one.
+    fn journal(&self) -> PathBuf {
+        self.options.log_dir.join("source.journal")
     }
 
     fn spawn(&mut self, role: Role, implementation: String) -> anyhow::Result<u32> {

@@ -262,7 +262,7 @@ with open(sys.argv[1], "rb") as f:
 }
 
 #[test]
-fn a_stage_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
+fn any_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
     let run = Run::new("kill");
     let objects = 60;
     let up = run.up(&run.launch_file(objects, "learned", 1));
@@ -270,8 +270,8 @@ fn a_stage_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
     let mut killed = Vec::new();
     for (stage, after) in [
         (Stage::Lowering, 10),
-        (Stage::Closing, 25),
-        (Stage::Lifting, 40),
+        (Stage::Closing, 20),
+        (Stage::Lifting, 30),
     ] {
         ledger_until(&bus, Duration::from_secs(300), |s| s.objects_done >= after);
         let pid = serving_pid(&bus, stage, &killed);
@@ -284,15 +284,20 @@ fn a_stage_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
         // The supervisor restarts it: a new member of the stage beats.
         serving_pid(&bus, stage, &killed);
     }
-    let last = ledger_until(&bus, Duration::from_secs(300), |s| {
-        s.objects_done == objects
+    // And the source itself, which holds the ledger: its successor takes
+    // over the journal.
+    let old = ledger_until(&bus, Duration::from_secs(300), |s| s.objects_done >= 40);
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(old.pid as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    // The successor counts the objects its predecessor finished as done.
+    ledger_until(&bus, Duration::from_secs(300), |s| {
+        s.pid != old.pid && s.objects_done == objects
     });
-    assert!(
-        last.replays > 0,
-        "killing mid-run must have cost replays: {last:?}"
-    );
     let err = up.wait(Duration::from_secs(120));
-    assert!(err.matches("restarting").count() >= 3, "{err}");
+    assert!(err.matches("restarting").count() >= 4, "{err}");
     let r = graspline_recorder::report::read(&run.recording())
         .unwrap()
         .report;

@@ -51,22 +51,6 @@ pub enum MessageKind {
 }
 
 impl MessageKind {
-    /// Every kind, in tag order.
-    pub const ALL: [MessageKind; 10] = [
-        MessageKind::ObjectImage,
-        MessageKind::Candidate,
-        MessageKind::AcceptedGrasp,
-        MessageKind::DropEvent,
-        MessageKind::MemberBeat,
-        MessageKind::LedgerStatus,
-        MessageKind::Terminal,
-        MessageKind::ControlRequest,
-        MessageKind::ControlReply,
-        MessageKind::ObjectDone,
-    ];
-}
-
-impl MessageKind {
     fn from_byte(b: u8) -> Option<Self> {
         Some(match b {
             1 => MessageKind::ObjectImage,

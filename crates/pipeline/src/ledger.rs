@@ -16,6 +16,7 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::time::{Duration, Instant};
 
+use crate::journal::Entry;
 use graspline_proto::{
     Candidate, CandidateId, LedgerStatus, MemberBeat, MemberLoad, MemberState, ObjectDone,
     ObjectId, ObjectImage, Outcome, ReasonCount, Route, Stage, Terminal,
@@ -70,6 +71,10 @@ struct Track {
     first_sent: Instant,
     progressed: Instant,
     attempts: u8,
+    /// Taken over from a killed source's journal: where it is and whether
+    /// its terminal event was already heard are unknown, so it is sent
+    /// again if nothing is heard of it for `replay_after`.
+    restored: bool,
 }
 
 #[derive(Debug)]
@@ -263,6 +268,7 @@ impl Ledger {
                     first_sent: now,
                     progressed: now,
                     attempts: 1,
+                    restored: false,
                 },
             );
         }
@@ -283,6 +289,87 @@ impl Ledger {
             },
             None,
         ))
+    }
+
+    /// Takes over a killed source's journal: the recorded candidates (for
+    /// dedup and counts) and the admitted objects, whose candidates (made
+    /// again by `make`, deterministic) without a record are in flight
+    /// along their old route. Returns how many objects came from the feed.
+    pub fn restore(
+        &mut self,
+        entries: Vec<Entry>,
+        make: &dyn Fn(&ObjectImage) -> Vec<Candidate>,
+        now: Instant,
+    ) -> u64 {
+        let mut admitted = Vec::new();
+        let mut from_feed = 0;
+        let mut accepted_ids = HashSet::new();
+        for e in entries {
+            match e {
+                Entry::Admitted {
+                    object,
+                    route,
+                    from_feed: f,
+                } => {
+                    from_feed += u64::from(f);
+                    admitted.push((object, route));
+                }
+                Entry::Recorded { id, dropped } => {
+                    if self.recorded.insert(id) {
+                        self.next_seq += 1;
+                        match dropped {
+                            None => {
+                                self.accepted += 1;
+                                accepted_ids.insert(id);
+                            }
+                            Some(k) => *self.dropped.entry(k).or_insert(0) += 1,
+                        }
+                    }
+                }
+            }
+        }
+        for (object, route) in admitted {
+            self.objects_admitted += 1;
+            let all = make(&object);
+            let n = all.len() as u16;
+            let accepted = all.iter().filter(|c| accepted_ids.contains(&c.id)).count() as u16;
+            let pending: Vec<Candidate> = all
+                .into_iter()
+                .filter(|c| !self.recorded.contains(&c.id))
+                .collect();
+            if pending.is_empty() {
+                self.objects_done += 1;
+                continue;
+            }
+            let group = pending.len() as u16;
+            for mut c in pending {
+                c.route = route;
+                c.group = group;
+                self.tracks.insert(
+                    c.id,
+                    Track {
+                        original: c,
+                        stage: Stage::Lowering,
+                        route,
+                        first_sent: now,
+                        progressed: now,
+                        attempts: 1,
+                        restored: true,
+                    },
+                );
+            }
+            self.objects.insert(
+                object.object_id,
+                ObjectTrack {
+                    image: object,
+                    candidates: n,
+                    remaining: group,
+                    accepted,
+                    started: now,
+                },
+            );
+        }
+        from_feed
     }
 
     /// A candidate was seen entering `stage` (on its input topic).
@@ -353,11 +440,11 @@ impl Ledger {
                     .route
                     .member(t.stage)
                     .and_then(|m| self.members.get(&(t.stage, m)));
+                let quiet = now.duration_since(t.progressed) > self.config.replay_after;
                 let stalled = |m: &Member| {
-                    now.duration_since(t.progressed) > self.config.replay_after
-                        && now.duration_since(m.last_progress) > self.config.replay_after
+                    quiet && now.duration_since(m.last_progress) > self.config.replay_after
                 };
-                holder.is_none_or(stalled)
+                holder.is_none_or(stalled) || (t.restored && quiet)
             })
             .map(|(id, _)| *id)
             .collect();
@@ -381,6 +468,7 @@ impl Ledger {
             t.route = route;
             t.stage = Stage::Lowering;
             t.progressed = now;
+            t.restored = false;
             let mut c = t.original.clone();
             c.route = route;
             c.attempt = t.attempts;
@@ -680,6 +768,64 @@ mod tests {
         ledger.hear_member(&busy, t0 + Duration::from_secs(8));
         assert!(ledger.tick(t0 + Duration::from_secs(11)).is_empty());
         assert_eq!(ledger.tick(t0 + Duration::from_secs(19)).len(), 1);
+    }
+
+    #[test]
+    fn a_restarted_source_takes_over_its_journal_and_dedups_across_the_restart() {
+        let t0 = Instant::now();
+        let mut first = Ledger::new(LedgerConfig::default());
+        all_serving(&mut first, &[1], t0);
+        let make = |o: &ObjectImage| object(o.object_id.0, 3).1;
+        let mut journal = Vec::new();
+        for id in [1, 2] {
+            let (o, cs) = object(id, 3);
+            let (send, _) = first.admit(o.clone(), cs, t0).unwrap();
+            journal.push(Entry::Admitted {
+                object: o,
+                route: send.candidates[0].route,
+                from_feed: true,
+            });
+        }
+        // Object 1 finished, object 2 half; then the source is killed.
+        let done: Vec<Candidate> = object(1, 3)
+            .1
+            .into_iter()
+            .chain(object(2, 3).1.into_iter().take(1))
+            .collect();
+        for c in &done {
+            assert!(matches!(
+                first.terminal(dropped(c), t0),
+                Heard::Recorded(..)
+            ));
+            journal.push(Entry::Recorded {
+                id: c.id,
+                dropped: Some((Stage::Lowering, ReasonCode::NoCollisionFreePose)),
+            });
+        }
+        let mut second = Ledger::new(LedgerConfig::default());
+        all_serving(&mut second, &[1], t0);
+        assert_eq!(second.restore(journal, &make, t0), 2);
+        let s = second.status(0);
+        assert_eq!(
+            (s.objects_admitted, s.objects_done, s.candidates_in_flight),
+            (2, 1, 2)
+        );
+        // The live stages' answers complete object 2, once each.
+        let rest = object(2, 3).1;
+        assert_eq!(second.terminal(dropped(&rest[0]), t0), Heard::Duplicate);
+        let Heard::Recorded(t, None) = second.terminal(dropped(&rest[1]), t0) else {
+            panic!()
+        };
+        assert_eq!(t.seq, 4, "sequence numbers go on");
+        // One never answered (its event fell in the gap): sent again.
+        let t5 = t0 + Duration::from_secs(5);
+        all_serving(&mut second, &[1], t5);
+        assert!(second.tick(t5).is_empty());
+        let t11 = t0 + Duration::from_secs(11);
+        all_serving(&mut second, &[1], t11);
+        let again = second.tick(t11);
+        assert_eq!(again.len(), 1);
+        assert_eq!(again[0].candidates[0].id, rest[2].id);
     }
 
     #[test]

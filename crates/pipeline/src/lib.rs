@@ -9,6 +9,7 @@
 //! record and sends again what a silent member held.
 #![warn(missing_docs)]
 
+pub mod journal;
 pub mod ledger;
 mod pump;
 pub mod source;

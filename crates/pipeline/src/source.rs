@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use graspline_bus::{Bus, BusError};
 use graspline_proto::{Candidate, MemberBeat, ObjectImage, Outcome, Stage, topics};
 
+use crate::journal::{self, Entry, Journal};
 use crate::ledger::{Heard, Ledger, LedgerConfig, Send};
 use crate::pump::pump;
 use crate::stop::StopFlag;
@@ -21,6 +22,15 @@ pub trait ObjectFeed {
     fn next_object(&mut self) -> Option<ObjectImage>;
     /// How many are still to come (`u64::MAX`: endless).
     fn left(&self) -> u64;
+
+    /// Skips `n` objects (a restarted source's predecessor sent them).
+    fn skip(&mut self, n: u64) {
+        for _ in 0..n {
+            if self.next_object().is_none() {
+                break;
+            }
+        }
+    }
 }
 
 /// Makes the candidates of an object (point, patch; no route yet).
@@ -40,6 +50,9 @@ pub struct SourceOptions {
     /// On a stop request, how long to wait for the work in flight
     /// (default 30 s).
     pub drain_limit: Duration,
+    /// The journal to take over at start and append to (none: a killed
+    /// source forgets what was in flight).
+    pub journal: Option<std::path::PathBuf>,
 }
 
 impl Default for SourceOptions {
@@ -49,6 +62,7 @@ impl Default for SourceOptions {
             tick: Duration::from_millis(100),
             exit_when_done: false,
             drain_limit: Duration::from_secs(30),
+            journal: None,
         }
     }
 }
@@ -143,10 +157,34 @@ pub fn run_source(
     drop(tx);
 
     let mut ledger = Ledger::new(options.ledger.clone());
+    let mut journal = match &options.journal {
+        Some(path) => {
+            let entries = journal::read(path).map_err(|e| BusError::Config(e.to_string()))?;
+            if !entries.is_empty() {
+                let from_feed = ledger.restore(entries, make, Instant::now());
+                feed.skip(from_feed);
+                tracing::warn!(
+                    in_flight = ledger.in_flight(),
+                    from_feed,
+                    "took over the journal of a previous source"
+                );
+            }
+            Some(Journal::open(path).map_err(|e| BusError::Config(e.to_string()))?)
+        }
+        None => None,
+    };
+    let mut note = |entry: Entry| {
+        if let Some(j) = &mut journal
+            && let Err(e) = j.append(&entry)
+        {
+            // Accounting goes on in memory; only a restart would miss it.
+            tracing::error!("{e}");
+        }
+    };
     let mut report = SourceReport::default();
     let mut requests: std::collections::VecDeque<ObjectImage> = Default::default();
     // The next object and its candidates, made but not yet admitted.
-    let mut pending: Option<(ObjectImage, Vec<Candidate>)> = None;
+    let mut pending: Option<(ObjectImage, Vec<Candidate>, bool)> = None;
     let mut next_tick = Instant::now();
     let mut stopping: Option<Instant> = None;
     let send = |s: &Send| -> Result<(), BusError> {
@@ -165,22 +203,28 @@ pub fn run_source(
             // Requests first: a person is waiting on them.
             loop {
                 if pending.is_none() {
-                    pending = requests
-                        .pop_front()
-                        .or_else(|| feed.next_object())
-                        .map(|o| {
-                            let cs = make(&o);
-                            (o, cs)
-                        });
+                    pending = match requests.pop_front() {
+                        Some(o) => Some((o, false)),
+                        None => feed.next_object().map(|o| (o, true)),
+                    }
+                    .map(|(o, from_feed)| {
+                        let cs = make(&o);
+                        (o, cs, from_feed)
+                    });
                 }
-                let Some((_, cs)) = &pending else { break };
+                let Some((_, cs, _)) = &pending else { break };
                 if !ledger.can_admit(cs.len()) {
                     break;
                 }
-                let (o, cs) = pending.take().expect("checked above");
+                let (o, cs, from_feed) = pending.take().expect("checked above");
                 let Some((s, done)) = ledger.admit(o, cs, now) else {
                     break;
                 };
+                note(Entry::Admitted {
+                    object: s.object.clone(),
+                    route: s.candidates.first().map(|c| c.route).unwrap_or_default(),
+                    from_feed,
+                });
                 report.objects += 1;
                 if let Err(e) = send(&s) {
                     break 'run Err(e);
@@ -241,9 +285,19 @@ pub fn run_source(
             Event::Terminal(outcome) => match ledger.terminal(*outcome, now) {
                 Heard::Recorded(t, done) => {
                     report.terminals += 1;
+                    // Published before it is journaled: a source killed in
+                    // between replays the candidate rather than leave a
+                    // journaled record nobody received.
                     if let Err(e) = terminals.publish(&t) {
                         break Err(e);
                     }
+                    note(Entry::Recorded {
+                        id: t.outcome.id(),
+                        dropped: match &t.outcome {
+                            Outcome::Accepted(_) => None,
+                            Outcome::Dropped(d) => Some((d.stage, d.reason)),
+                        },
+                    });
                     if let Some(d) = done {
                         report.objects_done += 1;
                         if let Err(e) = done_objects.publish(&d) {

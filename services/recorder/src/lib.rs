@@ -26,7 +26,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use graspline_bus::{Bus, BusError};
 use graspline_pipeline::StopFlag;
-use graspline_proto::{CandidateId, MessageKind, ObjectId, ObjectImage, Outcome, Stage, topics};
+use graspline_proto::{CandidateId, ObjectImage, Outcome, Stage, topics};
 
 pub use json::{message_json, schema_json};
 
@@ -104,7 +104,6 @@ pub fn fresh_path(path: &Path) -> PathBuf {
 struct Pending {
     points: HashMap<CandidateId, [f32; 2]>,
     outcomes: HashMap<CandidateId, Option<Stage>>,
-    sizes: HashMap<ObjectId, (u32, u32)>,
 }
 
 /// Records every topic of `bus` into `path` until `stop` is set.
@@ -225,9 +224,6 @@ pub fn record(bus: &Bus, path: &Path, stop: &StopFlag) -> Result<RecordReport, R
                 // The Foxglove views.
                 if suffix == topics::OBJECTS.suffix() || suffix == topics::REQUESTS.suffix() {
                     if let Ok(o) = graspline_proto::codec::decode::<ObjectImage>(&bytes) {
-                        pending
-                            .sizes
-                            .insert(o.object_id, (o.mask.width(), o.mask.height()));
                         let image = json::raw_image(&o, t);
                         write(channels.image, &serde_json::to_vec(&image).expect("JSON"))
                             .map_err(mc)?;
@@ -261,7 +257,6 @@ pub fn record(bus: &Bus, path: &Path, stop: &StopFlag) -> Result<RecordReport, R
                         &mut pending.outcomes,
                         t,
                     );
-                    pending.sizes.remove(&done.object_id);
                     write(
                         channels.annotations,
                         &serde_json::to_vec(&ann).expect("JSON"),
@@ -294,9 +289,4 @@ pub fn record(bus: &Bus, path: &Path, stop: &StopFlag) -> Result<RecordReport, R
     }
     writer.finish().map_err(mc)?;
     Ok(report)
-}
-
-/// The kinds the recorder knows, for docs and tests.
-pub fn kinds() -> &'static [MessageKind] {
-    &MessageKind::ALL
 }

@@ -6,9 +6,7 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
 
-use graspline_proto::{
-    CandidateId, ObjectId, ObjectImage, Outcome, Stage, Terminal, codec, topics,
-};
+use graspline_proto::{CandidateId, ObjectId, ObjectImage, Outcome, Stage, Terminal, topics};
 use serde::Serialize;
 
 use crate::overlay::{Mark, draw};
@@ -178,10 +176,7 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
         };
         match s {
             _ if s == topics::OBJECTS.suffix() || s == topics::REQUESTS.suffix() => {
-                if let Ok(o) = serde_json::from_value::<serde_json::Value>(v.clone())
-                    .map_err(|_| ())
-                    .and_then(|v| object_from_json(&v).ok_or(()))
-                {
+                if let Some(o) = object_from_json(&v) {
                     objects.entry(o.object_id).or_insert(o);
                 }
             }
@@ -338,10 +333,8 @@ fn unbase64(mut v: serde_json::Value) -> serde_json::Value {
 }
 
 fn object_from_json(v: &serde_json::Value) -> Option<ObjectImage> {
-    // Through the wire codec: the mask's own checks apply on the way in.
-    let o: ObjectImage = serde_json::from_value(unbase64(v.clone())).ok()?;
-    let bytes = codec::encode(&o);
-    codec::decode(&bytes).ok()
+    // The mask's own size checks apply on the way in (serde try_from).
+    serde_json::from_value(unbase64(v.clone())).ok()
 }
 
 /// Writes one overlay PNG per recorded object into `dir`; returns how
