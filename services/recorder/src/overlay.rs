@@ -4,7 +4,7 @@
 
 use graspline_proto::{BinaryMask, GripperPose, Stage};
 use image::{Rgb, RgbImage};
-use imageproc::drawing::{draw_filled_circle_mut, draw_hollow_circle_mut, draw_polygon_mut};
+use imageproc::drawing::{draw_filled_circle_mut, draw_hollow_circle_mut, draw_hollow_polygon_mut};
 use imageproc::point::Point;
 
 /// One candidate as drawn.
@@ -42,10 +42,7 @@ pub fn draw(mask: &BinaryMask, m_per_px: f32, marks: &[Mark], tip: (f32, f32)) -
     });
     let to_img = |px: [f32; 2]| ((px[0] + 0.5) * k as f32, (px[1] + 0.5) * k as f32);
     let r = (k as i32 * 3 / 4).max(2);
-    for m in marks {
-        let (x, y) = to_img(m.point_px);
-        draw_filled_circle_mut(&mut img, (x as i32, y as i32), r, colour(m.dropped_by));
-    }
+    // Tips first, as outlines, so that no candidate's dot is hidden.
     for m in marks {
         let Some((g, pose)) = m.grasp else { continue };
         let (cx, cy) = to_img(g);
@@ -57,18 +54,14 @@ pub fn draw(mask: &BinaryMask, m_per_px: f32, marks: &[Mark], tip: (f32, f32)) -
             let inner = side * pose.b_m / 2.0 * s;
             let outer = side * (pose.b_m / 2.0 + tip.0) * s;
             let half = tip.1 / 2.0 * s;
-            let corner = |a: f32, w: f32| {
-                Point::new((cx + a * ux + w * vx) as i32, (cy + a * uy + w * vy) as i32)
-            };
+            let corner = |a: f32, w: f32| Point::new(cx + a * ux + w * vx, cy + a * uy + w * vy);
             let poly = [
                 corner(inner, -half),
                 corner(outer, -half),
                 corner(outer, half),
                 corner(inner, half),
             ];
-            if poly[0] != poly[3] && poly[0] != poly[1] {
-                draw_polygon_mut(&mut img, &poly, Rgb([255, 255, 255]));
-            }
+            draw_hollow_polygon_mut(&mut img, &poly, Rgb([255, 255, 255]));
         }
         draw_hollow_circle_mut(
             &mut img,
@@ -76,6 +69,10 @@ pub fn draw(mask: &BinaryMask, m_per_px: f32, marks: &[Mark], tip: (f32, f32)) -
             r + 2,
             Rgb([255, 255, 255]),
         );
+    }
+    for m in marks {
+        let (x, y) = to_img(m.point_px);
+        draw_filled_circle_mut(&mut img, (x as i32, y as i32), r, colour(m.dropped_by));
     }
     img
 }
