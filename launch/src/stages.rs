@@ -110,6 +110,10 @@ pub struct StageArgs {
     /// restarted source then loses nothing in flight).
     #[arg(long)]
     pub journal: Option<PathBuf>,
+    /// Recorder: a restart within a run (write the next segment and ask
+    /// the source for the records missed meanwhile).
+    #[arg(long)]
+    pub resume: bool,
     /// Recorder: the MCAP file to write.
     #[arg(long, default_value = "runs/latest.mcap")]
     pub out: PathBuf,
@@ -381,7 +385,7 @@ pub fn run(args: &StageArgs) -> anyhow::Result<()> {
         }
         Role::Recorder => {
             let bus = Bus::open(&config, &node).context("joining the bus")?;
-            let report = graspline_recorder::record(&bus, &args.out, &stop)
+            let report = graspline_recorder::record(&bus, &args.out, &stop, args.resume)
                 .with_context(|| format!("recording to {}", args.out.display()))?;
             tracing::info!(?report, "recorder done");
             Ok(())

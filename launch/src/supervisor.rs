@@ -168,7 +168,13 @@ impl Supervisor {
         &self.config
     }
 
-    fn command(&self, role: Role, member: u32, implementation: &str) -> anyhow::Result<Command> {
+    fn command(
+        &self,
+        role: Role,
+        member: u32,
+        implementation: &str,
+        restart: bool,
+    ) -> anyhow::Result<Command> {
         let mut cmd = Command::new(&self.exe);
         cmd.arg("stage")
             .arg(role.as_str())
@@ -199,6 +205,9 @@ impl Supervisor {
                     .map(|r| r.out.clone())
                     .unwrap_or_default();
                 cmd.arg("--out").arg(out);
+                if restart {
+                    cmd.arg("--resume");
+                }
             }
             _ => {}
         }
@@ -243,7 +252,7 @@ impl Supervisor {
         let member = self.next_member;
         self.next_member += 1;
         let child = self
-            .command(role, member, &implementation)?
+            .command(role, member, &implementation, false)?
             .spawn()
             .with_context(|| format!("starting {} {member}", role.as_str()))?;
         self.procs.push(Proc {
@@ -330,7 +339,7 @@ impl Supervisor {
             let member = self.next_member;
             self.next_member += 1;
             let (role, implementation) = (self.procs[i].role, self.procs[i].implementation.clone());
-            let child = self.command(role, member, &implementation)?.spawn()?;
+            let child = self.command(role, member, &implementation, true)?.spawn()?;
             let p = &mut self.procs[i];
             // Backoff grows with crashes in a row; a run of 10 s resets it.
             p.restarts = if p.started.elapsed() > Duration::from_secs(10) {

@@ -8,6 +8,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use graspline_bus::{Bus, BusConfig};
+use graspline_pipeline::ObjectFeed;
 use graspline_proto::{LedgerStatus, MemberBeat, Root, Stage, topics};
 
 const EXE: &str = env!("CARGO_BIN_EXE_graspline");
@@ -148,6 +149,24 @@ impl Drop for Run {
             let _ = std::fs::remove_dir_all(&self.dir);
         }
     }
+}
+
+/// The pid of the `role` process of the pipeline on `root`.
+fn pid_of(role: &str, root: &str) -> u32 {
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+        let has = |a: &str| args.iter().any(|x| *x == a.as_bytes());
+        if has("stage") && has(role) && has(root) {
+            return pid;
+        }
+    }
+    panic!("no {role} process on {root}");
 }
 
 /// Waits until the ledger satisfies `pred`; returns that status.
@@ -292,16 +311,34 @@ fn any_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
         nix::sys::signal::Signal::SIGKILL,
     )
     .unwrap();
+    // And the recorder: its successor writes run-1.mcap and gets the
+    // records it missed from the source.
+    ledger_until(&bus, Duration::from_secs(300), |s| s.objects_done >= 50);
+    let recorder = pid_of("recorder", &run.root);
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(recorder as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
     // The successor counts the objects its predecessor finished as done.
     ledger_until(&bus, Duration::from_secs(300), |s| {
         s.pid != old.pid && s.objects_done == objects
     });
     let err = up.wait(Duration::from_secs(120));
-    assert!(err.matches("restarting").count() >= 4, "{err}");
+    assert!(err.matches("restarting").count() >= 5, "{err}");
     let r = graspline_recorder::report::read(&run.recording())
         .unwrap()
         .report;
-    assert_one_terminal_each(&r, objects as usize);
+    assert_eq!(r.files.len(), 2, "{r:?}");
+    // What the recorder missed of the other streams while down is gone;
+    // the terminal records are complete. Count the candidates the source
+    // made, independently of the recording.
+    let mut feed = graspline::stages::SimFeed::new(objects, 3);
+    let expected: usize = std::iter::from_fn(|| feed.next_object())
+        .map(|o| graspline::stages::make_candidates(&o, 3).len())
+        .sum();
+    assert_eq!(r.terminal, expected, "{r:?}");
+    assert_eq!(r.terminal_unique, expected, "{r:?}");
     assert!(r.replayed > 0);
 }
 

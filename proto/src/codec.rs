@@ -48,6 +48,8 @@ pub enum MessageKind {
     ControlReply = 9,
     /// [`crate::ObjectDone`]
     ObjectDone = 10,
+    /// [`crate::ResendTerminals`]
+    ResendTerminals = 11,
 }
 
 impl MessageKind {
@@ -63,6 +65,7 @@ impl MessageKind {
             8 => MessageKind::ControlRequest,
             9 => MessageKind::ControlReply,
             10 => MessageKind::ObjectDone,
+            11 => MessageKind::ResendTerminals,
             _ => return None,
         })
     }
@@ -80,6 +83,7 @@ impl MessageKind {
             MessageKind::ControlRequest => "ControlRequest",
             MessageKind::ControlReply => "ControlReply",
             MessageKind::ObjectDone => "ObjectDone",
+            MessageKind::ResendTerminals => "ResendTerminals",
         }
     }
 }

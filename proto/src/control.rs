@@ -178,6 +178,19 @@ pub struct ObjectDone {
     pub latency_us: u64,
 }
 
+/// A restarted recorder's request: publish again every terminal record
+/// after `after_seq` (all of them when `None`), so the recording has no
+/// gap where the recorder was down.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq, schemars::JsonSchema)]
+pub struct ResendTerminals {
+    /// The last record the recorder already has.
+    pub after_seq: Option<u64>,
+}
+
+impl Message for ResendTerminals {
+    const KIND: MessageKind = MessageKind::ResendTerminals;
+}
+
 impl Message for MemberBeat {
     const KIND: MessageKind = MessageKind::MemberBeat;
 }

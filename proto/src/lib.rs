@@ -33,7 +33,7 @@ mod topic;
 pub use codec::{DecodeError, EncodeError, Message, MessageKind, WIRE_VERSION};
 pub use control::{
     ControlReply, ControlRequest, LedgerStatus, MemberBeat, MemberLoad, MemberState, ObjectDone,
-    Outcome, ReasonCount, Terminal,
+    Outcome, ReasonCount, ResendTerminals, Terminal,
 };
 pub use ids::{CandidateId, ObjectId};
 pub use image::{BinaryMask, ImageError, TwoChannelImage};

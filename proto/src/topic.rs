@@ -6,7 +6,7 @@ use std::marker::PhantomData;
 
 use crate::codec::Message;
 use crate::control::{
-    ControlReply, ControlRequest, LedgerStatus, MemberBeat, ObjectDone, Terminal,
+    ControlReply, ControlRequest, LedgerStatus, MemberBeat, ObjectDone, ResendTerminals, Terminal,
 };
 use crate::messages::{AcceptedGrasp, Candidate, DropEvent, ObjectImage};
 
@@ -143,9 +143,12 @@ pub mod topics {
     /// The supervisor's answers.
     pub const CONTROL_REPLIES: Topic<ControlReply> = Topic::new("control/replies");
 
+    /// A restarted recorder asks the source to resend terminal records.
+    pub const RESEND: Topic<ResendTerminals> = Topic::new("control/resend");
+
     /// Every topic suffix with the message kind it carries, for recorders
     /// and docs.
-    pub const ALL: [(&str, crate::MessageKind); 13] = [
+    pub const ALL: [(&str, crate::MessageKind); 14] = [
         (OBJECTS.suffix, crate::MessageKind::ObjectImage),
         (LOWERING_IN.suffix, crate::MessageKind::Candidate),
         (CLOSING_IN.suffix, crate::MessageKind::Candidate),
@@ -159,6 +162,7 @@ pub mod topics {
         (LEDGER.suffix, crate::MessageKind::LedgerStatus),
         (CONTROL.suffix, crate::MessageKind::ControlRequest),
         (CONTROL_REPLIES.suffix, crate::MessageKind::ControlReply),
+        (RESEND.suffix, crate::MessageKind::ResendTerminals),
     ];
 }
 

@@ -89,6 +89,7 @@ enum Event {
     Request(Box<ObjectImage>),
     Progress(graspline_proto::CandidateId, Stage, u8),
     Terminal(Box<Outcome>),
+    Resend(Option<u64>),
 }
 
 /// Runs the source until the feed is done (with `exit_when_done`) or
@@ -153,10 +154,20 @@ pub fn run_source(
             q(),
             r(),
         ),
+        pump(
+            bus.subscriber(topics::RESEND)?,
+            tx.clone(),
+            |r: graspline_proto::ResendTerminals| Some(Event::Resend(r.after_seq)),
+            q(),
+            r(),
+        ),
     ];
     drop(tx);
 
     let mut ledger = Ledger::new(options.ledger.clone());
+    // Every record of this source, for a restarted recorder to fill its
+    // gap from (a few hundred bytes each: ~10 MB per 10,000 candidates).
+    let mut history: Vec<graspline_proto::Terminal> = Vec::new();
     let mut journal = match &options.journal {
         Some(path) => {
             let entries = journal::read(path).map_err(|e| BusError::Config(e.to_string()))?;
@@ -291,6 +302,7 @@ pub fn run_source(
                     if let Err(e) = terminals.publish(&t) {
                         break Err(e);
                     }
+                    history.push(t.clone());
                     note(Entry::Recorded {
                         id: t.outcome.id(),
                         dropped: match &t.outcome {
@@ -308,6 +320,15 @@ pub fn run_source(
                 Heard::Duplicate => report.duplicates += 1,
                 Heard::Unknown => {}
             },
+            Event::Resend(after) => {
+                let from = history.partition_point(|t| after.is_some_and(|a| t.seq <= a));
+                tracing::info!(n = history.len() - from, "resending terminal records");
+                for t in &history[from..] {
+                    if let Err(e) = terminals.publish(t) {
+                        break 'run Err(e);
+                    }
+                }
+            }
         }
     };
     quit.store(true, Ordering::Relaxed);

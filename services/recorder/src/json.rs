@@ -7,8 +7,8 @@ use base64::Engine;
 use base64::engine::general_purpose::STANDARD;
 use graspline_proto::{
     AcceptedGrasp, Candidate, CandidateId, ControlReply, ControlRequest, DecodeError, DropEvent,
-    LedgerStatus, MemberBeat, Message, MessageKind, ObjectDone, ObjectId, ObjectImage, Stage,
-    Terminal, codec,
+    LedgerStatus, MemberBeat, Message, MessageKind, ObjectDone, ObjectId, ObjectImage,
+    ResendTerminals, Stage, Terminal, codec,
 };
 use serde_json::{Value, json};
 
@@ -57,6 +57,7 @@ pub fn message_json(kind: MessageKind, bytes: &[u8]) -> Result<Value, DecodeErro
         MessageKind::ControlRequest => to_json::<ControlRequest>(bytes),
         MessageKind::ControlReply => to_json::<ControlReply>(bytes),
         MessageKind::ObjectDone => to_json::<ObjectDone>(bytes),
+        MessageKind::ResendTerminals => to_json::<ResendTerminals>(bytes),
     }
 }
 
@@ -73,6 +74,7 @@ pub fn schema_json(kind: MessageKind) -> Vec<u8> {
         MessageKind::ControlRequest => schemars::schema_for!(ControlRequest),
         MessageKind::ControlReply => schemars::schema_for!(ControlReply),
         MessageKind::ObjectDone => schemars::schema_for!(ObjectDone),
+        MessageKind::ResendTerminals => schemars::schema_for!(ResendTerminals),
     };
     serde_json::to_vec(&schema).expect("schemas serialise")
 }

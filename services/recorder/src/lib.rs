@@ -106,8 +106,30 @@ struct Pending {
     outcomes: HashMap<CandidateId, Option<Stage>>,
 }
 
-/// Records every topic of `bus` into `path` until `stop` is set.
-pub fn record(bus: &Bus, path: &Path, stop: &StopFlag) -> Result<RecordReport, RecordError> {
+/// Records every topic of `bus` into `path` until `stop` is set. A new
+/// run (`resume` false) replaces `path` and its `-N` siblings; a restarted
+/// recorder (`resume`) writes the next free sibling and asks the source to
+/// resend every terminal record after the last one the earlier files hold.
+pub fn record(
+    bus: &Bus,
+    path: &Path,
+    stop: &StopFlag,
+    resume: bool,
+) -> Result<RecordReport, RecordError> {
+    let after_seq = if resume {
+        report::segments(path)
+            .iter()
+            .filter_map(|p| report::last_terminal_seq(p))
+            .max()
+    } else {
+        for old in report::segments(path) {
+            std::fs::remove_file(&old).map_err(|error| RecordError::Io {
+                path: old.display().to_string(),
+                error,
+            })?;
+        }
+        None
+    };
     let path = fresh_path(path);
     let name = path.display().to_string();
     let io = |error| RecordError::Io {
@@ -184,6 +206,21 @@ pub fn record(bus: &Bus, path: &Path, stop: &StopFlag) -> Result<RecordReport, R
         }));
     }
     drop(tx);
+    // Kept for the whole recording: an iceoryx2 sample whose publisher is
+    // gone before the subscriber reads it is lost.
+    let _ask = if resume {
+        // Subscribed first, then asked: nothing falls between the two.
+        let ask = bus.publisher(topics::RESEND)?;
+        match ask.wait_for_subscriber(Duration::from_secs(5)) {
+            Ok(()) => ask.publish(&graspline_proto::ResendTerminals { after_seq })?,
+            Err(e) => tracing::warn!("no source to resend the gap: {e}"),
+        }
+        Some(ask)
+    } else {
+        None
+    };
+    // Records heard live and again in the resend are written once.
+    let mut terminal_seqs = std::collections::HashSet::new();
 
     let mut report = RecordReport::default();
     let mut pending = Pending::default();
@@ -206,6 +243,12 @@ pub fn record(bus: &Bus, path: &Path, stop: &StopFlag) -> Result<RecordReport, R
                     report.undecodable += 1;
                     continue;
                 };
+                if suffix == topics::TERMINAL.suffix()
+                    && let Some(seq) = value["seq"].as_u64()
+                    && !terminal_seqs.insert(seq)
+                {
+                    continue;
+                }
                 let mut write = |channel: u16, data: &[u8]| {
                     sequence = sequence.wrapping_add(1);
                     writer.write_to_known_channel(

@@ -72,8 +72,10 @@ pub struct DropCount {
 /// What a recording says.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Report {
-    /// The file read.
+    /// The file asked for.
     pub file: String,
+    /// Every file read (a restarted recorder's segments follow the first).
+    pub files: Vec<String>,
     /// Whether it ended cleanly (a killed recorder leaves no summary).
     pub complete: bool,
     /// Messages per channel.
@@ -132,17 +134,64 @@ fn id_of(v: &serde_json::Value) -> Option<CandidateId> {
     crate::json::candidate_id(v)
 }
 
-/// Reads a recording.
+/// A recording's files: `run.mcap`, then the `run-1.mcap`, `run-2.mcap`,
+/// ... a restarted recorder wrote beside it, those that exist.
+pub fn segments(path: &Path) -> Vec<std::path::PathBuf> {
+    let stem = path
+        .file_stem()
+        .map_or("run".into(), |s| s.to_string_lossy().into_owned());
+    let ext = path
+        .extension()
+        .map_or("mcap".into(), |s| s.to_string_lossy().into_owned());
+    std::iter::once(path.to_owned())
+        .chain((1..).map(|i| path.with_file_name(format!("{stem}-{i}.{ext}"))))
+        .take_while(|p| p.exists())
+        .collect()
+}
+
+/// The last terminal record's sequence number in one file (a killed
+/// recorder's file reads up to its last whole chunk).
+pub fn last_terminal_seq(path: &Path) -> Option<u64> {
+    let bytes = std::fs::read(path).ok()?;
+    let mut last = None;
+    for m in mcap::MessageStream::new(&bytes).ok()? {
+        let Ok(m) = m else { break };
+        if m.channel.topic.strip_prefix('/') == Some(topics::TERMINAL.suffix())
+            && let Ok(v) = serde_json::from_slice::<serde_json::Value>(&m.data)
+        {
+            last = last.max(v["seq"].as_u64());
+        }
+    }
+    last
+}
+
+/// Reads a recording: `path` and the segments after it, as one.
 pub fn read(path: &Path) -> Result<Recorded, ReportError> {
     let name = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|error| ReportError::Io {
-        path: name.clone(),
-        error,
-    })?;
-    let stream = mcap::MessageStream::new(&bytes).map_err(|error| ReportError::Mcap {
-        path: name.clone(),
-        error,
-    })?;
+    let files = segments(path);
+    if files.is_empty() {
+        return Err(ReportError::Io {
+            path: name,
+            error: std::io::Error::new(std::io::ErrorKind::NotFound, "no such recording"),
+        });
+    }
+    let mut contents = Vec::new();
+    for f in &files {
+        contents.push(std::fs::read(f).map_err(|error| ReportError::Io {
+            path: f.display().to_string(),
+            error,
+        })?);
+    }
+    let mut streams = Vec::new();
+    for (f, bytes) in files.iter().zip(&contents) {
+        streams.push(
+            mcap::MessageStream::new(bytes).map_err(|error| ReportError::Mcap {
+                path: f.display().to_string(),
+                error,
+            })?,
+        );
+    }
+    let last = streams.len() - 1;
     let mut complete = true;
     let mut channels: BTreeMap<String, u64> = BTreeMap::new();
     let mut seen = Seen::default();
@@ -158,13 +207,25 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
             .map(|(s, _)| *s)
             .find(|s| t.strip_prefix('/') == Some(*s))
     };
-    for message in stream {
+    let messages = streams.into_iter().enumerate().flat_map(|(i, stream)| {
+        // A killed recorder's file ends at a torn chunk: everything before
+        // is good. Only the last file's ending says whether it is complete.
+        let mut torn = false;
+        stream.map_while(move |m| match m {
+            Ok(m) => Some(Ok(m)),
+            Err(_) if !torn => {
+                torn = true;
+                Some(Err(i == last))
+            }
+            Err(_) => None,
+        })
+    });
+    for message in messages {
         let message = match message {
             Ok(m) => m,
-            Err(_) => {
-                // A killed recorder: everything before is good.
-                complete = false;
-                break;
+            Err(is_last) => {
+                complete &= !is_last;
+                continue;
             }
         };
         let topic = message.channel.topic.clone();
@@ -274,6 +335,7 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
     let duplicate_stage_events = stage_events.values().map(|&n| n.saturating_sub(1)).sum();
     let report = Report {
         file: name,
+        files: files.iter().map(|f| f.display().to_string()).collect(),
         complete,
         channels,
         objects: objects.len(),
