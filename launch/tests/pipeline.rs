@@ -161,7 +161,7 @@ fn pid_of(role: &str, root: &str) -> u32 {
             continue;
         };
         let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
-        let has = |a: &str| args.iter().any(|x| *x == a.as_bytes());
+        let has = |a: &str| args.contains(&a.as_bytes());
         if has("stage") && has(role) && has(root) {
             return pid;
         }
