@@ -75,6 +75,7 @@ pub struct Supervisor {
     rate: VecDeque<(Instant, u64)>,
     started: Instant,
     status_bar: indicatif::ProgressBar,
+    last_line: std::cell::Cell<Instant>,
     // Last: dropped after every port and the bus above.
     _leftovers: RootLeftovers,
 }
@@ -131,6 +132,7 @@ impl Supervisor {
             rate: VecDeque::new(),
             started: Instant::now(),
             status_bar,
+            last_line: std::cell::Cell::new(Instant::now()),
             _leftovers: RootLeftovers(own.clone()),
             launch,
         };
@@ -504,18 +506,31 @@ impl Supervisor {
             .map(|d| format!("{} {}", d.reason.as_str(), d.count))
             .collect();
         let members = s.members.len();
-        self.status_bar.set_message(format!(
+        let line = format!(
             "{:.1} objects/s | {} done | {} in flight | {} accepted | dropped: {} | {} members | {} replays | up {:.0} s",
             rate,
             s.objects_done,
             s.candidates_in_flight,
             s.accepted,
-            if drops.is_empty() { "none".into() } else { drops.join(", ") },
+            if drops.is_empty() {
+                "none".into()
+            } else {
+                drops.join(", ")
+            },
             members,
             s.replays,
             self.started.elapsed().as_secs_f64()
-        ));
-        self.status_bar.tick();
+        );
+        if self.status_bar.is_hidden() {
+            // No terminal (a service's log): a plain line every 10 s.
+            if self.options.status && self.last_line.get().elapsed() >= Duration::from_secs(10) {
+                eprintln!("graspline up: {line}");
+                self.last_line.set(Instant::now());
+            }
+        } else {
+            self.status_bar.set_message(line);
+            self.status_bar.tick();
+        }
     }
 
     /// Whether a finite source has finished every object.

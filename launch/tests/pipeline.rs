@@ -283,7 +283,8 @@ with open(sys.argv[1], "rb") as f:
 #[test]
 fn any_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
     let run = Run::new("kill");
-    let objects = 60;
+    // Enough objects that the run is still going after the last kill.
+    let objects = 100;
     let up = run.up(&run.launch_file(objects, "learned", 1));
     let bus = run.bus();
     let mut killed = Vec::new();
@@ -305,7 +306,7 @@ fn any_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
     }
     // And the source itself, which holds the ledger: its successor takes
     // over the journal.
-    let old = ledger_until(&bus, Duration::from_secs(300), |s| s.objects_done >= 40);
+    let old = ledger_until(&bus, Duration::from_secs(300), |s| s.objects_done >= 35);
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(old.pid as i32),
         nix::sys::signal::Signal::SIGKILL,
@@ -313,7 +314,7 @@ fn any_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
     .unwrap();
     // And the recorder: its successor writes run-1.mcap and gets the
     // records it missed from the source.
-    ledger_until(&bus, Duration::from_secs(300), |s| s.objects_done >= 50);
+    ledger_until(&bus, Duration::from_secs(300), |s| s.objects_done >= 40);
     let recorder = pid_of("recorder", &run.root);
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(recorder as i32),
@@ -345,7 +346,8 @@ fn any_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
 #[test]
 fn swapping_a_stage_mid_run_loses_and_doubles_nothing_and_two_instances_share_the_load() {
     let run = Run::new("swap");
-    let objects = 40;
+    // Enough objects that the swap (about a second) ends mid-run.
+    let objects = 80;
     let up = run.up(&run.launch_file(objects, "learned", 2));
     let bus = run.bus();
     // Both learned instances take work.
