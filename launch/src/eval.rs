@@ -281,7 +281,8 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
     let (after, _) = split.u8s("input")?;
     let (before, _) = split.u8s("before")?;
     let (labels, _) = split.u8s("label")?;
-    let on_sim = confusion(&model, after, labels)?;
+    let (density, _) = split.f32s("density")?;
+    let on_sim = confusion(&model, after, &density, labels)?;
     // What the Lifting stage sees when serving: the Closing network's
     // rendering of the image after closing.
     let plane = graspline_closing::net::SIDE * graspline_closing::net::SIDE;
@@ -303,7 +304,7 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
             ));
         }
     }
-    let on_predicted = confusion(&model, &predicted, labels)?;
+    let on_predicted = confusion(&model, &predicted, &density, labels)?;
     if args.json {
         println!(
             "{}",

@@ -362,7 +362,9 @@ pub fn run_stage(
     let mut last_ledger: Option<Instant> = None;
     let mut waiting: HashMap<ObjectId, Vec<(Instant, Candidate)>> = HashMap::new();
     let mut groups: HashMap<ObjectId, Group> = HashMap::new();
-    let mut next_beat = Instant::now();
+    // Housekeeping (drain deadlines, abandoned waits) runs at least this
+    // often, whatever arrives.
+    let mut next_check = Instant::now();
     let result = loop {
         let now = Instant::now();
         if state == MemberState::Serving && stop.is_set() {
@@ -374,8 +376,8 @@ pub fn run_stage(
         if beat_thread.is_finished() {
             break Err(BusError::Config("the heartbeat thread stopped".into()));
         }
-        if now >= next_beat {
-            next_beat = now + options.beat;
+        if now >= next_check {
+            next_check = now + options.beat;
         }
         if let Some(started) = drain_started {
             let orphaned = last_ledger
@@ -396,7 +398,7 @@ pub fn run_stage(
         let wake = groups
             .values()
             .map(|g| g.since + options.group_wait)
-            .fold(next_beat, Instant::min);
+            .fold(next_check, Instant::min);
         let mut drained = false;
         let mut handle = |event: Event,
                           groups: &mut HashMap<ObjectId, Group>,

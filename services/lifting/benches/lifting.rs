@@ -25,7 +25,7 @@ fn bench(c: &mut Criterion) {
         .collect();
     let batch: Vec<&TwoChannelImage> = images.iter().collect();
     c.bench_function("lifting network, batch of 30", |b| {
-        b.iter(|| model.predict(&batch).unwrap())
+        b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap())
     });
 }
 

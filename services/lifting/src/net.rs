@@ -32,7 +32,12 @@ pub fn default_model_path() -> std::path::PathBuf {
         .join("lifting.safetensors")
 }
 
-/// The network.
+/// Density scale of the network's physics input (steel = 1).
+pub const DENSITY_SCALE: f32 = 7850.0;
+
+/// The network: the image's features and the part's density (which the
+/// camera cannot see, and which sets the weight the grip must hold) into
+/// one logit.
 #[derive(Debug)]
 pub struct LiftingNet {
     encoder: Encoder,
@@ -45,19 +50,22 @@ impl LiftingNet {
     pub fn new(vb: VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
         Ok(Self {
             encoder: Encoder::new(&vb, width)?,
-            hidden: linear(Encoder::features(width), 64, vb.pp("fc"))?,
+            hidden: linear(Encoder::features(width) + 1, 64, vb.pp("fc"))?,
             head: linear(64, 1, vb.pp("head"))?,
         })
     }
 
     /// Multiply-adds of one forward pass for one candidate.
     pub fn multiply_adds(width: usize) -> usize {
-        Encoder::multiply_adds(width) + Encoder::features(width) * 64 + 64
+        Encoder::multiply_adds(width) + (Encoder::features(width) + 1) * 64 + 64
     }
 
-    /// [N, 2, 64, 64] in [0, 1] to logits [N].
-    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+    /// Images [N, 2, 64, 64] in [0, 1] and densities [N] in kg/m^3 to
+    /// logits [N].
+    pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
         let h = self.encoder.forward(x)?;
+        let d = (density / f64::from(DENSITY_SCALE))?.unsqueeze(1)?;
+        let h = Tensor::cat(&[&h, &d], 1)?;
         self.head
             .forward(&self.hidden.forward(&h)?.relu()?)?
             .squeeze(D::Minus1)
@@ -80,12 +88,15 @@ pub fn train(
         )));
     }
     let (labels, _) = split.u8s("label")?;
+    let (density, _) = split.f32s("density")?;
     let device = Device::Cpu;
     let vars = VarMap::new();
     let net = LiftingNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), width)?;
     weights::seeded_init(&vars, config.seed)?;
     let loss = |idx: &[usize], _training: bool| -> Result<Tensor, NetError> {
-        let logit = net.forward(&batch(inputs, idx, &device)?)?;
+        let d: Vec<f32> = idx.iter().map(|&i| density[i]).collect();
+        let d = Tensor::from_vec(d, idx.len(), &device)?;
+        let logit = net.forward(&batch(inputs, idx, &device)?, &d)?;
         let held: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
         let held = Tensor::from_vec(held, idx.len(), &device)?;
         Ok(bce_with_logits(&logit, &held)?)
@@ -118,19 +129,33 @@ impl LiftingModel {
         Ok(Self { net, device })
     }
 
-    /// Probability that the part stays, per image (one batch).
-    pub fn predict(&self, batch: &[&TwoChannelImage]) -> Result<Vec<f32>, NetError> {
+    /// Probability that the part stays, per image and part density in
+    /// kg/m^3 (one batch).
+    pub fn predict(
+        &self,
+        batch: &[&TwoChannelImage],
+        density: &[f32],
+    ) -> Result<Vec<f32>, NetError> {
         let bytes = pack(batch, "Lifting")?;
         let idx: Vec<usize> = (0..batch.len()).collect();
-        self.predict_bytes(&bytes, &idx)
+        let all: Vec<f32> = idx.iter().map(|&i| density[i]).collect();
+        self.predict_bytes(&bytes, &all, &idx)
     }
 
-    /// Probabilities for samples `idx` of packed U8 images.
-    pub fn predict_bytes(&self, bytes: &[u8], idx: &[usize]) -> Result<Vec<f32>, NetError> {
+    /// Probabilities for samples `idx` of packed U8 images with per-sample
+    /// `density` (indexed like the images).
+    pub fn predict_bytes(
+        &self,
+        bytes: &[u8],
+        density: &[f32],
+        idx: &[usize],
+    ) -> Result<Vec<f32>, NetError> {
         if idx.is_empty() {
             return Ok(Vec::new());
         }
-        let logit = self.net.forward(&batch(bytes, idx, &self.device)?)?;
+        let d: Vec<f32> = idx.iter().map(|&i| density[i]).collect();
+        let d = Tensor::from_vec(d, idx.len(), &self.device)?;
+        let logit = self.net.forward(&batch(bytes, idx, &self.device)?, &d)?;
         Ok(candle_nn::ops::sigmoid(&logit)?.to_vec1()?)
     }
 }
@@ -167,12 +192,20 @@ impl Confusion {
 }
 
 /// The confusion of `model` on packed images `bytes` (N x 2 x 64 x 64)
-/// against `labels`.
-pub fn confusion(model: &LiftingModel, bytes: &[u8], labels: &[u8]) -> Result<Confusion, NetError> {
+/// of parts of `density` against `labels`.
+pub fn confusion(
+    model: &LiftingModel,
+    bytes: &[u8],
+    density: &[f32],
+    labels: &[u8],
+) -> Result<Confusion, NetError> {
     let mut c = Confusion::default();
     let idx: Vec<usize> = (0..labels.len()).collect();
     for chunk in idx.chunks(64) {
-        for (&i, p) in chunk.iter().zip(model.predict_bytes(bytes, chunk)?) {
+        for (&i, p) in chunk
+            .iter()
+            .zip(model.predict_bytes(bytes, density, chunk)?)
+        {
             c.add(labels[i] == 1, p >= 0.5);
         }
     }

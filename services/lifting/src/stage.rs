@@ -101,7 +101,13 @@ impl LiftingStage {
                 }
             }
         }
-        let p = match self.model.predict(&images) {
+        let density: Vec<f32> = batch
+            .iter()
+            .zip(&refused)
+            .filter(|(_, r)| r.is_none())
+            .map(|(c, _)| c.physics.density_kg_m3)
+            .collect();
+        let p = match self.model.predict(&images, &density) {
             Ok(p) => p,
             Err(e) => {
                 return batch

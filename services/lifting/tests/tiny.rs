@@ -31,7 +31,8 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
     let test = Split::open(&data, "test").unwrap();
     let (images, _) = test.u8s("input").unwrap();
     let (labels, _) = test.u8s("label").unwrap();
-    let c = confusion(&model, images, labels).unwrap();
+    let (density, _) = test.f32s("density").unwrap();
+    let c = confusion(&model, images, &density, labels).unwrap();
     std::fs::remove_dir_all(&data).ok();
     assert_eq!(c.tp + c.fp + c.fn_ + c.tn, 100);
     assert!(c.mcc() > 0.2, "{c:?} mcc {}", c.mcc());
@@ -63,7 +64,7 @@ fn missing_weights_and_wrong_inputs_are_refused_by_name() {
     );
     let model = LiftingModel::load(&d.join("w4.safetensors"), 4).unwrap();
     let err = model
-        .predict(&[&TwoChannelImage::new(48, 64).unwrap()])
+        .predict(&[&TwoChannelImage::new(48, 64).unwrap()], &[7850.0])
         .unwrap_err();
     assert!(err.to_string().contains("48 x 64"), "{err}");
     std::fs::remove_dir_all(&d).ok();

@@ -376,7 +376,9 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
                 positive: l.holds,
                 object_id,
                 images: vec![after.as_bytes().to_vec(), before.as_bytes().to_vec()],
-                floats: vec![l.utilisation],
+                // The density: the camera cannot see the material, and the
+                // weight it gives decides whether the grip holds.
+                floats: vec![l.utilisation, placed.part.physics.density_kg_m3],
             })
         }
         DatasetKind::Lowering => unreachable!("handled above"),
@@ -408,6 +410,7 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
             t("before", "U8", vec![2, s, s]),
             t("label", "U8", vec![]),
             t("utilisation", "F32", vec![]),
+            t("density", "F32", vec![]),
             t("object_id", "U64", vec![]),
         ],
     }
@@ -418,6 +421,7 @@ fn write_shard(path: &Path, spec: &DatasetSpec, samples: &[Sample]) -> Result<()
     let n = samples.len();
     let mut buffers: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
     let mut image_slot = 0;
+    let mut float_at = 0;
     for (tensor, dtype, shape) in layout(spec) {
         let mut full = vec![n];
         full.extend(&shape);
@@ -427,10 +431,17 @@ fn write_shard(path: &Path, spec: &DatasetSpec, samples: &[Sample]) -> Result<()
                 .iter()
                 .flat_map(|s| s.object_id.to_le_bytes())
                 .collect(),
-            (_, "F32") => samples
-                .iter()
-                .flat_map(|s| s.floats.iter().flat_map(|f| f.to_le_bytes()))
-                .collect(),
+            (_, "F32") => {
+                // Each F32 tensor takes its share of a sample's floats, in
+                // layout order.
+                let k: usize = shape.iter().product();
+                let at = float_at;
+                float_at += k;
+                samples
+                    .iter()
+                    .flat_map(|s| s.floats[at..at + k].iter().flat_map(|f| f.to_le_bytes()))
+                    .collect()
+            }
             _ => {
                 let slot = image_slot;
                 image_slot += 1;
