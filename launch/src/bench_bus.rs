@@ -103,8 +103,7 @@ fn measure(
     spin_us: u64,
     plan: &PlanArgs,
 ) -> anyhow::Result<BenchResult> {
-    // One fixed root per message: reruns reuse its iceoryx2 resources
-    // instead of leaving a new node counter behind each time.
+    // One fixed root per message; its node counter is removed at the end.
     let root = Root::new(&format!("graspline-bench-{}", message.as_str()))?;
     let mut driver = BusConfig {
         transport,
@@ -132,6 +131,8 @@ fn measure(
     let result = bench::drive(&bus, message, &plan.plan()?)
         .with_context(|| format!("{} {} bench", transport.as_str(), message.as_str()))?;
     let status = child.0.wait().context("waiting for the bench echo")?;
+    drop(bus);
+    Bus::remove_root_leftovers(&driver);
     if !status.success() {
         bail!("the bench echo process failed ({status})");
     }
