@@ -235,14 +235,11 @@ impl Decider for Twin {
             .iter()
             .map(|c| {
                 if let Some(why) = self.failed.get(&c.id.object) {
-                    return Verdict::Drop(graspline_proto::DropEvent {
-                        id: c.id,
-                        of: c.of,
-                        stage: self.stage,
-                        reason: graspline_proto::ReasonCode::InvalidCandidate,
-                        detail: format!("{}: the simulator cannot rebuild the part: {why}", c.id),
-                        evidence: Vec::new(),
-                    });
+                    return Verdict::invalid(
+                        c,
+                        self.stage,
+                        format!("the simulator cannot rebuild the part: {why}"),
+                    );
                 }
                 match self.stage {
                     Stage::Lowering => self.truth.lowering(c),

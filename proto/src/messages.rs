@@ -246,6 +246,28 @@ pub enum Verdict {
     Drop(DropEvent),
 }
 
+impl DropEvent {
+    /// The drop-out of a candidate a stage refuses as malformed (no patch,
+    /// no pose, wrong image size, ...): `why` says what is missing.
+    pub fn invalid(c: &Candidate, stage: Stage, why: impl std::fmt::Display) -> Self {
+        Self {
+            id: c.id,
+            of: c.of,
+            stage,
+            reason: ReasonCode::InvalidCandidate,
+            detail: format!("{}: {why}", c.id),
+            evidence: Vec::new(),
+        }
+    }
+}
+
+impl Verdict {
+    /// [`DropEvent::invalid`] as a verdict.
+    pub fn invalid(c: &Candidate, stage: Stage, why: impl std::fmt::Display) -> Self {
+        Verdict::Drop(DropEvent::invalid(c, stage, why))
+    }
+}
+
 impl Message for ObjectImage {
     const KIND: MessageKind = MessageKind::ObjectImage;
 }

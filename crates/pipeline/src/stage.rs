@@ -223,18 +223,11 @@ impl Outputs {
                 None => {
                     // The last stage passing a candidate on is a bug of
                     // its decider; the candidate still ends, loudly.
-                    self.dropped.publish(&DropEvent {
-                        id: c.id,
-                        of: c.of,
+                    self.dropped.publish(&DropEvent::invalid(
+                        &c,
                         stage,
-                        reason: ReasonCode::InvalidCandidate,
-                        detail: format!(
-                            "{}: the {} stage passed it on to nothing",
-                            c.id,
-                            stage.as_str()
-                        ),
-                        evidence: Vec::new(),
-                    })?;
+                        format!("the {} stage passed it on to nothing", stage.as_str()),
+                    ))?;
                     return Ok(true);
                 }
             },

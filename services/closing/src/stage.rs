@@ -23,17 +23,6 @@ pub struct ClosingStage {
     pub geometry: GripperGeometry,
 }
 
-fn invalid(c: &Candidate, stage: Stage, what: String) -> Verdict {
-    Verdict::Drop(DropEvent {
-        id: c.id,
-        of: c.of,
-        stage,
-        reason: ReasonCode::InvalidCandidate,
-        detail: format!("{}: {what}", c.id),
-        evidence: Vec::new(),
-    })
-}
-
 /// The gripper image a candidate must carry into Closing or Lifting, or
 /// why it is refused.
 pub fn checked_image(c: &Candidate, side: u32) -> Result<&TwoChannelImage, String> {
@@ -83,7 +72,7 @@ impl ClosingStage {
                     images.push(image);
                     verdicts.push(None);
                 }
-                Err(why) => verdicts.push(Some(invalid(c, Stage::Closing, why))),
+                Err(why) => verdicts.push(Some(Verdict::invalid(c, Stage::Closing, why))),
             }
         }
         let outcomes = match self.model.predict(&images) {
@@ -93,7 +82,9 @@ impl ClosingStage {
                 // network's own and drops the batch loudly, not silently.
                 return batch
                     .iter()
-                    .map(|c| invalid(c, Stage::Closing, format!("closing network failed: {e}")))
+                    .map(|c| {
+                        Verdict::invalid(c, Stage::Closing, format!("closing network failed: {e}"))
+                    })
                     .collect();
             }
         };

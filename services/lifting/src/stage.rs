@@ -23,14 +23,7 @@ pub struct LiftingStage {
 }
 
 fn invalid(c: &Candidate, what: String) -> Verdict {
-    Verdict::Drop(DropEvent {
-        id: c.id,
-        of: c.of,
-        stage: Stage::Lifting,
-        reason: ReasonCode::InvalidCandidate,
-        detail: format!("{}: {what}", c.id),
-        evidence: Vec::new(),
-    })
+    Verdict::invalid(c, Stage::Lifting, what)
 }
 
 fn find(evidence: &[Evidence], name: &str) -> Option<f32> {

@@ -263,12 +263,5 @@ fn evidence(items: &[(&str, Real)]) -> Vec<Evidence> {
 }
 
 fn invalid(c: &Candidate, why: String) -> Verdict {
-    Verdict::Drop(DropEvent {
-        id: c.id,
-        of: c.of,
-        stage: Stage::Lowering,
-        reason: ReasonCode::InvalidCandidate,
-        detail: format!("{}: {why}", c.id),
-        evidence: Vec::new(),
-    })
+    Verdict::invalid(c, Stage::Lowering, why)
 }

@@ -150,13 +150,7 @@ impl GroundTruth {
     }
 
     fn invalid(c: &Candidate, stage: Stage, what: &str) -> Verdict {
-        Verdict::Drop(drop_event(
-            c,
-            stage,
-            ReasonCode::InvalidCandidate,
-            format!("{}: {what}", c.id),
-            Vec::new(),
-        ))
+        Verdict::invalid(c, stage, what)
     }
 
     /// Step 1: with a pose on the candidate, whether those open tips touch
