@@ -204,8 +204,8 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
     }
     println!("{} test samples; model {}", scores.samples, path.display());
     println!(
-        "IoU both channels {:.4}, gripper {:.4}, object {:.4}",
-        scores.iou, scores.iou_gripper, scores.iou_object
+        "IoU both channels {:.4}, gripper {:.4}, object {:.4} (the simulator's own motion drawn the same way: {:.4})",
+        scores.iou, scores.iou_gripper, scores.iou_object, scores.iou_ceiling
     );
     println!(
         "closed vs pushed out: tp {} fp {} fn {} tn {}, MCC {:.4}",

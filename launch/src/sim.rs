@@ -29,6 +29,11 @@ pub struct DatasetArgs {
     /// Test samples (default: the paper's size).
     #[arg(long)]
     n_test: Option<usize>,
+    /// Training parts (default 110); the test parts (44) stay the same
+    /// whatever this is, so models trained on more parts score on the same
+    /// test split.
+    #[arg(long)]
+    parts: Option<usize>,
     /// Seed; the same seed writes byte-identical files.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -232,6 +237,10 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
     let mut spec = DatasetSpec::new(kind, args.seed);
     spec.n_train = args.n.unwrap_or(spec.n_train);
     spec.n_test = args.n_test.unwrap_or(spec.n_test);
+    spec.parts_train = args.parts.unwrap_or(spec.parts_train);
+    if spec.parts_train == 0 {
+        bail!("--parts must be at least 1");
+    }
     if let Some(t) = args.threads {
         spec.threads = t.max(1);
     }

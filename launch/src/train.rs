@@ -122,19 +122,34 @@ pub struct NetArgs {
     /// Seed of the initial weights, split and shuffles.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Epochs without a better validation loss before stopping.
+    #[arg(long, default_value_t = TrainConfig::default().patience)]
+    patience: usize,
+    /// Factor on the learning rate after each epoch without a better
+    /// validation loss (1 keeps it).
+    #[arg(long, default_value_t = TrainConfig::default().lr_decay)]
+    lr_decay: f64,
 }
 
 impl NetArgs {
     pub fn config(&self) -> anyhow::Result<TrainConfig> {
         anyhow::ensure!(
-            self.epochs > 0 && self.batch > 0 && self.width > 0 && self.lr > 0.0,
-            "--epochs, --batch, --width and --lr must be positive"
+            self.epochs > 0
+                && self.batch > 0
+                && self.width > 0
+                && self.lr > 0.0
+                && self.patience > 0
+                && self.lr_decay > 0.0
+                && self.lr_decay <= 1.0,
+            "--epochs, --batch, --width, --lr and --patience must be positive, --lr-decay in (0, 1]"
         );
         Ok(TrainConfig {
             epochs: self.epochs,
             batch: self.batch,
             learning_rate: self.lr,
             seed: self.seed,
+            patience: self.patience,
+            lr_decay: self.lr_decay,
             ..TrainConfig::default()
         })
     }
@@ -163,10 +178,21 @@ fn network(args: &NetArgs, default_out: PathBuf, train: TrainFn) -> anyhow::Resu
     let out = args.out.clone().unwrap_or(default_out);
     let bar = epoch_bar(config.epochs);
     let started = Instant::now();
+    // Without a terminal the bar is hidden: a line per epoch instead, so a
+    // log shows how far a long run got.
+    let plain = !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let (vars, history) = train(&args.data, args.width, &config, &|e, k, n| {
         bar.set_length(n as u64);
         bar.set_position(k as u64);
         bar.set_message(format!("epoch {}/{}", e + 1, config.epochs));
+        if plain && k == n {
+            eprintln!(
+                "epoch {}/{} trained ({n} steps), {:.0} s so far",
+                e + 1,
+                config.epochs,
+                started.elapsed().as_secs_f64()
+            );
+        }
     })?;
     bar.finish_and_clear();
     report(&vars, &history, &out, started)

@@ -107,4 +107,13 @@ impl Split {
             shape,
         ))
     }
+
+    /// A U64 tensor's values (such as `object_id`).
+    pub fn u64s(&self, name: &str) -> Result<Vec<u64>, NetError> {
+        let (_, _, data) = self.find(name)?;
+        Ok(data
+            .chunks_exact(8)
+            .map(|b| u64::from_le_bytes(b.try_into().expect("chunks of 8")))
+            .collect())
+    }
 }

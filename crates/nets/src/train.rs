@@ -1,6 +1,7 @@
 //! The training loop both networks use: seeded shuffles, a validation
-//! split, AdamW, early stopping on the validation loss (the best weights
-//! are kept), and a PNG of the loss curves.
+//! split, AdamW with the learning rate halved (by default) after each
+//! epoch that does not improve the validation loss, early stopping on it
+//! (the best weights are kept), and a PNG of the loss curves.
 
 use std::path::Path;
 
@@ -23,8 +24,12 @@ pub struct TrainConfig {
     pub batch: usize,
     /// AdamW learning rate.
     pub learning_rate: f64,
-    /// Epochs without a better validation loss before stopping.
+    /// Epochs without a better validation loss before stopping (each of
+    /// them scales the learning rate by `lr_decay`).
     pub patience: usize,
+    /// Factor on the learning rate after an epoch that did not improve
+    /// the validation loss (1 keeps it).
+    pub lr_decay: f64,
     /// Share of the training split held out for validation.
     pub validation: f64,
     /// Seed of the split and the shuffles.
@@ -37,7 +42,8 @@ impl Default for TrainConfig {
             epochs: 12,
             batch: 64,
             learning_rate: 2e-3,
-            patience: 3,
+            patience: 4,
+            lr_decay: 0.5,
             validation: 0.1,
             seed: 1,
         }
@@ -65,26 +71,25 @@ pub fn bce_with_logits(logits: &Tensor, targets: &Tensor) -> candle_core::Result
     ((logits.relu()? - (logits * targets)?)? + soft)?.mean_all()
 }
 
-/// The loss of a batch of sample indices (`training`: dropout and the
-/// like on).
-pub type BatchLoss<'a> = dyn Fn(&[usize], bool) -> Result<Tensor, NetError> + 'a;
+/// The loss of a batch of sample indices; `Some(step)` while training
+/// (augmentation on, seeded by the step), `None` for validation.
+pub type BatchLoss<'a> = dyn Fn(&[usize], Option<u64>) -> Result<Tensor, NetError> + 'a;
 
-/// Trains `vars` on samples `0..n`; `progress(epoch, done, total)` after
-/// each step.
+/// Trains `vars` on the samples `0..groups.len()`; `groups[i]` is the
+/// part sample `i` was drawn from, and validation holds out whole parts
+/// (samples of one part look alike, so a validation split drawn across
+/// them measures memory, not generalisation to unseen parts). The train
+/// loss closure gets the step number for seeded augmentation.
+/// `progress(epoch, done, total)` after each step.
 pub fn fit(
     vars: &VarMap,
-    n: usize,
+    groups: &[u64],
     config: &TrainConfig,
     loss: &BatchLoss<'_>,
     progress: &dyn Fn(usize, usize, usize),
 ) -> Result<History, NetError> {
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let mut order: Vec<usize> = (0..n).collect();
-    order.shuffle(&mut rng);
-    let n_val =
-        ((n as f64 * config.validation).round() as usize).clamp(1, n.saturating_sub(1).max(1));
-    let (val, train) = order.split_at(n_val);
-    let mut train = train.to_vec();
+    let (val, mut train) = split_by_group(groups, config.validation, &mut rng);
     let mut opt = AdamW::new(
         vars.all_vars(),
         ParamsAdamW {
@@ -96,11 +101,13 @@ pub fn fit(
     let mut history = History::default();
     let mut best: Option<(f32, Vec<(String, Tensor)>)> = None;
     let steps = train.len().div_ceil(config.batch.max(1));
+    let mut step = 0u64;
     for epoch in 0..config.epochs {
         train.shuffle(&mut rng);
         let mut sum = 0.0;
         for (k, chunk) in train.chunks(config.batch.max(1)).enumerate() {
-            let l = loss(chunk, true)?;
+            let l = loss(chunk, Some(step))?;
+            step += 1;
             opt.backward_step(&l)?;
             sum += l.to_scalar::<f32>()? * chunk.len() as f32;
             progress(epoch, k + 1, steps);
@@ -108,7 +115,7 @@ pub fn fit(
         history.train.push(sum / train.len().max(1) as f32);
         let mut vsum = 0.0;
         for chunk in val.chunks(config.batch.max(1)) {
-            vsum += loss(chunk, false)?.to_scalar::<f32>()? * chunk.len() as f32;
+            vsum += loss(chunk, None)?.to_scalar::<f32>()? * chunk.len() as f32;
         }
         let v = vsum / val.len().max(1) as f32;
         history.validation.push(v);
@@ -117,6 +124,11 @@ pub fn fit(
             best = Some((v, snapshot(vars)?));
         } else if epoch - history.best >= config.patience {
             break;
+        } else {
+            // The validation loss wanders at this step size (measured on
+            // the Lifting network: +-0.02 from epoch to epoch): smaller
+            // steps settle into the minimum the epoch overshot.
+            opt.set_learning_rate(opt.learning_rate() * config.lr_decay);
         }
     }
     if let Some((_, weights)) = best {
@@ -129,6 +141,38 @@ pub fn fit(
         }
     }
     Ok(history)
+}
+
+/// (validation, training) sample indices: whole groups, shuffled, held
+/// out until `share` of the samples is reached (at least one sample and
+/// one group left for training when there are two groups or more).
+fn split_by_group(groups: &[u64], share: f64, rng: &mut ChaCha8Rng) -> (Vec<usize>, Vec<usize>) {
+    let mut ids: Vec<u64> = groups.to_vec();
+    ids.sort_unstable();
+    ids.dedup();
+    ids.shuffle(rng);
+    let want = ((groups.len() as f64 * share).round() as usize).max(1);
+    let mut held = std::collections::HashSet::new();
+    let mut count = 0;
+    for id in ids.iter().take(ids.len().saturating_sub(1).max(1)) {
+        if count >= want {
+            break;
+        }
+        held.insert(*id);
+        count += groups.iter().filter(|g| *g == id).count();
+    }
+    let (mut val, mut train): (Vec<usize>, Vec<usize>) =
+        (0..groups.len()).partition(|&i| held.contains(&groups[i]));
+    if ids.len() < 2 {
+        // One part only: fall back to a sample split.
+        let mut all: Vec<usize> = (0..groups.len()).collect();
+        all.shuffle(rng);
+        let k = want.min(all.len().saturating_sub(1)).max(1).min(all.len());
+        train = all.split_off(k);
+        val = all;
+    }
+    train.shuffle(rng);
+    (val, train)
 }
 
 fn snapshot(vars: &VarMap) -> Result<Vec<(String, Tensor)>, NetError> {
@@ -197,6 +241,19 @@ pub fn loss_curve(history: &History, path: &Path) -> Result<(), NetError> {
 mod tests {
     use super::*;
     use candle_core::Device;
+
+    #[test]
+    fn validation_holds_out_whole_parts() {
+        let groups: Vec<u64> = (0..1000).map(|i| i % 37).collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (val, train) = split_by_group(&groups, 0.1, &mut rng);
+        assert_eq!(val.len() + train.len(), 1000);
+        assert!((90..160).contains(&val.len()), "{}", val.len());
+        let held: std::collections::HashSet<u64> = val.iter().map(|&i| groups[i]).collect();
+        assert!(train.iter().all(|&i| !held.contains(&groups[i])));
+        let (val, train) = split_by_group(&[5; 10], 0.2, &mut rng);
+        assert_eq!((val.len(), train.len()), (2, 8));
+    }
 
     #[test]
     fn the_stable_cross_entropy_matches_the_textbook_one_and_stays_finite() {

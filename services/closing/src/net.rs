@@ -3,27 +3,45 @@
 //! width, the part's shift x and y and its turn), trained on the
 //! simulator's closing dataset.
 //!
-//! Loss: binary cross-entropy on closed / pushed out, plus mean squared
-//! error on the width and motion, each scaled to about unit range (width
-//! by b_max, shift by 1 cm, turn by 0.5 rad). The image after closing is a
+//! The served width is not the regressed one: the tips stop where the
+//! moved part is, so it is measured on the predicted image after closing
+//! ([`crate::after::contact_width`]; the regressed width is the fallback
+//! where no part lies between the tips).
+//!
+//! Loss: binary cross-entropy on closed / pushed out, squared error on the
+//! width (scaled by b_max), and for the motion the root mean square
+//! distance between where the predicted and the true motion put the
+//! visible part's pixels (in cm). The image after closing is a
 //! deterministic function of these numbers for a rigid part, so fitting
 //! them fits the image; a pixel loss would spend its capacity redrawing
-//! what did not move.
+//! what did not move. The displacement weighs a turn by how far the part
+//! reaches from the gripper centre, which is what the image's IoU feels
+//! (an error in the motion numbers themselves would weigh a 0.1 rad error
+//! alike on a 1 cm washer and an 8 cm bar). A small squared error on the
+//! motion numbers stays beside it so the turn is learned even where the
+//! visible part is a dot. Training draws one of the four mirror images of
+//! each sample per step ([`graspline_nets::mirror`]), its motion mirrored.
 
 use std::path::Path;
 
 use candle_core::{D, DType, Device, Module, Tensor};
 use candle_nn::{Linear, VarBuilder, VarMap, linear};
+use graspline_camera::GripperView;
+use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{Encoder, batch, pack};
+use graspline_nets::mirror::{Mirror, batch_mirrored};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
 
-use crate::after::ClosingOutcome;
+use crate::after::{ClosingOutcome, contact_width, render, tip_gap};
 
 pub use graspline_nets::encoder::SIDE;
+/// The ceiling scale the view is drawn at (`graspline plan` redraws any
+/// mask at it); the motion and width are in metres at this scale.
+pub const VIEW_M_PER_PX: Real = 0.002;
 const WIDTH_SCALE: f32 = 0.08;
 const SHIFT_SCALE: f32 = 0.01;
 const TURN_SCALE: f32 = 0.5;
@@ -93,35 +111,113 @@ pub fn train(
     }
     let (labels, _) = split.u8s("label")?;
     let (outcome, _) = split.f32s("outcome")?;
+    let groups = split.u64s("object_id")?;
+    let spread: Vec<Spread> = inputs
+        .chunks_exact(2 * SIDE * SIDE)
+        .map(|s| Spread::of(&s[SIDE * SIDE..]))
+        .collect();
     let device = Device::Cpu;
     let vars = VarMap::new();
     let net = ClosingNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), width)?;
     weights::seeded_init(&vars, config.seed)?;
-    let loss = |idx: &[usize], _training: bool| -> Result<Tensor, NetError> {
-        let x = batch(inputs, idx, &device)?;
-        let out = net.forward(&x)?;
-        let closed: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
-        let targets: Vec<f32> = idx
+    let loss = |idx: &[usize], step: Option<u64>| -> Result<Tensor, NetError> {
+        let mirrors: Vec<Mirror> = idx
             .iter()
-            .flat_map(|&i| {
-                let o = &outcome[i * 4..i * 4 + 4];
-                [
-                    o[0] / WIDTH_SCALE,
-                    o[1] / SHIFT_SCALE,
-                    o[2] / SHIFT_SCALE,
-                    o[3] / TURN_SCALE,
-                ]
-            })
+            .map(|&i| step.map_or_else(Mirror::default, |s| Mirror::draw(config.seed, s, i)))
             .collect();
-        let closed = Tensor::from_vec(closed, idx.len(), &device)?;
-        let targets = Tensor::from_vec(targets, (idx.len(), 4), &device)?;
-        let logit = out.narrow(1, 0, 1)?.squeeze(1)?;
-        let bce = bce_with_logits(&logit, &closed)?;
-        let mse = (out.narrow(1, 1, 4)? - targets)?.sqr()?.mean_all()?;
-        Ok((bce + mse)?)
+        let out = net.forward(&batch_mirrored(inputs, idx, &mirrors, &device)?)?;
+        let n = idx.len();
+        let closed: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
+        // Per sample: width, shift x, shift y, turn (mirrored, scaled),
+        // then the visible part's centre (m, mirrored) and mean square
+        // distance from the gripper centre (m^2).
+        let mut truth = Vec::with_capacity(n * 7);
+        for (&i, m) in idx.iter().zip(&mirrors) {
+            let o = &outcome[i * 4..i * 4 + 4];
+            let shift = m.point([o[1], o[2]]);
+            let c = m.point(spread[i].centre);
+            truth.extend([
+                o[0] / WIDTH_SCALE,
+                shift[0] / SHIFT_SCALE,
+                shift[1] / SHIFT_SCALE,
+                m.turn(o[3]) / TURN_SCALE,
+                c[0] / SHIFT_SCALE,
+                c[1] / SHIFT_SCALE,
+                spread[i].mean_square / (SHIFT_SCALE * SHIFT_SCALE),
+            ]);
+        }
+        let closed = Tensor::from_vec(closed, n, &device)?;
+        let truth = Tensor::from_vec(truth, (n, 7), &device)?;
+        let col = |t: &Tensor, k: usize| t.narrow(1, k, 1).and_then(|c| c.squeeze(1));
+        let bce = bce_with_logits(&col(&out, 0)?, &closed)?;
+        // Squared, in units of b_max: weighed lightly, since the served
+        // width comes from the predicted motion (`after::contact_width`).
+        // An absolute error in cm here (with the halved learning rate)
+        // measured a better regressed width (median error 3.5 against
+        // 4.6 mm) but a worse motion (object IoU 0.676 against 0.697).
+        let width = (col(&out, 1)? - col(&truth, 0)?)?.sqr()?.mean_all()?;
+        let numbers = (out.narrow(1, 2, 3)? - truth.narrow(1, 1, 3)?)?
+            .sqr()?
+            .mean_all()?;
+        // E|A q + ds|^2 over the part's pixels q, A = R(turn_p) - R(turn_t)
+        // (a scaled rotation [[a, -b], [b, a]], so |A q|^2 = (a^2 + b^2) |q|^2).
+        let (tp, tt) = (
+            (col(&out, 4)? * f64::from(TURN_SCALE))?,
+            (col(&truth, 3)? * f64::from(TURN_SCALE))?,
+        );
+        let a = (tp.cos()? - tt.cos()?)?;
+        let b = (tp.sin()? - tt.sin()?)?;
+        let (dx, dy) = (
+            (col(&out, 2)? - col(&truth, 1)?)?,
+            (col(&out, 3)? - col(&truth, 2)?)?,
+        );
+        let (cx, cy, q2) = (col(&truth, 4)?, col(&truth, 5)?, col(&truth, 6)?);
+        let ax = ((&a * &cx)? - (&b * &cy)?)?;
+        let ay = ((&b * &cx)? + (&a * &cy)?)?;
+        let cross = (((&dx * &ax)? + (&dy * &ay)?)? * 2.0)?;
+        let square = ((a.sqr()? + b.sqr()?)? * q2)?;
+        let d2 = ((square + cross)? + (dx.sqr()? + dy.sqr()?)?)?;
+        let displacement = (d2.relu()? + 1e-4)?.sqrt()?.mean_all()?;
+        Ok((((bce + width)? + displacement)? + (numbers * 0.1)?)?)
     };
-    let history = fit(&vars, split.len, config, &loss, progress)?;
+    let history = fit(&vars, &groups, config, &loss, progress)?;
     Ok((vars, history))
+}
+
+/// Where the visible part lies in a view, the weights of the motion loss.
+#[derive(Debug, Clone, Copy, Default)]
+struct Spread {
+    /// Centre of the object channel, gripper frame, m.
+    centre: [f32; 2],
+    /// Mean square distance of its pixels from the gripper centre, m^2.
+    mean_square: f32,
+}
+
+impl Spread {
+    fn of(object: &[u8]) -> Self {
+        let fov = GripperView::default().fov_m(VIEW_M_PER_PX);
+        let step = fov / SIDE as f32;
+        let (mut w, mut sx, mut sy, mut sq) = (0.0f32, 0.0, 0.0, 0.0);
+        for (k, &v) in object.iter().enumerate() {
+            if v == 0 {
+                continue;
+            }
+            let v = v as f32;
+            let x = ((k % SIDE) as f32 + 0.5) * step - fov / 2.0;
+            let y = ((k / SIDE) as f32 + 0.5) * step - fov / 2.0;
+            w += v;
+            sx += v * x;
+            sy += v * y;
+            sq += v * (x * x + y * y);
+        }
+        if w == 0.0 {
+            return Self::default();
+        }
+        Self {
+            centre: [sx / w, sy / w],
+            mean_square: sq / w,
+        }
+    }
 }
 
 /// The trained network, ready to serve.
@@ -168,14 +264,32 @@ impl ClosingModel {
         let p = candle_nn::ops::sigmoid(&out.narrow(1, 0, 1)?)?.squeeze(D::Minus1)?;
         let p: Vec<f32> = p.to_vec1()?;
         let rest: Vec<Vec<f32>> = out.narrow(1, 1, 4)?.to_vec2()?;
-        Ok(p.iter()
-            .zip(rest)
-            .map(|(&p, r)| ClosingOutcome {
-                closed: p >= 0.5,
-                p_closed: p as Real,
-                width_m: (r[0] * WIDTH_SCALE).max(0.0),
-                shift_m: [r[1] * SHIFT_SCALE, r[2] * SHIFT_SCALE],
-                turn_rad: r[3] * TURN_SCALE,
+        let (view, geometry) = (GripperView::default(), GripperGeometry::default());
+        let plane = SIDE * SIDE;
+        Ok(idx
+            .iter()
+            .zip(p.iter().zip(rest))
+            .map(|(&i, (&p, r))| {
+                let mut outcome = ClosingOutcome {
+                    closed: p >= 0.5,
+                    p_closed: p as Real,
+                    width_m: (r[0] * WIDTH_SCALE).max(0.0),
+                    shift_m: [r[1] * SHIFT_SCALE, r[2] * SHIFT_SCALE],
+                    turn_rad: r[3] * TURN_SCALE,
+                };
+                // The tips stop where the moved part is: the width follows
+                // from the predicted motion (the regressed one is the
+                // fallback where the band between the tips is empty).
+                let before = &bytes[i * 2 * plane..(i + 1) * 2 * plane];
+                if let Some(gap) = tip_gap(&before[..plane], &view, VIEW_M_PER_PX) {
+                    let after = render(&before[plane..], &outcome, &view, &geometry, VIEW_M_PER_PX);
+                    if let Some(w) =
+                        contact_width(&after[plane..], gap, &view, &geometry, VIEW_M_PER_PX)
+                    {
+                        outcome.width_m = w;
+                    }
+                }
+                outcome
             })
             .collect())
     }

@@ -1,6 +1,11 @@
 //! The Lifting network: strided convolutions to one logit, trained with
 //! binary cross-entropy on the simulator's lifting dataset (held or
-//! slipped).
+//! slipped), and beside it a second output that learns the grip's
+//! margin, -ln(utilisation) of the simulator's limit surface. A held /
+//! slipped label says nothing about how close a grasp was; the margin
+//! does, and learning it teaches the shared features what the decision
+//! depends on (weight, lever arm, contact patch) rather than memorising
+//! which shapes held.
 
 use std::path::Path;
 
@@ -8,6 +13,7 @@ use candle_core::{D, DType, Device, Module, Tensor};
 use candle_nn::{Linear, VarBuilder, VarMap, linear};
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{Encoder, batch, mcc, pack};
+use graspline_nets::mirror::{Mirror, batch_mirrored};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
@@ -37,7 +43,7 @@ pub const DENSITY_SCALE: f32 = 7850.0;
 
 /// The network: the image's features and the part's density (which the
 /// camera cannot see, and which sets the weight the grip must hold) into
-/// one logit.
+/// a logit and the predicted margin.
 #[derive(Debug)]
 pub struct LiftingNet {
     encoder: Encoder,
@@ -51,25 +57,32 @@ impl LiftingNet {
         Ok(Self {
             encoder: Encoder::new(&vb, width)?,
             hidden: linear(Encoder::features(width) + 1, 64, vb.pp("fc"))?,
-            head: linear(64, 1, vb.pp("head"))?,
+            head: linear(64, 2, vb.pp("head"))?,
         })
     }
 
     /// Multiply-adds of one forward pass for one candidate.
     pub fn multiply_adds(width: usize) -> usize {
-        Encoder::multiply_adds(width) + (Encoder::features(width) + 1) * 64 + 64
+        Encoder::multiply_adds(width) + (Encoder::features(width) + 1) * 64 + 64 * 2
     }
 
     /// Images [N, 2, 64, 64] in [0, 1] and densities [N] in kg/m^3 to
-    /// logits [N].
+    /// [N, 2]: the held logit, then the predicted margin.
     pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
         let h = self.encoder.forward(x)?;
         let d = (density / f64::from(DENSITY_SCALE))?.unsqueeze(1)?;
         let h = Tensor::cat(&[&h, &d], 1)?;
-        self.head
-            .forward(&self.hidden.forward(&h)?.relu()?)?
-            .squeeze(D::Minus1)
+        self.head.forward(&self.hidden.forward(&h)?.relu()?)
     }
+}
+
+/// Weight of the margin's squared error beside the cross-entropy.
+const MARGIN_WEIGHT: f64 = 0.5;
+
+/// The margin target: -ln(utilisation), clipped to +-2 (a grasp loaded to
+/// 7 times its capacity is as lost as one at 100 times).
+fn margin_target(utilisation: f32) -> f32 {
+    (-utilisation.max(1e-6).ln()).clamp(-2.0, 2.0)
 }
 
 /// Trains on `dir`'s train split.
@@ -89,19 +102,32 @@ pub fn train(
     }
     let (labels, _) = split.u8s("label")?;
     let (density, _) = split.f32s("density")?;
+    let (utilisation, _) = split.f32s("utilisation")?;
+    let groups = split.u64s("object_id")?;
     let device = Device::Cpu;
     let vars = VarMap::new();
     let net = LiftingNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), width)?;
     weights::seeded_init(&vars, config.seed)?;
-    let loss = |idx: &[usize], _training: bool| -> Result<Tensor, NetError> {
+    let loss = |idx: &[usize], step: Option<u64>| -> Result<Tensor, NetError> {
         let d: Vec<f32> = idx.iter().map(|&i| density[i]).collect();
         let d = Tensor::from_vec(d, idx.len(), &device)?;
-        let logit = net.forward(&batch(inputs, idx, &device)?, &d)?;
+        // The label is mirror-invariant; validation sees the samples as drawn.
+        let mirrors: Vec<Mirror> = idx
+            .iter()
+            .map(|&i| step.map_or_else(Mirror::default, |s| Mirror::draw(config.seed, s, i)))
+            .collect();
+        let out = net.forward(&batch_mirrored(inputs, idx, &mirrors, &device)?, &d)?;
         let held: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
         let held = Tensor::from_vec(held, idx.len(), &device)?;
-        Ok(bce_with_logits(&logit, &held)?)
+        let margin: Vec<f32> = idx.iter().map(|&i| margin_target(utilisation[i])).collect();
+        let margin = Tensor::from_vec(margin, idx.len(), &device)?;
+        let bce = bce_with_logits(&out.narrow(1, 0, 1)?.squeeze(1)?, &held)?;
+        let mse = (out.narrow(1, 1, 1)?.squeeze(1)? - margin)?
+            .sqr()?
+            .mean_all()?;
+        Ok((bce + (mse * MARGIN_WEIGHT)?)?)
     };
-    let history = fit(&vars, split.len, config, &loss, progress)?;
+    let history = fit(&vars, &groups, config, &loss, progress)?;
     Ok((vars, history))
 }
 
@@ -155,7 +181,8 @@ impl LiftingModel {
         }
         let d: Vec<f32> = idx.iter().map(|&i| density[i]).collect();
         let d = Tensor::from_vec(d, idx.len(), &self.device)?;
-        let logit = self.net.forward(&batch(bytes, idx, &self.device)?, &d)?;
+        let out = self.net.forward(&batch(bytes, idx, &self.device)?, &d)?;
+        let logit = out.narrow(1, 0, 1)?.squeeze(D::Minus1)?;
         Ok(candle_nn::ops::sigmoid(&logit)?.to_vec1()?)
     }
 }

@@ -1,0 +1,117 @@
+//! Mirrored training samples. The gripper view is symmetric about both
+//! image axes (the tips sit at +-x, centred in y) and so is the physics
+//! (both tips close alike, friction has no handedness), so the mirror
+//! image of a sample is another valid sample: the same label, its motion
+//! mirrored. Drawing one of the four mirrors per sample and step gives the
+//! networks four times the shapes from the same simulations.
+
+use candle_core::{Device, Tensor};
+
+use crate::encoder::SIDE;
+
+/// A mirror of the gripper view: `x` reverses the closing axis (swaps the
+/// tips), `y` the axis along the tips.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Mirror {
+    /// Reverse x (columns).
+    pub x: bool,
+    /// Reverse y (rows).
+    pub y: bool,
+}
+
+impl Mirror {
+    /// The mirror numbered `k % 4` (0 is the identity).
+    pub fn nth(k: u64) -> Self {
+        Self {
+            x: k & 1 == 1,
+            y: k & 2 == 2,
+        }
+    }
+
+    /// A seeded draw for sample `i` at training step `step`: every sample
+    /// sees every mirror over the epochs, in no fixed order.
+    pub fn draw(seed: u64, step: u64, i: usize) -> Self {
+        let mut h = seed ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (i as u64).rotate_left(29);
+        h ^= h >> 33;
+        h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
+        h ^= h >> 33;
+        Self::nth(h)
+    }
+
+    /// Copies one `SIDE` x `SIDE` plane mirrored.
+    pub fn plane(self, src: &[u8], dst: &mut [u8]) {
+        for row in 0..SIDE {
+            let from = if self.y { SIDE - 1 - row } else { row };
+            let (s, d) = (
+                &src[from * SIDE..(from + 1) * SIDE],
+                &mut dst[row * SIDE..(row + 1) * SIDE],
+            );
+            if self.x {
+                d.iter_mut().zip(s.iter().rev()).for_each(|(d, s)| *d = *s);
+            } else {
+                d.copy_from_slice(s);
+            }
+        }
+    }
+
+    /// A gripper-frame point (or shift) mirrored.
+    pub fn point(self, p: [f32; 2]) -> [f32; 2] {
+        [
+            if self.x { -p[0] } else { p[0] },
+            if self.y { -p[1] } else { p[1] },
+        ]
+    }
+
+    /// A turn mirrored: one reversed axis reverses the sense of rotation.
+    pub fn turn(self, turn: f32) -> f32 {
+        if self.x != self.y { -turn } else { turn }
+    }
+}
+
+/// Like [`crate::encoder::batch`], each sample mirrored by its own mirror.
+pub fn batch_mirrored(
+    bytes: &[u8],
+    idx: &[usize],
+    mirrors: &[Mirror],
+    device: &Device,
+) -> candle_core::Result<Tensor> {
+    let (plane, per) = (SIDE * SIDE, 2 * SIDE * SIDE);
+    let mut scratch = vec![0u8; per];
+    let mut data = Vec::with_capacity(idx.len() * per);
+    for (&i, &m) in idx.iter().zip(mirrors) {
+        let sample = &bytes[i * per..(i + 1) * per];
+        for c in 0..2 {
+            m.plane(
+                &sample[c * plane..(c + 1) * plane],
+                &mut scratch[c * plane..(c + 1) * plane],
+            );
+        }
+        data.extend(scratch.iter().map(|&b| b as f32 / 255.0));
+    }
+    Tensor::from_vec(data, (idx.len(), 2, SIDE, SIDE), device)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mirrors_move_pixels_points_and_turns_consistently() {
+        let mut src = vec![0u8; SIDE * SIDE];
+        src[3 * SIDE + 10] = 255; // row 3, column 10
+        let mut dst = vec![0u8; SIDE * SIDE];
+        let m = Mirror { x: true, y: false };
+        m.plane(&src, &mut dst);
+        assert_eq!(dst[3 * SIDE + SIDE - 1 - 10], 255);
+        Mirror { x: true, y: true }.plane(&src, &mut dst);
+        assert_eq!(dst[(SIDE - 1 - 3) * SIDE + SIDE - 1 - 10], 255);
+        assert_eq!(m.point([1.0, 2.0]), [-1.0, 2.0]);
+        assert_eq!(m.turn(0.3), -0.3);
+        assert_eq!(Mirror { x: true, y: true }.turn(0.3), 0.3);
+        let seen: std::collections::HashSet<_> = (0..64)
+            .map(|s| Mirror::draw(1, s, 7))
+            .map(|m| (m.x, m.y))
+            .collect();
+        assert_eq!(seen.len(), 4, "every mirror is drawn");
+    }
+}
