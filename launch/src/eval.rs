@@ -285,25 +285,7 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
     let on_sim = confusion(&model, after, &density, labels)?;
     // What the Lifting stage sees when serving: the Closing network's
     // rendering of the image after closing.
-    let plane = graspline_closing::net::SIDE * graspline_closing::net::SIDE;
-    let (view, geometry) = (
-        graspline_camera::GripperView::default(),
-        GripperGeometry::default(),
-    );
-    let mut predicted = Vec::with_capacity(before.len());
-    let idx: Vec<usize> = (0..split.len).collect();
-    for chunk in idx.chunks(64) {
-        for (&i, o) in chunk.iter().zip(closing.predict_bytes(before, chunk)?) {
-            let b = &before[i * 2 * plane..(i + 1) * 2 * plane];
-            predicted.extend(graspline_closing::after::render(
-                &b[plane..],
-                &o,
-                &view,
-                &geometry,
-                0.002,
-            ));
-        }
-    }
+    let predicted = closing.predict_after_bytes(before)?;
     let on_predicted = confusion(&model, &predicted, &density, labels)?;
     if args.json {
         println!(

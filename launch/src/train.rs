@@ -17,7 +17,22 @@ pub enum TrainCommand {
     /// The Closing network, from `graspline sim dataset --kind closing`.
     Closing(NetArgs),
     /// The Lifting network, from `graspline sim dataset --kind lifting`.
-    Lifting(NetArgs),
+    Lifting(LiftingArgs),
+}
+
+#[derive(clap::Args)]
+pub struct LiftingArgs {
+    #[command(flatten)]
+    net: NetArgs,
+    /// Share of training draws that take the Closing network's predicted
+    /// image after closing instead of the simulator's (what the stage
+    /// sees when serving); 0 trains on the simulator's alone.
+    #[arg(long, default_value_t = 0.0)]
+    predicted_share: f64,
+    /// The Closing weights that predict those images (default: the
+    /// committed model).
+    #[arg(long)]
+    closing_model: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -48,14 +63,51 @@ pub fn run(command: &TrainCommand) -> anyhow::Result<()> {
         TrainCommand::Closing(args) => network(
             args,
             graspline_closing::net::default_model_path(),
-            graspline_closing::net::train,
+            &graspline_closing::net::train,
         ),
-        TrainCommand::Lifting(args) => network(
-            args,
-            graspline_lifting::net::default_model_path(),
-            graspline_lifting::net::train,
-        ),
+        TrainCommand::Lifting(args) => lifting(args),
     }
+}
+
+fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&args.predicted_share),
+        "--predicted-share must be in [0, 1], got {}",
+        args.predicted_share
+    );
+    let predicted = if args.predicted_share > 0.0 {
+        let path = args
+            .closing_model
+            .clone()
+            .unwrap_or_else(graspline_closing::net::default_model_path);
+        let closing = graspline_closing::net::ClosingModel::load(&path, args.net.width)?;
+        let split = graspline_nets::data::Split::open(&args.net.data, "train")?;
+        let (before, _) = split.u8s("before")?;
+        let started = Instant::now();
+        let images = closing.predict_after_bytes(before)?;
+        eprintln!(
+            "{} training images after closing predicted by {} in {:.0} s",
+            split.len,
+            path.display(),
+            started.elapsed().as_secs_f64()
+        );
+        Some(images)
+    } else {
+        None
+    };
+    let mix = predicted
+        .as_deref()
+        .map(|images| graspline_lifting::net::PredictedMix {
+            images,
+            share: args.predicted_share,
+        });
+    network(
+        &args.net,
+        graspline_lifting::net::default_model_path(),
+        &|dir, width, config, progress| {
+            graspline_lifting::net::train(dir, width, config, mix, progress)
+        },
+    )
 }
 
 fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
@@ -166,14 +218,15 @@ pub fn epoch_bar(epochs: usize) -> ProgressBar {
 }
 
 /// The training function both networks expose.
-type TrainFn = fn(
-    &std::path::Path,
-    usize,
-    &TrainConfig,
-    &dyn Fn(usize, usize, usize),
-) -> Result<(graspline_nets::VarMap, History), graspline_nets::NetError>;
+type TrainFn<'a> = dyn Fn(
+        &std::path::Path,
+        usize,
+        &TrainConfig,
+        &dyn Fn(usize, usize, usize),
+    ) -> Result<(graspline_nets::VarMap, History), graspline_nets::NetError>
+    + 'a;
 
-fn network(args: &NetArgs, default_out: PathBuf, train: TrainFn) -> anyhow::Result<()> {
+fn network(args: &NetArgs, default_out: PathBuf, train: &TrainFn<'_>) -> anyhow::Result<()> {
     let config = args.config()?;
     let out = args.out.clone().unwrap_or(default_out);
     let bar = epoch_bar(config.epochs);

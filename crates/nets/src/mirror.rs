@@ -31,11 +31,7 @@ impl Mirror {
     /// A seeded draw for sample `i` at training step `step`: every sample
     /// sees every mirror over the epochs, in no fixed order.
     pub fn draw(seed: u64, step: u64, i: usize) -> Self {
-        let mut h = seed ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (i as u64).rotate_left(29);
-        h ^= h >> 33;
-        h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
-        h ^= h >> 33;
-        Self::nth(h)
+        Self::nth(sample_hash(seed, step, i))
     }
 
     /// Copies one `SIDE` x `SIDE` plane mirrored.
@@ -66,6 +62,17 @@ impl Mirror {
     pub fn turn(self, turn: f32) -> f32 {
         if self.x != self.y { -turn } else { turn }
     }
+}
+
+/// A well-mixed 64-bit draw for sample `i` at training step `step`: a
+/// per-sample choice (mirror, image source) that is seeded, yet varies
+/// from step to step without a generator to thread through the loop.
+pub fn sample_hash(seed: u64, step: u64, i: usize) -> u64 {
+    let mut h = seed ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (i as u64).rotate_left(29);
+    h ^= h >> 33;
+    h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
+    h ^= h >> 33;
+    h
 }
 
 /// Like [`crate::encoder::batch`], each sample mirrored by its own mirror.

@@ -293,4 +293,20 @@ impl ClosingModel {
             })
             .collect())
     }
+
+    /// The predicted 2-channel images after closing, packed like `bytes`,
+    /// for all its images: what the Lifting stage sees when serving.
+    pub fn predict_after_bytes(&self, bytes: &[u8]) -> Result<Vec<u8>, NetError> {
+        let plane = SIDE * SIDE;
+        let (view, geometry) = (GripperView::default(), GripperGeometry::default());
+        let idx: Vec<usize> = (0..bytes.len() / (2 * plane)).collect();
+        let mut after = Vec::with_capacity(idx.len() * 2 * plane);
+        for chunk in idx.chunks(64) {
+            for (&i, o) in chunk.iter().zip(self.predict_bytes(bytes, chunk)?) {
+                let object = &bytes[i * 2 * plane + plane..(i + 1) * 2 * plane];
+                after.extend(render(object, &o, &view, &geometry, VIEW_M_PER_PX));
+            }
+        }
+        Ok(after)
+    }
 }

@@ -13,7 +13,7 @@ use candle_core::{D, DType, Device, Module, Tensor};
 use candle_nn::{Linear, VarBuilder, VarMap, linear};
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{Encoder, batch, mcc, pack};
-use graspline_nets::mirror::{Mirror, batch_mirrored};
+use graspline_nets::mirror::{Mirror, batch_mirrored, sample_hash};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
@@ -85,11 +85,25 @@ fn margin_target(utilisation: f32) -> f32 {
     (-utilisation.max(1e-6).ln()).clamp(-2.0, 2.0)
 }
 
-/// Trains on `dir`'s train split.
+/// The Closing network's predicted images after closing for the training
+/// split (packed like its `input`), drawn instead of the simulator's for
+/// `share` of the samples in each training step: when serving, the
+/// Lifting network sees predictions, whose errors it should have met.
+/// Validation keeps the simulator's images.
+#[derive(Debug, Clone, Copy)]
+pub struct PredictedMix<'a> {
+    /// The predicted images, one per training sample.
+    pub images: &'a [u8],
+    /// Share of training draws that take the predicted image, in [0, 1].
+    pub share: f64,
+}
+
+/// Trains on `dir`'s train split, with `mix` of predicted images if given.
 pub fn train(
     dir: &Path,
     width: usize,
     config: &TrainConfig,
+    mix: Option<PredictedMix<'_>>,
     progress: &dyn Fn(usize, usize, usize),
 ) -> Result<(VarMap, History), NetError> {
     let split = Split::open(dir, "train")?;
@@ -104,6 +118,18 @@ pub fn train(
     let (density, _) = split.f32s("density")?;
     let (utilisation, _) = split.f32s("utilisation")?;
     let groups = split.u64s("object_id")?;
+    if let Some(m) = mix
+        && (m.images.len() != inputs.len() || !(0.0..=1.0).contains(&m.share))
+    {
+        return Err(NetError::Input(format!(
+            "{}: {} predicted image bytes for {} input bytes, share {} (want equal sizes, share in [0, 1])",
+            dir.display(),
+            m.images.len(),
+            inputs.len(),
+            m.share
+        )));
+    }
+    let plane = 2 * SIDE * SIDE;
     let device = Device::Cpu;
     let vars = VarMap::new();
     let net = LiftingNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), width)?;
@@ -116,7 +142,21 @@ pub fn train(
             .iter()
             .map(|&i| step.map_or_else(Mirror::default, |s| Mirror::draw(config.seed, s, i)))
             .collect();
-        let out = net.forward(&batch_mirrored(inputs, idx, &mirrors, &device)?, &d)?;
+        let x = match (mix, step) {
+            (Some(m), Some(s)) => {
+                // One source per sample and step, seeded apart from the mirror.
+                let mut picked = Vec::with_capacity(idx.len() * plane);
+                for &i in idx {
+                    let u = (sample_hash(!config.seed, s, i) >> 11) as f64 / (1u64 << 53) as f64;
+                    let source = if u < m.share { m.images } else { inputs };
+                    picked.extend_from_slice(&source[i * plane..(i + 1) * plane]);
+                }
+                let local: Vec<usize> = (0..idx.len()).collect();
+                batch_mirrored(&picked, &local, &mirrors, &device)?
+            }
+            _ => batch_mirrored(inputs, idx, &mirrors, &device)?,
+        };
+        let out = net.forward(&x, &d)?;
         let held: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
         let held = Tensor::from_vec(held, idx.len(), &device)?;
         let margin: Vec<f32> = idx.iter().map(|&i| margin_target(utilisation[i])).collect();

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use graspline_lifting::net::{LiftingModel, confusion, train};
+use graspline_lifting::net::{LiftingModel, PredictedMix, confusion, train};
 use graspline_nets::data::Split;
 use graspline_nets::train::TrainConfig;
 use graspline_proto::TwoChannelImage;
@@ -26,7 +26,24 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
         batch: 32,
         ..TrainConfig::default()
     };
-    let (vars, _) = train(&data, 4, &config, &|_, _, _| {}).unwrap();
+    // Predicted images are refused unless there is one per sample...
+    let train_split = Split::open(&data, "train").unwrap();
+    let (inputs, _) = train_split.u8s("input").unwrap();
+    let short = PredictedMix {
+        images: &inputs[..inputs.len() / 2],
+        share: 0.5,
+    };
+    let Err(err) = train(&data, 4, &config, Some(short), &|_, _, _| {}) else {
+        panic!("half the predicted images were accepted");
+    };
+    assert!(err.to_string().contains("predicted image bytes"), "{err}");
+    // ...and drawn for half the samples here (the simulator's own images
+    // stand in for a Closing network's, whose weights this test lacks).
+    let mix = PredictedMix {
+        images: inputs,
+        share: 0.5,
+    };
+    let (vars, _) = train(&data, 4, &config, Some(mix), &|_, _, _| {}).unwrap();
     let model = LiftingModel::from_vars(&vars, 4).unwrap();
     let test = Split::open(&data, "test").unwrap();
     let (images, _) = test.u8s("input").unwrap();
