@@ -246,7 +246,13 @@ fn closing_examples(
     );
     for (row, (&i, o)) in pick.iter().zip(&outcomes).enumerate() {
         let before = &inputs[i * 2 * plane..(i + 1) * 2 * plane];
-        let after = graspline_closing::after::render(&before[plane..], o, &view, &geometry, 0.002);
+        let after = graspline_closing::after::render(
+            &before[plane..],
+            o,
+            &view,
+            &geometry,
+            graspline_closing::net::VIEW_M_PER_PX,
+        );
         let target = &targets[i * 2 * plane..(i + 1) * 2 * plane];
         for (col, data) in [before, &after[..], target].iter().enumerate() {
             for y in 0..tile {

@@ -12,7 +12,7 @@ use graspline_nets::encoder::mcc;
 use serde::Serialize;
 
 use crate::after::{ClosingOutcome, iou, render};
-use crate::net::{ClosingModel, SIDE};
+use crate::net::{ClosingModel, SIDE, VIEW_M_PER_PX};
 
 /// The scores.
 #[derive(Debug, Clone, Serialize)]
@@ -62,7 +62,7 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
         for (&i, o) in chunk.iter().zip(&outcomes) {
             let before = &inputs[i * 2 * plane..(i + 1) * 2 * plane];
             let target = &targets[i * 2 * plane..(i + 1) * 2 * plane];
-            let after = render(&before[plane..], o, &view, &geometry, 0.002);
+            let after = render(&before[plane..], o, &view, &geometry, VIEW_M_PER_PX);
             let (a, b) = iou(&after[..plane], &target[..plane]);
             ig += a as u64;
             ug += b as u64;
@@ -77,7 +77,7 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
                 shift_m: [t[1], t[2]],
                 turn_rad: t[3],
             };
-            let best = render(&before[plane..], &perfect, &view, &geometry, 0.002);
+            let best = render(&before[plane..], &perfect, &view, &geometry, VIEW_M_PER_PX);
             for c in 0..2 {
                 let (a, b) = iou(
                     &best[c * plane..(c + 1) * plane],
