@@ -208,6 +208,14 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         scores.iou, scores.iou_gripper, scores.iou_object, scores.iou_ceiling
     );
     println!(
+        "the predicted motion with the simulator's width: {:.4}; the simulator's width, no motion: {:.4}",
+        scores.iou_true_width, scores.iou_still
+    );
+    println!(
+        "IoU where the simulator closed {:.4}, where it pushed out {:.4}",
+        scores.iou_closed, scores.iou_pushed_out
+    );
+    println!(
         "closed vs pushed out: tp {} fp {} fn {} tn {}, MCC {:.4}",
         scores.tp, scores.fp, scores.fn_, scores.tn, scores.mcc
     );

@@ -409,6 +409,9 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
             supervisor.step()
         });
         supervisor.shutdown()?;
+        if result.is_ok() {
+            supervisor.remove_logs()?;
+        }
         result?
     };
     drop(bus);

@@ -558,6 +558,13 @@ impl Supervisor {
         self.shutdown()
     }
 
+    /// Deletes the log directory: for throwaway runs (`plan`, `bench`)
+    /// once they ended well; a failed one keeps its logs to read.
+    pub fn remove_logs(&self) -> anyhow::Result<()> {
+        std::fs::remove_dir_all(&self.options.log_dir)
+            .with_context(|| format!("removing {}", self.options.log_dir.display()))
+    }
+
     /// Stops every process in order and waits for each.
     pub fn shutdown(&mut self) -> anyhow::Result<()> {
         self.status_bar.finish_and_clear();

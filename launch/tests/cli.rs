@@ -162,8 +162,11 @@ fn bar_png(path: &std::path::Path, w_mm: f32, h_mm: f32, mm_per_px: f32) {
 
 #[test]
 fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
-    let dir = std::env::temp_dir().join(format!("graspline-plan-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::Builder::new()
+        .prefix("graspline-plan-test-")
+        .tempdir()
+        .unwrap();
+    let dir = tmp.path();
     // 1 mm per pixel: the loader redraws it at the pipeline's 2 mm.
     let png = dir.join("bar.png");
     bar_png(&png, 20.0, 90.0, 1.0);
@@ -250,5 +253,4 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
         err.contains("not a binary mask") && err.lines().count() == 1,
         "{err}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }

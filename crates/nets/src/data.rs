@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use safetensors::SafeTensors;
+use safetensors::{Dtype, SafeTensors};
 
 use crate::NetError;
 
@@ -11,8 +11,21 @@ use crate::NetError;
 pub struct Split {
     /// Samples.
     pub len: usize,
-    /// Per tensor: (name, per-sample shape, bytes of all samples).
-    pub tensors: Vec<(String, Vec<usize>, Vec<u8>)>,
+    /// The tensors, in name order.
+    pub tensors: Vec<Column>,
+}
+
+/// One named tensor of a split, all its samples.
+#[derive(Debug, Clone)]
+pub struct Column {
+    /// Tensor name.
+    pub name: String,
+    /// Element type as stored.
+    pub dtype: Dtype,
+    /// Shape of one sample.
+    pub shape: Vec<usize>,
+    /// Little-endian bytes of all samples.
+    pub data: Vec<u8>,
 }
 
 impl Split {
@@ -63,20 +76,28 @@ impl Split {
                     ));
                 }
                 n = Some(rows);
-                match out.tensors.iter_mut().find(|(t, _, _)| *t == name) {
-                    Some((_, s, data)) if *s == shape[1..] => data.extend_from_slice(view.data()),
-                    Some((_, s, _)) => {
+                let dtype = view.dtype();
+                match out.tensors.iter_mut().find(|c| c.name == name) {
+                    Some(c) if c.shape == shape[1..] && c.dtype == dtype => {
+                        c.data.extend_from_slice(view.data())
+                    }
+                    Some(c) => {
                         return Err(err(
                             file,
                             format!(
-                                "{name} is {:?} per sample, earlier shards {s:?}",
-                                &shape[1..]
+                                "{name} is {dtype:?} {:?} per sample, earlier shards {:?} {:?}",
+                                &shape[1..],
+                                c.dtype,
+                                c.shape
                             ),
                         ));
                     }
-                    None => out
-                        .tensors
-                        .push((name, shape[1..].to_vec(), view.data().to_vec())),
+                    None => out.tensors.push(Column {
+                        name,
+                        dtype,
+                        shape: shape[1..].to_vec(),
+                        data: view.data().to_vec(),
+                    }),
                 }
             }
             out.len += n.unwrap_or(0);
@@ -84,36 +105,82 @@ impl Split {
         Ok(out)
     }
 
-    fn find(&self, name: &str) -> Result<&(String, Vec<usize>, Vec<u8>), NetError> {
-        self.tensors
+    /// The tensor `name`, refused unless stored as `dtype`: a file with
+    /// the right names but other element types would otherwise be misread.
+    fn find(&self, name: &str, dtype: Dtype) -> Result<&Column, NetError> {
+        let c = self
+            .tensors
             .iter()
-            .find(|(n, _, _)| n == name)
-            .ok_or_else(|| NetError::Input(format!("the dataset has no tensor {name:?}")))
+            .find(|c| c.name == name)
+            .ok_or_else(|| NetError::Input(format!("the dataset has no tensor {name:?}")))?;
+        if c.dtype != dtype {
+            return Err(NetError::Input(format!(
+                "the dataset's {name:?} is {:?}, expected {dtype:?}",
+                c.dtype
+            )));
+        }
+        Ok(c)
     }
 
     /// A U8 tensor's bytes and per-sample shape.
     pub fn u8s(&self, name: &str) -> Result<(&[u8], &[usize]), NetError> {
-        let (_, shape, data) = self.find(name)?;
-        Ok((data, shape))
+        let c = self.find(name, Dtype::U8)?;
+        Ok((&c.data, &c.shape))
     }
 
     /// An F32 tensor's values and per-sample shape.
     pub fn f32s(&self, name: &str) -> Result<(Vec<f32>, &[usize]), NetError> {
-        let (_, shape, data) = self.find(name)?;
+        let c = self.find(name, Dtype::F32)?;
         Ok((
-            data.chunks_exact(4)
+            c.data
+                .chunks_exact(4)
                 .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
                 .collect(),
-            shape,
+            &c.shape,
         ))
     }
 
     /// A U64 tensor's values (such as `object_id`).
     pub fn u64s(&self, name: &str) -> Result<Vec<u64>, NetError> {
-        let (_, _, data) = self.find(name)?;
-        Ok(data
+        let c = self.find(name, Dtype::U64)?;
+        Ok(c.data
             .chunks_exact(8)
             .map(|b| u64::from_le_bytes(b.try_into().expect("chunks of 8")))
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use safetensors::tensor::TensorView;
+
+    use super::*;
+
+    #[test]
+    fn a_tensor_of_the_right_name_and_another_type_is_refused() {
+        let dir = tempfile::Builder::new()
+            .prefix("graspline-split-")
+            .tempdir()
+            .unwrap();
+        let (labels, ids) = ([0u8; 8], [7u8; 16]);
+        let views = [
+            (
+                "label",
+                TensorView::new(Dtype::F32, vec![2], &labels).unwrap(),
+            ),
+            (
+                "object_id",
+                TensorView::new(Dtype::U64, vec![2], &ids).unwrap(),
+            ),
+        ];
+        let bytes = safetensors::serialize(views, None).unwrap();
+        std::fs::write(dir.path().join("train-00000.safetensors"), bytes).unwrap();
+        let split = Split::open(dir.path(), "train").unwrap();
+        assert_eq!(split.len, 2);
+        let err = split.u8s("label").unwrap_err().to_string();
+        assert!(err.contains("\"label\" is F32, expected U8"), "{err}");
+        assert_eq!(split.f32s("label").unwrap().0, [0.0, 0.0]);
+        assert_eq!(split.u64s("object_id").unwrap().len(), 2);
+        assert!(split.u8s("input").is_err());
     }
 }

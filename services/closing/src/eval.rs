@@ -28,6 +28,16 @@ pub struct ClosingScores {
     /// network would score. The rest is the ceiling camera's 2 mm pixels,
     /// quantised once before and once (elsewhere) after the motion.
     pub iou_ceiling: f64,
+    /// IoU over both channels of the predicted motion with the
+    /// simulator's width: what the motion alone costs.
+    pub iou_true_width: f64,
+    /// IoU over both channels of the simulator's width with no motion:
+    /// the baseline a motion prediction has to beat.
+    pub iou_still: f64,
+    /// IoU over both channels on the samples the simulator closed on.
+    pub iou_closed: f64,
+    /// IoU over both channels on the samples it pushed out.
+    pub iou_pushed_out: f64,
     /// MCC of closed (width > 0) against pushed out.
     pub mcc: f64,
     /// Closed, predicted closed.
@@ -53,8 +63,10 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
     let n = split.len.min(limit);
     let (view, geometry) = (GripperView::default(), GripperGeometry::default());
     let plane = SIDE * SIDE;
-    let (mut ig, mut ug, mut io, mut uo) = (0u64, 0u64, 0u64, 0u64);
-    let (mut ic, mut uc) = (0u64, 0u64);
+    let (mut gripper, mut object) = (Tally::default(), Tally::default());
+    let (mut ceiling, mut true_width, mut still) =
+        (Tally::default(), Tally::default(), Tally::default());
+    let mut by_label = [Tally::default(), Tally::default()];
     let (mut tp, mut fp, mut fn_, mut tn) = (0, 0, 0, 0);
     let idx: Vec<usize> = (0..n).collect();
     for chunk in idx.chunks(64) {
@@ -62,13 +74,12 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
         for (&i, o) in chunk.iter().zip(&outcomes) {
             let before = &inputs[i * 2 * plane..(i + 1) * 2 * plane];
             let target = &targets[i * 2 * plane..(i + 1) * 2 * plane];
-            let after = render(&before[plane..], o, &view, &geometry, VIEW_M_PER_PX);
-            let (a, b) = iou(&after[..plane], &target[..plane]);
-            ig += a as u64;
-            ug += b as u64;
-            let (a, b) = iou(&after[plane..], &target[plane..]);
-            io += a as u64;
-            uo += b as u64;
+            let draw =
+                |o: &ClosingOutcome| render(&before[plane..], o, &view, &geometry, VIEW_M_PER_PX);
+            let after = draw(o);
+            gripper.add(&after[..plane], &target[..plane]);
+            object.add(&after[plane..], &target[plane..]);
+            by_label[usize::from(labels[i] == 1)].add(&after, target);
             let t = &truth[i * 4..i * 4 + 4];
             let perfect = ClosingOutcome {
                 closed: labels[i] == 1,
@@ -77,15 +88,23 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
                 shift_m: [t[1], t[2]],
                 turn_rad: t[3],
             };
-            let best = render(&before[plane..], &perfect, &view, &geometry, VIEW_M_PER_PX);
-            for c in 0..2 {
-                let (a, b) = iou(
-                    &best[c * plane..(c + 1) * plane],
-                    &target[c * plane..(c + 1) * plane],
-                );
-                ic += a as u64;
-                uc += b as u64;
-            }
+            ceiling.add(&draw(&perfect), target);
+            true_width.add(
+                &draw(&ClosingOutcome {
+                    shift_m: o.shift_m,
+                    turn_rad: o.turn_rad,
+                    ..perfect
+                }),
+                target,
+            );
+            still.add(
+                &draw(&ClosingOutcome {
+                    shift_m: [0.0, 0.0],
+                    turn_rad: 0.0,
+                    ..perfect
+                }),
+                target,
+            );
             match (labels[i] == 1, o.closed) {
                 (true, true) => tp += 1,
                 (false, true) => fp += 1,
@@ -94,12 +113,19 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
             }
         }
     }
-    let ratio = |i: u64, u: u64| if u == 0 { 1.0 } else { i as f64 / u as f64 };
+    let both = Tally {
+        intersection: gripper.intersection + object.intersection,
+        union: gripper.union + object.union,
+    };
     Ok(ClosingScores {
-        iou: ratio(ig + io, ug + uo),
-        iou_gripper: ratio(ig, ug),
-        iou_object: ratio(io, uo),
-        iou_ceiling: ratio(ic, uc),
+        iou: both.ratio(),
+        iou_gripper: gripper.ratio(),
+        iou_object: object.ratio(),
+        iou_ceiling: ceiling.ratio(),
+        iou_true_width: true_width.ratio(),
+        iou_still: still.ratio(),
+        iou_closed: by_label[1].ratio(),
+        iou_pushed_out: by_label[0].ratio(),
         mcc: mcc(tp, fp, fn_, tn),
         tp,
         fp,
@@ -107,4 +133,27 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
         tn,
         samples: n,
     })
+}
+
+/// Pixels in both and in either of two images, summed over samples.
+#[derive(Debug, Default)]
+struct Tally {
+    intersection: u64,
+    union: u64,
+}
+
+impl Tally {
+    fn add(&mut self, a: &[u8], b: &[u8]) {
+        let (i, u) = iou(a, b);
+        self.intersection += u64::from(i);
+        self.union += u64::from(u);
+    }
+
+    fn ratio(&self) -> f64 {
+        if self.union == 0 {
+            1.0
+        } else {
+            self.intersection as f64 / self.union as f64
+        }
+    }
 }

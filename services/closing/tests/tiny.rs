@@ -1,18 +1,19 @@
 //! A tiny Closing network trained here on a tiny simulated dataset beats
 //! chance on held-out parts; bad weights files and inputs get clear errors.
 
-use std::path::PathBuf;
-
 use graspline_closing::eval::evaluate;
 use graspline_closing::net::{ClosingModel, train};
 use graspline_nets::train::TrainConfig;
 use graspline_proto::TwoChannelImage;
 use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
+use tempfile::TempDir;
 
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("graspline-closing-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// Removed with everything in it when dropped, pass or fail.
+fn dir(name: &str) -> TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("graspline-closing-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 #[test]
@@ -20,17 +21,16 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     let data = dir("tiny");
     let mut spec = DatasetSpec::new(DatasetKind::Closing, 3);
     (spec.n_train, spec.n_test) = (400, 100);
-    write_dataset(&spec, &data, &|_| {}).unwrap();
+    write_dataset(&spec, data.path(), &|_| {}).unwrap();
     let config = TrainConfig {
         epochs: 6,
         batch: 32,
         ..TrainConfig::default()
     };
-    let (vars, history) = train(&data, 4, &config, &|_, _, _| {}).unwrap();
+    let (vars, history) = train(data.path(), 4, &config, &|_, _, _| {}).unwrap();
     assert!(history.validation[history.best] < history.validation[0] || history.best == 0);
     let model = ClosingModel::from_vars(&vars, 4).unwrap();
-    let scores = evaluate(&model, &data, usize::MAX).unwrap();
-    std::fs::remove_dir_all(&data).ok();
+    let scores = evaluate(&model, data.path(), usize::MAX).unwrap();
     assert_eq!(scores.samples, 100);
     // Chance is MCC 0 on the balanced test split.
     assert!(scores.mcc > 0.2, "{scores:?}");
@@ -40,13 +40,13 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
 #[test]
 fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
     let d = dir("bad");
-    let missing = ClosingModel::load(&d.join("none.safetensors"), 16).unwrap_err();
+    let missing = ClosingModel::load(&d.path().join("none.safetensors"), 16).unwrap_err();
     assert!(
         missing.to_string().contains("none.safetensors"),
         "{missing}"
     );
-    std::fs::write(d.join("junk.safetensors"), b"junk").unwrap();
-    let junk = ClosingModel::load(&d.join("junk.safetensors"), 16).unwrap_err();
+    std::fs::write(d.path().join("junk.safetensors"), b"junk").unwrap();
+    let junk = ClosingModel::load(&d.path().join("junk.safetensors"), 16).unwrap_err();
     assert!(
         junk.to_string().contains("not a safetensors file"),
         "{junk}"
@@ -62,16 +62,15 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
         4,
     )
     .unwrap();
-    graspline_nets::weights::save(&vars, &d.join("w4.safetensors")).unwrap();
-    let wrong = ClosingModel::load(&d.join("w4.safetensors"), 16).unwrap_err();
+    graspline_nets::weights::save(&vars, &d.path().join("w4.safetensors")).unwrap();
+    let wrong = ClosingModel::load(&d.path().join("w4.safetensors"), 16).unwrap_err();
     assert!(
         wrong.to_string().contains("w4.safetensors")
             && wrong.to_string().contains("graspline train closing"),
         "{wrong}"
     );
-    let model = ClosingModel::load(&d.join("w4.safetensors"), 4).unwrap();
+    let model = ClosingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
     let small = TwoChannelImage::new(32, 32).unwrap();
     let err = model.predict(&[&small]).unwrap_err();
     assert!(err.to_string().contains("32 x 32"), "{err}");
-    std::fs::remove_dir_all(&d).ok();
 }

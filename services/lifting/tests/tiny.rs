@@ -1,18 +1,19 @@
 //! A tiny Lifting network trained here on a tiny simulated dataset beats
 //! chance on held-out parts; bad weights files and inputs get clear errors.
 
-use std::path::PathBuf;
-
 use graspline_lifting::net::{LiftingModel, PredictedMix, confusion, train};
 use graspline_nets::data::Split;
 use graspline_nets::train::TrainConfig;
 use graspline_proto::TwoChannelImage;
 use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
+use tempfile::TempDir;
 
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("graspline-lifting-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// Removed with everything in it when dropped, pass or fail.
+fn dir(name: &str) -> TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("graspline-lifting-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 #[test]
@@ -20,20 +21,20 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
     let data = dir("tiny");
     let mut spec = DatasetSpec::new(DatasetKind::Lifting, 3);
     (spec.n_train, spec.n_test) = (400, 100);
-    write_dataset(&spec, &data, &|_| {}).unwrap();
+    write_dataset(&spec, data.path(), &|_| {}).unwrap();
     let config = TrainConfig {
         epochs: 6,
         batch: 32,
         ..TrainConfig::default()
     };
     // Predicted images are refused unless there is one per sample...
-    let train_split = Split::open(&data, "train").unwrap();
+    let train_split = Split::open(data.path(), "train").unwrap();
     let (inputs, _) = train_split.u8s("input").unwrap();
     let short = PredictedMix {
         images: &inputs[..inputs.len() / 2],
         share: 0.5,
     };
-    let Err(err) = train(&data, 4, &config, Some(short), &|_, _, _| {}) else {
+    let Err(err) = train(data.path(), 4, &config, Some(short), &|_, _, _| {}) else {
         panic!("half the predicted images were accepted");
     };
     assert!(err.to_string().contains("predicted image bytes"), "{err}");
@@ -43,14 +44,13 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
         images: inputs,
         share: 0.5,
     };
-    let (vars, _) = train(&data, 4, &config, Some(mix), &|_, _, _| {}).unwrap();
+    let (vars, _) = train(data.path(), 4, &config, Some(mix), &|_, _, _| {}).unwrap();
     let model = LiftingModel::from_vars(&vars, 4).unwrap();
-    let test = Split::open(&data, "test").unwrap();
+    let test = Split::open(data.path(), "test").unwrap();
     let (images, _) = test.u8s("input").unwrap();
     let (labels, _) = test.u8s("label").unwrap();
     let (density, _) = test.f32s("density").unwrap();
     let c = confusion(&model, images, &density, labels).unwrap();
-    std::fs::remove_dir_all(&data).ok();
     assert_eq!(c.tp + c.fp + c.fn_ + c.tn, 100);
     assert!(c.mcc() > 0.2, "{c:?} mcc {}", c.mcc());
 }
@@ -58,7 +58,7 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
 #[test]
 fn missing_weights_and_wrong_inputs_are_refused_by_name() {
     let d = dir("bad");
-    let missing = LiftingModel::load(&d.join("none.safetensors"), 16).unwrap_err();
+    let missing = LiftingModel::load(&d.path().join("none.safetensors"), 16).unwrap_err();
     assert!(
         missing.to_string().contains("none.safetensors"),
         "{missing}"
@@ -73,16 +73,15 @@ fn missing_weights_and_wrong_inputs_are_refused_by_name() {
         4,
     )
     .unwrap();
-    graspline_nets::weights::save(&vars, &d.join("w4.safetensors")).unwrap();
-    let wrong = LiftingModel::load(&d.join("w4.safetensors"), 8).unwrap_err();
+    graspline_nets::weights::save(&vars, &d.path().join("w4.safetensors")).unwrap();
+    let wrong = LiftingModel::load(&d.path().join("w4.safetensors"), 8).unwrap_err();
     assert!(
         wrong.to_string().contains("graspline train lifting"),
         "{wrong}"
     );
-    let model = LiftingModel::load(&d.join("w4.safetensors"), 4).unwrap();
+    let model = LiftingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
     let err = model
         .predict(&[&TwoChannelImage::new(48, 64).unwrap()], &[7850.0])
         .unwrap_err();
     assert!(err.to_string().contains("48 x 64"), "{err}");
-    std::fs::remove_dir_all(&d).ok();
 }

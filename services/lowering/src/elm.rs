@@ -378,8 +378,11 @@ mod tests {
     #[test]
     fn a_saved_model_loads_back_identical_and_bad_files_are_named() {
         let (elm, _) = tiny();
-        let dir = std::env::temp_dir().join(format!("graspline-elm-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let tmp = tempfile::Builder::new()
+            .prefix("graspline-elm-")
+            .tempdir()
+            .unwrap();
+        let dir = tmp.path();
         let path = dir.join("elm.safetensors");
         elm.save(&path).unwrap();
         assert_eq!(Elm::load(&path).unwrap(), elm);

@@ -1,21 +1,18 @@
 //! Datasets: balanced, split by part, readable, and byte-identical for a
 //! seed whatever the number of threads.
 
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::path::Path;
 
 use graspline_sim::dataset::{DatasetKind, DatasetSpec, TEST_OBJECT_ID_BASE, write_dataset};
 use safetensors::SafeTensors;
+use tempfile::TempDir;
 
-fn temp_dir(tag: &str) -> PathBuf {
-    static NEXT: AtomicU32 = AtomicU32::new(0);
-    let dir = std::env::temp_dir().join(format!(
-        "graspline-ds-{}-{tag}-{}",
-        std::process::id(),
-        NEXT.fetch_add(1, Ordering::Relaxed)
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+/// Removed with everything in it when dropped.
+fn temp_dir(tag: &str) -> TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("graspline-ds-{tag}-"))
+        .tempdir()
+        .unwrap()
 }
 
 fn small(kind: DatasetKind, threads: usize) -> DatasetSpec {
@@ -48,9 +45,9 @@ fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
 fn the_same_seed_writes_byte_identical_files_on_one_or_two_threads() {
     for kind in [DatasetKind::Closing, DatasetKind::Lifting] {
         let (a, b) = (temp_dir("a"), temp_dir("b"));
-        write_dataset(&small(kind, 1), &a, &|_| {}).unwrap();
-        write_dataset(&small(kind, 2), &b, &|_| {}).unwrap();
-        let (fa, fb) = (files(&a), files(&b));
+        write_dataset(&small(kind, 1), a.path(), &|_| {}).unwrap();
+        write_dataset(&small(kind, 2), b.path(), &|_| {}).unwrap();
+        let (fa, fb) = (files(a.path()), files(b.path()));
         assert_eq!(
             fa.iter().map(|f| &f.0).collect::<Vec<_>>(),
             fb.iter().map(|f| &f.0).collect::<Vec<_>>()
@@ -73,16 +70,20 @@ fn the_same_seed_writes_byte_identical_files_on_one_or_two_threads() {
         let other = temp_dir("c");
         let mut spec = small(kind, 2);
         spec.seed = 8;
-        write_dataset(&spec, &other, &|_| {}).unwrap();
+        write_dataset(&spec, other.path(), &|_| {}).unwrap();
         let shard = |d: &Path| std::fs::read(d.join("train-00000.safetensors")).unwrap();
-        assert_ne!(shard(&a), shard(&other), "another seed, other data");
+        assert_ne!(
+            shard(a.path()),
+            shard(other.path()),
+            "another seed, other data"
+        );
     }
 }
 
 #[test]
 fn closing_sets_are_balanced_split_by_part_and_hold_what_the_manifest_says() {
     let dir = temp_dir("closing");
-    let manifest = write_dataset(&small(DatasetKind::Closing, 2), &dir, &|_| {}).unwrap();
+    let manifest = write_dataset(&small(DatasetKind::Closing, 2), dir.path(), &|_| {}).unwrap();
     assert_eq!(
         (manifest.train.positives, manifest.train.negatives),
         (12, 12)
@@ -110,7 +111,7 @@ fn closing_sets_are_balanced_split_by_part_and_hold_what_the_manifest_says() {
             "train-00002.safetensors"
         ]
     );
-    let bytes = std::fs::read(dir.join("train-00000.safetensors")).unwrap();
+    let bytes = std::fs::read(dir.path().join("train-00000.safetensors")).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     assert_eq!(st.tensor("input").unwrap().shape(), [10, 2, 64, 64]);
     assert_eq!(st.tensor("target").unwrap().shape(), [10, 2, 64, 64]);
@@ -127,7 +128,7 @@ fn closing_sets_are_balanced_split_by_part_and_hold_what_the_manifest_says() {
     for id in ids.data().chunks(8) {
         assert!(u64::from_le_bytes(id.try_into().unwrap()) < TEST_OBJECT_ID_BASE);
     }
-    assert!(dir.join("contact_sheet.png").exists());
+    assert!(dir.path().join("contact_sheet.png").exists());
 }
 
 #[test]
@@ -136,9 +137,9 @@ fn lowering_patches_are_51_px_with_the_grid_search_pose() {
     let mut spec = small(DatasetKind::Lowering, 2);
     spec.n_train = 0;
     spec.n_test = 2;
-    let manifest = write_dataset(&spec, &dir, &|_| {}).unwrap();
+    let manifest = write_dataset(&spec, dir.path(), &|_| {}).unwrap();
     assert_eq!((manifest.test.positives, manifest.test.negatives), (1, 1));
-    let bytes = std::fs::read(dir.join("test-00000.safetensors")).unwrap();
+    let bytes = std::fs::read(dir.path().join("test-00000.safetensors")).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     assert_eq!(st.tensor("patch").unwrap().shape(), [2, 51, 51]);
     let labels = st.tensor("label").unwrap().data().to_vec();

@@ -1,24 +1,41 @@
 //! Parts from PNG masks and polygon files, and the refusals a user sees.
 
-use std::path::PathBuf;
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::path::{Path, PathBuf};
 
 use graspline_proto::Material;
 use graspline_sim::load::{LoadError, part_from_json, part_from_png};
 use image::{GrayImage, Luma};
+use tempfile::TempDir;
 
-fn temp_path(name: &str) -> PathBuf {
-    static NEXT: AtomicU32 = AtomicU32::new(0);
-    let dir = std::env::temp_dir().join(format!(
-        "graspline-loaders-{}-{}",
-        std::process::id(),
-        NEXT.fetch_add(1, Ordering::Relaxed)
-    ));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+/// A file path in a directory of its own, removed with it when dropped.
+struct TempPath {
+    _dir: TempDir,
+    path: PathBuf,
 }
 
-fn png(w: u32, h: u32, white: impl Fn(u32, u32) -> bool) -> PathBuf {
+impl std::ops::Deref for TempPath {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl AsRef<Path> for TempPath {
+    fn as_ref(&self) -> &Path {
+        &self.path
+    }
+}
+
+fn temp_path(name: &str) -> TempPath {
+    let dir = tempfile::Builder::new()
+        .prefix("graspline-loaders-")
+        .tempdir()
+        .unwrap();
+    let path = dir.path().join(name);
+    TempPath { _dir: dir, path }
+}
+
+fn png(w: u32, h: u32, white: impl Fn(u32, u32) -> bool) -> TempPath {
     let path = temp_path("mask.png");
     GrayImage::from_fn(w, h, |x, y| Luma([if white(x, y) { 255 } else { 0 }]))
         .save(&path)
