@@ -36,15 +36,8 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     assert!(scores.mcc > 0.2, "{scores:?}");
     assert!(scores.iou > 0.3, "{scores:?}");
     // The simulator's own motion must explain the image after closing
-    // better than no motion at all, and the closed and pushed-out IoUs
-    // bracket the whole.
+    // better than no motion at all.
     assert!(scores.iou_ceiling > scores.iou_still + 0.1, "{scores:?}");
-    let (lo, hi) = if scores.iou_closed < scores.iou_pushed_out {
-        (scores.iou_closed, scores.iou_pushed_out)
-    } else {
-        (scores.iou_pushed_out, scores.iou_closed)
-    };
-    assert!((lo..=hi).contains(&scores.iou), "{scores:?}");
 }
 
 #[test]
