@@ -1,3 +1,9 @@
+// Training allocates and frees tensors of megabytes every step; glibc's
+// malloc hands them back to the kernel and faults them in again, which
+// took a third of a training step's time (perf). mimalloc keeps them.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() {
     std::process::exit(graspline::main_with_args(std::env::args_os()));
 }

@@ -1,8 +1,8 @@
 //! The convolutional encoder both networks use, and the batching of
 //! 2-channel images into its input.
 
-use candle_core::{Device, Module, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, VarBuilder, conv2d};
+use candle_core::{Device, Tensor};
+use candle_nn::VarBuilder;
 
 use crate::NetError;
 
@@ -10,27 +10,99 @@ use crate::NetError;
 pub const SIDE: usize = 64;
 
 /// Four stride-2 convolutions (w, 2w, 4w, 4w channels; 64 -> 4 px), ReLU,
-/// flattened. Variables `c1`..`c4`.
+/// flattened channel-major like candle's NCHW. Variables `c1`..`c4`, each
+/// a `weight` [out, in, k, k] and a `bias` [out], as `candle_nn::conv2d`
+/// names and shapes them.
+///
+/// The convolutions are a gather (`index_select`) and one matrix product
+/// each, activations kept pixel-major ([N, pixels, channels]), rather than
+/// candle's `conv2d`: candle 0.11 differentiates its conv2d with direct
+/// convolution loops (the kernel gradient as a convolution whose kernel is
+/// the whole output gradient), which took most of a training step
+/// (perf, RESULTS.md). Here both gradients are matrix products and the
+/// gather's gradient is a scatter-add, and the first layer's input, a
+/// constant, gets none. Same function, same weights files.
 #[derive(Debug)]
 pub struct Encoder {
-    convs: Vec<Conv2d>,
+    convs: Vec<Conv>,
+}
+
+/// One stride-2 convolution on a square, pixel-major input.
+#[derive(Debug)]
+struct Conv {
+    weight: Tensor,
+    bias: Tensor,
+    /// For each output pixel and kernel tap, the input pixel it reads
+    /// (`u32::MAX` in the zero padding, which `index_select` fills with 0
+    /// and `index_add` skips).
+    taps: Tensor,
+    out_pixels: usize,
+}
+
+impl Conv {
+    fn new(
+        vb: VarBuilder<'_>,
+        side: usize,
+        (cin, cout): (usize, usize),
+        kernel: usize,
+        padding: usize,
+    ) -> candle_core::Result<Self> {
+        let init = candle_nn::init::DEFAULT_KAIMING_NORMAL;
+        let weight = vb.get_with_hints((cout, cin, kernel, kernel), "weight", init)?;
+        let bias = vb.get_with_hints(cout, "bias", candle_nn::Init::Const(0.0))?;
+        let out_side = side / 2;
+        let mut taps = Vec::with_capacity(out_side * out_side * kernel * kernel);
+        for oy in 0..out_side {
+            for ox in 0..out_side {
+                for ky in 0..kernel {
+                    for kx in 0..kernel {
+                        let y = (2 * oy + ky).checked_sub(padding).filter(|&y| y < side);
+                        let x = (2 * ox + kx).checked_sub(padding).filter(|&x| x < side);
+                        taps.push(match (y, x) {
+                            (Some(y), Some(x)) => (y * side + x) as u32,
+                            _ => u32::MAX,
+                        });
+                    }
+                }
+            }
+        }
+        let n = taps.len();
+        Ok(Self {
+            weight,
+            bias,
+            taps: Tensor::from_vec(taps, n, vb.device())?,
+            out_pixels: out_side * out_side,
+        })
+    }
+
+    /// [N, pixels, in] to [N, pixels / 4, out].
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let (n, _, cin) = x.dims3()?;
+        let (cout, _, k, _) = self.weight.dims4()?;
+        // Columns ordered (ky, kx, channel), the weight permuted to match.
+        let cols = x
+            .index_select(&self.taps, 1)?
+            .reshape((n * self.out_pixels, k * k * cin))?;
+        let w = self
+            .weight
+            .permute((0, 2, 3, 1))?
+            .reshape((cout, k * k * cin))?;
+        cols.matmul(&w.t()?)?
+            .broadcast_add(&self.bias)?
+            .reshape((n, self.out_pixels, cout))
+    }
 }
 
 impl Encoder {
     /// `width` channels in the first layer.
     pub fn new(vb: &VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
-        let cfg = |padding| Conv2dConfig {
-            padding,
-            stride: 2,
-            ..Conv2dConfig::default()
-        };
         let w = width;
         Ok(Self {
             convs: vec![
-                conv2d(2, w, 5, cfg(2), vb.pp("c1"))?,
-                conv2d(w, 2 * w, 3, cfg(1), vb.pp("c2"))?,
-                conv2d(2 * w, 4 * w, 3, cfg(1), vb.pp("c3"))?,
-                conv2d(4 * w, 4 * w, 3, cfg(1), vb.pp("c4"))?,
+                Conv::new(vb.pp("c1"), SIDE, (2, w), 5, 2)?,
+                Conv::new(vb.pp("c2"), SIDE / 2, (w, 2 * w), 3, 1)?,
+                Conv::new(vb.pp("c3"), SIDE / 4, (2 * w, 4 * w), 3, 1)?,
+                Conv::new(vb.pp("c4"), SIDE / 8, (4 * w, 4 * w), 3, 1)?,
             ],
         })
     }
@@ -57,11 +129,13 @@ impl Encoder {
 
     /// [N, 2, 64, 64] in [0, 1] to [N, features].
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let mut h = x.clone();
-        for c in &self.convs {
-            h = c.forward(&h)?.relu()?;
+        let (n, c, h, w) = x.dims4()?;
+        let mut h = x.reshape((n, c, h * w))?.transpose(1, 2)?.contiguous()?;
+        for conv in &self.convs {
+            h = conv.forward(&h)?.relu()?;
         }
-        h.flatten_from(1)
+        // Channel-major, as candle's conv2d output flattens.
+        h.transpose(1, 2)?.flatten_from(1)
     }
 }
 
@@ -108,5 +182,106 @@ pub fn mcc(tp: u32, fp: u32, fn_: u32, tn: u32) -> f64 {
         0.0
     } else {
         (tp * tn - fp * fn_) / d
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{DType, Module};
+    use candle_nn::{Conv2dConfig, VarMap, conv2d};
+
+    use super::*;
+
+    /// candle's own conv2d on the same variables: the function the
+    /// gather-and-matmul encoder must compute, and whose weights files it
+    /// must read.
+    fn reference(vb: &VarBuilder<'_>, width: usize, x: &Tensor) -> candle_core::Result<Tensor> {
+        let w = width;
+        let cfg = |padding| Conv2dConfig {
+            padding,
+            stride: 2,
+            ..Conv2dConfig::default()
+        };
+        let convs = [
+            conv2d(2, w, 5, cfg(2), vb.pp("c1"))?,
+            conv2d(w, 2 * w, 3, cfg(1), vb.pp("c2"))?,
+            conv2d(2 * w, 4 * w, 3, cfg(1), vb.pp("c3"))?,
+            conv2d(4 * w, 4 * w, 3, cfg(1), vb.pp("c4"))?,
+        ];
+        let mut h = x.clone();
+        for c in &convs {
+            h = c.forward(&h)?.relu()?;
+        }
+        h.flatten_from(1)
+    }
+
+    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap()
+    }
+
+    #[test]
+    fn computes_candles_conv2d_and_its_gradients() {
+        let device = Device::Cpu;
+        let vars = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
+        let encoder = Encoder::new(&vb, 4).unwrap();
+        crate::weights::seeded_init(&vars, 3).unwrap();
+        // Non-zero biases, so that a bias added in the wrong place shows.
+        for (name, var) in vars.data().lock().unwrap().iter() {
+            if name.ends_with("bias") {
+                let n = var.elem_count();
+                let b: Vec<f32> = (0..n).map(|k| 0.05 * (k as f32 - 1.5)).collect();
+                var.set(&Tensor::from_vec(b, n, &device).unwrap()).unwrap();
+            }
+        }
+        let x = Tensor::rand(0f32, 1f32, (3, 2, SIDE, SIDE), &device).unwrap();
+        let ours = encoder.forward(&x).unwrap();
+        let theirs = reference(&vb, 4, &x).unwrap();
+        assert_eq!(ours.dims(), [3, Encoder::features(4)]);
+        let scale: f32 = theirs
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        assert!(
+            scale > 0.1,
+            "the reference output is not all zero ({scale})"
+        );
+        assert!(max_abs_diff(&ours, &theirs) < 1e-4 * scale);
+
+        // A loss that weighs each feature differently, so a permuted
+        // feature order cannot hide.
+        let weights = Tensor::rand(0f32, 1f32, ours.dims(), &device).unwrap();
+        let g_ours = (ours * &weights)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let g_theirs = (theirs * &weights)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        for var in vars.all_vars() {
+            let a = g_ours.get(&var).expect("every variable gets a gradient");
+            let b = g_theirs.get(&var).unwrap();
+            let scale: f32 = b.abs().unwrap().max_all().unwrap().to_scalar().unwrap();
+            assert!(
+                max_abs_diff(a, b) <= 1e-4 * scale.max(1e-3),
+                "{:?}",
+                var.dims()
+            );
+        }
     }
 }
