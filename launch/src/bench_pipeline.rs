@@ -93,7 +93,7 @@ fn throughput(objects: u64, seed: u64, lowering: u16, implementation: &str) -> a
     }
     let end = Instant::now();
     s.shutdown()?;
-    s.remove_logs()?;
+    s.remove_logs();
     let (t0, n0) = first.context("no object finished")?;
     Ok((objects - n0) as f64 / end.duration_since(t0).as_secs_f64())
 }
@@ -122,7 +122,7 @@ fn latency_processes(objects: &[graspline_proto::ObjectImage]) -> anyhow::Result
         ms.push(t0.elapsed().as_secs_f64() * 1e3);
     }
     s.shutdown()?;
-    s.remove_logs()?;
+    s.remove_logs();
     Ok(ms)
 }
 

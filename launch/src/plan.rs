@@ -410,7 +410,7 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         });
         supervisor.shutdown()?;
         if result.is_ok() {
-            supervisor.remove_logs()?;
+            supervisor.remove_logs();
         }
         result?
     };

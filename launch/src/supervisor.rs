@@ -559,10 +559,12 @@ impl Supervisor {
     }
 
     /// Deletes the log directory: for throwaway runs (`plan`, `bench`)
-    /// once they ended well; a failed one keeps its logs to read.
-    pub fn remove_logs(&self) -> anyhow::Result<()> {
-        std::fs::remove_dir_all(&self.options.log_dir)
-            .with_context(|| format!("removing {}", self.options.log_dir.display()))
+    /// once they ended well; a failed one keeps its logs to read. A
+    /// folder that cannot be deleted is a warning: the run's results stand.
+    pub fn remove_logs(&self) {
+        if let Err(e) = std::fs::remove_dir_all(&self.options.log_dir) {
+            tracing::warn!("could not remove {}: {e}", self.options.log_dir.display());
+        }
     }
 
     /// Stops every process in order and waits for each.
