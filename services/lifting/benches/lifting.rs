@@ -7,6 +7,10 @@ use graspline_lifting::net::{LiftingModel, LiftingNet};
 use graspline_nets::{DType, Device, VarMap};
 use graspline_proto::TwoChannelImage;
 
+// The allocator `graspline stage` serves with.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn bench(c: &mut Criterion) {
     let vars = VarMap::new();
     LiftingNet::new(
