@@ -215,6 +215,17 @@ mod tests {
         h.flatten_from(1)
     }
 
+    /// Values in [0, 1) that look random but are the same on every run
+    /// (candle's CPU generator cannot be seeded).
+    fn scatter<S: Into<candle_core::Shape>>(shape: S, salt: u64) -> Tensor {
+        let shape = shape.into();
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(salt);
+        let v: Vec<f32> = (0..shape.elem_count())
+            .map(|_| rand::Rng::random::<f32>(&mut rng))
+            .collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
     fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
         (a - b)
             .unwrap()
@@ -241,7 +252,7 @@ mod tests {
                 var.set(&Tensor::from_vec(b, n, &device).unwrap()).unwrap();
             }
         }
-        let x = Tensor::rand(0f32, 1f32, (3, 2, SIDE, SIDE), &device).unwrap();
+        let x = scatter((3, 2, SIDE, SIDE), 1);
         let ours = encoder.forward(&x).unwrap();
         let theirs = reference(&vb, 4, &x).unwrap();
         assert_eq!(ours.dims(), [3, Encoder::features(4)]);
@@ -260,7 +271,7 @@ mod tests {
 
         // A loss that weighs each feature differently, so a permuted
         // feature order cannot hide.
-        let weights = Tensor::rand(0f32, 1f32, ours.dims(), &device).unwrap();
+        let weights = scatter(ours.dims(), 2);
         let g_ours = (ours * &weights)
             .unwrap()
             .sum_all()
