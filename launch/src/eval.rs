@@ -219,6 +219,12 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         "closed vs pushed out: tp {} fp {} fn {} tn {}, MCC {:.4}",
         scores.tp, scores.fp, scores.fn_, scores.tn, scores.mcc
     );
+    if let Some(s) = &scores.serving {
+        println!(
+            "from the serving chain's images before closing (2 mm ceiling mask): IoU {:.4} (gripper {:.4}, object {:.4}; the simulator's own motion {:.4}), tp {} fp {} fn {} tn {}, MCC {:.4}",
+            s.iou, s.iou_gripper, s.iou_object, s.iou_ceiling, s.tp, s.fp, s.fn_, s.tn, s.mcc
+        );
+    }
     Ok(())
 }
 

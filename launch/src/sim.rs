@@ -43,6 +43,18 @@ pub struct DatasetArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Which camera draws the Closing and Lifting images: `gripper` (the
+    /// paper's camera between the tips; Closing sets also keep the
+    /// serving chain's image) or `ceiling` (both images through the
+    /// serving chain from the 2 mm ceiling mask).
+    #[arg(long, value_enum, default_value_t = CameraArg::Gripper)]
+    camera: CameraArg,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum CameraArg {
+    Gripper,
+    Ceiling,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -227,7 +239,7 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
 
 fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
     use anyhow::Context;
-    use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
+    use graspline_sim::dataset::{DatasetKind, DatasetSpec, ViewCamera, write_dataset};
 
     let kind = match args.kind {
         KindArg::Lowering => DatasetKind::Lowering,
@@ -238,6 +250,10 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
     spec.n_train = args.n.unwrap_or(spec.n_train);
     spec.n_test = args.n_test.unwrap_or(spec.n_test);
     spec.parts_train = args.parts.unwrap_or(spec.parts_train);
+    spec.camera = match args.camera {
+        CameraArg::Gripper => ViewCamera::Gripper,
+        CameraArg::Ceiling => ViewCamera::Ceiling,
+    };
     if spec.parts_train == 0 {
         bail!("--parts must be at least 1");
     }

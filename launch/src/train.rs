@@ -15,9 +15,21 @@ pub enum TrainCommand {
     /// The Lowering Model's gripper-image ELM.
     Lowering(LoweringArgs),
     /// The Closing network, from `graspline sim dataset --kind closing`.
-    Closing(NetArgs),
+    Closing(ClosingArgs),
     /// The Lifting network, from `graspline sim dataset --kind lifting`.
     Lifting(LiftingArgs),
+}
+
+#[derive(clap::Args)]
+pub struct ClosingArgs {
+    #[command(flatten)]
+    net: NetArgs,
+    /// Share of training draws that read the serving chain's image before
+    /// closing (from the 2 mm ceiling mask, what the stage sees when it
+    /// runs) instead of the gripper camera's; 0 trains on the gripper
+    /// camera's alone.
+    #[arg(long, default_value_t = 0.0)]
+    ceiling_share: f64,
 }
 
 #[derive(clap::Args)]
@@ -61,9 +73,11 @@ pub fn run(command: &TrainCommand) -> anyhow::Result<()> {
     match command {
         TrainCommand::Lowering(args) => lowering(args),
         TrainCommand::Closing(args) => network(
-            args,
+            &args.net,
             graspline_closing::net::default_model_path(),
-            &graspline_closing::net::train,
+            &|dir, width, config, progress| {
+                graspline_closing::net::train(dir, width, config, args.ceiling_share, progress)
+            },
         ),
         TrainCommand::Lifting(args) => lifting(args),
     }

@@ -176,6 +176,67 @@ impl GripperView {
     }
 }
 
+impl GripperView {
+    /// The gripper camera itself, as the paper's training data was made:
+    /// the 2-channel image at gripper `pose` drawn straight from the part's
+    /// outline (`polygon`, placed in image metres) at the gripper camera's
+    /// own pixel, `zoom` times finer than the ceiling's, instead of from a
+    /// ceiling mask. Each output pixel is the coverage of
+    /// `ceil(crop_px / out_px)`^2 sample points (4 x 4 at the defaults: a
+    /// 256-pixel crop, 0.37 mm sampling). Serving has only the ceiling
+    /// mask and uses [`Self::render`]; this one gives the simulator images
+    /// whose edges are not re-quantised on the 2 mm ceiling grid, so the
+    /// image after closing is the image before it moved.
+    pub fn render_outline(
+        &self,
+        polygon: &Polygon,
+        m_per_px: Real,
+        pose: &GripperPose2,
+        tips: &GripperGeometry,
+        tip_gap_m: Real,
+    ) -> TwoChannelImage {
+        let fov = self.fov_m(m_per_px);
+        let ss = (self.crop_px / self.out_px as Real).ceil().max(1.0) as u32;
+        let n = self.out_px * ss;
+        let step = fov / n as Real;
+        let into_gripper = pose.frame().inverse();
+        let points: Vec<Point> = polygon.points().iter().map(|p| into_gripper * p).collect();
+        let mut counts = vec![0u32; (self.out_px * self.out_px) as usize];
+        let mut crossings: Vec<Real> = Vec::new();
+        for j in 0..n {
+            // Even-odd scanline through the sample centres of row j: a
+            // sample is inside when its centre is (as the ceiling camera).
+            let y = (j as Real + 0.5) * step - fov / 2.0;
+            crossings.clear();
+            for (k, a) in points.iter().enumerate() {
+                let b = points[(k + 1) % points.len()];
+                if (a.y <= y) != (b.y <= y) {
+                    crossings.push(a.x + (y - a.y) * (b.x - a.x) / (b.y - a.y));
+                }
+            }
+            crossings.sort_by(Real::total_cmp);
+            let row = (j / ss * self.out_px) as usize;
+            for span in crossings.chunks_exact(2) {
+                // Samples i with span[0] <= x_i < span[1].
+                let first = ((span[0] + fov / 2.0) / step - 0.5).ceil().max(0.0) as u32;
+                let end = (((span[1] + fov / 2.0) / step - 0.5).ceil().max(0.0) as u32).min(n);
+                for i in first..end {
+                    counts[row + (i / ss) as usize] += 1;
+                }
+            }
+        }
+        let full = ss * ss;
+        let mut image =
+            TwoChannelImage::new(self.out_px, self.out_px).expect("out_px is a valid size");
+        let (gripper, object) = image.planes_mut();
+        gripper.copy_from_slice(&self.tips_plane(m_per_px, tips, tip_gap_m));
+        for (o, c) in object.iter_mut().zip(counts) {
+            *o = ((c * 255 + full / 2) / full) as u8;
+        }
+        image
+    }
+}
+
 /// Centre of mass (in gripper-frame metres) and principal axis angle of an
 /// image channel, weighting pixels by value; `None` for an empty channel.
 /// Comparing the object channel before and after closing gives the motion
@@ -236,6 +297,66 @@ mod tests {
         let mask = cam.render(&square(0.04), &cam.centred()).unwrap();
         assert_eq!(mask.count_ones(), 400);
         assert!(mask.get(64, 64) && !mask.get(64 - 11, 64));
+    }
+
+    #[test]
+    fn the_gripper_camera_draws_the_outline_as_a_fine_ceiling_mask_would() {
+        // The outline drawn straight at the gripper camera's pixel must
+        // agree with a ceiling mask 4x finer (the same sample points)
+        // pushed through the serving chain.
+        let part = Polygon::new(
+            vec![
+                Point::new(-0.021, -0.013),
+                Point::new(0.017, -0.018),
+                Point::new(0.024, 0.011),
+                Point::new(0.002, 0.004),
+                Point::new(-0.012, 0.019),
+            ],
+            &ShapeLimits::default(),
+        )
+        .unwrap();
+        let cam = CeilingCamera::default();
+        let pose = GripperPose2 {
+            centre: cam.centred() * Point::new(0.003, -0.002),
+            theta_rad: 0.7,
+            b_m: 0.05,
+        };
+        let view = GripperView::default();
+        let g = GripperGeometry::default();
+        let placed = part.transformed(&cam.centred());
+        let direct = view.render_outline(&placed, cam.m_per_px, &pose, &g, 0.05);
+        let fine = CeilingCamera {
+            size_px: 128 * 16,
+            m_per_px: cam.m_per_px / 16.0,
+        };
+        let mask = fine.render(&placed, &Isometry::identity()).unwrap();
+        let chain = GripperView {
+            supersample: 4,
+            ..view
+        };
+        // The chain's field of view scales with the ceiling pixel; keep
+        // it at the coarse camera's by zooming out as much.
+        let chain = GripperView {
+            zoom: chain.zoom / 16.0,
+            ..chain
+        };
+        let fine_image = chain.render(&mask, fine.m_per_px, &pose, &g, 0.05);
+        assert!(direct.gripper() == view.tips_plane(cam.m_per_px, &g, 0.05).as_slice());
+        let worst = direct
+            .object()
+            .iter()
+            .zip(fine_image.object())
+            .map(|(&a, &b)| (a as i32 - b as i32).abs())
+            .max()
+            .unwrap();
+        // A 1/16-pixel ceiling grid moves each sample by at most 0.06 mm.
+        assert!(worst <= 64, "largest coverage difference {worst}");
+        let set = direct.object().iter().filter(|&&v| v >= 128).count();
+        let expected = part.area() / (view.fov_m(cam.m_per_px) / 64.0).powi(2);
+        assert!(
+            (set as Real - expected).abs() / expected < 0.03,
+            "{set} pixels vs {expected}"
+        );
     }
 
     #[test]

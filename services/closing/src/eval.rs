@@ -25,8 +25,10 @@ pub struct ClosingScores {
     pub iou_object: f64,
     /// IoU over both channels of the simulator's own width and motion
     /// rendered the same way (the before image warped): what a perfect
-    /// network would score. The rest is the ceiling camera's 2 mm pixels,
-    /// quantised once before and once (elsewhere) after the motion.
+    /// network would score. The rest is pixels: on a set drawn through
+    /// the serving chain, the ceiling camera's 2 mm pixels, quantised once
+    /// before and once (elsewhere) after the motion; on a gripper camera
+    /// set, the warp's resampling of its finer edges.
     pub iou_ceiling: f64,
     /// IoU over both channels of the predicted motion with the
     /// simulator's width: what the motion alone costs.
@@ -51,6 +53,36 @@ pub struct ClosingScores {
     pub tn: u32,
     /// Test samples.
     pub samples: usize,
+    /// On a set made by the gripper camera (the paper's measure, the
+    /// scores above), the same against the same truth from the serving
+    /// chain's image before closing (`input_ceiling`: the 2 mm ceiling
+    /// mask, what the stage reads when it runs); absent on a set drawn
+    /// through the serving chain alone (then the scores above are those).
+    pub serving: Option<ServingScores>,
+}
+
+/// The headline scores from the serving chain's images before closing.
+#[derive(Debug, Clone, Serialize)]
+pub struct ServingScores {
+    /// IoU over both channels together.
+    pub iou: f64,
+    /// IoU of the gripper channel.
+    pub iou_gripper: f64,
+    /// IoU of the object channel.
+    pub iou_object: f64,
+    /// IoU of the simulator's own width and motion on these images.
+    pub iou_ceiling: f64,
+    /// MCC of closed against pushed out.
+    pub mcc: f64,
+    /// Closed, predicted closed.
+    pub tp: u32,
+    /// Pushed out, predicted closed.
+    pub fp: u32,
+    /// Closed, predicted pushed out.
+    #[serde(rename = "fn")]
+    pub fn_: u32,
+    /// Pushed out, predicted pushed out.
+    pub tn: u32,
 }
 
 /// Scores `model` on `dir`'s test split (`limit` samples at most).
@@ -61,6 +93,34 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
     let (labels, _) = split.u8s("label")?;
     let (truth, _) = split.f32s("outcome")?;
     let n = split.len.min(limit);
+    let mut scores = score(model, inputs, targets, labels, &truth, n)?;
+    if split.tensors.iter().any(|c| c.name == "input_ceiling") {
+        let (serving, _) = split.u8s("input_ceiling")?;
+        let s = score(model, serving, targets, labels, &truth, n)?;
+        scores.serving = Some(ServingScores {
+            iou: s.iou,
+            iou_gripper: s.iou_gripper,
+            iou_object: s.iou_object,
+            iou_ceiling: s.iou_ceiling,
+            mcc: s.mcc,
+            tp: s.tp,
+            fp: s.fp,
+            fn_: s.fn_,
+            tn: s.tn,
+        });
+    }
+    Ok(scores)
+}
+
+/// The scores of the first `n` samples, predicting from `inputs`.
+fn score(
+    model: &ClosingModel,
+    inputs: &[u8],
+    targets: &[u8],
+    labels: &[u8],
+    truth: &[f32],
+    n: usize,
+) -> Result<ClosingScores, NetError> {
     let (view, geometry) = (GripperView::default(), GripperGeometry::default());
     let plane = SIDE * SIDE;
     let (mut gripper, mut object) = (Tally::default(), Tally::default());
@@ -132,6 +192,7 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
         fn_,
         tn,
         samples: n,
+        serving: None,
     })
 }
 

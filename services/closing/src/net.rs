@@ -31,7 +31,7 @@ use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{Encoder, batch, pack};
-use graspline_nets::mirror::{Mirror, batch_mirrored};
+use graspline_nets::mirror::{Mirror, batch_mirrored, sample_hash};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
@@ -95,10 +95,16 @@ impl ClosingNet {
 }
 
 /// Trains on `dir`'s train split; returns the variables and the history.
+///
+/// `ceiling_share` of the training draws read the serving chain's image
+/// before closing (`input_ceiling`, drawn from the 2 mm ceiling mask,
+/// what the stage sees when it runs) instead of the gripper camera's
+/// (`input`), so the network meets both; validation reads `input`.
 pub fn train(
     dir: &Path,
     width: usize,
     config: &TrainConfig,
+    ceiling_share: f64,
     progress: &dyn Fn(usize, usize, usize),
 ) -> Result<(VarMap, History), NetError> {
     let split = Split::open(dir, "train")?;
@@ -109,6 +115,21 @@ pub fn train(
             dir.display()
         )));
     }
+    if !(0.0..=1.0).contains(&ceiling_share) {
+        return Err(NetError::Input(format!(
+            "the share of serving-chain images must be in [0, 1], got {ceiling_share}"
+        )));
+    }
+    let ceiling = if ceiling_share > 0.0 {
+        let (images, _) = split.u8s("input_ceiling").map_err(|e| {
+            NetError::Input(format!(
+                "{e} (a share of serving-chain images needs a set made with `--camera gripper`)"
+            ))
+        })?;
+        Some(images)
+    } else {
+        None
+    };
     let (labels, _) = split.u8s("label")?;
     let (outcome, _) = split.f32s("outcome")?;
     let groups = split.u64s("object_id")?;
@@ -125,7 +146,21 @@ pub fn train(
             .iter()
             .map(|&i| step.map_or_else(Mirror::default, |s| Mirror::draw(config.seed, s, i)))
             .collect();
-        let out = net.forward(&batch_mirrored(inputs, idx, &mirrors, &device)?)?;
+        let x = match (&ceiling, step) {
+            (Some(ceiling), Some(s)) => {
+                let plane = 2 * SIDE * SIDE;
+                let mut picked = Vec::with_capacity(idx.len() * plane);
+                for &i in idx {
+                    let u = (sample_hash(!config.seed, s, i) >> 11) as f64 / (1u64 << 53) as f64;
+                    let source = if u < ceiling_share { ceiling } else { inputs };
+                    picked.extend_from_slice(&source[i * plane..(i + 1) * plane]);
+                }
+                let local: Vec<usize> = (0..idx.len()).collect();
+                batch_mirrored(&picked, &local, &mirrors, &device)?
+            }
+            _ => batch_mirrored(inputs, idx, &mirrors, &device)?,
+        };
+        let out = net.forward(&x)?;
         let n = idx.len();
         let closed: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
         // Per sample: width, shift x, shift y, turn (mirrored, scaled),

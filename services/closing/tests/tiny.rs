@@ -27,7 +27,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
         batch: 32,
         ..TrainConfig::default()
     };
-    let (vars, history) = train(data.path(), 4, &config, &|_, _, _| {}).unwrap();
+    let (vars, history) = train(data.path(), 4, &config, 0.5, &|_, _, _| {}).unwrap();
     assert!(history.validation[history.best] < history.validation[0] || history.best == 0);
     let model = ClosingModel::from_vars(&vars, 4).unwrap();
     let scores = evaluate(&model, data.path(), usize::MAX).unwrap();
@@ -38,6 +38,11 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     // The simulator's own motion must explain the image after closing
     // better than no motion at all.
     assert!(scores.iou_ceiling > scores.iou_still + 0.1, "{scores:?}");
+    // A gripper camera set scores from the serving chain's images too,
+    // against the same truth, and those edges are coarser.
+    let serving = scores.serving.as_ref().expect("gripper camera set");
+    assert!(serving.mcc > 0.2, "{scores:?}");
+    assert!(serving.iou_ceiling < scores.iou_ceiling, "{scores:?}");
 }
 
 #[test]

@@ -25,6 +25,23 @@ use crate::lifting;
 use crate::objects::{Part, default_set};
 use crate::stage::{GroundTruth, LoweringGrid, PlacedPart, Verdict};
 
+/// Which camera draws the Closing and Lifting datasets' images.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ViewCamera {
+    /// The paper's: a gripper camera draws the images before and after
+    /// closing straight from the part's outline
+    /// ([`GripperView::render_outline`]), so the image after closing is
+    /// the image before it, moved. Closing sets also carry the serving
+    /// chain's image before closing (`input_ceiling`), from the 2 mm
+    /// ceiling mask, which is all a cell has when it runs.
+    #[default]
+    Gripper,
+    /// Both images through the serving chain from ceiling masks (the
+    /// after image is the moved part re-drawn on the 2 mm grid).
+    Ceiling,
+}
+
 /// Which model a dataset is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -77,6 +94,8 @@ pub struct DatasetSpec {
     pub view: GripperView,
     /// Side of the model input image (from `view`), for the manifest.
     pub image_px: u32,
+    /// Which camera draws the Closing and Lifting images.
+    pub camera: ViewCamera,
     /// Lowering search grid.
     #[serde(skip)]
     pub grid: LoweringGrid,
@@ -100,6 +119,7 @@ impl DatasetSpec {
             sim: SimConfig::default(),
             image_px: view.out_px,
             view,
+            camera: ViewCamera::default(),
             grid: LoweringGrid::default(),
         }
     }
@@ -326,35 +346,48 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
     let m_per_px = placed.camera.m_per_px;
     let r = closing::close(&placed.part, &grasp, &spec.gripper, &spec.sim);
     let moved = placed.part.polygon.transformed(&r.object_motion(&grasp));
-    let after_mask = placed
-        .camera
-        .render(&moved, &Isometry::identity())
-        .expect("valid size");
-    let after = spec.view.render(
-        &after_mask,
-        m_per_px,
-        &grasp.pose(),
-        &spec.gripper.geometry,
-        r.final_width_m,
-    );
-    match spec.kind {
-        DatasetKind::Closing => {
-            let before = spec.view.render(
-                &w.masks[k],
+    let geometry = &spec.gripper.geometry;
+    // What serving's Closing Model reads: the ceiling mask through the chain.
+    let serving_before = spec
+        .view
+        .render(&w.masks[k], m_per_px, &grasp.pose(), geometry, b);
+    let (before, after) = match spec.camera {
+        ViewCamera::Gripper => (
+            spec.view
+                .render_outline(&placed.part.polygon, m_per_px, &grasp.pose(), geometry, b),
+            spec.view
+                .render_outline(&moved, m_per_px, &grasp.pose(), geometry, r.final_width_m),
+        ),
+        ViewCamera::Ceiling => {
+            let after_mask = placed
+                .camera
+                .render(&moved, &Isometry::identity())
+                .expect("valid size");
+            let after = spec.view.render(
+                &after_mask,
                 m_per_px,
                 &grasp.pose(),
-                &spec.gripper.geometry,
-                b,
+                geometry,
+                r.final_width_m,
             );
+            (serving_before.clone(), after)
+        }
+    };
+    match spec.kind {
+        DatasetKind::Closing => {
             // The part's rigid motion in the gripper frame about the
             // gripper centre: q -> R(turn) q + shift.
             let com = Vector::new(r.object_com[0], r.object_com[1]);
             let com0 = com - Vector::new(r.object_shift_m[0], r.object_shift_m[1]);
             let shift = com - Rotation2::new(r.object_turn_rad) * com0;
+            let mut images = vec![before.as_bytes().to_vec(), after.as_bytes().to_vec()];
+            if spec.camera == ViewCamera::Gripper {
+                images.push(serving_before.as_bytes().to_vec());
+            }
             Some(Sample {
                 positive: !r.pushed_out,
                 object_id,
-                images: vec![before.as_bytes().to_vec(), after.as_bytes().to_vec()],
+                images,
                 floats: vec![r.final_width_m, shift.x, shift.y, r.object_turn_rad],
             })
         }
@@ -363,19 +396,16 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
                 return None;
             }
             let l = lifting::lift(&placed.part, &r, &spec.gripper, &spec.sim);
-            // The image before closing too: what the Closing Model reads,
-            // so the Lifting Model can be scored on its predictions.
-            let before = spec.view.render(
-                &w.masks[k],
-                m_per_px,
-                &grasp.pose(),
-                &spec.gripper.geometry,
-                b,
-            );
             Some(Sample {
                 positive: l.holds,
                 object_id,
-                images: vec![after.as_bytes().to_vec(), before.as_bytes().to_vec()],
+                // The image before closing too, as serving's Closing Model
+                // reads it, so the Lifting Model can be scored on (and
+                // trained with) its predictions.
+                images: vec![
+                    after.as_bytes().to_vec(),
+                    serving_before.as_bytes().to_vec(),
+                ],
                 // The density: the camera cannot see the material, and the
                 // weight it gives decides whether the grip holds.
                 floats: vec![l.utilisation, placed.part.physics.density_kg_m3],
@@ -396,15 +426,23 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
             t("pose", "F32", vec![3]),
             t("object_id", "U64", vec![]),
         ],
-        DatasetKind::Closing => vec![
-            t("input", "U8", vec![2, s, s]),
-            t("target", "U8", vec![2, s, s]),
-            t("label", "U8", vec![]),
-            // final_width_m, then the part's motion in the gripper frame
-            // about its centre: shift_x_m, shift_y_m, turn_rad.
-            t("outcome", "F32", vec![4]),
-            t("object_id", "U64", vec![]),
-        ],
+        DatasetKind::Closing => {
+            let mut tensors = vec![
+                t("input", "U8", vec![2, s, s]),
+                t("target", "U8", vec![2, s, s]),
+            ];
+            if spec.camera == ViewCamera::Gripper {
+                tensors.push(t("input_ceiling", "U8", vec![2, s, s]));
+            }
+            tensors.extend([
+                t("label", "U8", vec![]),
+                // final_width_m, then the part's motion in the gripper
+                // frame about its centre: shift_x_m, shift_y_m, turn_rad.
+                t("outcome", "F32", vec![4]),
+                t("object_id", "U64", vec![]),
+            ]);
+            tensors
+        }
         DatasetKind::Lifting => vec![
             t("input", "U8", vec![2, s, s]),
             t("before", "U8", vec![2, s, s]),

@@ -3,7 +3,9 @@
 
 use std::path::Path;
 
-use graspline_sim::dataset::{DatasetKind, DatasetSpec, TEST_OBJECT_ID_BASE, write_dataset};
+use graspline_sim::dataset::{
+    DatasetKind, DatasetSpec, TEST_OBJECT_ID_BASE, ViewCamera, write_dataset,
+};
 use safetensors::SafeTensors;
 use tempfile::TempDir;
 
@@ -115,6 +117,26 @@ fn closing_sets_are_balanced_split_by_part_and_hold_what_the_manifest_says() {
     let st = SafeTensors::deserialize(&bytes).unwrap();
     assert_eq!(st.tensor("input").unwrap().shape(), [10, 2, 64, 64]);
     assert_eq!(st.tensor("target").unwrap().shape(), [10, 2, 64, 64]);
+    // The gripper camera's image before closing and the serving chain's
+    // (from the 2 mm ceiling mask) show the same part, the chain's with
+    // coarser edges.
+    let fine = st.tensor("input").unwrap();
+    let coarse = st.tensor("input_ceiling").unwrap();
+    assert_eq!(coarse.shape(), [10, 2, 64, 64]);
+    let plane = 64 * 64;
+    for (f, c) in fine
+        .data()
+        .chunks(2 * plane)
+        .zip(coarse.data().chunks(2 * plane))
+    {
+        assert_eq!(f[..plane], c[..plane], "the same tips");
+        let (f, c) = (&f[plane..], &c[plane..]);
+        assert_ne!(f, c);
+        let both = f.iter().zip(c).filter(|(a, b)| **a >= 128 && **b >= 128);
+        let either = f.iter().zip(c).filter(|(a, b)| **a >= 128 || **b >= 128);
+        let iou = both.count() as f64 / either.count() as f64;
+        assert!(iou > 0.7, "object channels IoU {iou}");
+    }
     let labels = st.tensor("label").unwrap();
     assert_eq!(labels.shape(), [10]);
     let outcomes = st.tensor("outcome").unwrap();
@@ -129,6 +151,19 @@ fn closing_sets_are_balanced_split_by_part_and_hold_what_the_manifest_says() {
         assert!(u64::from_le_bytes(id.try_into().unwrap()) < TEST_OBJECT_ID_BASE);
     }
     assert!(dir.path().join("contact_sheet.png").exists());
+}
+
+#[test]
+fn a_set_drawn_through_the_serving_chain_has_no_second_image_before_closing() {
+    let dir = temp_dir("ceiling");
+    let mut spec = small(DatasetKind::Closing, 2);
+    spec.camera = ViewCamera::Ceiling;
+    (spec.n_train, spec.n_test) = (0, 4);
+    write_dataset(&spec, dir.path(), &|_| {}).unwrap();
+    let bytes = std::fs::read(dir.path().join("test-00000.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    assert_eq!(st.tensor("input").unwrap().shape(), [4, 2, 64, 64]);
+    assert!(st.tensor("input_ceiling").is_err());
 }
 
 #[test]

@@ -1,0 +1,105 @@
+//! How much of the image after closing can be predicted at all: each
+//! grasp of the closing test parts is simulated twice, the second time with
+//! the gripper moved by less than the gripper camera resolves (default
+//! 0.1 mm, a quarter of its 0.37 mm pixel, in a random direction), and the
+//! two images after closing are compared as `graspline eval closing` does
+//! (IoU over both channels, pixels at half coverage or more, pooled).
+//! A network reading the image before closing sees the same picture twice
+//! and can give one answer; where the simulator's answers differ, it
+//! cannot score more than about (1 + IoU of the pair) / 2.
+//!
+//! `cargo run --release -p graspline-sim --example closing_spread -- [N] [JITTER_MM]`
+
+use graspline_camera::GripperView;
+use graspline_geometry::math::{Point, Real, unit};
+use graspline_sim::calibrate::random_point;
+use graspline_sim::closing::close;
+use graspline_sim::objects::default_set;
+use graspline_sim::{Grasp, GripperSpec, SimConfig};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn main() {
+    let arg = |k: usize, default: &str, what: &str| -> f64 {
+        let s = std::env::args()
+            .nth(k)
+            .unwrap_or_else(|| default.to_owned());
+        s.parse().unwrap_or_else(|_| {
+            eprintln!("{what} must be a number, got {s:?}");
+            std::process::exit(2)
+        })
+    };
+    let n = arg(1, "2000", "N (grasps)") as usize;
+    let jitter = arg(2, "0.1", "JITTER_MM") as Real / 1000.0;
+    // The 44 test parts of `graspline sim dataset` (seed 1).
+    let parts = default_set(44, 3);
+    let (gripper, config) = (GripperSpec::default(), SimConfig::default());
+    let view = GripperView::default();
+    let plane = (view.out_px * view.out_px) as usize;
+    let (mut inter, mut union) = (0u64, 0u64);
+    let (mut same_label, mut grasps, mut moved_1mm) = (0usize, 0usize, 0usize);
+    let mut i = 0u64;
+    while grasps < n {
+        i += 1;
+        let part = &parts[i as usize % parts.len()];
+        let mut rng = ChaCha8Rng::seed_from_u64(0x5eed ^ i.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+        let p = random_point(part, &mut rng);
+        let theta = rng.random_range(0.0..std::f32::consts::PI);
+        let t = rng.random_range(-0.01..0.01);
+        let pieces = part.polygon.convex_pieces();
+        let free = |p: Point, t: Real| {
+            gripper.geometry.smallest_free_opening_from(
+                &pieces,
+                p + unit(theta) * t,
+                theta,
+                2.0 * t.abs(),
+            )
+        };
+        let angle = rng.random_range(0.0..std::f32::consts::TAU);
+        let q = p + unit(angle) * jitter;
+        let (Some(b), Some(bq)) = (free(p, t), free(q, t)) else {
+            continue;
+        };
+        grasps += 1;
+        let draw = |point: Point, b: Real| {
+            let grasp = Grasp {
+                point: [point.x, point.y],
+                theta_rad: theta,
+                b_m: b,
+                t_m: t,
+            };
+            let r = close(part, &grasp, &gripper, &config);
+            let moved = part.polygon.transformed(&r.object_motion(&grasp));
+            let gap = if r.pushed_out { 0.0 } else { r.final_width_m };
+            let image = view.render_outline(&moved, 0.002, &grasp.pose(), &gripper.geometry, gap);
+            (r, image)
+        };
+        let ((ra, a), (rb, b)) = (draw(p, b), draw(q, bq));
+        same_label += usize::from(ra.pushed_out == rb.pushed_out);
+        let d = (Point::new(ra.object_com[0], ra.object_com[1])
+            - Point::new(rb.object_com[0], rb.object_com[1]))
+        .norm();
+        moved_1mm +=
+            usize::from(d > 0.001 || (ra.object_turn_rad - rb.object_turn_rad).abs() > 0.02);
+        for k in 0..2 * plane {
+            let (x, y) = (a.as_bytes()[k] >= 128, b.as_bytes()[k] >= 128);
+            inter += u64::from(x && y);
+            union += u64::from(x || y);
+        }
+    }
+    let iou = inter as f64 / union.max(1) as f64;
+    println!(
+        "{n} grasps of the 44 test parts, the second {:.2} mm away",
+        jitter * 1000.0
+    );
+    println!("IoU of the two images after closing (both channels): {iou:.4}");
+    println!(
+        "bound on any network's IoU, (1 + IoU) / 2: {:.4}",
+        (1.0 + iou) / 2.0
+    );
+    println!(
+        "same closed / pushed out: {:.1} %; part ends > 1 mm or 0.02 rad apart: {:.1} %",
+        100.0 * same_label as f64 / n as f64,
+        100.0 * moved_1mm as f64 / n as f64
+    );
+}
