@@ -190,7 +190,8 @@ pub enum DatasetError {
 struct Sample {
     positive: bool,
     object_id: u64,
-    /// Image tensors, each flattened (closing: input then target).
+    /// Image tensors, each flattened, in layout order (closing: input,
+    /// target, then on gripper camera sets input_ceiling).
     images: Vec<Vec<u8>>,
     /// Float features (closing: width; lowering: b, theta, t).
     floats: Vec<f32>,
