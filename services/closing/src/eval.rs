@@ -54,35 +54,12 @@ pub struct ClosingScores {
     /// Test samples.
     pub samples: usize,
     /// On a set made by the gripper camera (the paper's measure, the
-    /// scores above), the same against the same truth from the serving
-    /// chain's image before closing (`input_ceiling`: the 2 mm ceiling
-    /// mask, what the stage reads when it runs); absent on a set drawn
-    /// through the serving chain alone (then the scores above are those).
-    pub serving: Option<ServingScores>,
-}
-
-/// The headline scores from the serving chain's images before closing.
-#[derive(Debug, Clone, Serialize)]
-pub struct ServingScores {
-    /// IoU over both channels together.
-    pub iou: f64,
-    /// IoU of the gripper channel.
-    pub iou_gripper: f64,
-    /// IoU of the object channel.
-    pub iou_object: f64,
-    /// IoU of the simulator's own width and motion on these images.
-    pub iou_ceiling: f64,
-    /// MCC of closed against pushed out.
-    pub mcc: f64,
-    /// Closed, predicted closed.
-    pub tp: u32,
-    /// Pushed out, predicted closed.
-    pub fp: u32,
-    /// Closed, predicted pushed out.
-    #[serde(rename = "fn")]
-    pub fn_: u32,
-    /// Pushed out, predicted pushed out.
-    pub tn: u32,
+    /// scores above), the same scores against the same truth from the
+    /// serving chain's image before closing (`input_ceiling`: the 2 mm
+    /// ceiling mask, what the stage reads when it runs); absent on a set
+    /// drawn through the serving chain alone (then the scores above are
+    /// those).
+    pub serving: Option<Box<ClosingScores>>,
 }
 
 /// Scores `model` on `dir`'s test split (`limit` samples at most).
@@ -96,18 +73,7 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
     let mut scores = score(model, inputs, targets, labels, &truth, n)?;
     if split.tensors.iter().any(|c| c.name == "input_ceiling") {
         let (serving, _) = split.u8s("input_ceiling")?;
-        let s = score(model, serving, targets, labels, &truth, n)?;
-        scores.serving = Some(ServingScores {
-            iou: s.iou,
-            iou_gripper: s.iou_gripper,
-            iou_object: s.iou_object,
-            iou_ceiling: s.iou_ceiling,
-            mcc: s.mcc,
-            tp: s.tp,
-            fp: s.fp,
-            fn_: s.fn_,
-            tn: s.tn,
-        });
+        scores.serving = Some(Box::new(score(model, serving, targets, labels, &truth, n)?));
     }
     Ok(scores)
 }

@@ -352,10 +352,13 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
     let serving_before = spec
         .view
         .render(&w.masks[k], m_per_px, &grasp.pose(), geometry, b);
+    // Lifting sets keep the serving chain's image before closing alone.
     let (before, after) = match spec.camera {
         ViewCamera::Gripper => (
-            spec.view
-                .render_outline(&placed.part.polygon, m_per_px, &grasp.pose(), geometry, b),
+            (spec.kind == DatasetKind::Closing).then(|| {
+                spec.view
+                    .render_outline(&placed.part.polygon, m_per_px, &grasp.pose(), geometry, b)
+            }),
             spec.view
                 .render_outline(&moved, m_per_px, &grasp.pose(), geometry, r.final_width_m),
         ),
@@ -371,7 +374,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
                 geometry,
                 r.final_width_m,
             );
-            (serving_before.clone(), after)
+            (None, after)
         }
     };
     match spec.kind {
@@ -381,10 +384,15 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
             let com = Vector::new(r.object_com[0], r.object_com[1]);
             let com0 = com - Vector::new(r.object_shift_m[0], r.object_shift_m[1]);
             let shift = com - Rotation2::new(r.object_turn_rad) * com0;
-            let mut images = vec![before.as_bytes().to_vec(), after.as_bytes().to_vec()];
-            if spec.camera == ViewCamera::Gripper {
-                images.push(serving_before.as_bytes().to_vec());
-            }
+            let serving = serving_before.as_bytes().to_vec();
+            let images = match before {
+                Some(before) => vec![
+                    before.as_bytes().to_vec(),
+                    after.as_bytes().to_vec(),
+                    serving,
+                ],
+                None => vec![serving, after.as_bytes().to_vec()],
+            };
             Some(Sample {
                 positive: !r.pushed_out,
                 object_id,
