@@ -98,6 +98,30 @@ pub fn batch_mirrored(
     Tensor::from_vec(data, (idx.len(), 2, SIDE, SIDE), device)
 }
 
+/// Like [`batch_mirrored`], each sample read from `other` instead of
+/// `bytes` for a `share` of the (seed, step, sample) draws: a second
+/// picture of the same samples (the serving chain's, a network's
+/// prediction), drawn independently of the mirror.
+pub fn batch_mixed(
+    bytes: &[u8],
+    (other, share): (&[u8], f64),
+    seed: u64,
+    step: u64,
+    idx: &[usize],
+    mirrors: &[Mirror],
+    device: &Device,
+) -> candle_core::Result<Tensor> {
+    let per = 2 * SIDE * SIDE;
+    let mut picked = Vec::with_capacity(idx.len() * per);
+    for &i in idx {
+        let u = (sample_hash(!seed, step, i) >> 11) as f64 / (1u64 << 53) as f64;
+        let source = if u < share { other } else { bytes };
+        picked.extend_from_slice(&source[i * per..(i + 1) * per]);
+    }
+    let local: Vec<usize> = (0..idx.len()).collect();
+    batch_mirrored(&picked, &local, mirrors, device)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

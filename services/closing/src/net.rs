@@ -31,7 +31,7 @@ use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{Encoder, batch, pack};
-use graspline_nets::mirror::{Mirror, batch_mirrored, sample_hash};
+use graspline_nets::mirror::{Mirror, batch_mirrored, batch_mixed};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
@@ -146,18 +146,16 @@ pub fn train(
             .iter()
             .map(|&i| step.map_or_else(Mirror::default, |s| Mirror::draw(config.seed, s, i)))
             .collect();
-        let x = match (&ceiling, step) {
-            (Some(ceiling), Some(s)) => {
-                let plane = 2 * SIDE * SIDE;
-                let mut picked = Vec::with_capacity(idx.len() * plane);
-                for &i in idx {
-                    let u = (sample_hash(!config.seed, s, i) >> 11) as f64 / (1u64 << 53) as f64;
-                    let source = if u < ceiling_share { ceiling } else { inputs };
-                    picked.extend_from_slice(&source[i * plane..(i + 1) * plane]);
-                }
-                let local: Vec<usize> = (0..idx.len()).collect();
-                batch_mirrored(&picked, &local, &mirrors, &device)?
-            }
+        let x = match (ceiling, step) {
+            (Some(ceiling), Some(s)) => batch_mixed(
+                inputs,
+                (ceiling, ceiling_share),
+                config.seed,
+                s,
+                idx,
+                &mirrors,
+                &device,
+            )?,
             _ => batch_mirrored(inputs, idx, &mirrors, &device)?,
         };
         let out = net.forward(&x)?;

@@ -13,7 +13,7 @@ use candle_core::{D, DType, Device, Module, Tensor};
 use candle_nn::{Linear, VarBuilder, VarMap, linear};
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{Encoder, batch, mcc, pack};
-use graspline_nets::mirror::{Mirror, batch_mirrored, sample_hash};
+use graspline_nets::mirror::{Mirror, batch_mirrored, batch_mixed};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
@@ -129,7 +129,6 @@ pub fn train(
             m.share
         )));
     }
-    let plane = 2 * SIDE * SIDE;
     let device = Device::Cpu;
     let vars = VarMap::new();
     let net = LiftingNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), width)?;
@@ -143,17 +142,15 @@ pub fn train(
             .map(|&i| step.map_or_else(Mirror::default, |s| Mirror::draw(config.seed, s, i)))
             .collect();
         let x = match (mix, step) {
-            (Some(m), Some(s)) => {
-                // One source per sample and step, seeded apart from the mirror.
-                let mut picked = Vec::with_capacity(idx.len() * plane);
-                for &i in idx {
-                    let u = (sample_hash(!config.seed, s, i) >> 11) as f64 / (1u64 << 53) as f64;
-                    let source = if u < m.share { m.images } else { inputs };
-                    picked.extend_from_slice(&source[i * plane..(i + 1) * plane]);
-                }
-                let local: Vec<usize> = (0..idx.len()).collect();
-                batch_mirrored(&picked, &local, &mirrors, &device)?
-            }
+            (Some(m), Some(s)) => batch_mixed(
+                inputs,
+                (m.images, m.share),
+                config.seed,
+                s,
+                idx,
+                &mirrors,
+                &device,
+            )?,
             _ => batch_mirrored(inputs, idx, &mirrors, &device)?,
         };
         let out = net.forward(&x, &d)?;
