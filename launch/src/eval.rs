@@ -11,6 +11,7 @@ use graspline_lowering::bits::TipTable;
 use graspline_lowering::elm::{Elm, default_model_path};
 use graspline_lowering::eval::{EvalPatch, Method, evaluate, truth_grid};
 use graspline_lowering::search::{Optimiser, SearchConfig};
+use graspline_nets::mirror::Mirror;
 use graspline_sim::dataset::lowering_test_patches;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -43,6 +44,10 @@ pub struct ClosingArgs {
     /// A PNG of examples: input | prediction | simulator, one row each.
     #[arg(long)]
     png: Option<PathBuf>,
+    /// Mirror images each prediction averages over (1, 2 or 4: the first
+    /// of identity, x, y, both); the stages serve with 4.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(1..=4))]
+    mirrors: u8,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -62,6 +67,10 @@ pub struct LiftingArgs {
     /// First-layer channels of both networks.
     #[arg(long, default_value_t = 16)]
     width: usize,
+    /// Mirror images each prediction averages over (1, 2 or 4: the first
+    /// of identity, x, y, both); the stages serve with 4.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(1..=4))]
+    mirrors: u8,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -193,7 +202,7 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         .model
         .clone()
         .unwrap_or_else(graspline_closing::net::default_model_path);
-    let model = ClosingModel::load(&path, args.width)?;
+    let model = ClosingModel::load(&path, args.width)?.with_views(Mirror::first(args.mirrors));
     let scores = graspline_closing::eval::evaluate(&model, &args.data, args.limit)?;
     if let Some(png) = &args.png {
         closing_examples(&model, &args.data, png)?;
@@ -291,12 +300,13 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
         .model
         .clone()
         .unwrap_or_else(graspline_lifting::net::default_model_path);
-    let model = LiftingModel::load(&path, args.width)?;
+    let model = LiftingModel::load(&path, args.width)?.with_views(Mirror::first(args.mirrors));
     let closing_path = args
         .closing_model
         .clone()
         .unwrap_or_else(graspline_closing::net::default_model_path);
-    let closing = ClosingModel::load(&closing_path, args.width)?;
+    let closing =
+        ClosingModel::load(&closing_path, args.width)?.with_views(Mirror::first(args.mirrors));
     let split = graspline_nets::data::Split::open(&args.data, "test")?;
     let (after, _) = split.u8s("input")?;
     let (before, _) = split.u8s("before")?;

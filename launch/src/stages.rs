@@ -19,6 +19,7 @@ use graspline_lowering::candidates::{CandidateConfig, patch_at, pick_candidates}
 use graspline_lowering::elm::Elm;
 use graspline_lowering::search::Optimiser;
 use graspline_lowering::stage::LoweringStage;
+use graspline_nets::mirror::Mirror;
 use graspline_pipeline::{
     Decider, MemberSpec, ObjectFeed, SourceOptions, StageOptions, StopFlag, run_source, run_stage,
 };
@@ -120,6 +121,11 @@ pub struct StageArgs {
     /// Weights directory (default: $GRASPLINE_MODELS or the shipped models/).
     #[arg(long, env = "GRASPLINE_MODELS")]
     pub models: Option<PathBuf>,
+    /// Closing / Lifting: mirror images each prediction averages over (1,
+    /// 2 or 4; 1 is about 3x faster per candidate and measured 0.02 IoU
+    /// and 0.02 MCC worse on predicted images).
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(1..=4))]
+    pub mirrors: u8,
     #[command(flatten)]
     pub bus: BusArgs,
 }
@@ -332,10 +338,10 @@ fn decider(args: &StageArgs, stage: Stage) -> anyhow::Result<Box<dyn Decider>> {
                 "closing.safetensors",
                 graspline_closing::net::default_model_path(),
             );
-            Box::new(Closing(ClosingStage::new(ClosingModel::load(
-                &path,
-                graspline_closing::net::DEFAULT_WIDTH,
-            )?)))
+            Box::new(Closing(ClosingStage::new(
+                ClosingModel::load(&path, graspline_closing::net::DEFAULT_WIDTH)?
+                    .with_views(Mirror::first(args.mirrors)),
+            )))
         }
         (Stage::Lifting, "learned") => {
             let path = model_path(
@@ -343,10 +349,10 @@ fn decider(args: &StageArgs, stage: Stage) -> anyhow::Result<Box<dyn Decider>> {
                 "lifting.safetensors",
                 graspline_lifting::net::default_model_path(),
             );
-            Box::new(Lifting(LiftingStage::new(LiftingModel::load(
-                &path,
-                graspline_lifting::net::DEFAULT_WIDTH,
-            )?)))
+            Box::new(Lifting(LiftingStage::new(
+                LiftingModel::load(&path, graspline_lifting::net::DEFAULT_WIDTH)?
+                    .with_views(Mirror::first(args.mirrors)),
+            )))
         }
         (stage, other) => bail!(
             "unknown {} implementation {other:?}: use one of {:?}",

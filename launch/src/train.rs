@@ -7,6 +7,7 @@ use anyhow::Context;
 use graspline_geometry::GripperGeometry;
 use graspline_lowering::elm::{Elm, ElmConfig, pixel_errors};
 use graspline_lowering::tip_image::PatchSpec;
+use graspline_nets::mirror::Mirror;
 use graspline_nets::train::{History, TrainConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -45,6 +46,11 @@ pub struct LiftingArgs {
     /// committed model).
     #[arg(long)]
     closing_model: Option<PathBuf>,
+    /// Mirror images each Closing prediction averages over (1, 2 or 4; the
+    /// stages serve with 4; the committed Lifting weights were trained on
+    /// predictions from 1, made before serving averaged).
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(1..=4))]
+    closing_mirrors: u8,
 }
 
 #[derive(clap::Args)]
@@ -94,7 +100,8 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
             .closing_model
             .clone()
             .unwrap_or_else(graspline_closing::net::default_model_path);
-        let closing = graspline_closing::net::ClosingModel::load(&path, args.net.width)?;
+        let closing = graspline_closing::net::ClosingModel::load(&path, args.net.width)?
+            .with_views(Mirror::first(args.closing_mirrors));
         let split = graspline_nets::data::Split::open(&args.net.data, "train")?;
         let (before, _) = split.u8s("before")?;
         let started = Instant::now();

@@ -20,6 +20,21 @@ pub struct Mirror {
 }
 
 impl Mirror {
+    /// All four: what a served prediction averages over
+    /// ([`mean_over_mirrors`]).
+    pub const ALL: [Mirror; 4] = [
+        Mirror { x: false, y: false },
+        Mirror { x: true, y: false },
+        Mirror { x: false, y: true },
+        Mirror { x: true, y: true },
+    ];
+
+    /// The first `n` of [`Self::ALL`] (1 to 4; identity, x, y, both):
+    /// what a command's `--mirrors n` averages over.
+    pub fn first(n: u8) -> &'static [Mirror] {
+        &Self::ALL[..usize::from(n.clamp(1, 4))]
+    }
+
     /// The mirror numbered `k % 4` (0 is the identity).
     pub fn nth(k: u64) -> Self {
         Self {
@@ -122,6 +137,38 @@ pub fn batch_mixed(
     batch_mirrored(&picked, &local, mirrors, device)
 }
 
+/// The mean over the mirror images `views` of `forward`'s rows for samples
+/// `idx` of packed U8 images, each row first mapped back to the unmirrored
+/// view by `unmirror` (what the mirror did to those outputs). The networks
+/// learned every mirror, and each one's errors differ, so the mean is a
+/// better estimate than any one (measured on the Closing test split: IoU
+/// 0.755 -> 0.775 over four).
+pub fn mean_over_mirrors(
+    bytes: &[u8],
+    idx: &[usize],
+    views: &[Mirror],
+    device: &Device,
+    forward: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>,
+    unmirror: &dyn Fn(Mirror, &mut [f32]),
+) -> candle_core::Result<Vec<Vec<f32>>> {
+    let mut sum: Vec<Vec<f32>> = Vec::new();
+    for &m in views {
+        let x = batch_mirrored(bytes, idx, &vec![m; idx.len()], device)?;
+        let mut rows: Vec<Vec<f32>> = forward(&x)?.to_vec2()?;
+        rows.iter_mut().for_each(|r| unmirror(m, r));
+        if sum.is_empty() {
+            sum = rows;
+        } else {
+            for (s, r) in sum.iter_mut().zip(rows) {
+                s.iter_mut().zip(r).for_each(|(s, r)| *s += r);
+            }
+        }
+    }
+    let n = views.len().max(1) as f32;
+    sum.iter_mut().flatten().for_each(|v| *v /= n);
+    Ok(sum)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -144,5 +191,29 @@ mod tests {
             .map(|m| (m.x, m.y))
             .collect();
         assert_eq!(seen.len(), 4, "every mirror is drawn");
+    }
+
+    #[test]
+    fn the_mean_over_mirrors_maps_each_output_back() {
+        let mut bytes = vec![0u8; 2 * SIDE * SIDE];
+        bytes[5 * SIDE + 9] = 255; // row 5, column 9
+        let centred = |k: usize| k as f32 - (SIDE as f32 - 1.0) / 2.0;
+        // A "network" that reads where the lit pixel is: equivariant
+        // under mirrors, as the Closing network's motion should be.
+        let forward = |x: &Tensor| -> candle_core::Result<Tensor> {
+            let v: Vec<f32> = x.flatten_all()?.to_vec1()?;
+            let k = v[..SIDE * SIDE].iter().position(|&p| p > 0.5).unwrap();
+            Tensor::new(&[[centred(k % SIDE), centred(k / SIDE), 1.0]], &Device::Cpu)
+        };
+        let back = |m: Mirror, o: &mut [f32]| {
+            [o[0], o[1]] = m.point([o[0], o[1]]);
+        };
+        let all = Mirror::first(4);
+        let out = mean_over_mirrors(&bytes, &[0], all, &Device::Cpu, &forward, &back).unwrap();
+        assert_eq!(out, vec![vec![centred(9), centred(5), 1.0]]);
+        // Not mapped back, the mirrored positions cancel out.
+        let out = mean_over_mirrors(&bytes, &[0], all, &Device::Cpu, &forward, &|_, _| {}).unwrap();
+        assert_eq!(out, vec![vec![0.0, 0.0, 1.0]]);
+        assert_eq!(Mirror::first(1), &[Mirror::default()]);
     }
 }

@@ -4,6 +4,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use graspline_closing::net::{ClosingModel, ClosingNet};
+use graspline_nets::mirror::Mirror;
 use graspline_nets::{DType, Device, VarMap};
 use graspline_proto::TwoChannelImage;
 
@@ -28,7 +29,13 @@ fn bench(c: &mut Criterion) {
         .map(|_| TwoChannelImage::new(64, 64).unwrap())
         .collect();
     let batch: Vec<&TwoChannelImage> = images.iter().collect();
-    c.bench_function("closing network, batch of 30", |b| {
+    // As served: the mean over the four mirror images; then one view, to
+    // read the cost of the averaging as a ratio from one run.
+    c.bench_function("closing network, batch of 30, 4 mirrors (served)", |b| {
+        b.iter(|| model.predict(&batch).unwrap())
+    });
+    let model = model.with_views(Mirror::first(1));
+    c.bench_function("closing network, batch of 30, 1 view", |b| {
         b.iter(|| model.predict(&batch).unwrap())
     });
 }

@@ -24,14 +24,14 @@
 
 use std::path::Path;
 
-use candle_core::{D, DType, Device, Module, Tensor};
+use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{Linear, VarBuilder, VarMap, linear};
 use graspline_camera::GripperView;
 use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
-use graspline_nets::encoder::{Encoder, batch, pack};
-use graspline_nets::mirror::{Mirror, batch_mirrored, batch_mixed};
+use graspline_nets::encoder::{Encoder, pack};
+use graspline_nets::mirror::{Mirror, batch_mirrored, batch_mixed, mean_over_mirrors};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
@@ -253,10 +253,19 @@ impl Spread {
     }
 }
 
+/// The network's outputs for a mirror image mapped back: the closed logit
+/// and the width are the same in every mirror, the motion mirrors.
+fn unmirror_motion(m: Mirror, out: &mut [f32]) {
+    let shift = m.point([out[2], out[3]]);
+    (out[2], out[3], out[4]) = (shift[0], shift[1], m.turn(out[4]));
+}
+
 /// The trained network, ready to serve.
 #[derive(Debug)]
 pub struct ClosingModel {
     net: ClosingNet,
+    /// The mirror images each prediction averages over.
+    views: Vec<Mirror>,
     device: Device,
 }
 
@@ -267,14 +276,32 @@ impl ClosingModel {
         let vb = weights::load(path, &device)?;
         let net =
             ClosingNet::new(vb, width).map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
-        Ok(Self { net, device })
+        Ok(Self::serving(net, device))
     }
 
     /// Wraps a freshly trained network.
     pub fn from_vars(vars: &VarMap, width: usize) -> Result<Self, NetError> {
         let device = Device::Cpu;
         let net = ClosingNet::new(VarBuilder::from_varmap(vars, DType::F32, &device), width)?;
-        Ok(Self { net, device })
+        Ok(Self::serving(net, device))
+    }
+
+    fn serving(net: ClosingNet, device: Device) -> Self {
+        Self {
+            net,
+            views: Mirror::ALL.to_vec(),
+            device,
+        }
+    }
+
+    /// Averages each prediction over `views` instead of all four mirror
+    /// images (`[Mirror::default()]` alone: a quarter of the forward
+    /// passes, measured 0.02 IoU worse).
+    pub fn with_views(mut self, views: &[Mirror]) -> Self {
+        if !views.is_empty() {
+            self.views = views.to_vec();
+        }
+        self
     }
 
     /// The outcome for each image (one batch).
@@ -293,10 +320,16 @@ impl ClosingModel {
         if idx.is_empty() {
             return Ok(Vec::new());
         }
-        let out = self.net.forward(&batch(bytes, idx, &self.device)?)?;
-        let p = candle_nn::ops::sigmoid(&out.narrow(1, 0, 1)?)?.squeeze(D::Minus1)?;
-        let p: Vec<f32> = p.to_vec1()?;
-        let rest: Vec<Vec<f32>> = out.narrow(1, 1, 4)?.to_vec2()?;
+        let out = mean_over_mirrors(
+            bytes,
+            idx,
+            &self.views,
+            &self.device,
+            &|x| self.net.forward(x),
+            &unmirror_motion,
+        )?;
+        let p: Vec<f32> = out.iter().map(|o| 1.0 / (1.0 + (-o[0]).exp())).collect();
+        let rest: Vec<Vec<f32>> = out.iter().map(|o| o[1..].to_vec()).collect();
         let (view, geometry) = (GripperView::default(), GripperGeometry::default());
         let plane = SIDE * SIDE;
         Ok(idx

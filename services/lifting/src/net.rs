@@ -9,11 +9,11 @@
 
 use std::path::Path;
 
-use candle_core::{D, DType, Device, Module, Tensor};
+use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{Linear, VarBuilder, VarMap, linear};
 use graspline_nets::data::Split;
-use graspline_nets::encoder::{Encoder, batch, mcc, pack};
-use graspline_nets::mirror::{Mirror, batch_mirrored, batch_mixed};
+use graspline_nets::encoder::{Encoder, mcc, pack};
+use graspline_nets::mirror::{Mirror, batch_mirrored, batch_mixed, mean_over_mirrors};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
@@ -172,6 +172,8 @@ pub fn train(
 #[derive(Debug)]
 pub struct LiftingModel {
     net: LiftingNet,
+    /// The mirror images each prediction averages over.
+    views: Vec<Mirror>,
     device: Device,
 }
 
@@ -182,14 +184,31 @@ impl LiftingModel {
         let vb = weights::load(path, &device)?;
         let net =
             LiftingNet::new(vb, width).map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
-        Ok(Self { net, device })
+        Ok(Self::serving(net, device))
     }
 
     /// Wraps a freshly trained network.
     pub fn from_vars(vars: &VarMap, width: usize) -> Result<Self, NetError> {
         let device = Device::Cpu;
         let net = LiftingNet::new(VarBuilder::from_varmap(vars, DType::F32, &device), width)?;
-        Ok(Self { net, device })
+        Ok(Self::serving(net, device))
+    }
+
+    fn serving(net: LiftingNet, device: Device) -> Self {
+        Self {
+            net,
+            views: Mirror::ALL.to_vec(),
+            device,
+        }
+    }
+
+    /// Averages each prediction's logit over `views` instead of all four
+    /// mirror images.
+    pub fn with_views(mut self, views: &[Mirror]) -> Self {
+        if !views.is_empty() {
+            self.views = views.to_vec();
+        }
+        self
     }
 
     /// Probability that the part stays, per image and part density in
@@ -218,9 +237,16 @@ impl LiftingModel {
         }
         let d: Vec<f32> = idx.iter().map(|&i| density[i]).collect();
         let d = Tensor::from_vec(d, idx.len(), &self.device)?;
-        let out = self.net.forward(&batch(bytes, idx, &self.device)?, &d)?;
-        let logit = out.narrow(1, 0, 1)?.squeeze(D::Minus1)?;
-        Ok(candle_nn::ops::sigmoid(&logit)?.to_vec1()?)
+        // Staying is the same in every mirror: the logit needs no mapping back.
+        let out = mean_over_mirrors(
+            bytes,
+            idx,
+            &self.views,
+            &self.device,
+            &|x| self.net.forward(x, &d),
+            &|_, _| {},
+        )?;
+        Ok(out.iter().map(|o| 1.0 / (1.0 + (-o[0]).exp())).collect())
     }
 }
 
