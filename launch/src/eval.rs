@@ -11,7 +11,7 @@ use graspline_lowering::bits::TipTable;
 use graspline_lowering::elm::{Elm, default_model_path};
 use graspline_lowering::eval::{EvalPatch, Method, evaluate, truth_grid};
 use graspline_lowering::search::{Optimiser, SearchConfig};
-use graspline_nets::mirror::Mirror;
+use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
 use graspline_sim::dataset::lowering_test_patches;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -44,9 +44,9 @@ pub struct ClosingArgs {
     /// A PNG of examples: input | prediction | simulator, one row each.
     #[arg(long)]
     png: Option<PathBuf>,
-    /// Mirror images each prediction averages over (1, 2 or 4: the first
-    /// of identity, x, y, both); the stages serve with 4.
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(1..=4))]
+    /// Mirror images each prediction averages over (1 to 4: the first of
+    /// identity, x, y, both); the stages serve with the default.
+    #[arg(long, default_value_t = SERVED_VIEWS, value_parser = clap::value_parser!(u8).range(1..=4))]
     mirrors: u8,
     /// Print JSON instead of a table.
     #[arg(long)]
@@ -67,9 +67,9 @@ pub struct LiftingArgs {
     /// First-layer channels of both networks.
     #[arg(long, default_value_t = 16)]
     width: usize,
-    /// Mirror images each prediction averages over (1, 2 or 4: the first
-    /// of identity, x, y, both); the stages serve with 4.
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(1..=4))]
+    /// Mirror images each prediction averages over (1 to 4: the first of
+    /// identity, x, y, both); the stages serve with the default.
+    #[arg(long, default_value_t = SERVED_VIEWS, value_parser = clap::value_parser!(u8).range(1..=4))]
     mirrors: u8,
     /// Print JSON instead of a table.
     #[arg(long)]

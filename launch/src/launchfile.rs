@@ -86,6 +86,9 @@ pub struct StageSection {
     pub instances: u16,
     /// The host that runs them.
     pub host: String,
+    /// Closing / Lifting: mirror images each prediction averages over (1
+    /// to 4; absent: `graspline stage --mirrors`'s default).
+    pub mirrors: Option<u8>,
 }
 
 impl Default for StageSection {
@@ -94,6 +97,7 @@ impl Default for StageSection {
             implementation: "learned".into(),
             instances: 1,
             host: "local".into(),
+            mirrors: None,
         }
     }
 }
@@ -158,6 +162,15 @@ impl LaunchFile {
             if s.instances == 0 {
                 bail!("[stages.{name}] instances must be at least 1");
             }
+            match (s.mirrors, role) {
+                (None, _) | (Some(1..=4), Role::Closing | Role::Lifting) => {}
+                (Some(_), Role::Closing | Role::Lifting) => {
+                    bail!("[stages.{name}] mirrors must be 1 to 4")
+                }
+                (Some(_), _) => {
+                    bail!("[stages.{name}] mirrors applies to the closing and lifting stages only")
+                }
+            }
         }
         for required in ["lowering", "closing", "lifting"] {
             if !self.stages.contains_key(required) {
@@ -215,6 +228,14 @@ mod tests {
                 .contains("instances")
         );
         assert!(bad("[stages.lowering]\n[stages.closing]\n").contains("lifting"));
+        assert!(
+            bad("[stages.lowering]\n[stages.closing]\nmirrors = 5\n[stages.lifting]\n")
+                .contains("1 to 4")
+        );
+        assert!(
+            bad("[stages.lowering]\nmirrors = 2\n[stages.closing]\n[stages.lifting]\n")
+                .contains("closing and lifting")
+        );
         assert!(toml::from_str::<LaunchFile>("[bus]\ncolour = 1\n").is_err());
     }
 }

@@ -19,7 +19,7 @@ use graspline_lowering::candidates::{CandidateConfig, patch_at, pick_candidates}
 use graspline_lowering::elm::Elm;
 use graspline_lowering::search::Optimiser;
 use graspline_lowering::stage::LoweringStage;
-use graspline_nets::mirror::Mirror;
+use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
 use graspline_pipeline::{
     Decider, MemberSpec, ObjectFeed, SourceOptions, StageOptions, StopFlag, run_source, run_stage,
 };
@@ -121,10 +121,10 @@ pub struct StageArgs {
     /// Weights directory (default: $GRASPLINE_MODELS or the shipped models/).
     #[arg(long, env = "GRASPLINE_MODELS")]
     pub models: Option<PathBuf>,
-    /// Closing / Lifting: mirror images each prediction averages over (1,
-    /// 2 or 4; 1 is about 3x faster per candidate and measured 0.02 IoU
-    /// and 0.02 MCC worse on predicted images).
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(1..=4))]
+    /// Closing / Lifting: mirror images each prediction averages over (1
+    /// to 4; each costs one forward pass, about 0.3 ms per candidate; 4 scored
+    /// the best, 1 the worst, RESULTS.md).
+    #[arg(long, default_value_t = SERVED_VIEWS, value_parser = clap::value_parser!(u8).range(1..=4))]
     pub mirrors: u8,
     #[command(flatten)]
     pub bus: BusArgs,

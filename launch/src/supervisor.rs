@@ -211,7 +211,17 @@ impl Supervisor {
                     cmd.arg("--resume");
                 }
             }
-            _ => {}
+            Role::Closing | Role::Lifting => {
+                if let Some(n) = self
+                    .launch
+                    .stages
+                    .get(role.as_str())
+                    .and_then(|s| s.mirrors)
+                {
+                    cmd.args(["--mirrors", &n.to_string()]);
+                }
+            }
+            Role::Lowering => {}
         }
         let log = self
             .options

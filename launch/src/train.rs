@@ -7,7 +7,7 @@ use anyhow::Context;
 use graspline_geometry::GripperGeometry;
 use graspline_lowering::elm::{Elm, ElmConfig, pixel_errors};
 use graspline_lowering::tip_image::PatchSpec;
-use graspline_nets::mirror::Mirror;
+use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
 use graspline_nets::train::{History, TrainConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -46,10 +46,10 @@ pub struct LiftingArgs {
     /// committed model).
     #[arg(long)]
     closing_model: Option<PathBuf>,
-    /// Mirror images each Closing prediction averages over (1, 2 or 4; the
-    /// stages serve with 4; the committed Lifting weights were trained on
-    /// predictions from 1, made before serving averaged).
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(1..=4))]
+    /// Mirror images each Closing prediction averages over (1 to 4; the
+    /// stages serve with the default, and so should the images Lifting
+    /// learns from).
+    #[arg(long, default_value_t = SERVED_VIEWS, value_parser = clap::value_parser!(u8).range(1..=4))]
     closing_mirrors: u8,
 }
 

@@ -9,6 +9,14 @@ use candle_core::{Device, Tensor};
 
 use crate::encoder::SIDE;
 
+/// How many of [`Mirror::ALL`] a served prediction averages over: each
+/// view is one forward pass (about 0.3 ms per candidate, criterion, batch
+/// of 30, one thread), and two (as seen, and the tips swapped) keep each
+/// network within its 1 ms per candidate where four would not; four scored
+/// 0.008 IoU better on the Closing test split than two, two 0.013 better
+/// than one (RESULTS.md).
+pub const SERVED_VIEWS: u8 = 2;
+
 /// A mirror of the gripper view: `x` reverses the closing axis (swaps the
 /// tips), `y` the axis along the tips.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -20,8 +28,7 @@ pub struct Mirror {
 }
 
 impl Mirror {
-    /// All four: what a served prediction averages over
-    /// ([`mean_over_mirrors`]).
+    /// All four, in the order [`Self::first`] takes them.
     pub const ALL: [Mirror; 4] = [
         Mirror { x: false, y: false },
         Mirror { x: true, y: false },
@@ -142,7 +149,7 @@ pub fn batch_mixed(
 /// view by `unmirror` (what the mirror did to those outputs). The networks
 /// learned every mirror, and each one's errors differ, so the mean is a
 /// better estimate than any one (measured on the Closing test split: IoU
-/// 0.755 -> 0.775 over four).
+/// 0.753 with one view, 0.774 with four).
 pub fn mean_over_mirrors(
     bytes: &[u8],
     idx: &[usize],

@@ -31,7 +31,9 @@ use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{Encoder, pack};
-use graspline_nets::mirror::{Mirror, batch_mirrored, batch_mixed, mean_over_mirrors};
+use graspline_nets::mirror::{
+    Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors,
+};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
@@ -289,14 +291,13 @@ impl ClosingModel {
     fn serving(net: ClosingNet, device: Device) -> Self {
         Self {
             net,
-            views: Mirror::ALL.to_vec(),
+            views: Mirror::first(SERVED_VIEWS).to_vec(),
             device,
         }
     }
 
-    /// Averages each prediction over `views` instead of all four mirror
-    /// images (`[Mirror::default()]` alone: a quarter of the forward
-    /// passes, measured 0.02 IoU worse).
+    /// Averages each prediction over `views` instead of the served ones
+    /// ([`SERVED_VIEWS`]): one forward pass each.
     pub fn with_views(mut self, views: &[Mirror]) -> Self {
         if !views.is_empty() {
             self.views = views.to_vec();

@@ -29,15 +29,20 @@ fn bench(c: &mut Criterion) {
         .map(|_| TwoChannelImage::new(64, 64).unwrap())
         .collect();
     let batch: Vec<&TwoChannelImage> = images.iter().collect();
-    // As served: the mean over the four mirror images; then one view, to
-    // read the cost of the averaging as a ratio from one run.
-    c.bench_function("lifting network, batch of 30, 4 mirrors (served)", |b| {
+    // As served (the mean over SERVED_VIEWS mirror images), then one view
+    // and all four, to read the cost of each view as a ratio in one run.
+    c.bench_function("lifting network, batch of 30, as served", |b| {
         b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap())
     });
-    let model = model.with_views(Mirror::first(1));
-    c.bench_function("lifting network, batch of 30, 1 view", |b| {
-        b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap())
-    });
+    for views in [1, 4] {
+        let model = LiftingModel::from_vars(&vars, 16)
+            .unwrap()
+            .with_views(Mirror::first(views));
+        c.bench_function(
+            &format!("lifting network, batch of 30, mean of {views} mirror images"),
+            |b| b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap()),
+        );
+    }
 }
 
 criterion_group! {

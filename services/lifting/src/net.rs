@@ -13,7 +13,9 @@ use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{Linear, VarBuilder, VarMap, linear};
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{Encoder, mcc, pack};
-use graspline_nets::mirror::{Mirror, batch_mirrored, batch_mixed, mean_over_mirrors};
+use graspline_nets::mirror::{
+    Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors,
+};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
@@ -197,13 +199,13 @@ impl LiftingModel {
     fn serving(net: LiftingNet, device: Device) -> Self {
         Self {
             net,
-            views: Mirror::ALL.to_vec(),
+            views: Mirror::first(SERVED_VIEWS).to_vec(),
             device,
         }
     }
 
-    /// Averages each prediction's logit over `views` instead of all four
-    /// mirror images.
+    /// Averages each prediction's logit over `views` instead of the served
+    /// ones ([`SERVED_VIEWS`]): one forward pass each.
     pub fn with_views(mut self, views: &[Mirror]) -> Self {
         if !views.is_empty() {
             self.views = views.to_vec();
