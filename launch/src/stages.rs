@@ -122,8 +122,8 @@ pub struct StageArgs {
     #[arg(long, env = "GRASPLINE_MODELS")]
     pub models: Option<PathBuf>,
     /// Closing / Lifting: mirror images each prediction averages over (1
-    /// to 4; each costs one forward pass, about 0.3 ms per candidate; 4 scored
-    /// the best, 1 the worst, RESULTS.md).
+    /// to 4; each costs one forward pass, about 0.3 ms per candidate; one
+    /// view scored worst on both networks, RESULTS.md).
     #[arg(long, default_value_t = SERVED_VIEWS, value_parser = clap::value_parser!(u8).range(1..=4))]
     pub mirrors: u8,
     #[command(flatten)]

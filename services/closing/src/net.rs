@@ -297,7 +297,8 @@ impl ClosingModel {
     }
 
     /// Averages each prediction over `views` instead of the served ones
-    /// ([`SERVED_VIEWS`]): one forward pass each.
+    /// ([`SERVED_VIEWS`]): one forward pass each (an empty list keeps
+    /// them).
     pub fn with_views(mut self, views: &[Mirror]) -> Self {
         if !views.is_empty() {
             self.views = views.to_vec();

@@ -205,7 +205,8 @@ impl LiftingModel {
     }
 
     /// Averages each prediction's logit over `views` instead of the served
-    /// ones ([`SERVED_VIEWS`]): one forward pass each.
+    /// ones ([`SERVED_VIEWS`]): one forward pass each (an empty list keeps
+    /// them).
     pub fn with_views(mut self, views: &[Mirror]) -> Self {
         if !views.is_empty() {
             self.views = views.to_vec();
