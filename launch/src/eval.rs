@@ -211,7 +211,12 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&scores)?);
         return Ok(());
     }
-    println!("{} test samples; model {}", scores.samples, path.display());
+    println!(
+        "{} test samples; model {}; each prediction the mean over {} mirror images",
+        scores.samples,
+        path.display(),
+        scores.mirrors
+    );
     println!(
         "IoU both channels {:.4}, gripper {:.4}, object {:.4} (the simulator's own motion drawn the same way: {:.4})",
         scores.iou, scores.iou_gripper, scores.iou_object, scores.iou_ceiling
@@ -323,16 +328,17 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
             serde_json::json!({
                 "mcc": on_sim.mcc(), "mcc_on_predicted": on_predicted.mcc(),
                 "tp": on_sim.tp, "fp": on_sim.fp, "fn": on_sim.fn_, "tn": on_sim.tn,
-                "predicted": on_predicted, "samples": split.len,
+                "predicted": on_predicted, "samples": split.len, "mirrors": args.mirrors,
             })
         );
         return Ok(());
     }
     println!(
-        "{} test samples; model {}, closing model {}",
+        "{} test samples; model {}, closing model {}; each the mean over {} mirror images",
         split.len,
         path.display(),
-        closing_path.display()
+        closing_path.display(),
+        args.mirrors
     );
     println!(
         "{:<28} {:>5} {:>5} {:>5} {:>5} {:>7}",

@@ -53,6 +53,8 @@ pub struct ClosingScores {
     pub tn: u32,
     /// Test samples.
     pub samples: usize,
+    /// Mirror images each prediction averaged over.
+    pub mirrors: usize,
     /// On a set made by the gripper camera (the paper's measure, the
     /// scores above), the same scores against the same truth from the
     /// serving chain's image before closing (`input_ceiling`: the 2 mm
@@ -158,6 +160,7 @@ fn score(
         fn_,
         tn,
         samples: n,
+        mirrors: model.views().len(),
         serving: None,
     })
 }

@@ -306,6 +306,11 @@ impl ClosingModel {
         self
     }
 
+    /// The mirror images each prediction averages over.
+    pub fn views(&self) -> &[Mirror] {
+        &self.views
+    }
+
     /// The outcome for each image (one batch).
     pub fn predict(&self, batch: &[&TwoChannelImage]) -> Result<Vec<ClosingOutcome>, NetError> {
         let bytes = pack(batch, "Closing")?;
