@@ -253,6 +253,7 @@ fn closing_examples(
     let (inputs, _) = split.u8s("input")?;
     let (targets, _) = split.u8s("target")?;
     let (labels, _) = split.u8s("label")?;
+    let density = graspline_closing::net::densities(&split, dir)?;
     let pick: Vec<usize> = (0..split.len)
         .filter(|&i| labels[i] == 1)
         .take(4)
@@ -267,7 +268,7 @@ fn closing_examples(
         pick.len() as u32 * (tile + gap) + gap,
         image::Rgb([40, 40, 40]),
     );
-    let outcomes = model.predict_bytes(inputs, &pick)?;
+    let outcomes = model.predict_bytes(inputs, &density, &pick)?;
     let (view, geometry) = (
         graspline_camera::GripperView::default(),
         GripperGeometry::default(),
@@ -320,7 +321,7 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
     let on_sim = confusion(&model, after, &density, labels)?;
     // What the Lifting stage sees when serving: the Closing network's
     // rendering of the image after closing.
-    let predicted = closing.predict_after_bytes(before)?;
+    let predicted = closing.predict_after_bytes(before, &density)?;
     let on_predicted = confusion(&model, &predicted, &density, labels)?;
     if args.json {
         println!(

@@ -69,6 +69,10 @@ pub struct PlanArgs {
     /// Material of the part.
     #[arg(long, value_enum, default_value = "steel")]
     pub material: MaterialArg,
+    /// Density of a part of another material, kg/m^3 (the Closing and
+    /// Lifting networks read it; replaces --material's).
+    #[arg(long)]
+    pub density: Option<f32>,
     /// Write the JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -119,10 +123,14 @@ impl Prepared {
 pub fn prepare(
     path: &Path,
     mm_per_px: f32,
-    material: Material,
+    physics: PhysicalParams,
     id: ObjectId,
 ) -> anyhow::Result<Prepared> {
-    let part = graspline_sim::load::part_from_png(path, mm_per_px, material)?;
+    if let Some(why) = physics.problem() {
+        anyhow::bail!("{}: part physics: {why}", path.display());
+    }
+    let mut part = graspline_sim::load::part_from_png(path, mm_per_px, physics.material)?;
+    part.physics = physics;
     let (w, h) = image::image_dimensions(path)
         .with_context(|| format!("{}: reading the image size", path.display()))?;
     let (lo, hi) = part.polygon.points().iter().fold(
@@ -149,7 +157,7 @@ pub fn prepare(
         object_id: id,
         m_per_px: PIPELINE_M_PER_PX,
         mask,
-        physics: PhysicalParams::preset(material),
+        physics,
     };
     Ok(Prepared {
         object,
@@ -382,14 +390,22 @@ pub fn request_id() -> ObjectId {
     ObjectId((1 << 63) | (nanos ^ u64::from(std::process::id()) << 40) >> 1)
 }
 
+impl PlanArgs {
+    /// The physics the part is planned with.
+    fn physics(&self) -> PhysicalParams {
+        match self.density {
+            Some(density_kg_m3) => PhysicalParams {
+                density_kg_m3,
+                ..PhysicalParams::preset(Material::Custom)
+            },
+            None => PhysicalParams::preset(self.material.material()),
+        }
+    }
+}
+
 pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     let config = args.bus.to_config()?;
-    let prepared = prepare(
-        &args.image,
-        args.mm_per_px,
-        args.material.material(),
-        request_id(),
-    )?;
+    let prepared = prepare(&args.image, args.mm_per_px, args.physics(), request_id())?;
     let bus =
         Bus::open(&config, &format!("plan-{}", std::process::id())).context("joining the bus")?;
     let timeout = Duration::from_secs(args.timeout);

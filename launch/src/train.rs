@@ -104,8 +104,9 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
             .with_views(Mirror::first(args.closing_mirrors));
         let split = graspline_nets::data::Split::open(&args.net.data, "train")?;
         let (before, _) = split.u8s("before")?;
+        let (density, _) = split.f32s("density")?;
         let started = Instant::now();
-        let images = closing.predict_after_bytes(before)?;
+        let images = closing.predict_after_bytes(before, &density)?;
         eprintln!(
             "{} training images after closing predicted by {} in {:.0} s",
             split.len,

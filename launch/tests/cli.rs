@@ -253,4 +253,17 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
         err.contains("not a binary mask") && err.lines().count() == 1,
         "{err}"
     );
+    // So is a density that is not a positive number.
+    let out = Command::new(GRASPLINE)
+        .arg("plan")
+        .arg(&png)
+        .args(["--density", "0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("density 0 kg/m^3") && err.lines().count() == 1,
+        "{err}"
+    );
 }

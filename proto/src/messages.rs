@@ -93,6 +93,32 @@ impl PhysicalParams {
             mu_tip: 0.25,
         }
     }
+
+    /// Why these physics cannot be simulated or fed to a network, if they
+    /// cannot: a density or thickness that is not a positive number, or a
+    /// friction coefficient that is negative or not a number.
+    pub fn problem(&self) -> Option<String> {
+        let positive = |v: f32| v.is_finite() && v > 0.0;
+        let friction = |v: f32| v.is_finite() && v >= 0.0;
+        if !positive(self.density_kg_m3) {
+            Some(format!(
+                "density {} kg/m^3 is not a positive number",
+                self.density_kg_m3
+            ))
+        } else if !positive(self.thickness_m) {
+            Some(format!(
+                "thickness {} m is not a positive number",
+                self.thickness_m
+            ))
+        } else if !friction(self.mu_table) || !friction(self.mu_tip) {
+            Some(format!(
+                "friction coefficients (table {}, tip {}) must be numbers >= 0",
+                self.mu_table, self.mu_tip
+            ))
+        } else {
+            None
+        }
+    }
 }
 
 /// A top view of one object: what the ceiling camera sees.

@@ -9,6 +9,12 @@ use crate::NetError;
 /// Input side in pixels.
 pub const SIDE: usize = 64;
 
+/// Density scale of the networks' physics input (steel = 1): the camera
+/// cannot see the material, and a part's weight sets both how far the
+/// force-limited tips push it across the table and whether their grip
+/// holds it.
+pub const DENSITY_SCALE: f32 = 7850.0;
+
 /// Four stride-2 convolutions (w, 2w, 4w, 4w channels; 64 -> 4 px), ReLU,
 /// flattened channel-major like candle's NCHW. Variables `c1`..`c4`, each
 /// a `weight` [out, in, k, k] and a `bias` [out], as `candle_nn::conv2d`
@@ -171,6 +177,25 @@ pub fn pack(
         bytes.extend_from_slice(im.as_bytes());
     }
     Ok(bytes)
+}
+
+/// The densities of samples `idx` (kg/m^3, indexed like the `images`
+/// they go with) as the networks' [N] input, refusing a list that misses
+/// any of them.
+pub fn densities_at(
+    density: &[f32],
+    idx: &[usize],
+    images: usize,
+    device: &Device,
+) -> Result<Tensor, NetError> {
+    let d = idx
+        .iter()
+        .map(|&i| density.get(i).copied())
+        .collect::<Option<Vec<f32>>>()
+        .ok_or_else(|| {
+            NetError::Input(format!("{} densities for {images} images", density.len()))
+        })?;
+    Ok(Tensor::from_vec(d, idx.len(), device)?)
 }
 
 /// Matthews correlation coefficient of a confusion matrix (0 when a

@@ -32,7 +32,7 @@ fn bench(c: &mut Criterion) {
     // As served (the mean over SERVED_VIEWS mirror images), then one view
     // and all four, to read the cost of each view as a ratio in one run.
     c.bench_function("closing network, batch of 30, as served", |b| {
-        b.iter(|| model.predict(&batch).unwrap())
+        b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap())
     });
     for views in [1, 4] {
         let model = ClosingModel::from_vars(&vars, 16)
@@ -40,7 +40,7 @@ fn bench(c: &mut Criterion) {
             .with_views(Mirror::first(views));
         c.bench_function(
             &format!("closing network, batch of 30, mean of {views} mirror images"),
-            |b| b.iter(|| model.predict(&batch).unwrap()),
+            |b| b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap()),
         );
     }
 }

@@ -12,7 +12,7 @@ use graspline_nets::encoder::mcc;
 use serde::Serialize;
 
 use crate::after::{ClosingOutcome, iou, render};
-use crate::net::{ClosingModel, SIDE, VIEW_M_PER_PX};
+use crate::net::{ClosingModel, SIDE, VIEW_M_PER_PX, densities};
 
 /// The scores.
 #[derive(Debug, Clone, Serialize)]
@@ -71,24 +71,43 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
     let (targets, _) = split.u8s("target")?;
     let (labels, _) = split.u8s("label")?;
     let (truth, _) = split.f32s("outcome")?;
+    let density = densities(&split, dir)?;
     let n = split.len.min(limit);
-    let mut scores = score(model, inputs, targets, labels, &truth, n)?;
+    let set = Truth {
+        targets,
+        labels,
+        outcome: &truth,
+        density: &density,
+    };
+    let mut scores = score(model, inputs, &set, n)?;
     if split.tensors.iter().any(|c| c.name == "input_ceiling") {
         let (serving, _) = split.u8s("input_ceiling")?;
-        scores.serving = Some(Box::new(score(model, serving, targets, labels, &truth, n)?));
+        scores.serving = Some(Box::new(score(model, serving, &set, n)?));
     }
     Ok(scores)
+}
+
+/// What a test split says happened, indexed like its images before closing.
+struct Truth<'a> {
+    targets: &'a [u8],
+    labels: &'a [u8],
+    outcome: &'a [f32],
+    density: &'a [f32],
 }
 
 /// The scores of the first `n` samples, predicting from `inputs`.
 fn score(
     model: &ClosingModel,
     inputs: &[u8],
-    targets: &[u8],
-    labels: &[u8],
-    truth: &[f32],
+    set: &Truth<'_>,
     n: usize,
 ) -> Result<ClosingScores, NetError> {
+    let Truth {
+        targets,
+        labels,
+        outcome: truth,
+        ..
+    } = *set;
     let (view, geometry) = (GripperView::default(), GripperGeometry::default());
     let plane = SIDE * SIDE;
     let (mut gripper, mut object) = (Tally::default(), Tally::default());
@@ -98,7 +117,7 @@ fn score(
     let (mut tp, mut fp, mut fn_, mut tn) = (0, 0, 0, 0);
     let idx: Vec<usize> = (0..n).collect();
     for chunk in idx.chunks(64) {
-        let outcomes = model.predict_bytes(inputs, chunk)?;
+        let outcomes = model.predict_bytes(inputs, set.density, chunk)?;
         for (&i, o) in chunk.iter().zip(&outcomes) {
             let before = &inputs[i * 2 * plane..(i + 1) * 2 * plane];
             let target = &targets[i * 2 * plane..(i + 1) * 2 * plane];

@@ -1,7 +1,14 @@
 //! The Closing network: a small strided-convolution encoder from the
-//! 2-channel image after lowering to five numbers (closed logit, final
-//! width, the part's shift x and y and its turn), trained on the
-//! simulator's closing dataset.
+//! 2-channel image after lowering and the part's density to five numbers
+//! (closed logit, final width, the part's shift x and y and its turn),
+//! trained on the simulator's closing dataset.
+//!
+//! The density is an input because the picture cannot show it and the
+//! outcome depends on it: the same grasp of the same test parts simulated
+//! in the next material ends in a different image (pair IoU 0.84) and
+//! differs in closed / pushed out one time in eight (`closing_spread`
+//! example, RESULTS.md). Each tip is force-limited and the table's
+//! friction grows with the part's weight.
 //!
 //! The served width is not the regressed one: the tips stop where the
 //! moved part is, so it is measured on the predicted image after closing
@@ -30,7 +37,7 @@ use graspline_camera::GripperView;
 use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
-use graspline_nets::encoder::{Encoder, pack};
+use graspline_nets::encoder::{DENSITY_SCALE, Encoder, densities_at, pack};
 use graspline_nets::mirror::{
     Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors,
 };
@@ -79,19 +86,22 @@ impl ClosingNet {
     pub fn new(vb: VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
         Ok(Self {
             encoder: Encoder::new(&vb, width)?,
-            hidden: linear(Encoder::features(width), 128, vb.pp("fc"))?,
+            hidden: linear(Encoder::features(width) + 1, 128, vb.pp("fc"))?,
             head: linear(128, 5, vb.pp("head"))?,
         })
     }
 
     /// Multiply-adds of one forward pass for one candidate.
     pub fn multiply_adds(width: usize) -> usize {
-        Encoder::multiply_adds(width) + Encoder::features(width) * 128 + 128 * 5
+        Encoder::multiply_adds(width) + (Encoder::features(width) + 1) * 128 + 128 * 5
     }
 
-    /// [N, 2, 64, 64] in [0, 1] to [N, 5].
-    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+    /// Images [N, 2, 64, 64] in [0, 1] and densities [N] in kg/m^3 to
+    /// [N, 5].
+    pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
         let h = self.encoder.forward(x)?;
+        let d = (density / f64::from(DENSITY_SCALE))?.unsqueeze(1)?;
+        let h = Tensor::cat(&[&h, &d], 1)?;
         self.head.forward(&self.hidden.forward(&h)?.relu()?)
     }
 }
@@ -134,6 +144,7 @@ pub fn train(
     };
     let (labels, _) = split.u8s("label")?;
     let (outcome, _) = split.f32s("outcome")?;
+    let density = densities(&split, dir)?;
     let groups = split.u64s("object_id")?;
     let spread: Vec<Spread> = inputs
         .chunks_exact(2 * SIDE * SIDE)
@@ -160,8 +171,9 @@ pub fn train(
             )?,
             _ => batch_mirrored(inputs, idx, &mirrors, &device)?,
         };
-        let out = net.forward(&x)?;
         let n = idx.len();
+        let d: Vec<f32> = idx.iter().map(|&i| density[i]).collect();
+        let out = net.forward(&x, &Tensor::from_vec(d, n, &device)?)?;
         let closed: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
         // Per sample: width, shift x, shift y, turn (mirrored, scaled),
         // then the visible part's centre (m, mirrored) and mean square
@@ -217,6 +229,19 @@ pub fn train(
     };
     let history = fit(&vars, &groups, config, &loss, progress)?;
     Ok((vars, history))
+}
+
+/// A closing set's densities, refusing a set made before the network read
+/// them.
+pub fn densities(split: &Split, dir: &Path) -> Result<Vec<f32>, NetError> {
+    if !split.tensors.iter().any(|c| c.name == "density") {
+        return Err(NetError::Input(format!(
+            "{}: the set has no part densities, which the Closing network reads; \
+             make it again with `graspline sim dataset --kind closing`",
+            dir.display()
+        )));
+    }
+    Ok(split.f32s("density")?.0)
 }
 
 /// Where the visible part lies in a view, the weights of the motion loss.
@@ -311,28 +336,37 @@ impl ClosingModel {
         &self.views
     }
 
-    /// The outcome for each image (one batch).
-    pub fn predict(&self, batch: &[&TwoChannelImage]) -> Result<Vec<ClosingOutcome>, NetError> {
+    /// The outcome for each image and its part's density in kg/m^3 (one
+    /// batch).
+    pub fn predict(
+        &self,
+        batch: &[&TwoChannelImage],
+        density: &[f32],
+    ) -> Result<Vec<ClosingOutcome>, NetError> {
         let bytes = pack(batch, "Closing")?;
         let idx: Vec<usize> = (0..batch.len()).collect();
-        self.predict_bytes(&bytes, &idx)
+        self.predict_bytes(&bytes, density, &idx)
     }
 
-    /// The outcome for samples `idx` of packed U8 images.
+    /// The outcome for samples `idx` of packed U8 images with per-sample
+    /// `density` (indexed like the images).
     pub fn predict_bytes(
         &self,
         bytes: &[u8],
+        density: &[f32],
         idx: &[usize],
     ) -> Result<Vec<ClosingOutcome>, NetError> {
         if idx.is_empty() {
             return Ok(Vec::new());
         }
+        let images = bytes.len() / (2 * SIDE * SIDE);
+        let d = densities_at(density, idx, images, &self.device)?;
         let out = mean_over_mirrors(
             bytes,
             idx,
             &self.views,
             &self.device,
-            &|x| self.net.forward(x),
+            &|x| self.net.forward(x, &d),
             &unmirror_motion,
         )?;
         let p: Vec<f32> = out.iter().map(|o| 1.0 / (1.0 + (-o[0]).exp())).collect();
@@ -368,14 +402,15 @@ impl ClosingModel {
     }
 
     /// The predicted 2-channel images after closing, packed like `bytes`,
-    /// for all its images: what the Lifting stage sees when serving.
-    pub fn predict_after_bytes(&self, bytes: &[u8]) -> Result<Vec<u8>, NetError> {
+    /// for all its images and their parts' `density`: what the Lifting
+    /// stage sees when serving.
+    pub fn predict_after_bytes(&self, bytes: &[u8], density: &[f32]) -> Result<Vec<u8>, NetError> {
         let plane = SIDE * SIDE;
         let (view, geometry) = (GripperView::default(), GripperGeometry::default());
         let idx: Vec<usize> = (0..bytes.len() / (2 * plane)).collect();
         let mut after = Vec::with_capacity(idx.len() * 2 * plane);
         for chunk in idx.chunks(64) {
-            for (&i, o) in chunk.iter().zip(self.predict_bytes(bytes, chunk)?) {
+            for (&i, o) in chunk.iter().zip(self.predict_bytes(bytes, density, chunk)?) {
                 let object = &bytes[i * 2 * plane + plane..(i + 1) * 2 * plane];
                 after.extend(render(object, &o, &view, &geometry, VIEW_M_PER_PX));
             }

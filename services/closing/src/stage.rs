@@ -30,6 +30,10 @@ pub fn checked_image(c: &Candidate, side: u32) -> Result<&TwoChannelImage, Strin
         return Err("no gripper pose (it has not passed Lowering)".into());
     }
     let image = c.image.as_ref().ok_or("no gripper-camera image")?;
+    if let Some(why) = c.physics.problem() {
+        // Both networks read the density: the camera cannot see it.
+        return Err(format!("part physics: {why}"));
+    }
     if image.width() != side || image.height() != side {
         return Err(format!(
             "gripper image is {} x {}, the network reads {side} x {side}",
@@ -75,7 +79,13 @@ impl ClosingStage {
                 Err(why) => verdicts.push(Some(Verdict::invalid(c, Stage::Closing, why))),
             }
         }
-        let outcomes = match self.model.predict(&images) {
+        let density: Vec<f32> = batch
+            .iter()
+            .zip(&verdicts)
+            .filter(|(_, v)| v.is_none())
+            .map(|(c, _)| c.physics.density_kg_m3)
+            .collect();
+        let outcomes = match self.model.predict(&images, &density) {
             Ok(o) => o,
             Err(e) => {
                 // Sizes were checked above; a failure here is the

@@ -8,6 +8,21 @@ use graspline_proto::TwoChannelImage;
 use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
 use tempfile::TempDir;
 
+/// The variables of a freshly initialised network of `width`.
+fn untrained(width: usize) -> graspline_nets::VarMap {
+    let vars = graspline_nets::VarMap::new();
+    graspline_closing::net::ClosingNet::new(
+        candle_nn::VarBuilder::from_varmap(
+            &vars,
+            candle_core::DType::F32,
+            &candle_core::Device::Cpu,
+        ),
+        width,
+    )
+    .unwrap();
+    vars
+}
+
 /// Removed with everything in it when dropped, pass or fail.
 fn dir(name: &str) -> TempDir {
     tempfile::Builder::new()
@@ -60,16 +75,7 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
         "{junk}"
     );
     // Weights of a width-4 network read as width 16.
-    let vars = graspline_nets::VarMap::new();
-    let _ = graspline_closing::net::ClosingNet::new(
-        candle_nn::VarBuilder::from_varmap(
-            &vars,
-            candle_core::DType::F32,
-            &candle_core::Device::Cpu,
-        ),
-        4,
-    )
-    .unwrap();
+    let vars = untrained(4);
     graspline_nets::weights::save(&vars, &d.path().join("w4.safetensors")).unwrap();
     let wrong = ClosingModel::load(&d.path().join("w4.safetensors"), 16).unwrap_err();
     assert!(
@@ -79,6 +85,63 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
     );
     let model = ClosingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
     let small = TwoChannelImage::new(32, 32).unwrap();
-    let err = model.predict(&[&small]).unwrap_err();
+    let err = model.predict(&[&small], &[7850.0]).unwrap_err();
     assert!(err.to_string().contains("32 x 32"), "{err}");
+    // One density per image: the camera cannot see the material.
+    let image = TwoChannelImage::new(64, 64).unwrap();
+    let err = model.predict(&[&image, &image], &[7850.0]).unwrap_err();
+    assert!(
+        err.to_string().contains("1 densities for 2 images"),
+        "{err}"
+    );
+}
+
+/// A candidate the way Lowering passes it on: a pose and a gripper image.
+fn lowered(density_kg_m3: f32, index: u16) -> graspline_proto::Candidate {
+    use graspline_proto::{
+        Candidate, CandidateId, GripperPose, Material, ObjectId, PhysicalParams,
+    };
+    Candidate {
+        id: CandidateId {
+            object: ObjectId(1),
+            index,
+        },
+        of: 2,
+        point_px: [63.5, 63.5],
+        m_per_px: 0.002,
+        physics: PhysicalParams {
+            density_kg_m3,
+            ..PhysicalParams::preset(Material::Custom)
+        },
+        patch: None,
+        pose: Some(GripperPose {
+            b_m: 0.04,
+            theta_rad: 0.0,
+            t_m: 0.0,
+        }),
+        image: Some(TwoChannelImage::new(64, 64).unwrap()),
+        evidence: Vec::new(),
+        route: Default::default(),
+        attempt: 0,
+        group: 1,
+    }
+}
+
+#[test]
+fn a_candidate_whose_density_is_not_a_number_is_refused_and_the_rest_decided() {
+    use graspline_closing::stage::ClosingStage;
+    use graspline_proto::{ReasonCode, Verdict};
+    let vars = untrained(4);
+    let stage = ClosingStage::new(ClosingModel::from_vars(&vars, 4).unwrap());
+    let verdicts = stage.decide(&[lowered(f32::NAN, 0), lowered(2700.0, 1)]);
+    let Verdict::Drop(refused) = &verdicts[0] else {
+        panic!("a NaN density must be refused: {:?}", verdicts[0])
+    };
+    assert_eq!(refused.reason, ReasonCode::InvalidCandidate);
+    assert!(refused.detail.contains("density NaN"), "{}", refused.detail);
+    // The other candidate of the batch is decided by the network.
+    match &verdicts[1] {
+        Verdict::Drop(d) => assert_eq!(d.reason, ReasonCode::PushedOut, "{d:?}"),
+        other => assert!(matches!(other, Verdict::Pass(_)), "{other:?}"),
+    }
 }

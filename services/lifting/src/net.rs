@@ -12,7 +12,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{Linear, VarBuilder, VarMap, linear};
 use graspline_nets::data::Split;
-use graspline_nets::encoder::{Encoder, mcc, pack};
+use graspline_nets::encoder::{DENSITY_SCALE, Encoder, densities_at, mcc, pack};
 use graspline_nets::mirror::{
     Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors,
 };
@@ -39,9 +39,6 @@ pub fn default_model_path() -> std::path::PathBuf {
         )
         .join("lifting.safetensors")
 }
-
-/// Density scale of the network's physics input (steel = 1).
-pub const DENSITY_SCALE: f32 = 7850.0;
 
 /// The network: the image's features and the part's density (which the
 /// camera cannot see, and which sets the weight the grip must hold) into
@@ -223,8 +220,7 @@ impl LiftingModel {
     ) -> Result<Vec<f32>, NetError> {
         let bytes = pack(batch, "Lifting")?;
         let idx: Vec<usize> = (0..batch.len()).collect();
-        let all: Vec<f32> = idx.iter().map(|&i| density[i]).collect();
-        self.predict_bytes(&bytes, &all, &idx)
+        self.predict_bytes(&bytes, density, &idx)
     }
 
     /// Probabilities for samples `idx` of packed U8 images with per-sample
@@ -238,8 +234,8 @@ impl LiftingModel {
         if idx.is_empty() {
             return Ok(Vec::new());
         }
-        let d: Vec<f32> = idx.iter().map(|&i| density[i]).collect();
-        let d = Tensor::from_vec(d, idx.len(), &self.device)?;
+        let images = bytes.len() / (2 * SIDE * SIDE);
+        let d = densities_at(density, idx, images, &self.device)?;
         // Staying is the same in every mirror: the logit needs no mapping back.
         let out = mean_over_mirrors(
             bytes,

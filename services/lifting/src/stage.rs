@@ -76,6 +76,11 @@ impl LiftingStage {
         let mut images = Vec::new();
         let mut refused: Vec<Option<Verdict>> = Vec::with_capacity(batch.len());
         for c in batch {
+            if let Some(why) = c.physics.problem() {
+                // The network reads the density: the camera cannot see it.
+                refused.push(Some(invalid(c, format!("part physics: {why}"))));
+                continue;
+            }
             match (c.pose, &c.image) {
                 (None, _) => refused.push(Some(invalid(c, "no gripper pose".into()))),
                 (_, None) => refused.push(Some(invalid(c, "no image after closing".into()))),

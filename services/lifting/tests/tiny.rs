@@ -8,6 +8,21 @@ use graspline_proto::TwoChannelImage;
 use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
 use tempfile::TempDir;
 
+/// The variables of a freshly initialised network of `width`.
+fn untrained(width: usize) -> graspline_nets::VarMap {
+    let vars = graspline_nets::VarMap::new();
+    graspline_lifting::net::LiftingNet::new(
+        candle_nn::VarBuilder::from_varmap(
+            &vars,
+            candle_core::DType::F32,
+            &candle_core::Device::Cpu,
+        ),
+        width,
+    )
+    .unwrap();
+    vars
+}
+
 /// Removed with everything in it when dropped, pass or fail.
 fn dir(name: &str) -> TempDir {
     tempfile::Builder::new()
@@ -63,16 +78,7 @@ fn missing_weights_and_wrong_inputs_are_refused_by_name() {
         missing.to_string().contains("none.safetensors"),
         "{missing}"
     );
-    let vars = graspline_nets::VarMap::new();
-    let _ = graspline_lifting::net::LiftingNet::new(
-        candle_nn::VarBuilder::from_varmap(
-            &vars,
-            candle_core::DType::F32,
-            &candle_core::Device::Cpu,
-        ),
-        4,
-    )
-    .unwrap();
+    let vars = untrained(4);
     graspline_nets::weights::save(&vars, &d.path().join("w4.safetensors")).unwrap();
     let wrong = LiftingModel::load(&d.path().join("w4.safetensors"), 8).unwrap_err();
     assert!(
@@ -84,4 +90,51 @@ fn missing_weights_and_wrong_inputs_are_refused_by_name() {
         .predict(&[&TwoChannelImage::new(48, 64).unwrap()], &[7850.0])
         .unwrap_err();
     assert!(err.to_string().contains("48 x 64"), "{err}");
+    let image = TwoChannelImage::new(64, 64).unwrap();
+    let err = model.predict(&[&image, &image], &[7850.0]).unwrap_err();
+    assert!(
+        err.to_string().contains("1 densities for 2 images"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_candidate_whose_density_is_not_positive_is_refused_by_name() {
+    use graspline_lifting::stage::LiftingStage;
+    use graspline_proto::{
+        Candidate, CandidateId, GripperPose, Material, ObjectId, PhysicalParams, ReasonCode,
+        Verdict,
+    };
+    let vars = untrained(4);
+    let stage = LiftingStage::new(LiftingModel::from_vars(&vars, 4).unwrap());
+    let candidate = Candidate {
+        id: CandidateId {
+            object: ObjectId(1),
+            index: 0,
+        },
+        of: 1,
+        point_px: [63.5, 63.5],
+        m_per_px: 0.002,
+        physics: PhysicalParams {
+            density_kg_m3: -1.0,
+            ..PhysicalParams::preset(Material::Custom)
+        },
+        patch: None,
+        pose: Some(GripperPose {
+            b_m: 0.04,
+            theta_rad: 0.0,
+            t_m: 0.0,
+        }),
+        image: Some(TwoChannelImage::new(64, 64).unwrap()),
+        evidence: Vec::new(),
+        route: Default::default(),
+        attempt: 0,
+        group: 1,
+    };
+    let verdicts = stage.decide(&[candidate]);
+    let Verdict::Drop(refused) = &verdicts[0] else {
+        panic!("a negative density must be refused: {:?}", verdicts[0])
+    };
+    assert_eq!(refused.reason, ReasonCode::InvalidCandidate);
+    assert!(refused.detail.contains("density -1"), "{}", refused.detail);
 }

@@ -8,13 +8,18 @@
 //! and can give one answer; where the simulator's answers differ, it
 //! cannot score more than about (1 + IoU of the pair) / 2.
 //!
-//! `cargo run --release -p graspline-sim --example closing_spread -- [N] [JITTER_MM]`
+//! With `material` the second run also makes the part of the next material
+//! (steel -> aluminium -> plastic -> steel): what a network that is not
+//! told the density would face (0 mm jitter isolates it).
+//!
+//! `cargo run --release -p graspline-sim --example closing_spread -- [N] [JITTER_MM] [material]`
 
 use graspline_camera::GripperView;
 use graspline_geometry::math::{Point, Real, unit};
+use graspline_proto::{Material, PhysicalParams};
 use graspline_sim::calibrate::random_point;
 use graspline_sim::closing::close;
-use graspline_sim::objects::default_set;
+use graspline_sim::objects::{Part, default_set};
 use graspline_sim::{Grasp, GripperSpec, SimConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -31,6 +36,14 @@ fn main() {
     };
     let n = arg(1, "2000", "N (grasps)") as usize;
     let jitter = arg(2, "0.1", "JITTER_MM") as Real / 1000.0;
+    let swap_material = match std::env::args().nth(3).as_deref() {
+        None => false,
+        Some("material") => true,
+        Some(other) => {
+            eprintln!("the third argument can only be `material`, got {other:?}");
+            std::process::exit(2)
+        }
+    };
     // The 44 test parts of `graspline sim dataset` (seed 1).
     let parts = default_set(44, 3);
     let (gripper, config) = (GripperSpec::default(), SimConfig::default());
@@ -61,7 +74,15 @@ fn main() {
             continue;
         };
         grasps += 1;
-        let draw = |point: Point, b: Real| {
+        let mut other = part.clone();
+        if swap_material {
+            other.physics = PhysicalParams::preset(match part.physics.material {
+                Material::Steel => Material::Aluminium,
+                Material::Aluminium => Material::Plastic,
+                _ => Material::Steel,
+            });
+        }
+        let draw = |part: &Part, point: Point, b: Real| {
             let grasp = Grasp {
                 point: [point.x, point.y],
                 theta_rad: theta,
@@ -74,7 +95,7 @@ fn main() {
             let image = view.render_outline(&moved, 0.002, &grasp.pose(), &gripper.geometry, gap);
             (r, image)
         };
-        let ((ra, a), (rb, b)) = (draw(p, b), draw(q, bq));
+        let ((ra, a), (rb, b)) = (draw(part, p, b), draw(&other, q, bq));
         same_label += usize::from(ra.pushed_out == rb.pushed_out);
         let d = (Point::new(ra.object_com[0], ra.object_com[1])
             - Point::new(rb.object_com[0], rb.object_com[1]))
@@ -89,8 +110,13 @@ fn main() {
     }
     let iou = inter as f64 / union.max(1) as f64;
     println!(
-        "{n} grasps of the 44 test parts, the second {:.2} mm away",
-        jitter * 1000.0
+        "{n} grasps of the 44 test parts, the second {:.2} mm away{}",
+        jitter * 1000.0,
+        if swap_material {
+            " and of the next material"
+        } else {
+            ""
+        }
     );
     println!("IoU of the two images after closing (both channels): {iou:.4}");
     println!(

@@ -397,7 +397,13 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
                 positive: !r.pushed_out,
                 object_id,
                 images,
-                floats: vec![r.final_width_m, shift.x, shift.y, r.object_turn_rad],
+                floats: vec![
+                    r.final_width_m,
+                    shift.x,
+                    shift.y,
+                    r.object_turn_rad,
+                    placed.part.physics.density_kg_m3,
+                ],
             })
         }
         DatasetKind::Lifting => {
@@ -448,6 +454,10 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
                 // final_width_m, then the part's motion in the gripper
                 // frame about its centre: shift_x_m, shift_y_m, turn_rad.
                 t("outcome", "F32", vec![4]),
+                // The part's density, kg/m^3: the camera cannot see the
+                // material, and how far the tips push a part depends on
+                // its weight (the table's friction) against their force.
+                t("density", "F32", vec![]),
                 t("object_id", "U64", vec![]),
             ]);
             tensors

@@ -146,6 +146,14 @@ fn closing_sets_are_balanced_split_by_part_and_hold_what_the_manifest_says() {
         // Closed means the tips stopped on the part, pushed out on nothing.
         assert_eq!(*label == 1, w >= 0.0005, "label {label} width {w}");
     }
+    // The part's density beside each sample: one of the materials the
+    // parts are drawn in.
+    let density = st.tensor("density").unwrap();
+    assert_eq!(density.shape(), [10]);
+    for d in density.data().chunks(4) {
+        let d = f32::from_le_bytes(d.try_into().unwrap());
+        assert!([7850.0, 2700.0, 1200.0].contains(&d), "density {d}");
+    }
     let ids = st.tensor("object_id").unwrap();
     for id in ids.data().chunks(8) {
         assert!(u64::from_le_bytes(id.try_into().unwrap()) < TEST_OBJECT_ID_BASE);
