@@ -76,20 +76,24 @@ pub struct LoweringArgs {
 }
 
 pub fn run(command: &TrainCommand) -> anyhow::Result<()> {
+    // --max-minutes counts from here, the Lifting network's predicting
+    // and the loading of the set included.
+    let began = Instant::now();
     match command {
         TrainCommand::Lowering(args) => lowering(args),
         TrainCommand::Closing(args) => network(
             &args.net,
+            began,
             graspline_closing::net::default_model_path(),
             &|dir, width, config, progress| {
                 graspline_closing::net::train(dir, width, config, args.ceiling_share, progress)
             },
         ),
-        TrainCommand::Lifting(args) => lifting(args),
+        TrainCommand::Lifting(args) => lifting(args, began),
     }
 }
 
-fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
+fn lifting(args: &LiftingArgs, began: Instant) -> anyhow::Result<()> {
     anyhow::ensure!(
         (0.0..=1.0).contains(&args.predicted_share),
         "--predicted-share must be in [0, 1], got {}",
@@ -125,6 +129,7 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
         });
     network(
         &args.net,
+        began,
         graspline_lifting::net::default_model_path(),
         &|dir, width, config, progress| {
             graspline_lifting::net::train(dir, width, config, mix, progress)
@@ -203,10 +208,17 @@ pub struct NetArgs {
     /// validation loss (1 keeps it).
     #[arg(long, default_value_t = TrainConfig::default().lr_decay)]
     lr_decay: f64,
+    /// Stop before an epoch that would end more than this many minutes
+    /// after the command started (at the pace of the epochs so far); the
+    /// report says how many epochs ran, which `--epochs` reproduces on
+    /// any machine.
+    #[arg(long)]
+    max_minutes: Option<f64>,
 }
 
 impl NetArgs {
-    pub fn config(&self) -> anyhow::Result<TrainConfig> {
+    /// The training settings, the deadline counted from `began`.
+    pub fn config(&self, began: Instant) -> anyhow::Result<TrainConfig> {
         anyhow::ensure!(
             self.epochs > 0
                 && self.batch > 0
@@ -217,6 +229,13 @@ impl NetArgs {
                 && self.lr_decay <= 1.0,
             "--epochs, --batch, --width, --lr and --patience must be positive, --lr-decay in (0, 1]"
         );
+        let deadline = match self.max_minutes {
+            Some(m) if m.is_finite() && m > 0.0 => {
+                Some(began + std::time::Duration::from_secs_f64(m * 60.0))
+            }
+            Some(m) => anyhow::bail!("--max-minutes must be a positive number, got {m}"),
+            None => None,
+        };
         Ok(TrainConfig {
             epochs: self.epochs,
             batch: self.batch,
@@ -224,6 +243,7 @@ impl NetArgs {
             seed: self.seed,
             patience: self.patience,
             lr_decay: self.lr_decay,
+            deadline,
             ..TrainConfig::default()
         })
     }
@@ -248,8 +268,13 @@ type TrainFn<'a> = dyn Fn(
     ) -> Result<(graspline_nets::VarMap, History), graspline_nets::NetError>
     + 'a;
 
-fn network(args: &NetArgs, default_out: PathBuf, train: &TrainFn<'_>) -> anyhow::Result<()> {
-    let config = args.config()?;
+fn network(
+    args: &NetArgs,
+    began: Instant,
+    default_out: PathBuf,
+    train: &TrainFn<'_>,
+) -> anyhow::Result<()> {
+    let config = args.config(began)?;
     let out = args.out.clone().unwrap_or(default_out);
     let bar = epoch_bar(config.epochs);
     let started = Instant::now();
@@ -291,6 +316,13 @@ fn report(
         out.display(),
         curve.display()
     );
+    if history.out_of_time {
+        println!(
+            "stopped after epoch {}: the next would have ended past --max-minutes (`--epochs {}` reproduces this run)",
+            history.train.len(),
+            history.train.len()
+        );
+    }
     for (e, (t, v)) in history.train.iter().zip(&history.validation).enumerate() {
         println!("epoch {:>2}: train {t:.4}  validation {v:.4}", e + 1);
     }

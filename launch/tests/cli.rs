@@ -82,6 +82,24 @@ fn bad_arguments_exit_non_zero_with_one_line() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert!(stderr.contains("--root"), "{stderr}");
+
+    let out = Command::new(GRASPLINE)
+        .args([
+            "train",
+            "closing",
+            "--data",
+            "nowhere",
+            "--max-minutes",
+            "0",
+        ])
+        .output()
+        .expect("run graspline");
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        stderr.trim(),
+        "graspline: --max-minutes must be a positive number, got 0"
+    );
 }
 
 #[test]

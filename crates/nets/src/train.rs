@@ -4,6 +4,7 @@
 //! (the best weights are kept), and a PNG of the loss curves.
 
 use std::path::Path;
+use std::time::Instant;
 
 use candle_core::Tensor;
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
@@ -34,6 +35,11 @@ pub struct TrainConfig {
     pub validation: f64,
     /// Seed of the split and the shuffles.
     pub seed: u64,
+    /// Stop before an epoch that, at the mean pace of the epochs so far,
+    /// would end after this instant (the first epoch always runs). A run
+    /// cut short this way depends on the machine's speed; `History`
+    /// says so, and `epochs` set to the epochs it ran reproduces it.
+    pub deadline: Option<Instant>,
 }
 
 impl Default for TrainConfig {
@@ -46,6 +52,7 @@ impl Default for TrainConfig {
             lr_decay: 0.5,
             validation: 0.1,
             seed: 1,
+            deadline: None,
         }
     }
 }
@@ -59,6 +66,9 @@ pub struct History {
     pub validation: Vec<f32>,
     /// Index of the kept epoch.
     pub best: usize,
+    /// Whether it stopped because the next epoch would have ended past
+    /// the deadline.
+    pub out_of_time: bool,
 }
 
 /// Mean binary cross-entropy of `logits` against 0/1 `targets`, in the
@@ -102,7 +112,15 @@ pub fn fit(
     let mut best: Option<(f32, Vec<(String, Tensor)>)> = None;
     let steps = train.len().div_ceil(config.batch.max(1));
     let mut step = 0u64;
+    let started = Instant::now();
     for epoch in 0..config.epochs {
+        if let (Some(deadline), true) = (config.deadline, epoch > 0) {
+            let pace = started.elapsed() / epoch as u32;
+            if Instant::now() + pace > deadline {
+                history.out_of_time = true;
+                break;
+            }
+        }
         train.shuffle(&mut rng);
         let mut sum = 0.0;
         for (k, chunk) in train.chunks(config.batch.max(1)).enumerate() {
@@ -241,6 +259,35 @@ pub fn loss_curve(history: &History, path: &Path) -> Result<(), NetError> {
 mod tests {
     use super::*;
     use candle_core::Device;
+
+    #[test]
+    fn a_deadline_stops_before_an_epoch_that_would_end_past_it() {
+        let vars = VarMap::new();
+        let w = vars
+            .get(
+                1,
+                "w",
+                candle_nn::Init::Const(1.0),
+                candle_core::DType::F32,
+                &Device::Cpu,
+            )
+            .unwrap();
+        let loss = |_: &[usize], _: Option<u64>| Ok(w.sqr()?.sum_all()?);
+        let groups: Vec<u64> = (0..20).collect();
+        let passed = TrainConfig {
+            epochs: 3,
+            deadline: Some(Instant::now()),
+            ..TrainConfig::default()
+        };
+        let h = fit(&vars, &groups, &passed, &loss, &|_, _, _| {}).unwrap();
+        assert_eq!((h.train.len(), h.out_of_time), (1, true));
+        let far = TrainConfig {
+            deadline: Some(Instant::now() + std::time::Duration::from_secs(3600)),
+            ..passed
+        };
+        let h = fit(&vars, &groups, &far, &loss, &|_, _, _| {}).unwrap();
+        assert_eq!((h.train.len(), h.out_of_time), (3, false));
+    }
 
     #[test]
     fn validation_holds_out_whole_parts() {
