@@ -106,7 +106,7 @@ fn score(
         targets,
         labels,
         outcome: truth,
-        ..
+        density,
     } = *set;
     let (view, geometry) = (GripperView::default(), GripperGeometry::default());
     let plane = SIDE * SIDE;
@@ -117,7 +117,7 @@ fn score(
     let (mut tp, mut fp, mut fn_, mut tn) = (0, 0, 0, 0);
     let idx: Vec<usize> = (0..n).collect();
     for chunk in idx.chunks(64) {
-        let outcomes = model.predict_bytes(inputs, set.density, chunk)?;
+        let outcomes = model.predict_bytes(inputs, density, chunk)?;
         for (&i, o) in chunk.iter().zip(&outcomes) {
             let before = &inputs[i * 2 * plane..(i + 1) * 2 * plane];
             let target = &targets[i * 2 * plane..(i + 1) * 2 * plane];
