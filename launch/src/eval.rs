@@ -230,6 +230,10 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         scores.iou_closed, scores.iou_pushed_out
     );
     println!(
+        "IoU where the part lies wholly in view {:.4}, where it reaches past the edge {:.4} ({} of {} samples)",
+        scores.iou_whole_in_view, scores.iou_past_the_edge, scores.past_the_edge, scores.samples
+    );
+    println!(
         "closed vs pushed out: tp {} fp {} fn {} tn {}, MCC {:.4}",
         scores.tp, scores.fp, scores.fn_, scores.tn, scores.mcc
     );

@@ -40,6 +40,15 @@ pub struct ClosingScores {
     pub iou_closed: f64,
     /// IoU over both channels on the samples it pushed out.
     pub iou_pushed_out: f64,
+    /// IoU over both channels where the part lies wholly inside the view
+    /// before closing, and where it reaches past the view's edge (a part
+    /// whose mass the network partly cannot see), with how many samples
+    /// are of the second kind.
+    pub iou_whole_in_view: f64,
+    /// See `iou_whole_in_view`.
+    pub iou_past_the_edge: f64,
+    /// Samples whose part reaches past the view's edge.
+    pub past_the_edge: usize,
     /// MCC of closed (width > 0) against pushed out.
     pub mcc: f64,
     /// Closed, predicted closed.
@@ -114,6 +123,8 @@ fn score(
     let (mut ceiling, mut true_width, mut still) =
         (Tally::default(), Tally::default(), Tally::default());
     let mut by_label = [Tally::default(), Tally::default()];
+    let mut by_extent = [Tally::default(), Tally::default()];
+    let mut past_the_edge = 0;
     let (mut tp, mut fp, mut fn_, mut tn) = (0, 0, 0, 0);
     let idx: Vec<usize> = (0..n).collect();
     for chunk in idx.chunks(64) {
@@ -127,6 +138,9 @@ fn score(
             gripper.add(&after[..plane], &target[..plane]);
             object.add(&after[plane..], &target[plane..]);
             by_label[usize::from(labels[i] == 1)].add(&after, target);
+            let cut = reaches_the_edge(&before[plane..]);
+            past_the_edge += usize::from(cut);
+            by_extent[usize::from(cut)].add(&after, target);
             let t = &truth[i * 4..i * 4 + 4];
             let perfect = ClosingOutcome {
                 closed: labels[i] == 1,
@@ -173,6 +187,9 @@ fn score(
         iou_still: still.ratio(),
         iou_closed: by_label[1].ratio(),
         iou_pushed_out: by_label[0].ratio(),
+        iou_whole_in_view: by_extent[0].ratio(),
+        iou_past_the_edge: by_extent[1].ratio(),
+        past_the_edge,
         mcc: mcc(tp, fp, fn_, tn),
         tp,
         fp,
@@ -181,6 +198,17 @@ fn score(
         samples: n,
         mirrors: model.views().len(),
         serving: None,
+    })
+}
+
+/// Whether an object channel has a part pixel (half covered or more) on
+/// the image's border.
+fn reaches_the_edge(object: &[u8]) -> bool {
+    let last = SIDE - 1;
+    (0..SIDE).any(|k| {
+        [(k, 0), (k, last), (0, k), (last, k)]
+            .iter()
+            .any(|&(x, y)| object[y * SIDE + x] >= 128)
     })
 }
 
@@ -203,6 +231,25 @@ impl Tally {
             1.0
         } else {
             self.intersection as f64 / self.union as f64
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_part_on_any_border_pixel_reaches_past_the_edge() {
+        let mut object = vec![0u8; SIDE * SIDE];
+        object[(SIDE / 2) * SIDE + SIDE / 2] = 255;
+        assert!(!reaches_the_edge(&object));
+        for at in [3, SIDE * (SIDE - 1) + 5, 7 * SIDE, 9 * SIDE + SIDE - 1] {
+            let mut edge = object.clone();
+            edge[at] = 200;
+            assert!(reaches_the_edge(&edge), "pixel {at}");
+            edge[at] = 100;
+            assert!(!reaches_the_edge(&edge), "pixel {at} under half covered");
         }
     }
 }
