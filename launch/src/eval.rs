@@ -233,6 +233,12 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         "IoU where the part lies wholly in view {:.4}, where it reaches past the edge {:.4} ({} of {} samples)",
         scores.iou_whole_in_view, scores.iou_past_the_edge, scores.past_the_edge, scores.samples
     );
+    for (density, d) in &scores.by_density {
+        println!(
+            "parts of {density} kg/m^3: IoU {:.4}, MCC {:.4} ({} samples)",
+            d.iou, d.mcc, d.samples
+        );
+    }
     println!(
         "closed vs pushed out: tp {} fp {} fn {} tn {}, MCC {:.4}",
         scores.tp, scores.fp, scores.fn_, scores.tn, scores.mcc

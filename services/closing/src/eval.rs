@@ -49,6 +49,9 @@ pub struct ClosingScores {
     pub iou_past_the_edge: f64,
     /// Samples whose part reaches past the view's edge.
     pub past_the_edge: usize,
+    /// IoU over both channels and MCC per part density (kg/m^3, the
+    /// material; the key rounded to whole kg/m^3).
+    pub by_density: std::collections::BTreeMap<u32, DensityScores>,
     /// MCC of closed (width > 0) against pushed out.
     pub mcc: f64,
     /// Closed, predicted closed.
@@ -71,6 +74,17 @@ pub struct ClosingScores {
     /// drawn through the serving chain alone (then the scores above are
     /// those).
     pub serving: Option<Box<ClosingScores>>,
+}
+
+/// The scores of the samples of one density.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct DensityScores {
+    /// IoU over both channels.
+    pub iou: f64,
+    /// MCC of closed against pushed out.
+    pub mcc: f64,
+    /// Samples.
+    pub samples: usize,
 }
 
 /// Scores `model` on `dir`'s test split (`limit` samples at most).
@@ -125,7 +139,10 @@ fn score(
     let mut by_label = [Tally::default(), Tally::default()];
     let mut by_extent = [Tally::default(), Tally::default()];
     let mut past_the_edge = 0;
-    let (mut tp, mut fp, mut fn_, mut tn) = (0, 0, 0, 0);
+    // [tp, fp, fn, tn]: closed or not, predicted closed or not; and per
+    // density, with the pixel tally.
+    let mut confusion = [0u32; 4];
+    let mut per_density = std::collections::BTreeMap::<u32, (Tally, [u32; 4])>::new();
     let idx: Vec<usize> = (0..n).collect();
     for chunk in idx.chunks(64) {
         let outcomes = model.predict_bytes(inputs, density, chunk)?;
@@ -166,14 +183,21 @@ fn score(
                 }),
                 target,
             );
-            match (labels[i] == 1, o.closed) {
-                (true, true) => tp += 1,
-                (false, true) => fp += 1,
-                (true, false) => fn_ += 1,
-                (false, false) => tn += 1,
-            }
+            let k = match (labels[i] == 1, o.closed) {
+                (true, true) => 0,
+                (false, true) => 1,
+                (true, false) => 2,
+                (false, false) => 3,
+            };
+            let entry = per_density
+                .entry(density[i].round() as u32)
+                .or_insert_with(|| (Tally::default(), [0; 4]));
+            entry.0.add(&after, target);
+            entry.1[k] += 1;
+            confusion[k] += 1;
         }
     }
+    let [tp, fp, fn_, tn] = confusion;
     let both = Tally {
         intersection: gripper.intersection + object.intersection,
         union: gripper.union + object.union,
@@ -190,6 +214,17 @@ fn score(
         iou_whole_in_view: by_extent[0].ratio(),
         iou_past_the_edge: by_extent[1].ratio(),
         past_the_edge,
+        by_density: per_density
+            .into_iter()
+            .map(|(d, (tally, [tp, fp, fn_, tn]))| {
+                let scores = DensityScores {
+                    iou: tally.ratio(),
+                    mcc: mcc(tp, fp, fn_, tn),
+                    samples: (tp + fp + fn_ + tn) as usize,
+                };
+                (d, scores)
+            })
+            .collect(),
         mcc: mcc(tp, fp, fn_, tn),
         tp,
         fp,

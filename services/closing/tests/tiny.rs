@@ -47,6 +47,17 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     let model = ClosingModel::from_vars(&vars, 4).unwrap();
     let scores = evaluate(&model, data.path(), usize::MAX).unwrap();
     assert_eq!(scores.samples, 100);
+    // Every sample is scored once per material, too.
+    let per_material: usize = scores.by_density.values().map(|d| d.samples).sum();
+    assert_eq!(per_material, 100, "{:?}", scores.by_density);
+    assert!(
+        scores
+            .by_density
+            .keys()
+            .all(|d| [1200, 2700, 7850].contains(d)),
+        "{:?}",
+        scores.by_density
+    );
     // Chance is MCC 0 on the balanced test split.
     assert!(scores.mcc > 0.2, "{scores:?}");
     assert!(scores.iou > 0.3, "{scores:?}");
