@@ -212,15 +212,23 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "{} test samples; model {}; each prediction the mean over {} mirror images",
+        "{} test samples; model {} ({}); each prediction the mean over {} mirror images",
         scores.samples,
         path.display(),
+        if scores.refined {
+            "with its refiner"
+        } else {
+            "no refiner"
+        },
         scores.mirrors
     );
     println!(
         "IoU both channels {:.4}, gripper {:.4}, object {:.4} (the simulator's own motion drawn the same way: {:.4})",
         scores.iou, scores.iou_gripper, scores.iou_object, scores.iou_ceiling
     );
+    if let (Some(both), Some(object)) = (scores.iou_unrefined, scores.iou_object_unrefined) {
+        println!("the Closing network without its refiner: IoU {both:.4}, object {object:.4}");
+    }
     println!(
         "the predicted motion with the simulator's width: {:.4}; the simulator's width, no motion: {:.4}",
         scores.iou_true_width, scores.iou_still

@@ -17,8 +17,22 @@ pub enum TrainCommand {
     Lowering(LoweringArgs),
     /// The Closing network, from `graspline sim dataset --kind closing`.
     Closing(ClosingArgs),
+    /// The Closing network's refiner, for the Closing weights in
+    /// `--closing-model`: written with them into one file (`--out`, by
+    /// default the same file).
+    ClosingRefiner(RefinerArgs),
     /// The Lifting network, from `graspline sim dataset --kind lifting`.
     Lifting(LiftingArgs),
+}
+
+#[derive(clap::Args)]
+pub struct RefinerArgs {
+    #[command(flatten)]
+    closing: ClosingArgs,
+    /// The Closing weights whose estimates it corrects (default: the
+    /// committed model).
+    #[arg(long)]
+    closing_model: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -88,9 +102,37 @@ pub fn run(command: &TrainCommand) -> anyhow::Result<()> {
             &|dir, width, config, progress| {
                 graspline_closing::net::train(dir, width, config, args.ceiling_share, progress)
             },
+            &save_vars,
         ),
+        TrainCommand::ClosingRefiner(args) => refiner(args, began),
         TrainCommand::Lifting(args) => lifting(args, began),
     }
+}
+
+fn refiner(args: &RefinerArgs, began: Instant) -> anyhow::Result<()> {
+    use graspline_closing::refine;
+    let base_path = args
+        .closing_model
+        .clone()
+        .unwrap_or_else(graspline_closing::net::default_model_path);
+    let net = &args.closing.net;
+    let base = refine::load_base(&base_path, net.width)?;
+    network(
+        net,
+        began,
+        base_path.clone(),
+        &|dir, width, config, progress| {
+            refine::train(
+                dir,
+                &base,
+                width,
+                config,
+                args.closing.ceiling_share,
+                progress,
+            )
+        },
+        &|vars, out| Ok(refine::save_with_refiner(&base_path, vars, out)?),
+    )
 }
 
 fn lifting(args: &LiftingArgs, began: Instant) -> anyhow::Result<()> {
@@ -134,6 +176,7 @@ fn lifting(args: &LiftingArgs, began: Instant) -> anyhow::Result<()> {
         &|dir, width, config, progress| {
             graspline_lifting::net::train(dir, width, config, mix, progress)
         },
+        &save_vars,
     )
 }
 
@@ -268,11 +311,19 @@ type TrainFn<'a> = dyn Fn(
     ) -> Result<(graspline_nets::VarMap, History), graspline_nets::NetError>
     + 'a;
 
+/// Writes trained variables to a weights file.
+type SaveFn<'a> = dyn Fn(&graspline_nets::VarMap, &std::path::Path) -> anyhow::Result<()> + 'a;
+
+fn save_vars(vars: &graspline_nets::VarMap, out: &std::path::Path) -> anyhow::Result<()> {
+    Ok(graspline_nets::weights::save(vars, out)?)
+}
+
 fn network(
     args: &NetArgs,
     began: Instant,
     default_out: PathBuf,
     train: &TrainFn<'_>,
+    save: &SaveFn<'_>,
 ) -> anyhow::Result<()> {
     let config = args.config(began)?;
     let out = args.out.clone().unwrap_or(default_out);
@@ -295,16 +346,11 @@ fn network(
         }
     })?;
     bar.finish_and_clear();
-    report(&vars, &history, &out, started)
+    save(&vars, &out)?;
+    report(&history, &out, started)
 }
 
-fn report(
-    vars: &graspline_nets::VarMap,
-    history: &History,
-    out: &std::path::Path,
-    started: Instant,
-) -> anyhow::Result<()> {
-    graspline_nets::weights::save(vars, out)?;
+fn report(history: &History, out: &std::path::Path, started: Instant) -> anyhow::Result<()> {
     let curve = out.with_extension("loss.png");
     graspline_nets::train::loss_curve(history, &curve)?;
     println!(

@@ -103,6 +103,27 @@ fn bad_arguments_exit_non_zero_with_one_line() {
 }
 
 #[test]
+fn a_refiner_for_missing_closing_weights_fails_naming_the_file() {
+    let out = Command::new(GRASPLINE)
+        .args([
+            "train",
+            "closing-refiner",
+            "--data",
+            "nowhere",
+            "--closing-model",
+            "/nonexistent/closing.safetensors",
+        ])
+        .output()
+        .expect("run graspline");
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("/nonexistent/closing.safetensors") && err.lines().count() == 1,
+        "{err}"
+    );
+}
+
+#[test]
 fn sim_calibrate_json_gives_every_outcome_at_least_15_percent() {
     let json = json_of(&["sim", "calibrate", "--json", "--n", "1000", "--seed", "1"]);
     assert_eq!(json["n"], 1000);

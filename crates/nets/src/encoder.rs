@@ -28,13 +28,13 @@ pub const DENSITY_SCALE: f32 = 7850.0;
 /// (perf, RESULTS.md). Here both gradients are matrix products and the
 /// gather's gradient is a scatter-add, and the first layer's input, a
 /// constant, gets none. Same function, same weights files.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct Encoder {
     convs: Vec<Conv>,
 }
 
 /// One stride-2 convolution on a square, pixel-major input.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 struct Conv {
     weight: Tensor,
     bias: Tensor,
@@ -100,12 +100,17 @@ impl Conv {
 }
 
 impl Encoder {
-    /// `width` channels in the first layer.
+    /// `width` channels in the first layer, reading a 2-channel image.
     pub fn new(vb: &VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
+        Self::reading(vb, width, 2)
+    }
+
+    /// `width` channels in the first layer, reading `inputs` planes.
+    pub fn reading(vb: &VarBuilder<'_>, width: usize, inputs: usize) -> candle_core::Result<Self> {
         let w = width;
         Ok(Self {
             convs: vec![
-                Conv::new(vb.pp("c1"), SIDE, (2, w), 5, 2)?,
+                Conv::new(vb.pp("c1"), SIDE, (inputs, w), 5, 2)?,
                 Conv::new(vb.pp("c2"), SIDE / 2, (w, 2 * w), 3, 1)?,
                 Conv::new(vb.pp("c3"), SIDE / 4, (2 * w, 4 * w), 3, 1)?,
                 Conv::new(vb.pp("c4"), SIDE / 8, (4 * w, 4 * w), 3, 1)?,
@@ -118,12 +123,17 @@ impl Encoder {
         4 * width * (SIDE / 16) * (SIDE / 16)
     }
 
-    /// Multiply-adds for one sample.
+    /// Multiply-adds for one 2-channel sample.
     pub fn multiply_adds(width: usize) -> usize {
+        Self::multiply_adds_reading(width, 2)
+    }
+
+    /// Multiply-adds for one sample of `inputs` planes.
+    pub fn multiply_adds_reading(width: usize, inputs: usize) -> usize {
         let w = width;
         // (output side, out channels, in channels x kernel area) per layer.
         [
-            (SIDE / 2, w, 2 * 25),
+            (SIDE / 2, w, inputs * 25),
             (SIDE / 4, 2 * w, w * 9),
             (SIDE / 8, 4 * w, 2 * w * 9),
             (SIDE / 16, 4 * w, 4 * w * 9),
@@ -133,7 +143,7 @@ impl Encoder {
         .sum()
     }
 
-    /// [N, 2, 64, 64] in [0, 1] to [N, features].
+    /// [N, inputs, 64, 64] in [0, 1] to [N, features].
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let (n, c, h, w) = x.dims4()?;
         let mut h = x.reshape((n, c, h * w))?.transpose(1, 2)?.contiguous()?;

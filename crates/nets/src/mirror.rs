@@ -104,20 +104,26 @@ pub fn batch_mirrored(
     mirrors: &[Mirror],
     device: &Device,
 ) -> candle_core::Result<Tensor> {
-    let (plane, per) = (SIDE * SIDE, 2 * SIDE * SIDE);
-    let mut scratch = vec![0u8; per];
-    let mut data = Vec::with_capacity(idx.len() * per);
-    for (&i, &m) in idx.iter().zip(mirrors) {
+    let local: Vec<usize> = (0..idx.len()).collect();
+    crate::encoder::batch(&mirrored(bytes, idx, mirrors), &local, device)
+}
+
+/// Samples `idx` of packed 2-channel U8 images, each mirrored by its own
+/// mirror, packed again in `idx` order.
+pub fn mirrored(bytes: &[u8], idx: &[usize], mirrors: &[Mirror]) -> Vec<u8> {
+    let plane = SIDE * SIDE;
+    let per = 2 * plane;
+    let mut out = vec![0u8; idx.len() * per];
+    for ((&i, &m), dst) in idx.iter().zip(mirrors).zip(out.chunks_exact_mut(per)) {
         let sample = &bytes[i * per..(i + 1) * per];
         for c in 0..2 {
             m.plane(
                 &sample[c * plane..(c + 1) * plane],
-                &mut scratch[c * plane..(c + 1) * plane],
+                &mut dst[c * plane..(c + 1) * plane],
             );
         }
-        data.extend(scratch.iter().map(|&b| b as f32 / 255.0));
     }
-    Tensor::from_vec(data, (idx.len(), 2, SIDE, SIDE), device)
+    out
 }
 
 /// Like [`batch_mirrored`], each sample read from `other` instead of
@@ -126,13 +132,27 @@ pub fn batch_mirrored(
 /// prediction), drawn independently of the mirror.
 pub fn batch_mixed(
     bytes: &[u8],
-    (other, share): (&[u8], f64),
+    other: (&[u8], f64),
     seed: u64,
     step: u64,
     idx: &[usize],
     mirrors: &[Mirror],
     device: &Device,
 ) -> candle_core::Result<Tensor> {
+    let local: Vec<usize> = (0..idx.len()).collect();
+    let picked = mixed(bytes, other, seed, step, idx, mirrors);
+    crate::encoder::batch(&picked, &local, device)
+}
+
+/// The packed, mirrored samples [`batch_mixed`] reads.
+pub fn mixed(
+    bytes: &[u8],
+    (other, share): (&[u8], f64),
+    seed: u64,
+    step: u64,
+    idx: &[usize],
+    mirrors: &[Mirror],
+) -> Vec<u8> {
     let per = 2 * SIDE * SIDE;
     let mut picked = Vec::with_capacity(idx.len() * per);
     for &i in idx {
@@ -141,7 +161,7 @@ pub fn batch_mixed(
         picked.extend_from_slice(&source[i * per..(i + 1) * per]);
     }
     let local: Vec<usize> = (0..idx.len()).collect();
-    batch_mirrored(&picked, &local, mirrors, device)
+    mirrored(&picked, &local, mirrors)
 }
 
 /// The mean over the mirror images `views` of `forward`'s rows for samples

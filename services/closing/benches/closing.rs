@@ -4,6 +4,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use graspline_closing::net::{ClosingModel, ClosingNet};
+use graspline_closing::refine::{ClosingRefiner, REFINER_PREFIX};
 use graspline_nets::mirror::Mirror;
 use graspline_nets::{DType, Device, VarMap};
 use graspline_proto::TwoChannelImage;
@@ -24,15 +25,32 @@ fn bench(c: &mut Criterion) {
         "closing network (width 16): {params} parameters, {} multiply-adds per candidate",
         ClosingNet::multiply_adds(16)
     );
+    // Built before the refiner's variables join `vars`: without one.
+    let first = ClosingModel::from_vars(&vars, 16).unwrap();
+    ClosingRefiner::new(
+        candle_nn::VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu).pp(REFINER_PREFIX),
+        16,
+    )
+    .expect("the refiner builds");
+    let all: usize = vars.all_vars().iter().map(|v| v.elem_count()).sum();
+    println!(
+        "closing refiner (width 16): {} parameters, {} multiply-adds per candidate",
+        all - params,
+        ClosingRefiner::multiply_adds(16)
+    );
     let model = ClosingModel::from_vars(&vars, 16).unwrap();
     let images: Vec<TwoChannelImage> = (0..30)
         .map(|_| TwoChannelImage::new(64, 64).unwrap())
         .collect();
     let batch: Vec<&TwoChannelImage> = images.iter().collect();
-    // As served (the mean over SERVED_VIEWS mirror images), then one view
-    // and all four, to read the cost of each view as a ratio in one run.
+    // As served (the first network and the refiner, each the mean over
+    // SERVED_VIEWS mirror images), the first network alone, then one view
+    // and all four, to read the cost of each as a ratio in one run.
     c.bench_function("closing network, batch of 30, as served", |b| {
         b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap())
+    });
+    c.bench_function("closing network, batch of 30, without the refiner", |b| {
+        b.iter(|| first.predict(&batch, &[2700.0; 30]).unwrap())
     });
     for views in [1, 4] {
         let model = ClosingModel::from_vars(&vars, 16)

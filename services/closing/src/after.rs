@@ -92,6 +92,18 @@ pub fn contact_width(
     geometry: &GripperGeometry,
     m_per_px: Real,
 ) -> Option<Real> {
+    contact_extent(object, open_gap_m, view, geometry, m_per_px).map(|[lo, hi]| hi - lo)
+}
+
+/// Where [`contact_width`]'s extent lies: [lo, hi] along the closing axis,
+/// m from the gripper centre.
+pub fn contact_extent(
+    object: &[u8],
+    open_gap_m: Real,
+    view: &GripperView,
+    geometry: &GripperGeometry,
+    m_per_px: Real,
+) -> Option<[Real; 2]> {
     let side = view.out_px as usize;
     let fov = view.fov_m(m_per_px);
     let step = fov / side as Real;
@@ -105,7 +117,7 @@ pub fn contact_width(
             }
         }
     }
-    (hi > lo).then_some(hi - lo)
+    (hi > lo).then_some([lo, hi])
 }
 
 /// Intersection over union of two planes thresholded at half coverage.

@@ -67,6 +67,13 @@ pub struct ClosingScores {
     pub samples: usize,
     /// Mirror images each prediction averaged over.
     pub mirrors: usize,
+    /// Whether the refiner corrected the first network's estimates.
+    pub refined: bool,
+    /// With a refiner, the first network's own IoU over both channels and
+    /// of the object channel: what the refiner adds.
+    pub iou_unrefined: Option<f64>,
+    /// See `iou_unrefined`.
+    pub iou_object_unrefined: Option<f64>,
     /// On a set made by the gripper camera (the paper's measure, the
     /// scores above), the same scores against the same truth from the
     /// serving chain's image before closing (`input_ceiling`: the 2 mm
@@ -102,10 +109,19 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
         outcome: &truth,
         density: &density,
     };
-    let mut scores = score(model, inputs, &set, n)?;
+    let scored = |inputs: &[u8]| -> Result<ClosingScores, NetError> {
+        let mut scores = score(model, inputs, &set, n)?;
+        if model.refined() {
+            let first = score(&model.without_refiner(), inputs, &set, n)?;
+            scores.iou_unrefined = Some(first.iou);
+            scores.iou_object_unrefined = Some(first.iou_object);
+        }
+        Ok(scores)
+    };
+    let mut scores = scored(inputs)?;
     if split.tensors.iter().any(|c| c.name == "input_ceiling") {
         let (serving, _) = split.u8s("input_ceiling")?;
-        scores.serving = Some(Box::new(score(model, serving, &set, n)?));
+        scores.serving = Some(Box::new(scored(serving)?));
     }
     Ok(scores)
 }
@@ -232,6 +248,9 @@ fn score(
         tn,
         samples: n,
         mirrors: model.views().len(),
+        refined: model.refined(),
+        iou_unrefined: None,
+        iou_object_unrefined: None,
         serving: None,
     })
 }

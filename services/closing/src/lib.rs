@@ -9,6 +9,7 @@
 pub mod after;
 pub mod eval;
 pub mod net;
+pub mod refine;
 pub mod stage;
 
 use graspline_proto::{Candidate, Topic, topics};

@@ -37,23 +37,22 @@ use graspline_camera::GripperView;
 use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
-use graspline_nets::encoder::{DENSITY_SCALE, Encoder, densities_at, pack};
-use graspline_nets::mirror::{
-    Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors,
-};
+use graspline_nets::encoder::{DENSITY_SCALE, Encoder, batch, densities_at, pack};
+use graspline_nets::mirror::{Mirror, SERVED_VIEWS, mean_over_mirrors, mirrored, mixed};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
 
 use crate::after::{ClosingOutcome, contact_width, render, tip_gap};
+use crate::refine::{ClosingRefiner, REFINER_PREFIX, REFINER_TRAIN_COMMAND};
 
 pub use graspline_nets::encoder::SIDE;
 /// The ceiling scale the view is drawn at (`graspline plan` redraws any
 /// mask at it); the motion and width are in metres at this scale.
 pub const VIEW_M_PER_PX: Real = 0.002;
 const WIDTH_SCALE: f32 = 0.08;
-const SHIFT_SCALE: f32 = 0.01;
-const TURN_SCALE: f32 = 0.5;
+pub(crate) const SHIFT_SCALE: f32 = 0.01;
+pub(crate) const TURN_SCALE: f32 = 0.5;
 /// The command that makes the committed weights.
 pub const TRAIN_COMMAND: &str = "graspline train closing";
 
@@ -73,7 +72,7 @@ pub fn default_model_path() -> std::path::PathBuf {
 }
 
 /// The network.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct ClosingNet {
     encoder: Encoder,
     hidden: Linear,
@@ -119,116 +118,126 @@ pub fn train(
     ceiling_share: f64,
     progress: &dyn Fn(usize, usize, usize),
 ) -> Result<(VarMap, History), NetError> {
-    let split = Split::open(dir, "train")?;
-    let (inputs, shape) = split.u8s("input")?;
-    if shape != [2, SIDE, SIDE] {
-        return Err(NetError::Input(format!(
-            "{}: inputs are {shape:?}, the Closing network reads [2, {SIDE}, {SIDE}]",
-            dir.display()
-        )));
-    }
-    if !(0.0..=1.0).contains(&ceiling_share) {
-        return Err(NetError::Input(format!(
-            "the share of serving-chain images must be in [0, 1], got {ceiling_share}"
-        )));
-    }
-    let ceiling = if ceiling_share > 0.0 {
-        let (images, _) = split.u8s("input_ceiling").map_err(|e| {
-            NetError::Input(format!(
-                "{e} (a share of serving-chain images needs a set made with `--camera gripper`)"
-            ))
-        })?;
-        Some(images)
-    } else {
-        None
-    };
-    let (labels, _) = split.u8s("label")?;
-    let (outcome, _) = split.f32s("outcome")?;
-    let density = densities(&split, dir)?;
-    let groups = split.u64s("object_id")?;
-    let spread: Vec<Spread> = inputs
-        .chunks_exact(2 * SIDE * SIDE)
-        .map(|s| Spread::of(&s[SIDE * SIDE..]))
-        .collect();
+    let set = TrainingSet::open(dir, ceiling_share)?;
     let device = Device::Cpu;
     let vars = VarMap::new();
     let net = ClosingNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), width)?;
     weights::seeded_init(&vars, config.seed)?;
     let loss = |idx: &[usize], step: Option<u64>| -> Result<Tensor, NetError> {
-        let mirrors: Vec<Mirror> = idx
-            .iter()
-            .map(|&i| step.map_or_else(Mirror::default, |s| Mirror::draw(config.seed, s, i)))
-            .collect();
-        let x = match (ceiling, step) {
-            (Some(ceiling), Some(s)) => batch_mixed(
-                inputs,
-                (ceiling, ceiling_share),
-                config.seed,
-                s,
-                idx,
-                &mirrors,
-                &device,
-            )?,
-            _ => batch_mirrored(inputs, idx, &mirrors, &device)?,
-        };
-        let n = idx.len();
-        let d: Vec<f32> = idx.iter().map(|&i| density[i]).collect();
-        let out = net.forward(&x, &Tensor::from_vec(d, n, &device)?)?;
-        let closed: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
-        // Per sample: width, shift x, shift y, turn (mirrored, scaled),
-        // then the visible part's centre (m, mirrored) and mean square
-        // distance from the gripper centre (m^2).
-        let mut truth = Vec::with_capacity(n * 7);
-        for (&i, m) in idx.iter().zip(&mirrors) {
-            let o = &outcome[i * 4..i * 4 + 4];
-            let shift = m.point([o[1], o[2]]);
-            let c = m.point(spread[i].centre);
-            truth.extend([
-                o[0] / WIDTH_SCALE,
-                shift[0] / SHIFT_SCALE,
-                shift[1] / SHIFT_SCALE,
-                m.turn(o[3]) / TURN_SCALE,
-                c[0] / SHIFT_SCALE,
-                c[1] / SHIFT_SCALE,
-                spread[i].mean_square / (SHIFT_SCALE * SHIFT_SCALE),
-            ]);
-        }
-        let closed = Tensor::from_vec(closed, n, &device)?;
-        let truth = Tensor::from_vec(truth, (n, 7), &device)?;
+        let (before, mirrors) = set.draw(idx, step, config.seed);
+        let local: Vec<usize> = (0..idx.len()).collect();
+        let x = batch(&before, &local, &device)?;
+        let out = net.forward(&x, &set.densities(idx, &device)?)?;
+        let targets = set.targets(idx, &mirrors, &device)?;
         let col = |t: &Tensor, k: usize| t.narrow(1, k, 1).and_then(|c| c.squeeze(1));
-        let bce = bce_with_logits(&col(&out, 0)?, &closed)?;
         // Squared, in units of b_max: weighed lightly, since the served
         // width comes from the predicted motion (`after::contact_width`).
         // An absolute error in cm here (with the halved learning rate)
         // measured a better regressed width (median error 3.5 against
         // 4.6 mm) but a worse motion (object IoU 0.676 against 0.697).
-        let width = (col(&out, 1)? - col(&truth, 0)?)?.sqr()?.mean_all()?;
-        let numbers = (out.narrow(1, 2, 3)? - truth.narrow(1, 1, 3)?)?
+        let width = (col(&out, 1)? - col(&targets.truth, 0)?)?
             .sqr()?
             .mean_all()?;
-        // E|A q + ds|^2 over the part's pixels q, A = R(turn_p) - R(turn_t)
-        // (a scaled rotation [[a, -b], [b, a]], so |A q|^2 = (a^2 + b^2) |q|^2).
-        let (tp, tt) = (
-            (col(&out, 4)? * f64::from(TURN_SCALE))?,
-            (col(&truth, 3)? * f64::from(TURN_SCALE))?,
-        );
-        let a = (tp.cos()? - tt.cos()?)?;
-        let b = (tp.sin()? - tt.sin()?)?;
-        let (dx, dy) = (
-            (col(&out, 2)? - col(&truth, 1)?)?,
-            (col(&out, 3)? - col(&truth, 2)?)?,
-        );
-        let (cx, cy, q2) = (col(&truth, 4)?, col(&truth, 5)?, col(&truth, 6)?);
-        let ax = ((&a * &cx)? - (&b * &cy)?)?;
-        let ay = ((&b * &cx)? + (&a * &cy)?)?;
-        let cross = (((&dx * &ax)? + (&dy * &ay)?)? * 2.0)?;
-        let square = ((a.sqr()? + b.sqr()?)? * q2)?;
-        let d2 = ((square + cross)? + (dx.sqr()? + dy.sqr()?)?)?;
-        let displacement = (d2.relu()? + 1e-4)?.sqrt()?.mean_all()?;
-        Ok((((bce + width)? + displacement)? + (numbers * 0.1)?)?)
+        let rest = targets.loss(&col(&out, 0)?, &out.narrow(1, 2, 3)?)?;
+        Ok((rest + width)?)
     };
-    let history = fit(&vars, &groups, config, &loss, progress)?;
+    let history = fit(&vars, &set.groups, config, &loss, progress)?;
     Ok((vars, history))
+}
+
+/// A closing set's train split, ready to draw batches from.
+pub(crate) struct TrainingSet {
+    inputs: Vec<u8>,
+    /// The serving chain's images and the share of draws that read them.
+    ceiling: Option<(Vec<u8>, f64)>,
+    labels: Vec<u8>,
+    outcome: Vec<f32>,
+    density: Vec<f32>,
+    pub(crate) groups: Vec<u64>,
+    spread: Vec<Spread>,
+}
+
+impl TrainingSet {
+    pub(crate) fn open(dir: &Path, ceiling_share: f64) -> Result<Self, NetError> {
+        let split = Split::open(dir, "train")?;
+        let (inputs, shape) = split.u8s("input")?;
+        if shape != [2, SIDE, SIDE] {
+            return Err(NetError::Input(format!(
+                "{}: inputs are {shape:?}, the Closing network reads [2, {SIDE}, {SIDE}]",
+                dir.display()
+            )));
+        }
+        if !(0.0..=1.0).contains(&ceiling_share) {
+            return Err(NetError::Input(format!(
+                "the share of serving-chain images must be in [0, 1], got {ceiling_share}"
+            )));
+        }
+        let ceiling = if ceiling_share > 0.0 {
+            let (images, _) = split.u8s("input_ceiling").map_err(|e| {
+                NetError::Input(format!(
+                    "{e} (a share of serving-chain images needs a set made with `--camera gripper`)"
+                ))
+            })?;
+            Some((images.to_vec(), ceiling_share))
+        } else {
+            None
+        };
+        let spread = inputs
+            .chunks_exact(2 * SIDE * SIDE)
+            .map(|s| Spread::of(&s[SIDE * SIDE..]))
+            .collect();
+        Ok(Self {
+            inputs: inputs.to_vec(),
+            ceiling,
+            labels: split.u8s("label")?.0.to_vec(),
+            outcome: split.f32s("outcome")?.0,
+            density: densities(&split, dir)?,
+            groups: split.u64s("object_id")?,
+            spread,
+        })
+    }
+
+    /// Samples `idx` packed, each in its mirror (drawn for a training
+    /// `step`; none for validation) and read from the serving chain's
+    /// image for the set's share of training draws.
+    pub(crate) fn draw(
+        &self,
+        idx: &[usize],
+        step: Option<u64>,
+        seed: u64,
+    ) -> (Vec<u8>, Vec<Mirror>) {
+        let mirrors: Vec<Mirror> = idx
+            .iter()
+            .map(|&i| step.map_or_else(Mirror::default, |s| Mirror::draw(seed, s, i)))
+            .collect();
+        let before = match (&self.ceiling, step) {
+            (Some((ceiling, share)), Some(s)) => {
+                mixed(&self.inputs, (ceiling, *share), seed, s, idx, &mirrors)
+            }
+            _ => mirrored(&self.inputs, idx, &mirrors),
+        };
+        (before, mirrors)
+    }
+
+    pub(crate) fn densities(&self, idx: &[usize], device: &Device) -> Result<Tensor, NetError> {
+        densities_at(&self.density, idx, self.density.len(), device)
+    }
+
+    pub(crate) fn targets(
+        &self,
+        idx: &[usize],
+        mirrors: &[Mirror],
+        device: &Device,
+    ) -> candle_core::Result<Targets> {
+        Targets::of(
+            idx,
+            mirrors,
+            &self.labels,
+            &self.outcome,
+            &self.spread,
+            device,
+        )
+    }
 }
 
 /// A closing set's densities, refusing a set made before the network read
@@ -244,17 +253,91 @@ pub fn densities(split: &Split, dir: &Path) -> Result<Vec<f32>, NetError> {
     Ok(split.f32s("density")?.0)
 }
 
+/// What the simulator did to a batch of (mirrored) samples, scaled as the
+/// networks predict it, and the loss of a prediction against it.
+pub(crate) struct Targets {
+    /// Closed (1) or pushed out (0), [N].
+    closed: Tensor,
+    /// Per sample: width, shift x, shift y, turn (mirrored, scaled), then
+    /// the visible part's centre (mirrored, scaled like the shift) and
+    /// mean square distance from the gripper centre (scaled squared),
+    /// [N, 7].
+    truth: Tensor,
+}
+
+impl Targets {
+    fn of(
+        idx: &[usize],
+        mirrors: &[Mirror],
+        labels: &[u8],
+        outcome: &[f32],
+        spread: &[Spread],
+        device: &Device,
+    ) -> candle_core::Result<Self> {
+        let n = idx.len();
+        let closed: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
+        let mut truth = Vec::with_capacity(n * 7);
+        for (&i, m) in idx.iter().zip(mirrors) {
+            let o = &outcome[i * 4..i * 4 + 4];
+            let shift = m.point([o[1], o[2]]);
+            let c = m.point(spread[i].centre);
+            truth.extend([
+                o[0] / WIDTH_SCALE,
+                shift[0] / SHIFT_SCALE,
+                shift[1] / SHIFT_SCALE,
+                m.turn(o[3]) / TURN_SCALE,
+                c[0] / SHIFT_SCALE,
+                c[1] / SHIFT_SCALE,
+                spread[i].mean_square / (SHIFT_SCALE * SHIFT_SCALE),
+            ]);
+        }
+        Ok(Self {
+            closed: Tensor::from_vec(closed, n, device)?,
+            truth: Tensor::from_vec(truth, (n, 7), device)?,
+        })
+    }
+
+    /// Binary cross-entropy of the closed `logit` [N] plus the motion's
+    /// loss, `motion` [N, 3] (shift x, y, turn; scaled).
+    pub(crate) fn loss(&self, logit: &Tensor, motion: &Tensor) -> candle_core::Result<Tensor> {
+        let truth = &self.truth;
+        let col = |t: &Tensor, k: usize| t.narrow(1, k, 1).and_then(|c| c.squeeze(1));
+        let bce = bce_with_logits(logit, &self.closed)?;
+        let numbers = (motion - truth.narrow(1, 1, 3)?)?.sqr()?.mean_all()?;
+        // E|A q + ds|^2 over the part's pixels q, A = R(turn_p) - R(turn_t)
+        // (a scaled rotation [[a, -b], [b, a]], so |A q|^2 = (a^2 + b^2) |q|^2).
+        let (tp, tt) = (
+            (col(motion, 2)? * f64::from(TURN_SCALE))?,
+            (col(truth, 3)? * f64::from(TURN_SCALE))?,
+        );
+        let a = (tp.cos()? - tt.cos()?)?;
+        let b = (tp.sin()? - tt.sin()?)?;
+        let (dx, dy) = (
+            (col(motion, 0)? - col(truth, 1)?)?,
+            (col(motion, 1)? - col(truth, 2)?)?,
+        );
+        let (cx, cy, q2) = (col(truth, 4)?, col(truth, 5)?, col(truth, 6)?);
+        let ax = ((&a * &cx)? - (&b * &cy)?)?;
+        let ay = ((&b * &cx)? + (&a * &cy)?)?;
+        let cross = (((&dx * &ax)? + (&dy * &ay)?)? * 2.0)?;
+        let square = ((a.sqr()? + b.sqr()?)? * q2)?;
+        let d2 = ((square + cross)? + (dx.sqr()? + dy.sqr()?)?)?;
+        let displacement = (d2.relu()? + 1e-4)?.sqrt()?.mean_all()?;
+        (bce + displacement)? + (numbers * 0.1)?
+    }
+}
+
 /// Where the visible part lies in a view, the weights of the motion loss.
 #[derive(Debug, Clone, Copy, Default)]
-struct Spread {
+pub(crate) struct Spread {
     /// Centre of the object channel, gripper frame, m.
-    centre: [f32; 2],
+    pub(crate) centre: [f32; 2],
     /// Mean square distance of its pixels from the gripper centre, m^2.
     mean_square: f32,
 }
 
 impl Spread {
-    fn of(object: &[u8]) -> Self {
+    pub(crate) fn of(object: &[u8]) -> Self {
         let fov = GripperView::default().fov_m(VIEW_M_PER_PX);
         let step = fov / SIDE as f32;
         let (mut w, mut sx, mut sy, mut sq) = (0.0f32, 0.0, 0.0, 0.0);
@@ -282,15 +365,42 @@ impl Spread {
 
 /// The network's outputs for a mirror image mapped back: the closed logit
 /// and the width are the same in every mirror, the motion mirrors.
-fn unmirror_motion(m: Mirror, out: &mut [f32]) {
+pub(crate) fn unmirror_motion(m: Mirror, out: &mut [f32]) {
     let shift = m.point([out[2], out[3]]);
     (out[2], out[3], out[4]) = (shift[0], shift[1], m.turn(out[4]));
+}
+
+/// The outcome a row of network outputs (closed logit, then width,
+/// shift and turn, scaled) says for the 2-channel image `before`.
+pub(crate) fn outcome_of(row: &[f32], before: &[u8]) -> ClosingOutcome {
+    let (view, geometry) = (GripperView::default(), GripperGeometry::default());
+    let plane = SIDE * SIDE;
+    let p = 1.0 / (1.0 + (-row[0]).exp());
+    let mut outcome = ClosingOutcome {
+        closed: p >= 0.5,
+        p_closed: p as Real,
+        width_m: (row[1] * WIDTH_SCALE).max(0.0),
+        shift_m: [row[2] * SHIFT_SCALE, row[3] * SHIFT_SCALE],
+        turn_rad: row[4] * TURN_SCALE,
+    };
+    // The tips stop where the moved part is: the width follows from the
+    // predicted motion (the regressed one is the fallback where the band
+    // between the tips is empty).
+    if let Some(gap) = tip_gap(&before[..plane], &view, VIEW_M_PER_PX) {
+        let after = render(&before[plane..], &outcome, &view, &geometry, VIEW_M_PER_PX);
+        if let Some(w) = contact_width(&after[plane..], gap, &view, &geometry, VIEW_M_PER_PX) {
+            outcome.width_m = w;
+        }
+    }
+    outcome
 }
 
 /// The trained network, ready to serve.
 #[derive(Debug)]
 pub struct ClosingModel {
     net: ClosingNet,
+    /// The second look, where the weights file has one.
+    refiner: Option<ClosingRefiner>,
     /// The mirror images each prediction averages over.
     views: Vec<Mirror>,
     device: Device,
@@ -301,21 +411,49 @@ impl ClosingModel {
     pub fn load(path: &Path, width: usize) -> Result<Self, NetError> {
         let device = Device::Cpu;
         let vb = weights::load(path, &device)?;
-        let net =
-            ClosingNet::new(vb, width).map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
-        Ok(Self::serving(net, device))
+        let net = ClosingNet::new(vb.clone(), width)
+            .map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
+        let refiner = if vb.contains_tensor(&format!("{REFINER_PREFIX}.c1.weight")) {
+            Some(
+                ClosingRefiner::new(vb.pp(REFINER_PREFIX), width)
+                    .map_err(|e| weights::refused(path, e, REFINER_TRAIN_COMMAND))?,
+            )
+        } else {
+            None
+        };
+        Ok(Self {
+            refiner,
+            ..Self::serving(net, device)
+        })
     }
 
     /// Wraps a freshly trained network.
+    /// With a refiner where `vars` has one (named under
+    /// [`REFINER_PREFIX`], as a weights file does).
     pub fn from_vars(vars: &VarMap, width: usize) -> Result<Self, NetError> {
         let device = Device::Cpu;
-        let net = ClosingNet::new(VarBuilder::from_varmap(vars, DType::F32, &device), width)?;
-        Ok(Self::serving(net, device))
+        let vb = VarBuilder::from_varmap(vars, DType::F32, &device);
+        let net = ClosingNet::new(vb.clone(), width)?;
+        let has_refiner = vars
+            .data()
+            .lock()
+            .expect("the var map lock is not poisoned")
+            .contains_key(&format!("{REFINER_PREFIX}.c1.weight"));
+        let refiner = if has_refiner {
+            Some(ClosingRefiner::new(vb.pp(REFINER_PREFIX), width)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            refiner,
+            ..Self::serving(net, device)
+        })
     }
 
     fn serving(net: ClosingNet, device: Device) -> Self {
         Self {
             net,
+            refiner: None,
             views: Mirror::first(SERVED_VIEWS).to_vec(),
             device,
         }
@@ -334,6 +472,22 @@ impl ClosingModel {
     /// The mirror images each prediction averages over.
     pub fn views(&self) -> &[Mirror] {
         &self.views
+    }
+
+    /// Whether a refiner corrects the first network's estimates.
+    pub fn refined(&self) -> bool {
+        self.refiner.is_some()
+    }
+
+    /// The first network alone, on the same views (what the refiner
+    /// adds is the difference).
+    pub fn without_refiner(&self) -> Self {
+        Self {
+            net: self.net.clone(),
+            refiner: None,
+            views: self.views.clone(),
+            device: self.device.clone(),
+        }
     }
 
     /// The outcome for each image and its part's density in kg/m^3 (one
@@ -369,35 +523,15 @@ impl ClosingModel {
             &|x| self.net.forward(x, &d),
             &unmirror_motion,
         )?;
-        let p: Vec<f32> = out.iter().map(|o| 1.0 / (1.0 + (-o[0]).exp())).collect();
-        let rest: Vec<Vec<f32>> = out.iter().map(|o| o[1..].to_vec()).collect();
-        let (view, geometry) = (GripperView::default(), GripperGeometry::default());
+        let out = match &self.refiner {
+            Some(refiner) => refiner.refine(bytes, idx, out, &d, &self.views)?,
+            None => out,
+        };
         let plane = SIDE * SIDE;
         Ok(idx
             .iter()
-            .zip(p.iter().zip(rest))
-            .map(|(&i, (&p, r))| {
-                let mut outcome = ClosingOutcome {
-                    closed: p >= 0.5,
-                    p_closed: p as Real,
-                    width_m: (r[0] * WIDTH_SCALE).max(0.0),
-                    shift_m: [r[1] * SHIFT_SCALE, r[2] * SHIFT_SCALE],
-                    turn_rad: r[3] * TURN_SCALE,
-                };
-                // The tips stop where the moved part is: the width follows
-                // from the predicted motion (the regressed one is the
-                // fallback where the band between the tips is empty).
-                let before = &bytes[i * 2 * plane..(i + 1) * 2 * plane];
-                if let Some(gap) = tip_gap(&before[..plane], &view, VIEW_M_PER_PX) {
-                    let after = render(&before[plane..], &outcome, &view, &geometry, VIEW_M_PER_PX);
-                    if let Some(w) =
-                        contact_width(&after[plane..], gap, &view, &geometry, VIEW_M_PER_PX)
-                    {
-                        outcome.width_m = w;
-                    }
-                }
-                outcome
-            })
+            .zip(&out)
+            .map(|(&i, row)| outcome_of(row, &bytes[i * 2 * plane..(i + 1) * 2 * plane]))
             .collect())
     }
 

@@ -3,6 +3,7 @@
 
 use graspline_closing::eval::evaluate;
 use graspline_closing::net::{ClosingModel, train};
+use graspline_closing::refine;
 use graspline_nets::train::TrainConfig;
 use graspline_proto::TwoChannelImage;
 use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
@@ -69,6 +70,32 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     let serving = scores.serving.as_ref().expect("gripper camera set");
     assert!(serving.mcc > 0.2, "{scores:?}");
     assert!(serving.iou_ceiling < scores.iou_ceiling, "{scores:?}");
+    assert!(!scores.refined);
+
+    // A refiner for that network, written into its weights file, is
+    // served from it.
+    let file = data.path().join("closing.safetensors");
+    graspline_nets::weights::save(&vars, &file).unwrap();
+    let base = refine::load_base(&file, 4).unwrap();
+    let (refiner, history) =
+        refine::train(data.path(), &base, 4, &config, 0.5, &|_, _, _| {}).unwrap();
+    assert!(
+        history.validation.iter().all(|v| v.is_finite()),
+        "{history:?}"
+    );
+    refine::save_with_refiner(&file, &refiner, &file).unwrap();
+    let served = ClosingModel::load(&file, 4).unwrap();
+    assert!(served.refined());
+    let refined = evaluate(&served, data.path(), usize::MAX).unwrap();
+    assert!(refined.refined && refined.samples == 100);
+    // Beside it, the first network alone: the scores above.
+    assert_eq!(refined.iou_unrefined, Some(scores.iou), "{refined:?}");
+    assert_eq!(scores.iou_unrefined, None);
+    assert!(refined.mcc > 0.2 && refined.iou > 0.3, "{refined:?}");
+    // Retraining the first network writes a file without the refiner
+    // (which was trained on the old one's errors).
+    graspline_nets::weights::save(&vars, &file).unwrap();
+    assert!(!ClosingModel::load(&file, 4).unwrap().refined());
 }
 
 #[test]
@@ -92,6 +119,28 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
     assert!(
         wrong.to_string().contains("w4.safetensors")
             && wrong.to_string().contains("graspline train closing"),
+        "{wrong}"
+    );
+    // A refiner of another width in the file is refused by its own name.
+    let other = graspline_nets::VarMap::new();
+    refine::ClosingRefiner::new(
+        candle_nn::VarBuilder::from_varmap(
+            &other,
+            candle_core::DType::F32,
+            &candle_core::Device::Cpu,
+        )
+        .pp(refine::REFINER_PREFIX),
+        2,
+    )
+    .unwrap();
+    let mixed = d.path().join("mixed.safetensors");
+    refine::save_with_refiner(&d.path().join("w4.safetensors"), &other, &mixed).unwrap();
+    let wrong = ClosingModel::load(&mixed, 4).unwrap_err();
+    assert!(
+        wrong.to_string().contains("mixed.safetensors")
+            && wrong
+                .to_string()
+                .contains("graspline train closing-refiner"),
         "{wrong}"
     );
     let model = ClosingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
