@@ -45,9 +45,10 @@ pub struct ClosingArgs {
     #[arg(long)]
     png: Option<PathBuf>,
     /// Mirror images each prediction averages over (1 to 4: the first of
-    /// identity, x, y, both); the stages serve with the default.
-    #[arg(long, default_value_t = SERVED_VIEWS, value_parser = clap::value_parser!(u8).range(1..=4))]
-    mirrors: u8,
+    /// identity, x, y, both; default as the stage serves: 1 with a
+    /// refiner, 2 without).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=4))]
+    mirrors: Option<u8>,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -67,10 +68,11 @@ pub struct LiftingArgs {
     /// First-layer channels of both networks.
     #[arg(long, default_value_t = 16)]
     width: usize,
-    /// Mirror images each prediction averages over (1 to 4: the first of
-    /// identity, x, y, both); the stages serve with the default.
-    #[arg(long, default_value_t = SERVED_VIEWS, value_parser = clap::value_parser!(u8).range(1..=4))]
-    mirrors: u8,
+    /// Mirror images each prediction of both networks averages over (1 to
+    /// 4: the first of identity, x, y, both; default: each network's as
+    /// the stages serve).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=4))]
+    mirrors: Option<u8>,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -202,7 +204,8 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         .model
         .clone()
         .unwrap_or_else(graspline_closing::net::default_model_path);
-    let model = ClosingModel::load(&path, args.width)?.with_views(Mirror::first(args.mirrors));
+    let model = ClosingModel::load(&path, args.width)?
+        .with_views(args.mirrors.map_or(&[][..], Mirror::first));
     let scores = graspline_closing::eval::evaluate(&model, &args.data, args.limit)?;
     if let Some(png) = &args.png {
         closing_examples(&model, &args.data, png)?;
@@ -324,13 +327,14 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
         .model
         .clone()
         .unwrap_or_else(graspline_lifting::net::default_model_path);
-    let model = LiftingModel::load(&path, args.width)?.with_views(Mirror::first(args.mirrors));
+    let model = LiftingModel::load(&path, args.width)?
+        .with_views(Mirror::first(args.mirrors.unwrap_or(SERVED_VIEWS)));
     let closing_path = args
         .closing_model
         .clone()
         .unwrap_or_else(graspline_closing::net::default_model_path);
-    let closing =
-        ClosingModel::load(&closing_path, args.width)?.with_views(Mirror::first(args.mirrors));
+    let closing = ClosingModel::load(&closing_path, args.width)?
+        .with_views(args.mirrors.map_or(&[][..], Mirror::first));
     let split = graspline_nets::data::Split::open(&args.data, "test")?;
     let (after, _) = split.u8s("input")?;
     let (before, _) = split.u8s("before")?;
@@ -347,17 +351,24 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
             serde_json::json!({
                 "mcc": on_sim.mcc(), "mcc_on_predicted": on_predicted.mcc(),
                 "tp": on_sim.tp, "fp": on_sim.fp, "fn": on_sim.fn_, "tn": on_sim.tn,
-                "predicted": on_predicted, "samples": split.len, "mirrors": args.mirrors,
+                "predicted": on_predicted, "samples": split.len, "mirrors": model.views().len(),
+                "closing_mirrors": closing.views().len(), "closing_refined": closing.refined(),
             })
         );
         return Ok(());
     }
     println!(
-        "{} test samples; model {}, closing model {}; each the mean over {} mirror images",
+        "{} test samples; model {} (the mean over {} mirror images), closing model {} ({}, {} mirror images)",
         split.len,
         path.display(),
+        model.views().len(),
         closing_path.display(),
-        args.mirrors
+        if closing.refined() {
+            "with its refiner"
+        } else {
+            "no refiner"
+        },
+        closing.views().len()
     );
     println!(
         "{:<28} {:>5} {:>5} {:>5} {:>5} {:>7}",

@@ -122,10 +122,11 @@ pub struct StageArgs {
     #[arg(long, env = "GRASPLINE_MODELS")]
     pub models: Option<PathBuf>,
     /// Closing / Lifting: mirror images each prediction averages over (1
-    /// to 4; each costs one forward pass, about 0.3 ms per candidate; one
-    /// view scored worst on both networks, RESULTS.md).
-    #[arg(long, default_value_t = SERVED_VIEWS, value_parser = clap::value_parser!(u8).range(1..=4))]
-    pub mirrors: u8,
+    /// to 4; each costs one forward pass of each network, about 0.3-0.4 ms
+    /// per candidate; default: 1 for a Closing model with a refiner, 2
+    /// otherwise; scores per N in RESULTS.md).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=4))]
+    pub mirrors: Option<u8>,
     #[command(flatten)]
     pub bus: BusArgs,
 }
@@ -340,7 +341,7 @@ fn decider(args: &StageArgs, stage: Stage) -> anyhow::Result<Box<dyn Decider>> {
             );
             Box::new(Closing(ClosingStage::new(
                 ClosingModel::load(&path, graspline_closing::net::DEFAULT_WIDTH)?
-                    .with_views(Mirror::first(args.mirrors)),
+                    .with_views(args.mirrors.map_or(&[][..], Mirror::first)),
             )))
         }
         (Stage::Lifting, "learned") => {
@@ -351,7 +352,7 @@ fn decider(args: &StageArgs, stage: Stage) -> anyhow::Result<Box<dyn Decider>> {
             );
             Box::new(Lifting(LiftingStage::new(
                 LiftingModel::load(&path, graspline_lifting::net::DEFAULT_WIDTH)?
-                    .with_views(Mirror::first(args.mirrors)),
+                    .with_views(Mirror::first(args.mirrors.unwrap_or(SERVED_VIEWS))),
             )))
         }
         (stage, other) => bail!(

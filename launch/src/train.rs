@@ -7,7 +7,7 @@ use anyhow::Context;
 use graspline_geometry::GripperGeometry;
 use graspline_lowering::elm::{Elm, ElmConfig, pixel_errors};
 use graspline_lowering::tip_image::PatchSpec;
-use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
+use graspline_nets::mirror::Mirror;
 use graspline_nets::train::{History, TrainConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -60,11 +60,11 @@ pub struct LiftingArgs {
     /// committed model).
     #[arg(long)]
     closing_model: Option<PathBuf>,
-    /// Mirror images each Closing prediction averages over (1 to 4; the
-    /// stages serve with the default, and so should the images Lifting
-    /// learns from).
-    #[arg(long, default_value_t = SERVED_VIEWS, value_parser = clap::value_parser!(u8).range(1..=4))]
-    closing_mirrors: u8,
+    /// Mirror images each Closing prediction averages over (1 to 4;
+    /// default: the Closing model's as the stages serve it, as should the
+    /// images Lifting learns from).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=4))]
+    closing_mirrors: Option<u8>,
 }
 
 #[derive(clap::Args)]
@@ -102,7 +102,7 @@ pub fn run(command: &TrainCommand) -> anyhow::Result<()> {
             &|dir, width, config, progress| {
                 graspline_closing::net::train(dir, width, config, args.ceiling_share, progress)
             },
-            &save_vars,
+            (&save_vars, "loss.png"),
         ),
         TrainCommand::ClosingRefiner(args) => refiner(args, began),
         TrainCommand::Lifting(args) => lifting(args, began),
@@ -131,7 +131,11 @@ fn refiner(args: &RefinerArgs, began: Instant) -> anyhow::Result<()> {
                 progress,
             )
         },
-        &|vars, out| Ok(refine::save_with_refiner(&base_path, vars, out)?),
+        // Beside the first network's curve, not over it.
+        (
+            &|vars, out| Ok(refine::save_with_refiner(&base_path, vars, out)?),
+            "refiner.loss.png",
+        ),
     )
 }
 
@@ -147,7 +151,7 @@ fn lifting(args: &LiftingArgs, began: Instant) -> anyhow::Result<()> {
             .clone()
             .unwrap_or_else(graspline_closing::net::default_model_path);
         let closing = graspline_closing::net::ClosingModel::load(&path, args.net.width)?
-            .with_views(Mirror::first(args.closing_mirrors));
+            .with_views(args.closing_mirrors.map_or(&[][..], Mirror::first));
         let split = graspline_nets::data::Split::open(&args.net.data, "train")?;
         let (before, _) = split.u8s("before")?;
         let (density, _) = split.f32s("density")?;
@@ -176,7 +180,7 @@ fn lifting(args: &LiftingArgs, began: Instant) -> anyhow::Result<()> {
         &|dir, width, config, progress| {
             graspline_lifting::net::train(dir, width, config, mix, progress)
         },
-        &save_vars,
+        (&save_vars, "loss.png"),
     )
 }
 
@@ -323,7 +327,7 @@ fn network(
     began: Instant,
     default_out: PathBuf,
     train: &TrainFn<'_>,
-    save: &SaveFn<'_>,
+    (save, curve): (&SaveFn<'_>, &str),
 ) -> anyhow::Result<()> {
     let config = args.config(began)?;
     let out = args.out.clone().unwrap_or(default_out);
@@ -347,12 +351,16 @@ fn network(
     })?;
     bar.finish_and_clear();
     save(&vars, &out)?;
-    report(&history, &out, started)
+    report(&history, &out, &out.with_extension(curve), started)
 }
 
-fn report(history: &History, out: &std::path::Path, started: Instant) -> anyhow::Result<()> {
-    let curve = out.with_extension("loss.png");
-    graspline_nets::train::loss_curve(history, &curve)?;
+fn report(
+    history: &History,
+    out: &std::path::Path,
+    curve: &std::path::Path,
+    started: Instant,
+) -> anyhow::Result<()> {
+    graspline_nets::train::loss_curve(history, curve)?;
     println!(
         "trained in {:.0} s, {} epochs, kept epoch {} (validation loss {:.4}); weights {}, loss curve {}",
         started.elapsed().as_secs_f64(),

@@ -117,18 +117,27 @@ impl GripperView {
         let (hd, hw) = (tips.tip_depth_m / 2.0, tips.tip_width_m / 2.0);
         let tip_x = tip_gap_m / 2.0 + hd;
         let full = ss * ss;
-        let mut plane = vec![0u8; (self.out_px * self.out_px) as usize];
-        for oy in 0..self.out_px {
-            for ox in 0..self.out_px {
-                let mut g = 0u32;
-                for sy in 0..ss {
-                    for sx in 0..ss {
-                        let p = self.sample_point(fov, ox * ss + sx, oy * ss + sy, n);
-                        g += ((p.x.abs() - tip_x).abs() <= hd && p.y.abs() <= hw) as u32;
-                    }
-                }
-                plane[(oy * self.out_px + ox) as usize] = ((g * 255 + full / 2) / full) as u8;
-            }
+        // A sub-sample is on a tip when its x is in a tip's span and its y
+        // in the tips' band: the count per pixel is the product of the
+        // counts along each axis (the Closing stage draws this plane for
+        // every candidate and view).
+        let count = |on: &dyn Fn(Real) -> bool| -> Vec<u32> {
+            (0..self.out_px)
+                .map(|o| {
+                    (0..ss)
+                        .filter(|&k| on(self.sample_point(fov, o * ss + k, 0, n).x))
+                        .count() as u32
+                })
+                .collect()
+        };
+        let xs = count(&|x| (x.abs() - tip_x).abs() <= hd);
+        let ys = count(&|y| y.abs() <= hw);
+        let mut plane = Vec::with_capacity((self.out_px * self.out_px) as usize);
+        for &gy in &ys {
+            plane.extend(
+                xs.iter()
+                    .map(|&gx| ((gx * gy * 255 + full / 2) / full) as u8),
+            );
         }
         plane
     }
@@ -275,6 +284,37 @@ pub fn channel_pose(plane: &[u8], side: u32, fov_m: Real) -> Option<(Point, Real
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_tips_plane_counts_every_sub_sample_on_a_tip() {
+        let (view, g) = (GripperView::default(), GripperGeometry::default());
+        let (m_per_px, ss) = (0.002, view.supersample);
+        let fov = view.fov_m(m_per_px);
+        let n = view.out_px * ss;
+        let (hd, hw) = (g.tip_depth_m / 2.0, g.tip_width_m / 2.0);
+        for gap in [0.0, 0.013, 0.05, 0.0817] {
+            let tip_x = gap / 2.0 + hd;
+            let plane = view.tips_plane(m_per_px, &g, gap);
+            for oy in 0..view.out_px {
+                for ox in 0..view.out_px {
+                    let mut on = 0u32;
+                    for sy in 0..ss {
+                        for sx in 0..ss {
+                            let p = view.sample_point(fov, ox * ss + sx, oy * ss + sy, n);
+                            on += ((p.x.abs() - tip_x).abs() <= hd && p.y.abs() <= hw) as u32;
+                        }
+                    }
+                    let want = ((on * 255 + ss * ss / 2) / (ss * ss)) as u8;
+                    assert_eq!(
+                        plane[(oy * view.out_px + ox) as usize],
+                        want,
+                        "gap {gap} at ({ox}, {oy})"
+                    );
+                }
+            }
+            assert!(plane.contains(&255), "gap {gap}: tips drawn");
+        }
+    }
     use graspline_geometry::ShapeLimits;
 
     fn square(side: Real) -> Polygon {

@@ -43,21 +43,23 @@ fn bench(c: &mut Criterion) {
         .map(|_| TwoChannelImage::new(64, 64).unwrap())
         .collect();
     let batch: Vec<&TwoChannelImage> = images.iter().collect();
-    // As served (the first network and the refiner, each the mean over
-    // SERVED_VIEWS mirror images), the first network alone, then one view
-    // and all four, to read the cost of each as a ratio in one run.
+    // As served (the first network and the refiner, one view each:
+    // REFINED_VIEWS), the first network alone as it serves without a
+    // refiner (SERVED_VIEWS), then two and four views of both, to read
+    // the cost of each as a ratio in one run.
     c.bench_function("closing network, batch of 30, as served", |b| {
         b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap())
     });
-    c.bench_function("closing network, batch of 30, without the refiner", |b| {
-        b.iter(|| first.predict(&batch, &[2700.0; 30]).unwrap())
-    });
-    for views in [1, 4] {
+    c.bench_function(
+        "closing network, batch of 30, without the refiner (2 views)",
+        |b| b.iter(|| first.predict(&batch, &[2700.0; 30]).unwrap()),
+    );
+    for views in [2, 4] {
         let model = ClosingModel::from_vars(&vars, 16)
             .unwrap()
             .with_views(Mirror::first(views));
         c.bench_function(
-            &format!("closing network, batch of 30, mean of {views} mirror images"),
+            &format!("closing network and refiner, batch of 30, mean of {views} mirror images"),
             |b| b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap()),
         );
     }

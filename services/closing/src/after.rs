@@ -29,11 +29,23 @@ pub fn render(
     geometry: &GripperGeometry,
     m_per_px: Real,
 ) -> Vec<u8> {
+    let gap = if outcome.closed { outcome.width_m } else { 0.0 };
+    let mut out = view.tips_plane(m_per_px, geometry, gap);
+    out.extend(moved(before_object, outcome, view, m_per_px));
+    out
+}
+
+/// The object plane of [`render`] alone: `before_object` moved by the
+/// outcome's motion (bilinear).
+pub fn moved(
+    before_object: &[u8],
+    outcome: &ClosingOutcome,
+    view: &GripperView,
+    m_per_px: Real,
+) -> Vec<u8> {
     let side = view.out_px as usize;
     let fov = view.fov_m(m_per_px);
     let step = fov / side as Real;
-    let gap = if outcome.closed { outcome.width_m } else { 0.0 };
-    let mut out = view.tips_plane(m_per_px, geometry, gap);
     let (c, s) = (outcome.turn_rad.cos(), outcome.turn_rad.sin());
     let sample = |x: Real, y: Real| -> Real {
         // Pixel coordinates of a gripper-frame point in the before image.
@@ -52,7 +64,7 @@ pub fn render(
             + at(u0, v0 + 1.0) * (1.0 - fu) * fv
             + at(u0 + 1.0, v0 + 1.0) * fu * fv
     };
-    out.reserve(side * side);
+    let mut out = Vec::with_capacity(side * side);
     for oy in 0..side {
         for ox in 0..side {
             let (x, y) = (

@@ -43,7 +43,7 @@ use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
 
-use crate::after::{ClosingOutcome, contact_width, render, tip_gap};
+use crate::after::{ClosingOutcome, contact_width, moved, render, tip_gap};
 use crate::refine::{ClosingRefiner, REFINER_PREFIX, REFINER_TRAIN_COMMAND};
 
 pub use graspline_nets::encoder::SIDE;
@@ -53,6 +53,11 @@ pub const VIEW_M_PER_PX: Real = 0.002;
 const WIDTH_SCALE: f32 = 0.08;
 pub(crate) const SHIFT_SCALE: f32 = 0.01;
 pub(crate) const TURN_SCALE: f32 = 0.5;
+/// Mirror images each network reads for a model with a refiner: one each
+/// (two each cost twice as much, over 1 ms per candidate on one thread;
+/// scores and costs in RESULTS.md). Without a refiner,
+/// [`SERVED_VIEWS`].
+pub const REFINED_VIEWS: u8 = 1;
 /// The command that makes the committed weights.
 pub const TRAIN_COMMAND: &str = "graspline train closing";
 
@@ -373,6 +378,11 @@ pub(crate) fn unmirror_motion(m: Mirror, out: &mut [f32]) {
 /// The outcome a row of network outputs (closed logit, then width,
 /// shift and turn, scaled) says for the 2-channel image `before`.
 pub(crate) fn outcome_of(row: &[f32], before: &[u8]) -> ClosingOutcome {
+    settled(row, before).0
+}
+
+/// [`outcome_of`] and the 2-channel image after closing it draws.
+pub(crate) fn settled(row: &[f32], before: &[u8]) -> (ClosingOutcome, Vec<u8>) {
     let (view, geometry) = (GripperView::default(), GripperGeometry::default());
     let plane = SIDE * SIDE;
     let p = 1.0 / (1.0 + (-row[0]).exp());
@@ -383,16 +393,19 @@ pub(crate) fn outcome_of(row: &[f32], before: &[u8]) -> ClosingOutcome {
         shift_m: [row[2] * SHIFT_SCALE, row[3] * SHIFT_SCALE],
         turn_rad: row[4] * TURN_SCALE,
     };
+    let object = moved(&before[plane..], &outcome, &view, VIEW_M_PER_PX);
     // The tips stop where the moved part is: the width follows from the
     // predicted motion (the regressed one is the fallback where the band
     // between the tips is empty).
-    if let Some(gap) = tip_gap(&before[..plane], &view, VIEW_M_PER_PX) {
-        let after = render(&before[plane..], &outcome, &view, &geometry, VIEW_M_PER_PX);
-        if let Some(w) = contact_width(&after[plane..], gap, &view, &geometry, VIEW_M_PER_PX) {
-            outcome.width_m = w;
-        }
+    if let Some(w) = tip_gap(&before[..plane], &view, VIEW_M_PER_PX)
+        .and_then(|gap| contact_width(&object, gap, &view, &geometry, VIEW_M_PER_PX))
+    {
+        outcome.width_m = w;
     }
-    outcome
+    let gap = if outcome.closed { outcome.width_m } else { 0.0 };
+    let mut after = view.tips_plane(VIEW_M_PER_PX, &geometry, gap);
+    after.extend(object);
+    (outcome, after)
 }
 
 /// The trained network, ready to serve.
@@ -421,10 +434,7 @@ impl ClosingModel {
         } else {
             None
         };
-        Ok(Self {
-            refiner,
-            ..Self::serving(net, device)
-        })
+        Ok(Self::serving(net, refiner, device))
     }
 
     /// Wraps a freshly trained network.
@@ -444,24 +454,26 @@ impl ClosingModel {
         } else {
             None
         };
-        Ok(Self {
-            refiner,
-            ..Self::serving(net, device)
-        })
+        Ok(Self::serving(net, refiner, device))
     }
 
-    fn serving(net: ClosingNet, device: Device) -> Self {
+    fn serving(net: ClosingNet, refiner: Option<ClosingRefiner>, device: Device) -> Self {
+        let views = if refiner.is_some() {
+            REFINED_VIEWS
+        } else {
+            SERVED_VIEWS
+        };
         Self {
             net,
-            refiner: None,
-            views: Mirror::first(SERVED_VIEWS).to_vec(),
+            refiner,
+            views: Mirror::first(views).to_vec(),
             device,
         }
     }
 
     /// Averages each prediction over `views` instead of the served ones
-    /// ([`SERVED_VIEWS`]): one forward pass each (an empty list keeps
-    /// them).
+    /// ([`REFINED_VIEWS`] with a refiner, else [`SERVED_VIEWS`]): one
+    /// forward pass of each network each (an empty list keeps them).
     pub fn with_views(mut self, views: &[Mirror]) -> Self {
         if !views.is_empty() {
             self.views = views.to_vec();

@@ -28,17 +28,13 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{Linear, VarBuilder, VarMap, linear};
-use graspline_camera::GripperView;
-use graspline_geometry::GripperGeometry;
 use graspline_nets::encoder::{DENSITY_SCALE, Encoder, batch};
 use graspline_nets::mirror::{Mirror, mirrored};
 use graspline_nets::train::{History, TrainConfig, fit};
 use graspline_nets::{NetError, weights};
 
-use crate::after::render;
 use crate::net::{
-    ClosingNet, SHIFT_SCALE, SIDE, Spread, TURN_SCALE, TrainingSet, VIEW_M_PER_PX, outcome_of,
-    unmirror_motion,
+    ClosingNet, SHIFT_SCALE, SIDE, Spread, TURN_SCALE, TrainingSet, settled, unmirror_motion,
 };
 
 /// Where the refiner's variables sit in the Closing weights file.
@@ -118,19 +114,11 @@ impl ClosingRefiner {
 /// The refiner's input for packed 2-channel images `before` and an
 /// estimate (network output row) for each: before, then after as drawn.
 fn planes(before: &[u8], estimate: &[Vec<f32>], device: &Device) -> candle_core::Result<Tensor> {
-    let (view, geometry) = (GripperView::default(), GripperGeometry::default());
     let plane = SIDE * SIDE;
     let mut packed = Vec::with_capacity(estimate.len() * 4 * plane);
     for (b, row) in before.chunks_exact(2 * plane).zip(estimate) {
-        let outcome = outcome_of(row, b);
         packed.extend_from_slice(b);
-        packed.extend(render(
-            &b[plane..],
-            &outcome,
-            &view,
-            &geometry,
-            VIEW_M_PER_PX,
-        ));
+        packed.extend(settled(row, b).1);
     }
     // Two 2-channel images per sample, read as one 4-plane one.
     let idx: Vec<usize> = (0..estimate.len() * 2).collect();

@@ -88,8 +88,12 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     assert!(served.refined());
     let refined = evaluate(&served, data.path(), usize::MAX).unwrap();
     assert!(refined.refined && refined.samples == 100);
-    // Beside it, the first network alone: the scores above.
-    assert_eq!(refined.iou_unrefined, Some(scores.iou), "{refined:?}");
+    // Served on one view of each network; beside the scores, the first
+    // network alone on the same view.
+    assert_eq!(served.views().len(), 1);
+    let first = evaluate(&served.without_refiner(), data.path(), usize::MAX).unwrap();
+    assert!(!first.refined && first.mirrors == 1);
+    assert_eq!(refined.iou_unrefined, Some(first.iou), "{refined:?}");
     assert_eq!(scores.iou_unrefined, None);
     assert!(refined.mcc > 0.2 && refined.iou > 0.3, "{refined:?}");
     // Retraining the first network writes a file without the refiner

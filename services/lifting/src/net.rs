@@ -211,6 +211,11 @@ impl LiftingModel {
         self
     }
 
+    /// The mirror images each prediction averages over.
+    pub fn views(&self) -> &[Mirror] {
+        &self.views
+    }
+
     /// Probability that the part stays, per image and part density in
     /// kg/m^3 (one batch).
     pub fn predict(
