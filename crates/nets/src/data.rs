@@ -128,6 +128,19 @@ impl Split {
         Ok((&c.data, &c.shape))
     }
 
+    /// A U8 tensor's bytes and per-sample shape, moved out of the split
+    /// (its column is left empty): a training set keeps gigabytes of
+    /// images and need not hold two copies while it starts.
+    pub fn take_u8s(&mut self, name: &str) -> Result<(Vec<u8>, Vec<usize>), NetError> {
+        self.find(name, Dtype::U8)?;
+        let c = self
+            .tensors
+            .iter_mut()
+            .find(|c| c.name == name)
+            .expect("found above");
+        Ok((std::mem::take(&mut c.data), c.shape.clone()))
+    }
+
     /// An F32 tensor's values and per-sample shape.
     pub fn f32s(&self, name: &str) -> Result<(Vec<f32>, &[usize]), NetError> {
         let c = self.find(name, Dtype::F32)?;

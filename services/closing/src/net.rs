@@ -164,26 +164,29 @@ pub(crate) struct TrainingSet {
 
 impl TrainingSet {
     pub(crate) fn open(dir: &Path, ceiling_share: f64) -> Result<Self, NetError> {
-        let split = Split::open(dir, "train")?;
-        let (inputs, shape) = split.u8s("input")?;
+        let mut split = Split::open(dir, "train")?;
+        if !(0.0..=1.0).contains(&ceiling_share) {
+            return Err(NetError::Input(format!(
+                "the share of serving-chain images must be in [0, 1], got {ceiling_share}"
+            )));
+        }
+        let density = densities(&split, dir)?;
+        let (outcome, groups) = (split.f32s("outcome")?.0, split.u64s("object_id")?);
+        let (labels, _) = split.take_u8s("label")?;
+        let (inputs, shape) = split.take_u8s("input")?;
         if shape != [2, SIDE, SIDE] {
             return Err(NetError::Input(format!(
                 "{}: inputs are {shape:?}, the Closing network reads [2, {SIDE}, {SIDE}]",
                 dir.display()
             )));
         }
-        if !(0.0..=1.0).contains(&ceiling_share) {
-            return Err(NetError::Input(format!(
-                "the share of serving-chain images must be in [0, 1], got {ceiling_share}"
-            )));
-        }
         let ceiling = if ceiling_share > 0.0 {
-            let (images, _) = split.u8s("input_ceiling").map_err(|e| {
+            let (images, _) = split.take_u8s("input_ceiling").map_err(|e| {
                 NetError::Input(format!(
                     "{e} (a share of serving-chain images needs a set made with `--camera gripper`)"
                 ))
             })?;
-            Some((images.to_vec(), ceiling_share))
+            Some((images, ceiling_share))
         } else {
             None
         };
@@ -192,12 +195,12 @@ impl TrainingSet {
             .map(|s| Spread::of(&s[SIDE * SIDE..]))
             .collect();
         Ok(Self {
-            inputs: inputs.to_vec(),
+            inputs,
             ceiling,
-            labels: split.u8s("label")?.0.to_vec(),
-            outcome: split.f32s("outcome")?.0,
-            density: densities(&split, dir)?,
-            groups: split.u64s("object_id")?,
+            labels,
+            outcome,
+            density,
+            groups,
             spread,
         })
     }
