@@ -104,22 +104,16 @@ fn bad_arguments_exit_non_zero_with_one_line() {
 
 #[test]
 fn a_refiner_for_missing_closing_weights_fails_naming_the_file() {
-    let out = Command::new(GRASPLINE)
-        .args([
+    fails_naming(
+        &[
             "train",
             "closing-refiner",
             "--data",
             "nowhere",
             "--closing-model",
             "/nonexistent/closing.safetensors",
-        ])
-        .output()
-        .expect("run graspline");
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("/nonexistent/closing.safetensors") && err.lines().count() == 1,
-        "{err}"
+        ],
+        "/nonexistent/closing.safetensors",
     );
 }
 
@@ -171,21 +165,26 @@ fn eval_lowering_json_scores_every_method_clean_and_noisy() {
 
 #[test]
 fn eval_lowering_with_a_missing_model_fails_naming_the_file() {
-    let out = Command::new(GRASPLINE)
-        .args([
+    fails_naming(
+        &[
             "eval",
             "lowering",
             "--model",
             "/nonexistent/elm.safetensors",
-        ])
+        ],
+        "/nonexistent/elm.safetensors",
+    );
+}
+
+/// `graspline args` exits 2 with one line that names `path`.
+fn fails_naming(args: &[&str], path: &str) {
+    let out = Command::new(GRASPLINE)
+        .args(args)
         .output()
         .expect("run graspline");
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(2), "{args:?}");
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("/nonexistent/elm.safetensors") && err.lines().count() == 1,
-        "{err}"
-    );
+    assert!(err.contains(path) && err.lines().count() == 1, "{err}");
 }
 
 /// A part mask PNG: a `w_mm` x `h_mm` bar at `mm_per_px`, with margin.

@@ -50,13 +50,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let before = &inputs[i * 2 * plane..(i + 1) * 2 * plane];
             let target = &targets[i * 2 * plane + plane..(i + 1) * 2 * plane];
             let t = &truth[i * 4..i * 4 + 4];
-            let sim = ClosingOutcome {
-                closed: labels[i] == 1,
-                p_closed: 1.0,
-                width_m: t[0],
-                shift_m: [t[1], t[2]],
-                turn_rad: t[3],
-            };
+            let sim = ClosingOutcome::simulated(labels[i], t);
             let drawn = render(&before[plane..], &o, &view, &g, VIEW_M_PER_PX);
             let mut snapped = o;
             if o.closed

@@ -19,6 +19,20 @@ pub struct ClosingOutcome {
     pub turn_rad: Real,
 }
 
+impl ClosingOutcome {
+    /// What the simulator did, from a closing set's `label` (1 = closed)
+    /// and `outcome` row (width m, shift x, y m, turn rad).
+    pub fn simulated(label: u8, outcome: &[f32]) -> Self {
+        Self {
+            closed: label == 1,
+            p_closed: 1.0,
+            width_m: outcome[0],
+            shift_m: [outcome[1], outcome[2]],
+            turn_rad: outcome[3],
+        }
+    }
+}
+
 /// The 2-channel image after closing (row-major planes: gripper, object):
 /// the tips `width_m` apart (closed on each other when pushed out) and the
 /// object plane of `before` moved by the outcome's motion (bilinear).

@@ -174,14 +174,7 @@ fn score(
             let cut = reaches_the_edge(&before[plane..]);
             past_the_edge += usize::from(cut);
             by_extent[usize::from(cut)].add(&after, target);
-            let t = &truth[i * 4..i * 4 + 4];
-            let perfect = ClosingOutcome {
-                closed: labels[i] == 1,
-                p_closed: 1.0,
-                width_m: t[0],
-                shift_m: [t[1], t[2]],
-                turn_rad: t[3],
-            };
+            let perfect = ClosingOutcome::simulated(labels[i], &truth[i * 4..i * 4 + 4]);
             ceiling.add(&draw(&perfect), target);
             true_width.add(
                 &draw(&ClosingOutcome {
