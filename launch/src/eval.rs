@@ -44,9 +44,9 @@ pub struct ClosingArgs {
     /// A PNG of examples: input | prediction | simulator, one row each.
     #[arg(long)]
     png: Option<PathBuf>,
-    /// Mirror images each prediction averages over (1 to 4: the first of
-    /// identity, x, y, both; default as the stage serves: 1 with a
-    /// refiner, 2 without).
+    /// Mirror images each network's prediction averages over (1 to 4: the
+    /// first of identity, x, y, both; default as the stage serves: 2 for
+    /// the first network, 1 for its refiner).
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=4))]
     mirrors: Option<u8>,
     /// Print JSON instead of a table.
@@ -215,7 +215,7 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "{} test samples; model {} ({}); each prediction the mean over {} mirror images",
+        "{} test samples; model {} ({}); the first network's estimate the mean over {} mirror images{}",
         scores.samples,
         path.display(),
         if scores.refined {
@@ -223,7 +223,12 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         } else {
             "no refiner"
         },
-        scores.mirrors
+        scores.mirrors,
+        if scores.refined {
+            format!(", the refiner's correction over {}", scores.refiner_mirrors)
+        } else {
+            String::new()
+        }
     );
     println!(
         "IoU both channels {:.4}, gripper {:.4}, object {:.4} (the simulator's own motion drawn the same way: {:.4})",

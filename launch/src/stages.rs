@@ -121,10 +121,10 @@ pub struct StageArgs {
     /// Weights directory (default: $GRASPLINE_MODELS or the shipped models/).
     #[arg(long, env = "GRASPLINE_MODELS")]
     pub models: Option<PathBuf>,
-    /// Closing / Lifting: mirror images each prediction averages over (1
-    /// to 4; each costs one forward pass of each network, about 0.3-0.4 ms
-    /// per candidate; default: 1 for a Closing model with a refiner, 2
-    /// otherwise; scores per N in RESULTS.md).
+    /// Closing / Lifting: mirror images each network's prediction
+    /// averages over (1 to 4; each costs one forward pass of each network,
+    /// about 0.2-0.4 ms per candidate; default: 2, and 1 for the Closing
+    /// refiner; scores per N in RESULTS.md).
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=4))]
     pub mirrors: Option<u8>,
     #[command(flatten)]

@@ -33,6 +33,11 @@ pub struct RefinerArgs {
     /// committed model).
     #[arg(long)]
     closing_model: Option<PathBuf>,
+    /// Start from the refiner in this Closing weights file (same width)
+    /// instead of from no correction: trains one further than an hour
+    /// allows, as a second command.
+    #[arg(long)]
+    from: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -128,6 +133,7 @@ fn refiner(args: &RefinerArgs, began: Instant) -> anyhow::Result<()> {
                 width,
                 config,
                 args.closing.ceiling_share,
+                args.from.as_deref(),
                 progress,
             )
         },

@@ -5,6 +5,7 @@ use candle_core::{Device, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::NetError;
+use crate::im2col::{Gather, PADDING};
 
 /// Input side in pixels.
 pub const SIDE: usize = 64;
@@ -20,7 +21,7 @@ pub const DENSITY_SCALE: f32 = 7850.0;
 /// a `weight` [out, in, k, k] and a `bias` [out], as `candle_nn::conv2d`
 /// names and shapes them.
 ///
-/// The convolutions are a gather (`index_select`) and one matrix product
+/// The convolutions are a gather ([`crate::im2col`]) and one matrix product
 /// each, activations kept pixel-major ([N, pixels, channels]), rather than
 /// candle's `conv2d`: candle 0.11 differentiates its conv2d with direct
 /// convolution loops (the kernel gradient as a convolution whose kernel is
@@ -38,11 +39,8 @@ pub struct Encoder {
 struct Conv {
     weight: Tensor,
     bias: Tensor,
-    /// For each output pixel and kernel tap, the input pixel it reads
-    /// (`u32::MAX` in the zero padding, which `index_select` fills with 0
-    /// and `index_add` skips).
-    taps: Tensor,
-    out_pixels: usize,
+    /// For each output pixel and kernel tap, the input pixel it reads.
+    gather: Gather,
 }
 
 impl Conv {
@@ -66,18 +64,19 @@ impl Conv {
                         let x = (2 * ox + kx).checked_sub(padding).filter(|&x| x < side);
                         taps.push(match (y, x) {
                             (Some(y), Some(x)) => (y * side + x) as u32,
-                            _ => u32::MAX,
+                            _ => PADDING,
                         });
                     }
                 }
             }
         }
-        let n = taps.len();
         Ok(Self {
             weight,
             bias,
-            taps: Tensor::from_vec(taps, n, vb.device())?,
-            out_pixels: out_side * out_side,
+            gather: Gather {
+                taps: taps.into(),
+                per_pixel: kernel * kernel,
+            },
         })
     }
 
@@ -85,17 +84,19 @@ impl Conv {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let (n, _, cin) = x.dims3()?;
         let (cout, _, k, _) = self.weight.dims4()?;
+        let out_pixels = self.gather.taps.len() / self.gather.per_pixel;
         // Columns ordered (ky, kx, channel), the weight permuted to match.
         let cols = x
-            .index_select(&self.taps, 1)?
-            .reshape((n * self.out_pixels, k * k * cin))?;
+            .contiguous()?
+            .apply_op1(self.gather.clone())?
+            .reshape((n * out_pixels, k * k * cin))?;
         let w = self
             .weight
             .permute((0, 2, 3, 1))?
             .reshape((cout, k * k * cin))?;
         cols.matmul(&w.t()?)?
             .broadcast_add(&self.bias)?
-            .reshape((n, self.out_pixels, cout))
+            .reshape((n, out_pixels, cout))
     }
 }
 

@@ -6,6 +6,7 @@
 
 pub mod data;
 pub mod encoder;
+mod im2col;
 pub mod mirror;
 pub mod train;
 pub mod weights;

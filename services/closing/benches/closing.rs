@@ -3,8 +3,10 @@
 //! Prints the parameter count and multiply-adds per candidate first.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use graspline_closing::net::{ClosingModel, ClosingNet};
+use graspline_camera::GripperView;
+use graspline_closing::net::{ClosingModel, ClosingNet, SIDE, VIEW_M_PER_PX};
 use graspline_closing::refine::{ClosingRefiner, REFINER_PREFIX};
+use graspline_geometry::GripperGeometry;
 use graspline_nets::mirror::Mirror;
 use graspline_nets::{DType, Device, VarMap};
 use graspline_proto::TwoChannelImage;
@@ -39,14 +41,12 @@ fn bench(c: &mut Criterion) {
         ClosingRefiner::multiply_adds(16)
     );
     let model = ClosingModel::from_vars(&vars, 16).unwrap();
-    let images: Vec<TwoChannelImage> = (0..30)
-        .map(|_| TwoChannelImage::new(64, 64).unwrap())
-        .collect();
+    let images = views_of_a_bar();
     let batch: Vec<&TwoChannelImage> = images.iter().collect();
-    // As served (the first network and the refiner, one view each:
+    // As served (the first network on SERVED_VIEWS, the refiner on
     // REFINED_VIEWS), the first network alone as it serves without a
-    // refiner (SERVED_VIEWS), then two and four views of both, to read
-    // the cost of each as a ratio in one run.
+    // refiner, then one, two and four views of both, to read the cost of
+    // each as a ratio in one run.
     c.bench_function("closing network, batch of 30, as served", |b| {
         b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap())
     });
@@ -54,7 +54,7 @@ fn bench(c: &mut Criterion) {
         "closing network, batch of 30, without the refiner (2 views)",
         |b| b.iter(|| first.predict(&batch, &[2700.0; 30]).unwrap()),
     );
-    for views in [2, 4] {
+    for views in [1, 2, 4] {
         let model = ClosingModel::from_vars(&vars, 16)
             .unwrap()
             .with_views(Mirror::first(views));
@@ -63,6 +63,34 @@ fn bench(c: &mut Criterion) {
             |b| b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap()),
         );
     }
+}
+
+/// Thirty views of one part (a 26 x 24 px bar, about the test split's
+/// median part area, turned a little further in each) between tips open
+/// at 5 cm: the warps cost by how much of the view the part covers, so
+/// blank views would flatter them.
+fn views_of_a_bar() -> Vec<TwoChannelImage> {
+    let side = SIDE as f32;
+    let tips = GripperView::default().tips_plane(VIEW_M_PER_PX, &GripperGeometry::default(), 0.05);
+    (0..30)
+        .map(|k| {
+            let (c, s) = ((k as f32 * 0.1).cos(), (k as f32 * 0.1).sin());
+            let object = (0..SIDE * SIDE).map(|p| {
+                let (x, y) = (
+                    (p % SIDE) as f32 - side / 2.0,
+                    (p / SIDE) as f32 - side / 2.0,
+                );
+                let (u, v) = (c * x + s * y, -s * x + c * y);
+                if u.abs() <= 13.0 && v.abs() <= 12.0 {
+                    255
+                } else {
+                    0
+                }
+            });
+            let planes = tips.iter().copied().chain(object).collect();
+            TwoChannelImage::from_planes(SIDE as u32, SIDE as u32, planes).unwrap()
+        })
+        .collect()
 }
 
 criterion_group! {

@@ -2,7 +2,8 @@
 //! model's prediction for each test sample with one motion number at a
 //! time taken from it (the rest the simulator's), and a predicted part
 //! snapped to the middle of the tips (where a gripped part ends: the tips
-//! close at the same speed).
+//! close at the same speed), then how the predicted motion's lost pixels
+//! spread over the samples.
 //!
 //! `cargo run --release -p graspline-closing --example motion_errors -- DATA [MODEL]`
 //! (DATA from `graspline sim dataset --kind closing`; MODEL by default the
@@ -41,6 +42,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     ];
     // Object-plane (intersection, union) per variant.
     let mut tally = [[0u64; 2]; 6];
+    // Per sample, the predicted motion's pixels lost (union less
+    // intersection) and whether the simulator pushed the part out.
+    let mut lost: Vec<(u32, bool)> = Vec::with_capacity(split.len);
     let idx: Vec<usize> = (0..split.len).collect();
     for chunk in idx.chunks(64) {
         for (&i, o) in chunk
@@ -77,11 +81,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 o,
                 snapped,
             ];
-            for (v, tally) in variants.iter().zip(&mut tally) {
+            for (k, (v, tally)) in variants.iter().zip(&mut tally).enumerate() {
                 let after = render(&before[plane..], v, &view, &g, VIEW_M_PER_PX);
                 let (i, u) = iou(&after[plane..], target);
                 tally[0] += u64::from(i);
                 tally[1] += u64::from(u);
+                if k == 4 {
+                    lost.push((u - i, !sim.closed));
+                }
             }
         }
     }
@@ -95,5 +102,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (name, [i, u]) in names.iter().zip(tally) {
         println!("{name:<38} {:>10.4}", i as f64 / u.max(1) as f64);
     }
+    // Whether the lost pixels are a few wrong outcomes or every sample a
+    // little off.
+    lost.sort_unstable_by_key(|l| std::cmp::Reverse(l.0));
+    let total: u64 = lost.iter().map(|l| u64::from(l.0)).sum::<u64>().max(1);
+    let share =
+        |n: usize| lost.iter().take(n).map(|l| u64::from(l.0)).sum::<u64>() as f64 / total as f64;
+    let pushed: u64 = lost.iter().filter(|l| l.1).map(|l| u64::from(l.0)).sum();
+    println!(
+        "predicted motion's lost pixels: {:.3} in the worst 10 % of samples, {:.3} in the worst 25 %, \
+         {:.3} in the samples the simulator pushed out ({} of {})",
+        share(lost.len() / 10),
+        share(lost.len() / 4),
+        pushed as f64 / total as f64,
+        lost.iter().filter(|l| l.1).count(),
+        lost.len()
+    );
     Ok(())
 }

@@ -61,9 +61,16 @@ pub fn moved(
     let fov = view.fov_m(m_per_px);
     let step = fov / side as Real;
     let (c, s) = (outcome.turn_rad.cos(), outcome.turn_rad.sin());
-    let sample = |x: Real, y: Real| -> Real {
-        // Pixel coordinates of a gripper-frame point in the before image.
-        let (u, v) = ((x + fov / 2.0) / step - 0.5, (y + fov / 2.0) / step - 0.5);
+    // Where the part is in the before image: a point whose four taps all
+    // lie outside it samples 0, so only the rest pay for the bilinear
+    // sample (the stage warps every candidate's view several times).
+    let Some([(c0, c1), (r0, r1)]) = extent(before_object, side) else {
+        return vec![0; side * side];
+    };
+    let sample = |u: Real, v: Real| -> Real {
+        if u <= c0 - 1.0 || u >= c1 + 1.0 || v <= r0 - 1.0 || v >= r1 + 1.0 {
+            return 0.0;
+        }
         let (u0, v0) = (u.floor(), v.floor());
         let (fu, fv) = (u - u0, v - v0);
         let at = |uu: Real, vv: Real| -> Real {
@@ -85,12 +92,34 @@ pub fn moved(
                 (ox as Real + 0.5) * step - fov / 2.0 - outcome.shift_m[0],
                 (oy as Real + 0.5) * step - fov / 2.0 - outcome.shift_m[1],
             );
-            // The inverse motion: where this point of the part was.
+            // The inverse motion: where this point of the part was, in
+            // the before image's pixel coordinates.
             let (bx, by) = (c * x + s * y, -s * x + c * y);
-            out.push(sample(bx, by).round().clamp(0.0, 255.0) as u8);
+            let (u, v) = ((bx + fov / 2.0) / step - 0.5, (by + fov / 2.0) / step - 0.5);
+            out.push(sample(u, v).round().clamp(0.0, 255.0) as u8);
         }
     }
     out
+}
+
+/// The columns and rows (first, last) holding a non-zero pixel of a
+/// `side`-wide plane; `None` for an empty one.
+fn extent(plane: &[u8], side: usize) -> Option<[(Real, Real); 2]> {
+    let rows: Vec<usize> = (0..side)
+        .filter(|&r| plane[r * side..(r + 1) * side].iter().any(|&v| v != 0))
+        .collect();
+    let (&r0, &r1) = (rows.first()?, rows.last()?);
+    let (mut c0, mut c1) = (side, 0);
+    for &r in &rows {
+        let row = &plane[r * side..(r + 1) * side];
+        if let (Some(a), Some(b)) = (
+            row.iter().position(|&v| v != 0),
+            row.iter().rposition(|&v| v != 0),
+        ) {
+            (c0, c1) = (c0.min(a), c1.max(b));
+        }
+    }
+    Some([(c0 as Real, c1 as Real), (r0 as Real, r1 as Real)])
 }
 
 /// The gap between the inner tip faces of a gripper plane (the opening

@@ -65,8 +65,11 @@ pub struct ClosingScores {
     pub tn: u32,
     /// Test samples.
     pub samples: usize,
-    /// Mirror images each prediction averaged over.
+    /// Mirror images the first network's estimate averaged over.
     pub mirrors: usize,
+    /// Mirror images the refiner's correction averaged over (0 without
+    /// one).
+    pub refiner_mirrors: usize,
     /// Whether the refiner corrected the first network's estimates.
     pub refined: bool,
     /// With a refiner, the first network's own IoU over both channels and
@@ -241,6 +244,7 @@ fn score(
         tn,
         samples: n,
         mirrors: model.views().len(),
+        refiner_mirrors: model.refiner_views().len(),
         refined: model.refined(),
         iou_unrefined: None,
         iou_object_unrefined: None,

@@ -53,10 +53,10 @@ pub const VIEW_M_PER_PX: Real = 0.002;
 const WIDTH_SCALE: f32 = 0.08;
 pub(crate) const SHIFT_SCALE: f32 = 0.01;
 pub(crate) const TURN_SCALE: f32 = 0.5;
-/// Mirror images each network reads for a model with a refiner: one each
-/// (two each cost twice as much, over 1 ms per candidate on one thread;
-/// scores and costs in RESULTS.md). Without a refiner,
-/// [`SERVED_VIEWS`].
+/// Mirror images the refiner reads, of the first network's estimate
+/// averaged over [`SERVED_VIEWS`]: one (two cost 1.1 ms per candidate on
+/// one thread with the first network on two, for +0.004 IoU; scores and
+/// costs in RESULTS.md).
 pub const REFINED_VIEWS: u8 = 1;
 /// The command that makes the committed weights.
 pub const TRAIN_COMMAND: &str = "graspline train closing";
@@ -417,8 +417,10 @@ pub struct ClosingModel {
     net: ClosingNet,
     /// The second look, where the weights file has one.
     refiner: Option<ClosingRefiner>,
-    /// The mirror images each prediction averages over.
+    /// The mirror images the first network's estimate averages over.
     views: Vec<Mirror>,
+    /// Those the refiner's correction of it averages over.
+    refiner_views: Vec<Mirror>,
     device: Device,
 }
 
@@ -461,32 +463,38 @@ impl ClosingModel {
     }
 
     fn serving(net: ClosingNet, refiner: Option<ClosingRefiner>, device: Device) -> Self {
-        let views = if refiner.is_some() {
-            REFINED_VIEWS
-        } else {
-            SERVED_VIEWS
-        };
         Self {
             net,
             refiner,
-            views: Mirror::first(views).to_vec(),
+            views: Mirror::first(SERVED_VIEWS).to_vec(),
+            refiner_views: Mirror::first(REFINED_VIEWS).to_vec(),
             device,
         }
     }
 
-    /// Averages each prediction over `views` instead of the served ones
-    /// ([`REFINED_VIEWS`] with a refiner, else [`SERVED_VIEWS`]): one
-    /// forward pass of each network each (an empty list keeps them).
+    /// Averages each network's output over `views` instead of the served
+    /// ones ([`SERVED_VIEWS`] for the first network, [`REFINED_VIEWS`] for
+    /// a refiner): one forward pass of each network each (an empty list
+    /// keeps them).
     pub fn with_views(mut self, views: &[Mirror]) -> Self {
         if !views.is_empty() {
             self.views = views.to_vec();
+            self.refiner_views = views.to_vec();
         }
         self
     }
 
-    /// The mirror images each prediction averages over.
+    /// The mirror images the first network's estimate averages over.
     pub fn views(&self) -> &[Mirror] {
         &self.views
+    }
+
+    /// Those a refiner's correction averages over (none without one).
+    pub fn refiner_views(&self) -> &[Mirror] {
+        match self.refiner {
+            Some(_) => &self.refiner_views,
+            None => &[],
+        }
     }
 
     /// Whether a refiner corrects the first network's estimates.
@@ -501,6 +509,7 @@ impl ClosingModel {
             net: self.net.clone(),
             refiner: None,
             views: self.views.clone(),
+            refiner_views: self.refiner_views.clone(),
             device: self.device.clone(),
         }
     }
@@ -539,7 +548,7 @@ impl ClosingModel {
             &unmirror_motion,
         )?;
         let out = match &self.refiner {
-            Some(refiner) => refiner.refine(bytes, idx, out, &d, &self.views)?,
+            Some(refiner) => refiner.refine(bytes, idx, out, &d, &self.refiner_views)?,
             None => out,
         };
         let plane = SIDE * SIDE;

@@ -167,32 +167,45 @@ fn corrected(estimate: &Tensor, delta: &Tensor, centre: &Tensor) -> candle_core:
 
 /// Trains a refiner for the fixed first network `base` on `dir`'s train
 /// split (draws as [`crate::net::train`]'s); returns its variables (named
-/// under [`REFINER_PREFIX`]) and the history.
+/// under [`REFINER_PREFIX`]) and the history. It starts at no correction,
+/// or from the refiner in the Closing weights file `from` (to train one
+/// further than an hour allows, in steps anyone can rerun).
 pub fn train(
     dir: &Path,
     base: &ClosingNet,
     width: usize,
     config: &TrainConfig,
     ceiling_share: f64,
+    from: Option<&Path>,
     progress: &dyn Fn(usize, usize, usize),
 ) -> Result<(VarMap, History), NetError> {
-    let set = TrainingSet::open(dir, ceiling_share)?;
     let device = Device::Cpu;
-    let vars = VarMap::new();
+    let mut vars = VarMap::new();
     let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
     let refiner = ClosingRefiner::new(vb.pp(REFINER_PREFIX), width)?;
-    weights::seeded_init(&vars, config.seed)?;
-    // Start at no correction: the first epochs then only improve on the
-    // estimate instead of first undoing a random one.
-    let head = format!("{REFINER_PREFIX}.head.weight");
-    if let Some(w) = vars
-        .data()
-        .lock()
-        .expect("the var map lock is not poisoned")
-        .get(&head)
-    {
-        w.set(&w.as_tensor().zeros_like()?)?;
+    match from {
+        Some(path) => vars.load(path).map_err(|e| NetError::File {
+            path: path.display().to_string(),
+            reason: format!(
+                "no refiner of width {width} to start from ({e}); make one with `{REFINER_TRAIN_COMMAND}`"
+            ),
+        })?,
+        None => {
+            weights::seeded_init(&vars, config.seed)?;
+            // Start at no correction: the first epochs then only improve
+            // on the estimate instead of first undoing a random one.
+            let head = format!("{REFINER_PREFIX}.head.weight");
+            if let Some(w) = vars
+                .data()
+                .lock()
+                .expect("the var map lock is not poisoned")
+                .get(&head)
+            {
+                w.set(&w.as_tensor().zeros_like()?)?;
+            }
+        }
     }
+    let set = TrainingSet::open(dir, ceiling_share)?;
     let loss = |idx: &[usize], step: Option<u64>| -> Result<Tensor, NetError> {
         let (before, mirrors) = set.draw(idx, step, config.seed);
         let local: Vec<usize> = (0..idx.len()).collect();

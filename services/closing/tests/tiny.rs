@@ -78,21 +78,62 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     graspline_nets::weights::save(&vars, &file).unwrap();
     let base = refine::load_base(&file, 4).unwrap();
     let (refiner, history) =
-        refine::train(data.path(), &base, 4, &config, 0.5, &|_, _, _| {}).unwrap();
+        refine::train(data.path(), &base, 4, &config, 0.5, None, &|_, _, _| {}).unwrap();
     assert!(
         history.validation.iter().all(|v| v.is_finite()),
         "{history:?}"
     );
+    // Training goes on from a refiner in a file only where it has one.
+    let no_refiner = refine::train(
+        data.path(),
+        &base,
+        4,
+        &config,
+        0.5,
+        Some(&file),
+        &|_, _, _| {},
+    )
+    .err()
+    .expect("the first network's file has no refiner")
+    .to_string();
+    assert!(
+        no_refiner.contains("closing.safetensors")
+            && no_refiner.contains(refine::REFINER_TRAIN_COMMAND),
+        "{no_refiner}"
+    );
     refine::save_with_refiner(&file, &refiner, &file).unwrap();
+    // Gone on from at no learning rate, it is the kept refiner: the same
+    // validation loss.
+    let still = TrainConfig {
+        epochs: 1,
+        learning_rate: 0.0,
+        ..config
+    };
+    let (_, again) = refine::train(
+        data.path(),
+        &base,
+        4,
+        &still,
+        0.5,
+        Some(&file),
+        &|_, _, _| {},
+    )
+    .unwrap();
+    let kept = history.validation[history.best];
+    assert!(
+        (again.validation[0] - kept).abs() < 1e-6 * kept.abs().max(1.0),
+        "{again:?} {history:?}"
+    );
     let served = ClosingModel::load(&file, 4).unwrap();
     assert!(served.refined());
     let refined = evaluate(&served, data.path(), usize::MAX).unwrap();
     assert!(refined.refined && refined.samples == 100);
-    // Served on one view of each network; beside the scores, the first
-    // network alone on the same view.
-    assert_eq!(served.views().len(), 1);
+    // Served on two views of the first network and one of the refiner;
+    // beside the scores, the first network alone on the same views.
+    assert_eq!((served.views().len(), served.refiner_views().len()), (2, 1));
+    assert_eq!((refined.mirrors, refined.refiner_mirrors), (2, 1));
     let first = evaluate(&served.without_refiner(), data.path(), usize::MAX).unwrap();
-    assert!(!first.refined && first.mirrors == 1);
+    assert!(!first.refined && first.mirrors == 2 && first.refiner_mirrors == 0);
     assert_eq!(refined.iou_unrefined, Some(first.iou), "{refined:?}");
     assert_eq!(scores.iou_unrefined, None);
     assert!(refined.mcc > 0.2 && refined.iou > 0.3, "{refined:?}");
