@@ -1,8 +1,8 @@
 //! The convolutional encoder both networks use, and the batching of
 //! 2-channel images into its input.
 
-use candle_core::{Device, Tensor};
-use candle_nn::VarBuilder;
+use candle_core::{Device, Module, Tensor};
+use candle_nn::{Linear, VarBuilder, linear};
 
 use crate::NetError;
 use crate::im2col::{Gather, PADDING};
@@ -153,6 +153,60 @@ impl Encoder {
         }
         // Channel-major, as candle's conv2d output flattens.
         h.transpose(1, 2)?.flatten_from(1)
+    }
+}
+
+/// The shape all three networks share: the [`Encoder`], the part's
+/// density beside its features (scaled by [`DENSITY_SCALE`]), one hidden
+/// ReLU layer and a linear head. Variables: the encoder's `c1`..`c4`,
+/// then `fc` and `head`.
+#[derive(Debug, Clone)]
+pub struct DensityNet {
+    encoder: Encoder,
+    hidden: Linear,
+    head: Linear,
+}
+
+/// What a [`DensityNet`] reads and gives: input planes, hidden units,
+/// outputs.
+#[derive(Debug, Clone, Copy)]
+pub struct DensityNetShape {
+    /// Planes of the input image.
+    pub inputs: usize,
+    /// Units of the hidden layer.
+    pub hidden: usize,
+    /// Numbers out.
+    pub outputs: usize,
+}
+
+impl DensityNet {
+    /// Builds (or loads) the network of `width` first-layer channels.
+    pub fn new(
+        vb: &VarBuilder<'_>,
+        width: usize,
+        shape: DensityNetShape,
+    ) -> candle_core::Result<Self> {
+        Ok(Self {
+            encoder: Encoder::reading(vb, width, shape.inputs)?,
+            hidden: linear(Encoder::features(width) + 1, shape.hidden, vb.pp("fc"))?,
+            head: linear(shape.hidden, shape.outputs, vb.pp("head"))?,
+        })
+    }
+
+    /// Multiply-adds of one forward pass for one sample.
+    pub fn multiply_adds(width: usize, shape: DensityNetShape) -> usize {
+        Encoder::multiply_adds_reading(width, shape.inputs)
+            + (Encoder::features(width) + 1) * shape.hidden
+            + shape.hidden * shape.outputs
+    }
+
+    /// Planes [N, inputs, 64, 64] in [0, 1] and densities [N] in kg/m^3
+    /// to [N, outputs].
+    pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
+        let h = self.encoder.forward(x)?;
+        let d = (density / f64::from(DENSITY_SCALE))?.unsqueeze(1)?;
+        let h = Tensor::cat(&[&h, &d], 1)?;
+        self.head.forward(&self.hidden.forward(&h)?.relu()?)
     }
 }
 

@@ -31,13 +31,13 @@
 
 use std::path::Path;
 
-use candle_core::{DType, Device, Module, Tensor};
-use candle_nn::{Linear, VarBuilder, VarMap, linear};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
 use graspline_camera::GripperView;
 use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
-use graspline_nets::encoder::{DENSITY_SCALE, Encoder, batch, densities_at, pack};
+use graspline_nets::encoder::{DensityNet, DensityNetShape, batch, densities_at, pack};
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS, mean_over_mirrors, mirrored, mixed};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
@@ -78,35 +78,32 @@ pub fn default_model_path() -> std::path::PathBuf {
 
 /// The network.
 #[derive(Debug, Clone)]
-pub struct ClosingNet {
-    encoder: Encoder,
-    hidden: Linear,
-    head: Linear,
-}
+pub struct ClosingNet(DensityNet);
+
+/// Reads the 2-channel image; gives the closed logit, width, shift x, y
+/// and turn.
+const SHAPE: DensityNetShape = DensityNetShape {
+    inputs: 2,
+    hidden: 128,
+    outputs: 5,
+};
 
 impl ClosingNet {
     /// Builds (or loads, from a file's var builder) the network of `width`
     /// channels in the first layer.
     pub fn new(vb: VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
-        Ok(Self {
-            encoder: Encoder::new(&vb, width)?,
-            hidden: linear(Encoder::features(width) + 1, 128, vb.pp("fc"))?,
-            head: linear(128, 5, vb.pp("head"))?,
-        })
+        DensityNet::new(&vb, width, SHAPE).map(Self)
     }
 
     /// Multiply-adds of one forward pass for one candidate.
     pub fn multiply_adds(width: usize) -> usize {
-        Encoder::multiply_adds(width) + (Encoder::features(width) + 1) * 128 + 128 * 5
+        DensityNet::multiply_adds(width, SHAPE)
     }
 
     /// Images [N, 2, 64, 64] in [0, 1] and densities [N] in kg/m^3 to
     /// [N, 5].
     pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
-        let h = self.encoder.forward(x)?;
-        let d = (density / f64::from(DENSITY_SCALE))?.unsqueeze(1)?;
-        let h = Tensor::cat(&[&h, &d], 1)?;
-        self.head.forward(&self.hidden.forward(&h)?.relu()?)
+        self.0.forward(x, density)
     }
 }
 

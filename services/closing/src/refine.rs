@@ -26,9 +26,9 @@
 
 use std::path::Path;
 
-use candle_core::{DType, Device, Module, Tensor};
-use candle_nn::{Linear, VarBuilder, VarMap, linear};
-use graspline_nets::encoder::{DENSITY_SCALE, Encoder, batch};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use graspline_nets::encoder::{DensityNet, DensityNetShape, batch};
 use graspline_nets::mirror::{Mirror, mirrored};
 use graspline_nets::train::{History, TrainConfig, fit};
 use graspline_nets::{NetError, weights};
@@ -46,36 +46,30 @@ const INPUTS: usize = 4;
 
 /// The network.
 #[derive(Debug, Clone)]
-pub struct ClosingRefiner {
-    encoder: Encoder,
-    hidden: Linear,
-    head: Linear,
-}
+pub struct ClosingRefiner(DensityNet);
+
+/// Reads before and after; gives the correction of shift x, y and turn.
+const SHAPE: DensityNetShape = DensityNetShape {
+    inputs: INPUTS,
+    hidden: 128,
+    outputs: 3,
+};
 
 impl ClosingRefiner {
     /// Builds (or loads) the refiner of `width` first-layer channels.
     pub fn new(vb: VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
-        Ok(Self {
-            encoder: Encoder::reading(&vb, width, INPUTS)?,
-            hidden: linear(Encoder::features(width) + 1, 128, vb.pp("fc"))?,
-            head: linear(128, 3, vb.pp("head"))?,
-        })
+        DensityNet::new(&vb, width, SHAPE).map(Self)
     }
 
     /// Multiply-adds of one forward pass for one candidate.
     pub fn multiply_adds(width: usize) -> usize {
-        Encoder::multiply_adds_reading(width, INPUTS)
-            + (Encoder::features(width) + 1) * 128
-            + 128 * 3
+        DensityNet::multiply_adds(width, SHAPE)
     }
 
     /// Planes [N, 4, 64, 64] in [0, 1] and densities [N] in kg/m^3 to
     /// corrections [N, 3]: shift x, y, turn (scaled).
     pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
-        let h = self.encoder.forward(x)?;
-        let d = (density / f64::from(DENSITY_SCALE))?.unsqueeze(1)?;
-        let h = Tensor::cat(&[&h, &d], 1)?;
-        self.head.forward(&self.hidden.forward(&h)?.relu()?)
+        self.0.forward(x, density)
     }
 
     /// The estimates `rows` (the first network's outputs for samples `idx`

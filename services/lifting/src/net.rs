@@ -9,10 +9,10 @@
 
 use std::path::Path;
 
-use candle_core::{DType, Device, Module, Tensor};
-use candle_nn::{Linear, VarBuilder, VarMap, linear};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
 use graspline_nets::data::Split;
-use graspline_nets::encoder::{DENSITY_SCALE, Encoder, densities_at, mcc, pack};
+use graspline_nets::encoder::{DensityNet, DensityNetShape, densities_at, mcc, pack};
 use graspline_nets::mirror::{
     Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors,
 };
@@ -44,34 +44,31 @@ pub fn default_model_path() -> std::path::PathBuf {
 /// camera cannot see, and which sets the weight the grip must hold) into
 /// a logit and the predicted margin.
 #[derive(Debug)]
-pub struct LiftingNet {
-    encoder: Encoder,
-    hidden: Linear,
-    head: Linear,
-}
+pub struct LiftingNet(DensityNet);
+
+/// Reads the 2-channel image after closing; gives the held logit and the
+/// margin.
+const SHAPE: DensityNetShape = DensityNetShape {
+    inputs: 2,
+    hidden: 64,
+    outputs: 2,
+};
 
 impl LiftingNet {
     /// Builds (or loads) the network of `width` first-layer channels.
     pub fn new(vb: VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
-        Ok(Self {
-            encoder: Encoder::new(&vb, width)?,
-            hidden: linear(Encoder::features(width) + 1, 64, vb.pp("fc"))?,
-            head: linear(64, 2, vb.pp("head"))?,
-        })
+        DensityNet::new(&vb, width, SHAPE).map(Self)
     }
 
     /// Multiply-adds of one forward pass for one candidate.
     pub fn multiply_adds(width: usize) -> usize {
-        Encoder::multiply_adds(width) + (Encoder::features(width) + 1) * 64 + 64 * 2
+        DensityNet::multiply_adds(width, SHAPE)
     }
 
     /// Images [N, 2, 64, 64] in [0, 1] and densities [N] in kg/m^3 to
     /// [N, 2]: the held logit, then the predicted margin.
     pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
-        let h = self.encoder.forward(x)?;
-        let d = (density / f64::from(DENSITY_SCALE))?.unsqueeze(1)?;
-        let h = Tensor::cat(&[&h, &d], 1)?;
-        self.head.forward(&self.hidden.forward(&h)?.relu()?)
+        self.0.forward(x, density)
     }
 }
 
