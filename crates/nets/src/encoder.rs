@@ -101,13 +101,8 @@ impl Conv {
 }
 
 impl Encoder {
-    /// `width` channels in the first layer, reading a 2-channel image.
-    pub fn new(vb: &VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
-        Self::reading(vb, width, 2)
-    }
-
     /// `width` channels in the first layer, reading `inputs` planes.
-    pub fn reading(vb: &VarBuilder<'_>, width: usize, inputs: usize) -> candle_core::Result<Self> {
+    pub fn new(vb: &VarBuilder<'_>, width: usize, inputs: usize) -> candle_core::Result<Self> {
         let w = width;
         Ok(Self {
             convs: vec![
@@ -124,13 +119,8 @@ impl Encoder {
         4 * width * (SIDE / 16) * (SIDE / 16)
     }
 
-    /// Multiply-adds for one 2-channel sample.
-    pub fn multiply_adds(width: usize) -> usize {
-        Self::multiply_adds_reading(width, 2)
-    }
-
     /// Multiply-adds for one sample of `inputs` planes.
-    pub fn multiply_adds_reading(width: usize, inputs: usize) -> usize {
+    pub fn multiply_adds(width: usize, inputs: usize) -> usize {
         let w = width;
         // (output side, out channels, in channels x kernel area) per layer.
         [
@@ -187,7 +177,7 @@ impl DensityNet {
         shape: DensityNetShape,
     ) -> candle_core::Result<Self> {
         Ok(Self {
-            encoder: Encoder::reading(vb, width, shape.inputs)?,
+            encoder: Encoder::new(vb, width, shape.inputs)?,
             hidden: linear(Encoder::features(width) + 1, shape.hidden, vb.pp("fc"))?,
             head: linear(shape.hidden, shape.outputs, vb.pp("head"))?,
         })
@@ -195,7 +185,7 @@ impl DensityNet {
 
     /// Multiply-adds of one forward pass for one sample.
     pub fn multiply_adds(width: usize, shape: DensityNetShape) -> usize {
-        Encoder::multiply_adds_reading(width, shape.inputs)
+        Encoder::multiply_adds(width, shape.inputs)
             + (Encoder::features(width) + 1) * shape.hidden
             + shape.hidden * shape.outputs
     }
@@ -332,7 +322,7 @@ mod tests {
         let device = Device::Cpu;
         let vars = VarMap::new();
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
-        let encoder = Encoder::new(&vb, 4).unwrap();
+        let encoder = Encoder::new(&vb, 4, 2).unwrap();
         crate::weights::seeded_init(&vars, 3).unwrap();
         // Non-zero biases, so that a bias added in the wrong place shows.
         for (name, var) in vars.data().lock().unwrap().iter() {
