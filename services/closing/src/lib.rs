@@ -7,6 +7,7 @@
 #![warn(missing_docs)]
 
 pub mod after;
+pub mod closed;
 pub mod eval;
 pub mod net;
 pub mod refine;
