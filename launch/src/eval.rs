@@ -256,24 +256,9 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         );
     }
     println!(
-        "closed vs pushed out{}: tp {} fp {} fn {} tn {}, MCC {:.4}",
-        if scores.classified {
-            format!(
-                " (its classifier, over {} mirror images)",
-                scores.classifier_mirrors
-            )
-        } else {
-            String::new()
-        },
-        scores.tp,
-        scores.fp,
-        scores.fn_,
-        scores.tn,
-        scores.mcc
+        "closed vs pushed out: tp {} fp {} fn {} tn {}, MCC {:.4}",
+        scores.tp, scores.fp, scores.fn_, scores.tn, scores.mcc
     );
-    if let Some(first) = scores.mcc_unclassified {
-        println!("closed vs pushed out by the first network's own logit: MCC {first:.4}");
-    }
     if let Some(s) = &scores.serving {
         println!(
             "from the serving chain's images before closing (2 mm ceiling mask): IoU {:.4} (gripper {:.4}, object {:.4}; the simulator's own motion {:.4}), tp {} fp {} fn {} tn {}, MCC {:.4}",

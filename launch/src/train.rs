@@ -4,7 +4,6 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
-use graspline_closing::net::save_beside;
 use graspline_geometry::GripperGeometry;
 use graspline_lowering::elm::{Elm, ElmConfig, pixel_errors};
 use graspline_lowering::tip_image::PatchSpec;
@@ -22,10 +21,6 @@ pub enum TrainCommand {
     /// `--closing-model`: written with them into one file (`--out`, by
     /// default the same file).
     ClosingRefiner(RefinerArgs),
-    /// The Closing model's closed / pushed-out classifier, written into
-    /// the Closing weights in `--closing-model` (`--out`, by default the
-    /// same file).
-    ClosingClassifier(RefinerArgs),
     /// The Lifting network, from `graspline sim dataset --kind lifting`.
     Lifting(LiftingArgs),
 }
@@ -34,13 +29,13 @@ pub enum TrainCommand {
 pub struct RefinerArgs {
     #[command(flatten)]
     closing: ClosingArgs,
-    /// The Closing weights it joins (default: the committed model); a
-    /// refiner corrects their first network's estimates.
+    /// The Closing weights whose estimates it corrects (default: the
+    /// committed model).
     #[arg(long)]
     closing_model: Option<PathBuf>,
-    /// Start from the refiner (or classifier) in this Closing weights
-    /// file (same width) instead of from scratch: trains one further than
-    /// an hour allows, as a second command.
+    /// Start from the refiner in this Closing weights file (same width)
+    /// instead of from no correction: trains one further than an hour
+    /// allows, as a second command.
     #[arg(long)]
     from: Option<PathBuf>,
 }
@@ -115,7 +110,6 @@ pub fn run(command: &TrainCommand) -> anyhow::Result<()> {
             (&save_vars, "loss.png"),
         ),
         TrainCommand::ClosingRefiner(args) => refiner(args, began),
-        TrainCommand::ClosingClassifier(args) => classifier(args, began),
         TrainCommand::Lifting(args) => lifting(args, began),
     }
 }
@@ -145,45 +139,8 @@ fn refiner(args: &RefinerArgs, began: Instant) -> anyhow::Result<()> {
         },
         // Beside the first network's curve, not over it.
         (
-            &|vars, out| Ok(save_beside(&base_path, vars, refine::REFINER_PREFIX, out)?),
+            &|vars, out| Ok(refine::save_with_refiner(&base_path, vars, out)?),
             "refiner.loss.png",
-        ),
-    )
-}
-
-fn classifier(args: &RefinerArgs, began: Instant) -> anyhow::Result<()> {
-    use graspline_closing::closed;
-    let base_path = args
-        .closing_model
-        .clone()
-        .unwrap_or_else(graspline_closing::net::default_model_path);
-    let net = &args.closing.net;
-    // Refused before the hour of training, not after it.
-    graspline_closing::refine::load_base(&base_path, net.width)?;
-    network(
-        net,
-        began,
-        base_path.clone(),
-        &|dir, width, config, progress| {
-            closed::train(
-                dir,
-                width,
-                config,
-                args.closing.ceiling_share,
-                args.from.as_deref(),
-                progress,
-            )
-        },
-        (
-            &|vars, out| {
-                Ok(save_beside(
-                    &base_path,
-                    vars,
-                    closed::CLASSIFIER_PREFIX,
-                    out,
-                )?)
-            },
-            "classifier.loss.png",
         ),
     )
 }

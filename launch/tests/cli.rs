@@ -103,20 +103,18 @@ fn bad_arguments_exit_non_zero_with_one_line() {
 }
 
 #[test]
-fn a_refiner_or_classifier_for_missing_closing_weights_fails_naming_the_file() {
-    for command in ["closing-refiner", "closing-classifier"] {
-        fails_naming(
-            &[
-                "train",
-                command,
-                "--data",
-                "nowhere",
-                "--closing-model",
-                "/nonexistent/closing.safetensors",
-            ],
+fn a_refiner_for_missing_closing_weights_fails_naming_the_file() {
+    fails_naming(
+        &[
+            "train",
+            "closing-refiner",
+            "--data",
+            "nowhere",
+            "--closing-model",
             "/nonexistent/closing.safetensors",
-        );
-    }
+        ],
+        "/nonexistent/closing.safetensors",
+    );
 }
 
 #[test]

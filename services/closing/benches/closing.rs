@@ -1,11 +1,9 @@
-//! The Closing model (first network, refiner, classifier) on one batch of
-//! 30 candidates (one object), one thread:
-//! `RAYON_NUM_THREADS=1 cargo bench -p graspline-closing`.
+//! The Closing network on one batch of 30 candidates (one object), one
+//! thread: `RAYON_NUM_THREADS=1 cargo bench -p graspline-closing`.
 //! Prints the parameter count and multiply-adds per candidate first.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use graspline_camera::GripperView;
-use graspline_closing::closed::{CLASSIFIER_PREFIX, ClosedClassifier};
 use graspline_closing::net::{ClosingModel, ClosingNet, SIDE, VIEW_M_PER_PX};
 use graspline_closing::refine::{ClosingRefiner, REFINER_PREFIX};
 use graspline_geometry::GripperGeometry;
@@ -42,33 +40,16 @@ fn bench(c: &mut Criterion) {
         all - params,
         ClosingRefiner::multiply_adds(16)
     );
-    let refined = ClosingModel::from_vars(&vars, 16).unwrap();
-    ClosedClassifier::new(
-        candle_nn::VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu).pp(CLASSIFIER_PREFIX),
-        16,
-    )
-    .expect("the classifier builds");
-    let with_classifier: usize = vars.all_vars().iter().map(|v| v.elem_count()).sum();
-    println!(
-        "closed / pushed-out classifier (width 16): {} parameters, {} multiply-adds per candidate",
-        with_classifier - all,
-        ClosedClassifier::multiply_adds(16)
-    );
     let model = ClosingModel::from_vars(&vars, 16).unwrap();
     let images = views_of_a_bar();
     let batch: Vec<&TwoChannelImage> = images.iter().collect();
     // As served (the first network on SERVED_VIEWS, the refiner on
-    // REFINED_VIEWS, the classifier on CLASSIFIED_VIEWS), without the
-    // classifier, the first network alone as it serves without either,
-    // then one, two and four views of all three, to read the cost of each
-    // as a ratio in one run.
+    // REFINED_VIEWS), the first network alone as it serves without a
+    // refiner, then one, two and four views of both, to read the cost of
+    // each as a ratio in one run.
     c.bench_function("closing network, batch of 30, as served", |b| {
         b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap())
     });
-    c.bench_function(
-        "closing network, batch of 30, without the classifier",
-        |b| b.iter(|| refined.predict(&batch, &[2700.0; 30]).unwrap()),
-    );
     c.bench_function(
         "closing network, batch of 30, without the refiner (2 views)",
         |b| b.iter(|| first.predict(&batch, &[2700.0; 30]).unwrap()),
@@ -78,7 +59,7 @@ fn bench(c: &mut Criterion) {
             .unwrap()
             .with_views(Mirror::first(views));
         c.bench_function(
-            &format!("closing network, refiner and classifier, batch of 30, mean of {views} mirror images"),
+            &format!("closing network and refiner, batch of 30, mean of {views} mirror images"),
             |b| b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap()),
         );
     }

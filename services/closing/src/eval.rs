@@ -77,13 +77,6 @@ pub struct ClosingScores {
     pub iou_unrefined: Option<f64>,
     /// See `iou_unrefined`.
     pub iou_object_unrefined: Option<f64>,
-    /// Whether a classifier of its own decided closed / pushed out.
-    pub classified: bool,
-    /// Mirror images its logit averaged over (0 without one).
-    pub classifier_mirrors: usize,
-    /// With a classifier, the MCC of the first network's own logit: what
-    /// the classifier adds.
-    pub mcc_unclassified: Option<f64>,
     /// On a set made by the gripper camera (the paper's measure, the
     /// scores above), the same scores against the same truth from the
     /// serving chain's image before closing (`input_ceiling`: the 2 mm
@@ -125,10 +118,6 @@ pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<Closin
             let first = score(&model.without_refiner(), inputs, &set, n)?;
             scores.iou_unrefined = Some(first.iou);
             scores.iou_object_unrefined = Some(first.iou_object);
-        }
-        if model.classified() {
-            let first = score(&model.without_classifier(), inputs, &set, n)?;
-            scores.mcc_unclassified = Some(first.mcc);
         }
         Ok(scores)
     };
@@ -259,9 +248,6 @@ fn score(
         refined: model.refined(),
         iou_unrefined: None,
         iou_object_unrefined: None,
-        classified: model.classified(),
-        classifier_mirrors: model.classifier_views().len(),
-        mcc_unclassified: None,
         serving: None,
     })
 }

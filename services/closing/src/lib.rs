@@ -7,7 +7,6 @@
 #![warn(missing_docs)]
 
 pub mod after;
-pub mod closed;
 pub mod eval;
 pub mod net;
 pub mod refine;

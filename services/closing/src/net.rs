@@ -44,7 +44,6 @@ use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
 
 use crate::after::{ClosingOutcome, contact_width, moved, render, tip_gap};
-use crate::closed::{CLASSIFIER_PREFIX, CLASSIFIER_TRAIN_COMMAND, ClosedClassifier};
 use crate::refine::{ClosingRefiner, REFINER_PREFIX, REFINER_TRAIN_COMMAND};
 
 pub use graspline_nets::encoder::SIDE;
@@ -59,8 +58,6 @@ pub(crate) const TURN_SCALE: f32 = 0.5;
 /// one thread with the first network on two, for +0.004 IoU; scores and
 /// costs in RESULTS.md).
 pub const REFINED_VIEWS: u8 = 1;
-/// Mirror images the closed / pushed-out classifier averages over.
-pub const CLASSIFIED_VIEWS: u8 = 1;
 /// The command that makes the committed weights.
 pub const TRAIN_COMMAND: &str = "graspline train closing";
 
@@ -231,12 +228,6 @@ impl TrainingSet {
         densities_at(&self.density, idx, self.density.len(), device)
     }
 
-    /// Closed (1) or pushed out (0) for samples `idx`, [N].
-    pub(crate) fn closed(&self, idx: &[usize], device: &Device) -> candle_core::Result<Tensor> {
-        let closed: Vec<f32> = idx.iter().map(|&i| self.labels[i] as f32).collect();
-        Tensor::from_vec(closed, idx.len(), device)
-    }
-
     pub(crate) fn targets(
         &self,
         idx: &[usize],
@@ -246,7 +237,7 @@ impl TrainingSet {
         Targets::of(
             idx,
             mirrors,
-            self.closed(idx, device)?,
+            &self.labels,
             &self.outcome,
             &self.spread,
             device,
@@ -283,12 +274,13 @@ impl Targets {
     fn of(
         idx: &[usize],
         mirrors: &[Mirror],
-        closed: Tensor,
+        labels: &[u8],
         outcome: &[f32],
         spread: &[Spread],
         device: &Device,
     ) -> candle_core::Result<Self> {
         let n = idx.len();
+        let closed: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
         let mut truth = Vec::with_capacity(n * 7);
         for (&i, m) in idx.iter().zip(mirrors) {
             let o = &outcome[i * 4..i * 4 + 4];
@@ -305,7 +297,7 @@ impl Targets {
             ]);
         }
         Ok(Self {
-            closed,
+            closed: Tensor::from_vec(closed, n, device)?,
             truth: Tensor::from_vec(truth, (n, 7), device)?,
         })
     }
@@ -416,50 +408,16 @@ pub(crate) fn settled(row: &[f32], before: &[u8]) -> (ClosingOutcome, Vec<u8>) {
     (outcome, after)
 }
 
-/// Writes the Closing weights file `base` with the variables of `part`
-/// (a refiner's or a classifier's, named under `prefix`) to `out` (`out`
-/// may be `base`): one file serves them all. Variables under `prefix`
-/// already in `base` are replaced.
-pub fn save_beside(base: &Path, part: &VarMap, prefix: &str, out: &Path) -> Result<(), NetError> {
-    let err = |path: &Path, e: candle_core::Error| NetError::File {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    };
-    let mut tensors =
-        candle_core::safetensors::load(base, &Device::Cpu).map_err(|e| err(base, e))?;
-    tensors.retain(|name, _| !name.starts_with(&format!("{prefix}.")));
-    for (name, var) in part
-        .data()
-        .lock()
-        .expect("the var map lock is not poisoned")
-        .iter()
-    {
-        tensors.insert(name.clone(), var.as_tensor().clone());
-    }
-    if let Some(dir) = out.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| NetError::File {
-            path: dir.display().to_string(),
-            reason: e.to_string(),
-        })?;
-    }
-    candle_core::safetensors::save(&tensors, out).map_err(|e| err(out, e))
-}
-
 /// The trained network, ready to serve.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct ClosingModel {
     net: ClosingNet,
     /// The second look, where the weights file has one.
     refiner: Option<ClosingRefiner>,
-    /// Closed / pushed out, where the weights file has a classifier for it
-    /// (else the first network's logit decides).
-    classifier: Option<ClosedClassifier>,
     /// The mirror images the first network's estimate averages over.
     views: Vec<Mirror>,
     /// Those the refiner's correction of it averages over.
     refiner_views: Vec<Mirror>,
-    /// Those the classifier's logit averages over.
-    classifier_views: Vec<Mirror>,
     device: Device,
 }
 
@@ -470,8 +428,7 @@ impl ClosingModel {
         let vb = weights::load(path, &device)?;
         let net = ClosingNet::new(vb.clone(), width)
             .map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
-        let has = |prefix: &str| vb.contains_tensor(&format!("{prefix}.c1.weight"));
-        let refiner = if has(REFINER_PREFIX) {
+        let refiner = if vb.contains_tensor(&format!("{REFINER_PREFIX}.c1.weight")) {
             Some(
                 ClosingRefiner::new(vb.pp(REFINER_PREFIX), width)
                     .map_err(|e| weights::refused(path, e, REFINER_TRAIN_COMMAND))?,
@@ -479,70 +436,47 @@ impl ClosingModel {
         } else {
             None
         };
-        let classifier = if has(CLASSIFIER_PREFIX) {
-            Some(
-                ClosedClassifier::new(vb.pp(CLASSIFIER_PREFIX), width)
-                    .map_err(|e| weights::refused(path, e, CLASSIFIER_TRAIN_COMMAND))?,
-            )
-        } else {
-            None
-        };
-        Ok(Self::serving(net, refiner, classifier, device))
+        Ok(Self::serving(net, refiner, device))
     }
 
     /// Wraps a freshly trained network.
-    /// With a refiner and a classifier where `vars` has them (named under
-    /// [`REFINER_PREFIX`] and [`CLASSIFIER_PREFIX`], as a weights file
-    /// does).
+    /// With a refiner where `vars` has one (named under
+    /// [`REFINER_PREFIX`], as a weights file does).
     pub fn from_vars(vars: &VarMap, width: usize) -> Result<Self, NetError> {
         let device = Device::Cpu;
         let vb = VarBuilder::from_varmap(vars, DType::F32, &device);
         let net = ClosingNet::new(vb.clone(), width)?;
-        let has = |prefix: &str| {
-            vars.data()
-                .lock()
-                .expect("the var map lock is not poisoned")
-                .contains_key(&format!("{prefix}.c1.weight"))
-        };
-        let refiner = if has(REFINER_PREFIX) {
+        let has_refiner = vars
+            .data()
+            .lock()
+            .expect("the var map lock is not poisoned")
+            .contains_key(&format!("{REFINER_PREFIX}.c1.weight"));
+        let refiner = if has_refiner {
             Some(ClosingRefiner::new(vb.pp(REFINER_PREFIX), width)?)
         } else {
             None
         };
-        let classifier = if has(CLASSIFIER_PREFIX) {
-            Some(ClosedClassifier::new(vb.pp(CLASSIFIER_PREFIX), width)?)
-        } else {
-            None
-        };
-        Ok(Self::serving(net, refiner, classifier, device))
+        Ok(Self::serving(net, refiner, device))
     }
 
-    fn serving(
-        net: ClosingNet,
-        refiner: Option<ClosingRefiner>,
-        classifier: Option<ClosedClassifier>,
-        device: Device,
-    ) -> Self {
+    fn serving(net: ClosingNet, refiner: Option<ClosingRefiner>, device: Device) -> Self {
         Self {
             net,
             refiner,
-            classifier,
             views: Mirror::first(SERVED_VIEWS).to_vec(),
             refiner_views: Mirror::first(REFINED_VIEWS).to_vec(),
-            classifier_views: Mirror::first(CLASSIFIED_VIEWS).to_vec(),
             device,
         }
     }
 
     /// Averages each network's output over `views` instead of the served
     /// ones ([`SERVED_VIEWS`] for the first network, [`REFINED_VIEWS`] for
-    /// a refiner, [`CLASSIFIED_VIEWS`] for a classifier): one forward
-    /// pass of each network each (an empty list keeps them).
+    /// a refiner): one forward pass of each network each (an empty list
+    /// keeps them).
     pub fn with_views(mut self, views: &[Mirror]) -> Self {
         if !views.is_empty() {
             self.views = views.to_vec();
             self.refiner_views = views.to_vec();
-            self.classifier_views = views.to_vec();
         }
         self
     }
@@ -560,39 +494,20 @@ impl ClosingModel {
         }
     }
 
-    /// Those a classifier's logit averages over (none without one).
-    pub fn classifier_views(&self) -> &[Mirror] {
-        match self.classifier {
-            Some(_) => &self.classifier_views,
-            None => &[],
-        }
-    }
-
     /// Whether a refiner corrects the first network's estimates.
     pub fn refined(&self) -> bool {
         self.refiner.is_some()
     }
 
-    /// Whether a classifier decides closed / pushed out.
-    pub fn classified(&self) -> bool {
-        self.classifier.is_some()
-    }
-
-    /// The same model without its refiner (what the refiner adds is the
-    /// difference).
+    /// The first network alone, on the same views (what the refiner
+    /// adds is the difference).
     pub fn without_refiner(&self) -> Self {
         Self {
+            net: self.net.clone(),
             refiner: None,
-            ..self.clone()
-        }
-    }
-
-    /// The same model without its classifier: the first network's logit
-    /// decides closed / pushed out.
-    pub fn without_classifier(&self) -> Self {
-        Self {
-            classifier: None,
-            ..self.clone()
+            views: self.views.clone(),
+            refiner_views: self.refiner_views.clone(),
+            device: self.device.clone(),
         }
     }
 
@@ -629,14 +544,10 @@ impl ClosingModel {
             &|x| self.net.forward(x, &d),
             &unmirror_motion,
         )?;
-        let mut out = match &self.refiner {
+        let out = match &self.refiner {
             Some(refiner) => refiner.refine(bytes, idx, out, &d, &self.refiner_views)?,
             None => out,
         };
-        if let Some(classifier) = &self.classifier {
-            let logits = classifier.logits(bytes, idx, &d, &self.classifier_views)?;
-            out.iter_mut().zip(logits).for_each(|(row, l)| row[0] = l);
-        }
         let plane = SIDE * SIDE;
         Ok(idx
             .iter()

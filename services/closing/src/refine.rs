@@ -225,6 +225,34 @@ pub fn load_base(path: &Path, width: usize) -> Result<ClosingNet, NetError> {
     ClosingNet::new(vb, width).map_err(|e| weights::refused(path, e, crate::net::TRAIN_COMMAND))
 }
 
+/// Writes `base`'s first network with the `refiner` variables to `out`
+/// (`out` may be `base`): one file serves both. A refiner already in
+/// `base` is replaced.
+pub fn save_with_refiner(base: &Path, refiner: &VarMap, out: &Path) -> Result<(), NetError> {
+    let err = |path: &Path, e: candle_core::Error| NetError::File {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    };
+    let mut tensors =
+        candle_core::safetensors::load(base, &Device::Cpu).map_err(|e| err(base, e))?;
+    tensors.retain(|name, _| !name.starts_with(&format!("{REFINER_PREFIX}.")));
+    for (name, var) in refiner
+        .data()
+        .lock()
+        .expect("the var map lock is not poisoned")
+        .iter()
+    {
+        tensors.insert(name.clone(), var.as_tensor().clone());
+    }
+    if let Some(dir) = out.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| NetError::File {
+            path: dir.display().to_string(),
+            reason: e.to_string(),
+        })?;
+    }
+    candle_core::safetensors::save(&tensors, out).map_err(|e| err(out, e))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

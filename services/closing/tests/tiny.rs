@@ -1,9 +1,8 @@
 //! A tiny Closing network trained here on a tiny simulated dataset beats
 //! chance on held-out parts; bad weights files and inputs get clear errors.
 
-use graspline_closing::closed;
 use graspline_closing::eval::evaluate;
-use graspline_closing::net::{ClosingModel, save_beside, train};
+use graspline_closing::net::{ClosingModel, train};
 use graspline_closing::refine;
 use graspline_nets::train::TrainConfig;
 use graspline_proto::TwoChannelImage;
@@ -102,7 +101,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
             && no_refiner.contains(refine::REFINER_TRAIN_COMMAND),
         "{no_refiner}"
     );
-    save_beside(&file, &refiner, refine::REFINER_PREFIX, &file).unwrap();
+    refine::save_with_refiner(&file, &refiner, &file).unwrap();
     // Gone on from at no learning rate, it is the kept refiner: the same
     // validation loss.
     let still = TrainConfig {
@@ -138,51 +137,10 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     assert_eq!(refined.iou_unrefined, Some(first.iou), "{refined:?}");
     assert_eq!(scores.iou_unrefined, None);
     assert!(refined.mcc > 0.2 && refined.iou > 0.3, "{refined:?}");
-
-    // A closed / pushed-out classifier in the same file decides that
-    // alone and beats chance on the held-out parts; the motion stays the
-    // first network's and its refiner's.
-    let from_nothing = closed::train(data.path(), 4, &config, 0.5, Some(&file), &|_, _, _| {})
-        .err()
-        .expect("the file has no classifier yet")
-        .to_string();
-    assert!(
-        from_nothing.contains("closing.safetensors")
-            && from_nothing.contains(closed::CLASSIFIER_TRAIN_COMMAND),
-        "{from_nothing}"
-    );
-    let (classifier, history) =
-        closed::train(data.path(), 4, &config, 0.5, None, &|_, _, _| {}).unwrap();
-    assert!(history.validation[history.best] < 0.69, "{history:?}");
-    save_beside(&file, &classifier, closed::CLASSIFIER_PREFIX, &file).unwrap();
-    let served = ClosingModel::load(&file, 4).unwrap();
-    assert!(served.refined() && served.classified());
-    assert_eq!(served.classifier_views().len(), 1);
-    let classified = evaluate(&served, data.path(), usize::MAX).unwrap();
-    assert!(
-        classified.classified && classified.mcc > 0.2,
-        "{classified:?}"
-    );
-    assert_eq!(classified.classifier_mirrors, 1);
-    assert_eq!(classified.mcc_unclassified, Some(refined.mcc));
-    assert_eq!(refined.mcc_unclassified, None);
-    // Pushed out or not, the motion is the same numbers: only the tips'
-    // gap and closed / pushed out can differ.
-    let image = TwoChannelImage::new(64, 64).unwrap();
-    let (a, b) = (
-        served.predict(&[&image], &[2700.0]).unwrap()[0],
-        served
-            .without_classifier()
-            .predict(&[&image], &[2700.0])
-            .unwrap()[0],
-    );
-    assert_eq!((a.shift_m, a.turn_rad), (b.shift_m, b.turn_rad));
-
     // Retraining the first network writes a file without the refiner
-    // (which was trained on the old one's errors) or the classifier.
+    // (which was trained on the old one's errors).
     graspline_nets::weights::save(&vars, &file).unwrap();
-    let retrained = ClosingModel::load(&file, 4).unwrap();
-    assert!(!retrained.refined() && !retrained.classified());
+    assert!(!ClosingModel::load(&file, 4).unwrap().refined());
 }
 
 #[test]
@@ -221,44 +179,13 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
     )
     .unwrap();
     let mixed = d.path().join("mixed.safetensors");
-    save_beside(
-        &d.path().join("w4.safetensors"),
-        &other,
-        refine::REFINER_PREFIX,
-        &mixed,
-    )
-    .unwrap();
+    refine::save_with_refiner(&d.path().join("w4.safetensors"), &other, &mixed).unwrap();
     let wrong = ClosingModel::load(&mixed, 4).unwrap_err();
     assert!(
         wrong.to_string().contains("mixed.safetensors")
             && wrong
                 .to_string()
                 .contains("graspline train closing-refiner"),
-        "{wrong}"
-    );
-    // So is a classifier of another width.
-    let other = graspline_nets::VarMap::new();
-    closed::ClosedClassifier::new(
-        candle_nn::VarBuilder::from_varmap(
-            &other,
-            candle_core::DType::F32,
-            &candle_core::Device::Cpu,
-        )
-        .pp(closed::CLASSIFIER_PREFIX),
-        2,
-    )
-    .unwrap();
-    save_beside(
-        &d.path().join("w4.safetensors"),
-        &other,
-        closed::CLASSIFIER_PREFIX,
-        &mixed,
-    )
-    .unwrap();
-    let wrong = ClosingModel::load(&mixed, 4).unwrap_err();
-    assert!(
-        wrong.to_string().contains("mixed.safetensors")
-            && wrong.to_string().contains(closed::CLASSIFIER_TRAIN_COMMAND),
         "{wrong}"
     );
     let model = ClosingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
