@@ -38,9 +38,14 @@ pub struct ClosingArgs {
     /// First-layer channels the weights were trained with.
     #[arg(long, default_value_t = 16)]
     width: usize,
-    /// Most test samples.
+    /// Most samples scored.
     #[arg(long, default_value_t = usize::MAX)]
     limit: usize,
+    /// The split to score: `train` scores the first `--limit` training
+    /// samples (validation parts among them), to tell a network that
+    /// cannot fit its own samples from one that does not generalise.
+    #[arg(long, default_value = "test", value_parser = ["test", "train"])]
+    split: String,
     /// A PNG of examples: input | prediction | simulator, one row each.
     #[arg(long)]
     png: Option<PathBuf>,
@@ -206,7 +211,7 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         .unwrap_or_else(graspline_closing::net::default_model_path);
     let model = ClosingModel::load(&path, args.width)?
         .with_views(args.mirrors.map_or(&[][..], Mirror::first));
-    let scores = graspline_closing::eval::evaluate(&model, &args.data, args.limit)?;
+    let scores = graspline_closing::eval::evaluate_on(&model, &args.data, &args.split, args.limit)?;
     if let Some(png) = &args.png {
         closing_examples(&model, &args.data, png)?;
     }

@@ -8,7 +8,7 @@ use graspline_geometry::GripperGeometry;
 use graspline_lowering::elm::{Elm, ElmConfig, pixel_errors};
 use graspline_lowering::tip_image::PatchSpec;
 use graspline_nets::mirror::Mirror;
-use graspline_nets::train::{History, TrainConfig};
+use graspline_nets::train::{History, Schedule, TrainConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(clap::Subcommand)]
@@ -231,6 +231,13 @@ fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `--schedule`'s values.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum ScheduleArg {
+    Plateau,
+    Cosine,
+}
+
 #[derive(clap::Args)]
 pub struct NetArgs {
     /// The dataset (`graspline sim dataset --kind <stage> --out DIR`).
@@ -261,6 +268,12 @@ pub struct NetArgs {
     /// validation loss (1 keeps it).
     #[arg(long, default_value_t = TrainConfig::default().lr_decay)]
     lr_decay: f64,
+    /// How the learning rate changes: `plateau` scales it by `--lr-decay`
+    /// after each epoch without a better validation loss, `cosine` takes
+    /// it down to zero over `--epochs` (set `--epochs` to what fits in
+    /// `--max-minutes`: a run cut short ends above zero).
+    #[arg(long, value_enum, default_value_t = ScheduleArg::Plateau)]
+    schedule: ScheduleArg,
     /// Stop before an epoch that would end more than this many minutes
     /// after the command started (at the pace of the epochs so far); the
     /// report says how many epochs ran, which `--epochs` reproduces on
@@ -296,6 +309,10 @@ impl NetArgs {
             seed: self.seed,
             patience: self.patience,
             lr_decay: self.lr_decay,
+            schedule: match self.schedule {
+                ScheduleArg::Plateau => Schedule::Plateau,
+                ScheduleArg::Cosine => Schedule::Cosine,
+            },
             deadline,
             ..TrainConfig::default()
         })

@@ -29,8 +29,10 @@ pub struct TrainConfig {
     /// them scales the learning rate by `lr_decay`).
     pub patience: usize,
     /// Factor on the learning rate after an epoch that did not improve
-    /// the validation loss (1 keeps it).
+    /// the validation loss (1 keeps it), under [`Schedule::Plateau`].
     pub lr_decay: f64,
+    /// How the learning rate changes over the run.
+    pub schedule: Schedule,
     /// Share of the training split held out for validation.
     pub validation: f64,
     /// Seed of the split and the shuffles.
@@ -50,9 +52,40 @@ impl Default for TrainConfig {
             learning_rate: 2e-3,
             patience: 4,
             lr_decay: 0.5,
+            schedule: Schedule::Plateau,
             validation: 0.1,
             seed: 1,
             deadline: None,
+        }
+    }
+}
+
+/// How the learning rate changes over a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Schedule {
+    /// Constant, scaled by `lr_decay` after each epoch that did not
+    /// improve the validation loss.
+    #[default]
+    Plateau,
+    /// From the learning rate down to zero over all `epochs`' steps along
+    /// half a cosine (`lr_decay` unused). Why: under `Plateau` the Closing
+    /// network's losses fell most in the epochs right after a decay (0.84
+    /// -> 0.78 and 0.72 -> 0.69 train), so the constant rate, not the
+    /// network, held the fit back; a run cut short by the deadline ends
+    /// above zero, and `epochs` set to the epochs it ran does not
+    /// reproduce it (the schedule spans `epochs`).
+    Cosine,
+}
+
+impl Schedule {
+    /// The rate for step `step` of `total` under a base rate `lr`.
+    fn rate(self, lr: f64, step: u64, total: u64) -> f64 {
+        match self {
+            Self::Plateau => lr,
+            Self::Cosine => {
+                let done = step as f64 / total.max(1) as f64;
+                0.5 * lr * (1.0 + (std::f64::consts::PI * done.min(1.0)).cos())
+            }
         }
     }
 }
@@ -124,6 +157,10 @@ pub fn fit(
         train.shuffle(&mut rng);
         let mut sum = 0.0;
         for (k, chunk) in train.chunks(config.batch.max(1)).enumerate() {
+            if config.schedule == Schedule::Cosine {
+                let total = (steps * config.epochs) as u64;
+                opt.set_learning_rate(config.schedule.rate(config.learning_rate, step, total));
+            }
             let l = loss(chunk, Some(step))?;
             step += 1;
             opt.backward_step(&l)?;
@@ -142,7 +179,7 @@ pub fn fit(
             best = Some((v, snapshot(vars)?));
         } else if epoch - history.best >= config.patience {
             break;
-        } else {
+        } else if config.schedule == Schedule::Plateau {
             // The validation loss wanders at this step size (measured on
             // the Lifting network: +-0.02 from epoch to epoch): smaller
             // steps settle into the minimum the epoch overshot.
@@ -259,6 +296,16 @@ pub fn loss_curve(history: &History, path: &Path) -> Result<(), NetError> {
 mod tests {
     use super::*;
     use candle_core::Device;
+
+    #[test]
+    fn the_cosine_schedule_falls_from_the_rate_to_zero() {
+        let r = |s| Schedule::Cosine.rate(2e-3, s, 100);
+        assert!((r(0) - 2e-3).abs() < 1e-12);
+        assert!((r(50) - 1e-3).abs() < 1e-12);
+        assert!(r(75) < r(50) && r(99) < r(75) && r(99) > 0.0);
+        assert!(r(100).abs() < 1e-12 && r(130).abs() < 1e-12);
+        assert_eq!(Schedule::Plateau.rate(2e-3, 50, 100), 2e-3);
+    }
 
     #[test]
     fn a_deadline_stops_before_an_epoch_that_would_end_past_it() {

@@ -99,7 +99,20 @@ pub struct DensityScores {
 
 /// Scores `model` on `dir`'s test split (`limit` samples at most).
 pub fn evaluate(model: &ClosingModel, dir: &Path, limit: usize) -> Result<ClosingScores, NetError> {
-    let split = Split::open(dir, "test")?;
+    evaluate_on(model, dir, "test", limit)
+}
+
+/// Scores `model` on `dir`'s `split` ("test" or "train"; its first
+/// `limit` samples at most). On the training samples the scores tell a
+/// network that cannot fit what it was taught from one that does not
+/// carry it to unseen parts.
+pub fn evaluate_on(
+    model: &ClosingModel,
+    dir: &Path,
+    split: &str,
+    limit: usize,
+) -> Result<ClosingScores, NetError> {
+    let split = Split::open(dir, split)?;
     let (inputs, _) = split.u8s("input")?;
     let (targets, _) = split.u8s("target")?;
     let (labels, _) = split.u8s("label")?;

@@ -1,7 +1,7 @@
 //! A tiny Closing network trained here on a tiny simulated dataset beats
 //! chance on held-out parts; bad weights files and inputs get clear errors.
 
-use graspline_closing::eval::evaluate;
+use graspline_closing::eval::{evaluate, evaluate_on};
 use graspline_closing::net::{ClosingModel, train};
 use graspline_closing::refine;
 use graspline_nets::train::TrainConfig;
@@ -71,6 +71,10 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     assert!(serving.mcc > 0.2, "{scores:?}");
     assert!(serving.iou_ceiling < scores.iou_ceiling, "{scores:?}");
     assert!(!scores.refined);
+    // The training split scores the same way, as many samples as asked.
+    let fit = evaluate_on(&model, data.path(), "train", 150).unwrap();
+    assert_eq!(fit.samples, 150);
+    assert_eq!(fit.tp + fit.fp + fit.fn_ + fit.tn, 150, "{fit:?}");
 
     // A refiner for that network, written into its weights file, is
     // served from it.
