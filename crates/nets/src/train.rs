@@ -70,10 +70,12 @@ pub enum Schedule {
     /// From the learning rate down to zero over all `epochs`' steps along
     /// half a cosine (`lr_decay` unused). Why: under `Plateau` the Closing
     /// network's losses fell most in the epochs right after a decay (0.84
-    /// -> 0.78 and 0.72 -> 0.69 train), so the constant rate, not the
-    /// network, held the fit back; a run cut short by the deadline ends
-    /// above zero, and `epochs` set to the epochs it ran does not
-    /// reproduce it (the schedule spans `epochs`).
+    /// -> 0.78 and 0.72 -> 0.69 train), as if the constant rate held the
+    /// fit back; on the same recipe this ends at a lower validation loss
+    /// (0.699 against 0.718) but the same scores (RESULTS.md, session
+    /// 14). A run cut short by the deadline ends above zero, and `epochs`
+    /// set to the epochs it ran does not reproduce it (the schedule spans
+    /// `epochs`).
     Cosine,
 }
 
@@ -145,6 +147,7 @@ pub fn fit(
     let mut best: Option<(f32, Vec<(String, Tensor)>)> = None;
     let steps = train.len().div_ceil(config.batch.max(1));
     let mut step = 0u64;
+    let total_steps = (steps * config.epochs) as u64;
     let started = Instant::now();
     for epoch in 0..config.epochs {
         if let (Some(deadline), true) = (config.deadline, epoch > 0) {
@@ -158,8 +161,10 @@ pub fn fit(
         let mut sum = 0.0;
         for (k, chunk) in train.chunks(config.batch.max(1)).enumerate() {
             if config.schedule == Schedule::Cosine {
-                let total = (steps * config.epochs) as u64;
-                opt.set_learning_rate(config.schedule.rate(config.learning_rate, step, total));
+                let lr = config
+                    .schedule
+                    .rate(config.learning_rate, step, total_steps);
+                opt.set_learning_rate(lr);
             }
             let l = loss(chunk, Some(step))?;
             step += 1;
