@@ -147,13 +147,15 @@ impl Encoder {
 }
 
 /// The shape all three networks share: the [`Encoder`], the part's
-/// density beside its features (scaled by [`DENSITY_SCALE`]), one hidden
-/// ReLU layer and a linear head. Variables: the encoder's `c1`..`c4`,
-/// then `fc` and `head`.
+/// density beside its features (scaled by [`DENSITY_SCALE`]), one or more
+/// hidden ReLU layers and a linear head. Variables: the encoder's
+/// `c1`..`c4`, then `fc`, `fc2`.. (the further hidden layers) and `head`.
 #[derive(Debug, Clone)]
 pub struct DensityNet {
     encoder: Encoder,
     hidden: Linear,
+    /// The hidden layers after the first, `hidden` units each.
+    deeper: Vec<Linear>,
     head: Linear,
 }
 
@@ -165,6 +167,8 @@ pub struct DensityNetShape {
     pub inputs: usize,
     /// Units of the hidden layer.
     pub hidden: usize,
+    /// Hidden layers (one or more; 0 counts as one).
+    pub layers: usize,
     /// Numbers out.
     pub outputs: usize,
 }
@@ -179,6 +183,9 @@ impl DensityNet {
         Ok(Self {
             encoder: Encoder::new(vb, width, shape.inputs)?,
             hidden: linear(Encoder::features(width) + 1, shape.hidden, vb.pp("fc"))?,
+            deeper: (2..=shape.layers)
+                .map(|k| linear(shape.hidden, shape.hidden, vb.pp(format!("fc{k}"))))
+                .collect::<candle_core::Result<_>>()?,
             head: linear(shape.hidden, shape.outputs, vb.pp("head"))?,
         })
     }
@@ -187,6 +194,7 @@ impl DensityNet {
     pub fn multiply_adds(width: usize, shape: DensityNetShape) -> usize {
         Encoder::multiply_adds(width, shape.inputs)
             + (Encoder::features(width) + 1) * shape.hidden
+            + shape.layers.saturating_sub(1) * shape.hidden * shape.hidden
             + shape.hidden * shape.outputs
     }
 
@@ -196,7 +204,11 @@ impl DensityNet {
         let h = self.encoder.forward(x)?;
         let d = (density / f64::from(DENSITY_SCALE))?.unsqueeze(1)?;
         let h = Tensor::cat(&[&h, &d], 1)?;
-        self.head.forward(&self.hidden.forward(&h)?.relu()?)
+        let mut h = self.hidden.forward(&h)?.relu()?;
+        for layer in &self.deeper {
+            h = layer.forward(&h)?.relu()?;
+        }
+        self.head.forward(&h)
     }
 }
 

@@ -81,10 +81,15 @@ pub fn default_model_path() -> std::path::PathBuf {
 pub struct ClosingNet(DensityNet);
 
 /// Reads the 2-channel image; gives the closed logit, width, shift x, y
-/// and turn.
+/// and turn. Two hidden layers of 256: the 4 x 4 grid of features to a
+/// motion is where the network was short (against one layer of 128, the
+/// same recipe: validation loss 0.718 -> 0.637, the motion's
+/// `iou_true_width` 0.829 -> 0.851, for 5 % more multiply-adds; the
+/// decision stayed where it was, RESULTS.md "Session 15").
 const SHAPE: DensityNetShape = DensityNetShape {
     inputs: 2,
-    hidden: 128,
+    hidden: 256,
+    layers: 2,
     outputs: 5,
 };
 

@@ -52,6 +52,7 @@ pub struct ClosingRefiner(DensityNet);
 const SHAPE: DensityNetShape = DensityNetShape {
     inputs: INPUTS,
     hidden: 128,
+    layers: 1,
     outputs: 3,
 };
 

@@ -51,6 +51,7 @@ pub struct LiftingNet(DensityNet);
 const SHAPE: DensityNetShape = DensityNetShape {
     inputs: 2,
     hidden: 64,
+    layers: 1,
     outputs: 2,
 };
 
