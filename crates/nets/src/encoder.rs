@@ -165,7 +165,7 @@ pub struct DensityNet {
 pub struct DensityNetShape {
     /// Planes of the input image.
     pub inputs: usize,
-    /// Units of the hidden layer.
+    /// Units of each hidden layer.
     pub hidden: usize,
     /// Hidden layers (one or more; 0 counts as one).
     pub layers: usize,

@@ -23,6 +23,8 @@ use graspline_sim::closing::CLOSED_ON_NOTHING_M;
 /// One test sample: what the simulator did, what the model said.
 struct Row {
     closed: bool,
+    /// The served decision, and its probability.
+    predicted_closed: bool,
     p_closed: f32,
     /// Decided from the predicted motion instead of the logit.
     closed_by_motion: bool,
@@ -35,7 +37,7 @@ struct Row {
 
 impl Row {
     fn wrong(&self) -> bool {
-        (self.p_closed >= 0.5) != self.closed
+        self.predicted_closed != self.closed
     }
 }
 
@@ -73,6 +75,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .is_some_and(|w| w >= CLOSED_ON_NOTHING_M);
             rows.push(Row {
                 closed: sim.closed,
+                predicted_closed: o.closed,
                 p_closed: o.p_closed,
                 closed_by_motion,
                 width_mm: sim.width_m * 1000.0,
