@@ -1,7 +1,8 @@
 //! The Closing network: a small strided-convolution encoder from the
 //! 2-channel image after lowering and the part's density to five numbers
 //! (closed logit, final width, the part's shift x and y and its turn),
-//! trained on the simulator's closing dataset.
+//! trained on the simulator's closing dataset beside nine it learns and
+//! does not serve (the motion part-way through, [`PATH_OUTPUTS`]).
 //!
 //! The density is an input because the picture cannot show it and the
 //! outcome depends on it: the same grasp of the same test parts simulated
@@ -90,8 +91,17 @@ const SHAPE: DensityNetShape = DensityNetShape {
     inputs: 2,
     hidden: 256,
     layers: 2,
-    outputs: 5,
+    outputs: OUTPUTS + PATH_OUTPUTS,
 };
+/// The outputs served: closed logit, width, shift x, y, turn.
+pub(crate) const OUTPUTS: usize = 5;
+/// Then the motion part-way through (shift x, y and turn at each of the
+/// simulator's `closing::PATH_FRACTIONS`, the set's `path`), learned and
+/// not served: a teacher for how the part gets where it ends, since half
+/// the wrong decisions were where it swings. Measured: MCC 0.895 -> 0.902
+/// at two views, the motion unchanged, and the decisions it saved are
+/// where the part hardly turns (RESULTS.md, "Session 16").
+pub(crate) const PATH_OUTPUTS: usize = 9;
 
 impl ClosingNet {
     /// Builds (or loads, from a file's var builder) the network of `width`
@@ -108,6 +118,12 @@ impl ClosingNet {
     /// Images [N, 2, 64, 64] in [0, 1] and densities [N] in kg/m^3 to
     /// [N, 5].
     pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
+        self.0.forward(x, density)?.narrow(1, 0, OUTPUTS)
+    }
+
+    /// [`Self::forward`] and the path after it, [N, 14]: what training
+    /// fits.
+    fn forward_with_path(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
         self.0.forward(x, density)
     }
 }
@@ -126,6 +142,13 @@ pub fn train(
     progress: &dyn Fn(usize, usize, usize),
 ) -> Result<(VarMap, History), NetError> {
     let set = TrainingSet::open(dir, ceiling_share)?;
+    if set.path.is_none() {
+        return Err(NetError::Input(format!(
+            "{}: the set has no `path` (the part's motion part-way through), which the \
+             Closing network learns from; make it again with `graspline sim dataset --kind closing`",
+            dir.display()
+        )));
+    }
     let device = Device::Cpu;
     let vars = VarMap::new();
     let net = ClosingNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), width)?;
@@ -134,7 +157,7 @@ pub fn train(
         let (before, mirrors) = set.draw(idx, step, config.seed);
         let local: Vec<usize> = (0..idx.len()).collect();
         let x = batch(&before, &local, &device)?;
-        let out = net.forward(&x, &set.densities(idx, &device)?)?;
+        let out = net.forward_with_path(&x, &set.densities(idx, &device)?)?;
         let targets = set.targets(idx, &mirrors, &device)?;
         let col = |t: &Tensor, k: usize| t.narrow(1, k, 1).and_then(|c| c.squeeze(1));
         // Squared, in units of b_max: weighed lightly, since the served
@@ -146,7 +169,8 @@ pub fn train(
             .sqr()?
             .mean_all()?;
         let rest = targets.loss(&col(&out, 0)?, &out.narrow(1, 2, 3)?)?;
-        Ok((rest + width)?)
+        let path = targets.path_loss(&out.narrow(1, OUTPUTS, PATH_OUTPUTS)?)?;
+        Ok(((rest + width)? + path)?)
     };
     let history = fit(&vars, &set.groups, config, &loss, progress)?;
     Ok((vars, history))
@@ -159,6 +183,8 @@ pub(crate) struct TrainingSet {
     ceiling: Option<(Vec<u8>, f64)>,
     labels: Vec<u8>,
     outcome: Vec<f32>,
+    /// The motion part-way through, where the set has it.
+    path: Option<Vec<f32>>,
     density: Vec<f32>,
     pub(crate) groups: Vec<u64>,
     spread: Vec<Spread>,
@@ -174,6 +200,18 @@ impl TrainingSet {
         }
         let density = densities(&split, dir)?;
         let (outcome, groups) = (split.f32s("outcome")?.0, split.u64s("object_id")?);
+        let path = if split.tensors.iter().any(|c| c.name == "path") {
+            let (path, shape) = split.f32s("path")?;
+            if shape.iter().product::<usize>() != PATH_OUTPUTS {
+                return Err(NetError::Input(format!(
+                    "{}: the path is {shape:?} per sample, the Closing network learns {PATH_OUTPUTS} numbers",
+                    dir.display()
+                )));
+            }
+            Some(path)
+        } else {
+            None
+        };
         let (labels, _) = split.take_u8s("label")?;
         let (inputs, shape) = split.take_u8s("input")?;
         if shape != [2, SIDE, SIDE] {
@@ -201,6 +239,7 @@ impl TrainingSet {
             ceiling,
             labels,
             outcome,
+            path,
             density,
             groups,
             spread,
@@ -242,8 +281,7 @@ impl TrainingSet {
         Targets::of(
             idx,
             mirrors,
-            &self.labels,
-            &self.outcome,
+            (&self.labels, &self.outcome, self.path.as_deref()),
             &self.spread,
             device,
         )
@@ -273,14 +311,16 @@ pub(crate) struct Targets {
     /// mean square distance from the gripper centre (scaled squared),
     /// [N, 7].
     truth: Tensor,
+    /// The motion part-way through (mirrored, scaled like the motion),
+    /// [N, 9], where the set has it.
+    path: Option<Tensor>,
 }
 
 impl Targets {
     fn of(
         idx: &[usize],
         mirrors: &[Mirror],
-        labels: &[u8],
-        outcome: &[f32],
+        (labels, outcome, path): (&[u8], &[f32], Option<&[f32]>),
         spread: &[Spread],
         device: &Device,
     ) -> candle_core::Result<Self> {
@@ -301,39 +341,81 @@ impl Targets {
                 spread[i].mean_square / (SHIFT_SCALE * SHIFT_SCALE),
             ]);
         }
+        let path = path
+            .map(|path| {
+                let rows = idx.iter().zip(mirrors).flat_map(|(&i, m)| {
+                    path[i * PATH_OUTPUTS..(i + 1) * PATH_OUTPUTS]
+                        .chunks_exact(3)
+                        .flat_map(|p| {
+                            let shift = m.point([p[0], p[1]]);
+                            [
+                                shift[0] / SHIFT_SCALE,
+                                shift[1] / SHIFT_SCALE,
+                                m.turn(p[2]) / TURN_SCALE,
+                            ]
+                        })
+                        .collect::<Vec<_>>()
+                });
+                Tensor::from_vec(rows.collect(), (n, PATH_OUTPUTS), device)
+            })
+            .transpose()?;
         Ok(Self {
             closed: Tensor::from_vec(closed, n, device)?,
             truth: Tensor::from_vec(truth, (n, 7), device)?,
+            path,
         })
+    }
+
+    /// The displacement loss of each point of the predicted path, `path`
+    /// [N, 9] (scaled like the motion), weighed a third each so the path
+    /// counts once beside the end; zero where the set has no path.
+    pub(crate) fn path_loss(&self, path: &Tensor) -> candle_core::Result<Tensor> {
+        let Some(truth) = &self.path else {
+            return Tensor::zeros((), DType::F32, path.device());
+        };
+        let mut sum = Tensor::zeros((), DType::F32, path.device())?;
+        for k in 0..PATH_OUTPUTS / 3 {
+            let d = self.displacement(&path.narrow(1, 3 * k, 3)?, &truth.narrow(1, 3 * k, 3)?)?;
+            sum = (sum + d)?;
+        }
+        sum / (PATH_OUTPUTS / 3) as f64
     }
 
     /// Binary cross-entropy of the closed `logit` [N] plus the motion's
     /// loss, `motion` [N, 3] (shift x, y, turn; scaled).
     pub(crate) fn loss(&self, logit: &Tensor, motion: &Tensor) -> candle_core::Result<Tensor> {
         let truth = &self.truth;
-        let col = |t: &Tensor, k: usize| t.narrow(1, k, 1).and_then(|c| c.squeeze(1));
         let bce = bce_with_logits(logit, &self.closed)?;
         let numbers = (motion - truth.narrow(1, 1, 3)?)?.sqr()?.mean_all()?;
+        let displacement = self.displacement(motion, &truth.narrow(1, 1, 3)?)?;
+        (bce + displacement)? + (numbers * 0.1)?
+    }
+
+    /// The root mean square distance (cm) between where `motion` and
+    /// `truth` [N, 3] (shift x, y, turn; scaled) put the visible part's
+    /// pixels, over the batch.
+    fn displacement(&self, motion: &Tensor, truth: &Tensor) -> candle_core::Result<Tensor> {
+        let col = |t: &Tensor, k: usize| t.narrow(1, k, 1).and_then(|c| c.squeeze(1));
+        let spread = &self.truth;
         // E|A q + ds|^2 over the part's pixels q, A = R(turn_p) - R(turn_t)
         // (a scaled rotation [[a, -b], [b, a]], so |A q|^2 = (a^2 + b^2) |q|^2).
         let (tp, tt) = (
             (col(motion, 2)? * f64::from(TURN_SCALE))?,
-            (col(truth, 3)? * f64::from(TURN_SCALE))?,
+            (col(truth, 2)? * f64::from(TURN_SCALE))?,
         );
         let a = (tp.cos()? - tt.cos()?)?;
         let b = (tp.sin()? - tt.sin()?)?;
         let (dx, dy) = (
-            (col(motion, 0)? - col(truth, 1)?)?,
-            (col(motion, 1)? - col(truth, 2)?)?,
+            (col(motion, 0)? - col(truth, 0)?)?,
+            (col(motion, 1)? - col(truth, 1)?)?,
         );
-        let (cx, cy, q2) = (col(truth, 4)?, col(truth, 5)?, col(truth, 6)?);
+        let (cx, cy, q2) = (col(spread, 4)?, col(spread, 5)?, col(spread, 6)?);
         let ax = ((&a * &cx)? - (&b * &cy)?)?;
         let ay = ((&b * &cx)? + (&a * &cy)?)?;
         let cross = (((&dx * &ax)? + (&dy * &ay)?)? * 2.0)?;
         let square = ((a.sqr()? + b.sqr()?)? * q2)?;
         let d2 = ((square + cross)? + (dx.sqr()? + dy.sqr()?)?)?;
-        let displacement = (d2.relu()? + 1e-4)?.sqrt()?.mean_all()?;
-        (bce + displacement)? + (numbers * 0.1)?
+        (d2.relu()? + 1e-4)?.sqrt()?.mean_all()
     }
 }
 
@@ -576,5 +658,58 @@ impl ClosingModel {
             }
         }
         Ok(after)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn targets(path: Option<&[f32]>, mirror: Mirror) -> Targets {
+        let spread = [Spread {
+            centre: [0.004, -0.002],
+            mean_square: 1e-4,
+        }];
+        let outcome = [0.02, 0.003, -0.001, 0.2];
+        Targets::of(
+            &[0],
+            &[mirror],
+            (&[1], &outcome, path),
+            &spread,
+            &Device::Cpu,
+        )
+        .unwrap()
+    }
+
+    fn loss(t: &Targets, path: &[f32]) -> f32 {
+        let p = Tensor::from_vec(path.to_vec(), (1, PATH_OUTPUTS), &Device::Cpu).unwrap();
+        t.path_loss(&p).unwrap().to_scalar().unwrap()
+    }
+
+    #[test]
+    fn the_path_loss_is_least_at_the_simulators_path_in_every_mirror() {
+        let path = [0.001, 0.0, 0.05, 0.002, -0.0005, 0.1, 0.0025, -0.001, 0.15];
+        // The prediction is scaled like the network's outputs.
+        let scaled = |p: &[f32], m: Mirror| -> Vec<f32> {
+            p.chunks_exact(3)
+                .flat_map(|p| {
+                    let s = m.point([p[0], p[1]]);
+                    [
+                        s[0] / SHIFT_SCALE,
+                        s[1] / SHIFT_SCALE,
+                        m.turn(p[2]) / TURN_SCALE,
+                    ]
+                })
+                .collect()
+        };
+        let off: Vec<f32> = path.iter().map(|v| v + 0.002).collect();
+        for m in Mirror::first(4) {
+            let t = targets(Some(&path), *m);
+            let (at, away) = (loss(&t, &scaled(&path, *m)), loss(&t, &scaled(&off, *m)));
+            // The floor is the loss's sqrt(1e-4) regulariser.
+            assert!(at < 0.011 && away > at + 0.1, "{m:?}: {at} {away}");
+        }
+        // A set without a path trains the rest alone.
+        assert_eq!(loss(&targets(None, Mirror::default()), &path), 0.0);
     }
 }

@@ -148,6 +148,36 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
 }
 
 #[test]
+fn a_set_made_before_the_path_was_recorded_is_refused_with_the_command_to_remake_it() {
+    let data = dir("nopath");
+    let mut spec = DatasetSpec::new(DatasetKind::Closing, 5);
+    (spec.n_train, spec.n_test) = (40, 10);
+    write_dataset(&spec, data.path(), &|_| {}).unwrap();
+    let shard = data.path().join("train-00000.safetensors");
+    let bytes = std::fs::read(&shard).unwrap();
+    let set = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let kept: Vec<_> = set
+        .tensors()
+        .into_iter()
+        .filter(|(n, _)| n != "path")
+        .collect();
+    assert!(kept.len() + 1 == set.len(), "the set had a path to drop");
+    std::fs::write(&shard, safetensors::serialize(kept, None).unwrap()).unwrap();
+    let config = TrainConfig {
+        epochs: 1,
+        ..TrainConfig::default()
+    };
+    let err = train(data.path(), 4, &config, 0.0, &|_, _, _| {})
+        .err()
+        .expect("no path to learn from")
+        .to_string();
+    assert!(
+        err.contains("`path`") && err.contains("graspline sim dataset --kind closing"),
+        "{err}"
+    );
+}
+
+#[test]
 fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
     let d = dir("bad");
     let missing = ClosingModel::load(&d.path().join("none.safetensors"), 16).unwrap_err();

@@ -50,7 +50,27 @@ pub struct ClosingResult {
     pub settle_time_s: Real,
     /// Whether it settled before `max_time_s`.
     pub settled: bool,
+    /// The part's motion part-way through, in the frame of
+    /// `object_shift_m` / `object_turn_rad`: where it was when the tips
+    /// had travelled each of [`PATH_FRACTIONS`] of their way from where
+    /// the part first moved to where they ended (all zero if it never
+    /// moved). A teacher for the Closing network: how a part swings is
+    /// what its single-pass estimate gets wrong most.
+    pub path: [PathPoint; PATH_FRACTIONS.len()],
 }
+
+/// The part's pose part-way through closing ([`ClosingResult::path`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct PathPoint {
+    /// Centre-of-mass displacement so far, gripper frame, m.
+    pub shift_m: [Real; 2],
+    /// Rotation so far, rad.
+    pub turn_rad: Real,
+}
+
+/// Shares of the tips' travel (from where the part first moved to where
+/// they stopped) at which [`ClosingResult::path`] samples the part.
+pub const PATH_FRACTIONS: [Real; 3] = [0.25, 0.5, 0.75];
 
 const SOLVER_ITERATIONS: usize = 4;
 
@@ -251,6 +271,8 @@ pub fn close(
     let mut quiet = 0;
     let mut t = 0.0;
     let mut settled = false;
+    // (gap, shift, turn) after each step, for the path.
+    let mut trace: Vec<(Real, [Real; 2], Real)> = Vec::with_capacity(steps);
     for _ in 0..steps {
         {
             let body = &mut bodies[object];
@@ -290,6 +312,12 @@ pub fn close(
         );
         t += config.dt_s;
         let width = bodies[tips[1]].translation().x - bodies[tips[0]].translation().x - 2.0 * hd;
+        let now = &bodies[object];
+        trace.push((
+            width,
+            [now.translation().x - com0.x, now.translation().y - com0.y],
+            now.rotation().angle(),
+        ));
         if width < CLOSED_ON_NOTHING_M {
             break;
         }
@@ -321,5 +349,26 @@ pub fn close(
         contacts,
         settle_time_s: t,
         settled: settled || pushed_out,
+        path: path_of(&trace),
     }
+}
+
+/// Samples a closing's trace at [`PATH_FRACTIONS`] of the tips' travel
+/// while the part moved.
+fn path_of(trace: &[(Real, [Real; 2], Real)]) -> [PathPoint; PATH_FRACTIONS.len()] {
+    let moved = |&(_, s, a): &(Real, [Real; 2], Real)| s[0].hypot(s[1]) > 1e-5 || a.abs() > 1e-4;
+    let (Some(start), Some(end)) = (trace.iter().position(moved), trace.last()) else {
+        return Default::default();
+    };
+    // The gap before the step in which the part first moved.
+    let g0 = if start > 0 {
+        trace[start - 1].0
+    } else {
+        trace[0].0
+    };
+    PATH_FRACTIONS.map(|f| {
+        let gap = g0 - f * (g0 - end.0);
+        let &(_, shift_m, turn_rad) = trace[start..].iter().find(|p| p.0 <= gap).unwrap_or(end);
+        PathPoint { shift_m, turn_rad }
+    })
 }

@@ -383,7 +383,12 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
             // gripper centre: q -> R(turn) q + shift.
             let com = Vector::new(r.object_com[0], r.object_com[1]);
             let com0 = com - Vector::new(r.object_shift_m[0], r.object_shift_m[1]);
-            let shift = com - Rotation2::new(r.object_turn_rad) * com0;
+            let about_centre = |turn: Real, com: Vector| com - Rotation2::new(turn) * com0;
+            let shift = about_centre(r.object_turn_rad, com);
+            let path = r.path.iter().flat_map(|p| {
+                let s = about_centre(p.turn_rad, com0 + Vector::new(p.shift_m[0], p.shift_m[1]));
+                [s.x, s.y, p.turn_rad]
+            });
             let serving = serving_before.as_bytes().to_vec();
             let images = match before {
                 Some(before) => vec![
@@ -397,13 +402,11 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
                 positive: !r.pushed_out,
                 object_id,
                 images,
-                floats: vec![
-                    r.final_width_m,
-                    shift.x,
-                    shift.y,
-                    r.object_turn_rad,
-                    placed.part.physics.density_kg_m3,
-                ],
+                floats: [r.final_width_m, shift.x, shift.y, r.object_turn_rad]
+                    .into_iter()
+                    .chain(path)
+                    .chain([placed.part.physics.density_kg_m3])
+                    .collect(),
             })
         }
         DatasetKind::Lifting => {
@@ -454,6 +457,10 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
                 // final_width_m, then the part's motion in the gripper
                 // frame about its centre: shift_x_m, shift_y_m, turn_rad.
                 t("outcome", "F32", vec![4]),
+                // The same motion part-way through (shift x, shift y,
+                // turn at each of `closing::PATH_FRACTIONS` of the tips'
+                // travel): a teacher for how the part swings.
+                t("path", "F32", vec![closing::PATH_FRACTIONS.len(), 3]),
                 // The part's density, kg/m^3: the camera cannot see the
                 // material, and how far the tips push a part depends on
                 // its weight (the table's friction) against their force.

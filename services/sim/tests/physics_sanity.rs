@@ -6,6 +6,7 @@ use std::f32::consts::PI;
 use graspline_geometry::math::{Point, Real};
 use graspline_geometry::{Polygon, ShapeLimits};
 use graspline_proto::{Material, PhysicalParams};
+use graspline_sim::closing::PATH_FRACTIONS;
 use graspline_sim::lifting::mean_radius;
 use graspline_sim::{Grasp, GraspReport, GripperSpec, Outcome, Part, SimConfig, simulate};
 
@@ -132,6 +133,27 @@ fn grasped_1_cm_off_its_centre_line_it_is_pushed_to_centre_and_held() {
     );
     assert!(closing.object_shift_m[1].abs() < 1e-3, "{closing:#?}");
     assert!(closing.object_turn_rad.abs() < 0.02, "{closing:#?}");
+}
+
+#[test]
+fn the_path_of_a_part_pushed_to_centre_follows_the_tips_travel() {
+    let r = run(
+        &rect(0.03, 0.06, Material::Aluminium),
+        &grasp(0.01, 0.0, 0.0, 0.05),
+    );
+    let closing = r.closing.unwrap();
+    // One tip pushes the part 1 cm while the gap shrinks from 5 to 3 cm:
+    // a quarter of that travel is a quarter of the push.
+    for (f, p) in PATH_FRACTIONS.iter().zip(&closing.path) {
+        assert!(
+            (p.shift_m[0] - f * closing.object_shift_m[0]).abs() < 1e-3,
+            "at {f} of the travel: {p:?} of {closing:#?}"
+        );
+        assert!(
+            p.shift_m[1].abs() < 1e-3 && p.turn_rad.abs() < 0.02,
+            "{p:?}"
+        );
+    }
 }
 
 #[test]
