@@ -329,13 +329,10 @@ impl Targets {
         let mut truth = Vec::with_capacity(n * 7);
         for (&i, m) in idx.iter().zip(mirrors) {
             let o = &outcome[i * 4..i * 4 + 4];
-            let shift = m.point([o[1], o[2]]);
             let c = m.point(spread[i].centre);
+            truth.push(o[0] / WIDTH_SCALE);
+            truth.extend(scaled_motion(*m, &o[1..4]));
             truth.extend([
-                o[0] / WIDTH_SCALE,
-                shift[0] / SHIFT_SCALE,
-                shift[1] / SHIFT_SCALE,
-                m.turn(o[3]) / TURN_SCALE,
                 c[0] / SHIFT_SCALE,
                 c[1] / SHIFT_SCALE,
                 spread[i].mean_square / (SHIFT_SCALE * SHIFT_SCALE),
@@ -343,18 +340,10 @@ impl Targets {
         }
         let path = path
             .map(|path| {
-                let rows = idx.iter().zip(mirrors).flat_map(|(&i, m)| {
+                let rows = idx.iter().zip(mirrors).flat_map(|(&i, &m)| {
                     path[i * PATH_OUTPUTS..(i + 1) * PATH_OUTPUTS]
                         .chunks_exact(3)
-                        .flat_map(|p| {
-                            let shift = m.point([p[0], p[1]]);
-                            [
-                                shift[0] / SHIFT_SCALE,
-                                shift[1] / SHIFT_SCALE,
-                                m.turn(p[2]) / TURN_SCALE,
-                            ]
-                        })
-                        .collect::<Vec<_>>()
+                        .flat_map(move |p| scaled_motion(m, p))
                 });
                 Tensor::from_vec(rows.collect(), (n, PATH_OUTPUTS), device)
             })
@@ -417,6 +406,17 @@ impl Targets {
         let d2 = ((square + cross)? + (dx.sqr()? + dy.sqr()?)?)?;
         (d2.relu()? + 1e-4)?.sqrt()?.mean_all()
     }
+}
+
+/// A motion (shift x, y in m, turn in rad) in mirror `m`, scaled as the
+/// network predicts it.
+fn scaled_motion(m: Mirror, motion: &[f32]) -> [f32; 3] {
+    let shift = m.point([motion[0], motion[1]]);
+    [
+        shift[0] / SHIFT_SCALE,
+        shift[1] / SHIFT_SCALE,
+        m.turn(motion[2]) / TURN_SCALE,
+    ]
 }
 
 /// Where the visible part lies in a view, the weights of the motion loss.
