@@ -5,5 +5,9 @@
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() {
+    if std::env::args_os().nth(1).is_some_and(|a| a == "train") {
+        // SAFETY: the first thing the process does; no other thread runs.
+        unsafe { graspline_nets::train::kernels_on_calling_thread() };
+    }
     std::process::exit(graspline::main_with_args(std::env::args_os()));
 }

@@ -280,6 +280,11 @@ pub struct NetArgs {
     /// any machine.
     #[arg(long)]
     max_minutes: Option<f64>,
+    /// Pieces each batch is cut into, each trained on a thread of its
+    /// own: the same step as the whole batch, to the rounding (which
+    /// depends on this count, so the committed weights name theirs).
+    #[arg(long, default_value_t = TrainConfig::default().shards)]
+    shards: usize,
 }
 
 impl NetArgs {
@@ -291,9 +296,10 @@ impl NetArgs {
                 && self.width > 0
                 && self.lr > 0.0
                 && self.patience > 0
+                && self.shards > 0
                 && self.lr_decay > 0.0
                 && self.lr_decay <= 1.0,
-            "--epochs, --batch, --width, --lr and --patience must be positive, --lr-decay in (0, 1]"
+            "--epochs, --batch, --width, --lr, --patience and --shards must be positive, --lr-decay in (0, 1]"
         );
         let deadline = match self.max_minutes {
             Some(m) if m.is_finite() && m > 0.0 => {
@@ -314,6 +320,7 @@ impl NetArgs {
                 ScheduleArg::Cosine => Schedule::Cosine,
             },
             deadline,
+            shards: self.shards,
             ..TrainConfig::default()
         })
     }

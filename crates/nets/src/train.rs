@@ -6,13 +6,15 @@
 use std::path::Path;
 use std::time::Instant;
 
-use candle_core::Tensor;
+use candle_core::backprop::GradStore;
+use candle_core::{Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
 use image::{Rgb, RgbImage};
 use imageproc::drawing::draw_line_segment_mut;
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 use crate::NetError;
 
@@ -42,6 +44,18 @@ pub struct TrainConfig {
     /// cut short this way depends on the machine's speed; `History`
     /// says so, and `epochs` set to the epochs it ran reproduces it.
     pub deadline: Option<Instant>,
+    /// Pieces each batch is cut into, each run forward and backward on a
+    /// thread of its own and the gradients summed, weighed by the pieces'
+    /// sizes: the step of the whole batch (every loss here is a mean over
+    /// samples and the augmentation is drawn per sample), to the float
+    /// rounding. Why: candle 0.11 spreads one small network's kernels over
+    /// two cores no faster than it runs them on one, while two pieces on
+    /// two threads run side by side (the Closing network: 1.4x the
+    /// samples per second on the full set, 1.6x on a small one; RESULTS.md
+    /// "Session 17"). A count, not the machine's cores, so that the
+    /// rounding, and with it the weights a seed gives, does not depend on
+    /// the machine; 1 gives the weights of the code before it, bit for bit.
+    pub shards: usize,
 }
 
 impl Default for TrainConfig {
@@ -56,6 +70,7 @@ impl Default for TrainConfig {
             validation: 0.1,
             seed: 1,
             deadline: None,
+            shards: 2,
         }
     }
 }
@@ -117,8 +132,10 @@ pub fn bce_with_logits(logits: &Tensor, targets: &Tensor) -> candle_core::Result
 }
 
 /// The loss of a batch of sample indices; `Some(step)` while training
-/// (augmentation on, seeded by the step), `None` for validation.
-pub type BatchLoss<'a> = dyn Fn(&[usize], Option<u64>) -> Result<Tensor, NetError> + 'a;
+/// (augmentation on, seeded by the step), `None` for validation. Called
+/// from several threads at once, on disjoint pieces of one batch
+/// ([`TrainConfig::shards`]); the mean over the samples.
+pub type BatchLoss<'a> = dyn Fn(&[usize], Option<u64>) -> Result<Tensor, NetError> + Sync + 'a;
 
 /// Trains `vars` on the samples `0..groups.len()`; `groups[i]` is the
 /// part sample `i` was drawn from, and validation holds out whole parts
@@ -143,6 +160,16 @@ pub fn fit(
             ..ParamsAdamW::default()
         },
     )?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(config.shards.max(1))
+        .thread_name(|i| format!("train-shard-{i}"))
+        .build()
+        .map_err(|e| NetError::Input(format!("cannot start the training threads: {e}")))?;
+    let pieces = |chunk: &[usize]| -> Vec<Vec<usize>> {
+        let per = chunk.len().div_ceil(config.shards.max(1)).max(1);
+        chunk.chunks(per).map(<[usize]>::to_vec).collect()
+    };
+    let vars_list = vars.all_vars();
     let mut history = History::default();
     let mut best: Option<(f32, Vec<(String, Tensor)>)> = None;
     let steps = train.len().div_ceil(config.batch.max(1));
@@ -166,16 +193,25 @@ pub fn fit(
                     .rate(config.learning_rate, step, total_steps);
                 opt.set_learning_rate(lr);
             }
-            let l = loss(chunk, Some(step))?;
+            let (l, grads) =
+                sharded_step(&pool, &pieces(chunk), chunk.len(), step, loss, &vars_list)?;
             step += 1;
-            opt.backward_step(&l)?;
-            sum += l.to_scalar::<f32>()? * chunk.len() as f32;
+            opt.step(&grads)?;
+            sum += l * chunk.len() as f32;
             progress(epoch, k + 1, steps);
         }
         history.train.push(sum / train.len().max(1) as f32);
         let mut vsum = 0.0;
         for chunk in val.chunks(config.batch.max(1)) {
-            vsum += loss(chunk, None)?.to_scalar::<f32>()? * chunk.len() as f32;
+            let losses: Vec<Result<f32, NetError>> = pool.install(|| {
+                pieces(chunk)
+                    .par_iter()
+                    .map(|p| Ok(loss(p, None)?.to_scalar::<f32>()? * p.len() as f32))
+                    .collect()
+            });
+            for l in losses {
+                vsum += l?;
+            }
         }
         let v = vsum / val.len().max(1) as f32;
         history.validation.push(v);
@@ -201,6 +237,70 @@ pub fn fit(
         }
     }
     Ok(history)
+}
+
+/// Keeps candle's kernels on the thread that calls them (no GEMM threads,
+/// no pool of candle's own), so that the pieces of a batch
+/// ([`TrainConfig::shards`]) run side by side: candle 0.11 reads these
+/// variables on every matrix product and when it starts its pool, and
+/// two threads calling into that pool queue for it. Training with it
+/// left on still works, more slowly.
+///
+/// # Safety
+/// Sets environment variables: call before the process starts any other
+/// thread (first thing in `main`).
+pub unsafe fn kernels_on_calling_thread() {
+    for var in ["RAYON_NUM_THREADS", "CANDLE_NUM_THREADS"] {
+        // SAFETY: the caller guarantees no other thread reads or writes
+        // the environment now.
+        unsafe { std::env::set_var(var, "1") };
+    }
+}
+
+/// One training step's loss (the batch's mean) and gradients of `vars`,
+/// from `pieces` of a batch of `n` samples run side by side on `pool`,
+/// each piece's loss weighed by its share of the batch before its
+/// backward pass so the gradients add up to the batch's. Summed in the
+/// pieces' order: the same numbers on every run.
+fn sharded_step(
+    pool: &rayon::ThreadPool,
+    pieces: &[Vec<usize>],
+    n: usize,
+    step: u64,
+    loss: &BatchLoss<'_>,
+    vars: &[Var],
+) -> Result<(f32, GradStore), NetError> {
+    let parts: Vec<Result<(f32, GradStore), NetError>> = pool.install(|| {
+        pieces
+            .par_iter()
+            .map(|p| {
+                let l = (loss(p, Some(step))? * (p.len() as f64 / n as f64))?;
+                Ok((l.to_scalar::<f32>()?, l.backward()?))
+            })
+            .collect()
+    });
+    let mut total = 0.0;
+    let mut stores = Vec::with_capacity(parts.len());
+    for part in parts {
+        let (l, g) = part?;
+        total += l;
+        stores.push(g);
+    }
+    // The first piece's store (candle's stores cannot be made empty)
+    // takes the others' gradients of the variables.
+    let mut grads = stores.remove(0);
+    for var in vars {
+        for store in &stores {
+            if let Some(g) = store.get(var) {
+                let sum = match grads.get(var) {
+                    Some(s) => (s + g)?,
+                    None => g.clone(),
+                };
+                grads.insert(var, sum);
+            }
+        }
+    }
+    Ok((total, grads))
 }
 
 /// (validation, training) sample indices: whole groups, shuffled, held
@@ -339,6 +439,69 @@ mod tests {
         };
         let h = fit(&vars, &groups, &far, &loss, &|_, _, _| {}).unwrap();
         assert_eq!((h.train.len(), h.out_of_time), (3, false));
+    }
+
+    #[test]
+    fn a_batch_cut_into_pieces_takes_the_step_of_the_whole_batch() {
+        let d = Device::Cpu;
+        // A least-squares fit whose samples pull the weights apart, so a
+        // piece weighed wrong moves them elsewhere.
+        let xs: Vec<[f32; 3]> = (0..50)
+            .map(|i| {
+                let t = i as f32;
+                [t.sin(), (0.3 * t).cos(), 1.0]
+            })
+            .collect();
+        let ys: Vec<f32> = xs
+            .iter()
+            .enumerate()
+            .map(|(i, x)| 2.0 * x[0] - x[1] + 0.5 + if i % 3 == 0 { 1.0 } else { -0.4 })
+            .collect();
+        let run = |shards: usize| {
+            let vars = VarMap::new();
+            let w = vars
+                .get(
+                    3,
+                    "w",
+                    candle_nn::Init::Const(0.0),
+                    candle_core::DType::F32,
+                    &d,
+                )
+                .unwrap();
+            let loss = |idx: &[usize], _: Option<u64>| -> Result<Tensor, NetError> {
+                let x: Vec<f32> = idx.iter().flat_map(|&i| xs[i]).collect();
+                let x = Tensor::from_vec(x, (idx.len(), 3), &d)?;
+                let y: Vec<f32> = idx.iter().map(|&i| ys[i]).collect();
+                let y = Tensor::from_vec(y, idx.len(), &d)?;
+                let fit = x.matmul(&w.unsqueeze(1)?)?.squeeze(1)?;
+                Ok((fit - y)?.sqr()?.mean_all()?)
+            };
+            let groups: Vec<u64> = (0..50).collect();
+            // Batches of 10 in three pieces of 4, 4 and 2.
+            let config = TrainConfig {
+                epochs: 3,
+                batch: 10,
+                learning_rate: 0.05,
+                shards,
+                ..TrainConfig::default()
+            };
+            let h = fit(&vars, &groups, &config, &loss, &|_, _, _| {}).unwrap();
+            (w.to_vec1::<f32>().unwrap(), h)
+        };
+        let (whole, h1) = run(1);
+        let (cut, h3) = run(3);
+        assert!(whole.iter().any(|v| v.abs() > 0.1), "it trained: {whole:?}");
+        for (a, b) in whole.iter().zip(&cut) {
+            assert!((a - b).abs() < 1e-5, "{whole:?} vs {cut:?}");
+        }
+        for (a, b) in h1
+            .train
+            .iter()
+            .chain(&h1.validation)
+            .zip(h3.train.iter().chain(&h3.validation))
+        {
+            assert!((a - b).abs() < 1e-5, "{h1:?} vs {h3:?}");
+        }
     }
 
     #[test]
