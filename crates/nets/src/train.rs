@@ -243,8 +243,8 @@ pub fn fit(
 /// no pool of candle's own), so that the pieces of a batch
 /// ([`TrainConfig::shards`]) run side by side: candle 0.11 reads these
 /// variables on every matrix product and when it starts its pool, and
-/// two threads calling into that pool queue for it. Training with it
-/// left on still works, more slowly.
+/// two threads calling into that pool queue for it. Without this call
+/// training still works, more slowly.
 ///
 /// # Safety
 /// Sets environment variables: call before the process starts any other
