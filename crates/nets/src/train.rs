@@ -165,10 +165,6 @@ pub fn fit(
         .thread_name(|i| format!("train-shard-{i}"))
         .build()
         .map_err(|e| NetError::Input(format!("cannot start the training threads: {e}")))?;
-    let pieces = |chunk: &[usize]| -> Vec<Vec<usize>> {
-        let per = chunk.len().div_ceil(config.shards.max(1)).max(1);
-        chunk.chunks(per).map(<[usize]>::to_vec).collect()
-    };
     let vars_list = vars.all_vars();
     let mut history = History::default();
     let mut best: Option<(f32, Vec<(String, Tensor)>)> = None;
@@ -193,8 +189,14 @@ pub fn fit(
                     .rate(config.learning_rate, step, total_steps);
                 opt.set_learning_rate(lr);
             }
-            let (l, grads) =
-                sharded_step(&pool, &pieces(chunk), chunk.len(), step, loss, &vars_list)?;
+            let (l, grads) = sharded_step(
+                &pool,
+                &pieces(chunk, config.shards),
+                chunk.len(),
+                step,
+                loss,
+                &vars_list,
+            )?;
             step += 1;
             opt.step(&grads)?;
             sum += l * chunk.len() as f32;
@@ -204,7 +206,7 @@ pub fn fit(
         let mut vsum = 0.0;
         for chunk in val.chunks(config.batch.max(1)) {
             let losses: Vec<Result<f32, NetError>> = pool.install(|| {
-                pieces(chunk)
+                pieces(chunk, config.shards)
                     .par_iter()
                     .map(|p| Ok(loss(p, None)?.to_scalar::<f32>()? * p.len() as f32))
                     .collect()
@@ -257,6 +259,14 @@ pub unsafe fn kernels_on_calling_thread() {
     }
 }
 
+/// `chunk` cut into `shards` pieces of near-equal size (the last one
+/// shorter), none empty.
+fn pieces(chunk: &[usize], shards: usize) -> Vec<&[usize]> {
+    chunk
+        .chunks(chunk.len().div_ceil(shards.max(1)).max(1))
+        .collect()
+}
+
 /// One training step's loss (the batch's mean) and gradients of `vars`,
 /// from `pieces` of a batch of `n` samples run side by side on `pool`,
 /// each piece's loss weighed by its share of the batch before its
@@ -264,7 +274,7 @@ pub unsafe fn kernels_on_calling_thread() {
 /// pieces' order: the same numbers on every run.
 fn sharded_step(
     pool: &rayon::ThreadPool,
-    pieces: &[Vec<usize>],
+    pieces: &[&[usize]],
     n: usize,
     step: u64,
     loss: &BatchLoss<'_>,
