@@ -12,10 +12,17 @@
 //! (steel -> aluminium -> plastic -> steel): what a network that is not
 //! told the density would face (0 mm jitter isolates it).
 //!
-//! `cargo run --release -p graspline-sim --example closing_spread -- [N] [JITTER_MM] [material]`
+//! With `shape` the gripper stays and the part's outline moves instead:
+//! each corner JITTER_MM in a random direction of its own (a part that
+//! redraws at all). A camera pixel tells an edge's place only to within
+//! a fraction of itself, so this is the outline a network cannot tell from
+//! the one it is shown.
+//!
+//! `cargo run --release -p graspline-sim --example closing_spread -- [N] [JITTER_MM] [material|shape]`
 
 use graspline_camera::GripperView;
 use graspline_geometry::math::{Point, Real, unit};
+use graspline_geometry::{Polygon, ShapeLimits};
 use graspline_proto::{Material, PhysicalParams};
 use graspline_sim::calibrate::random_point;
 use graspline_sim::closing::close;
@@ -36,11 +43,13 @@ fn main() {
     };
     let n = arg(1, "2000", "N (grasps)") as usize;
     let jitter = arg(2, "0.1", "JITTER_MM") as Real / 1000.0;
-    let swap_material = match std::env::args().nth(3).as_deref() {
-        None => false,
-        Some("material") => true,
+    let mode = std::env::args().nth(3);
+    let (swap_material, shape) = match mode.as_deref() {
+        None => (false, false),
+        Some("material") => (true, false),
+        Some("shape") => (false, true),
         Some(other) => {
-            eprintln!("the third argument can only be `material`, got {other:?}");
+            eprintln!("the third argument can only be `material` or `shape`, got {other:?}");
             std::process::exit(2)
         }
     };
@@ -59,22 +68,35 @@ fn main() {
         let p = random_point(part, &mut rng);
         let theta = rng.random_range(0.0..std::f32::consts::PI);
         let t = rng.random_range(-0.01..0.01);
-        let pieces = part.polygon.convex_pieces();
-        let free = |p: Point, t: Real| {
+        let angle = rng.random_range(0.0..std::f32::consts::TAU);
+        let q = if shape { p } else { p + unit(angle) * jitter };
+        let mut other = part.clone();
+        if shape {
+            let points = part
+                .polygon
+                .points()
+                .iter()
+                .map(|v| v + unit(rng.random_range(0.0..std::f32::consts::TAU)) * jitter)
+                .collect();
+            match Polygon::new(points, &ShapeLimits::default()) {
+                Ok(moved) => other.polygon = moved,
+                Err(_) => continue,
+            }
+        }
+        // Each run opens the tips for the outline it grasps: a moved
+        // corner can need a wider opening.
+        let free = |part: &Part, p: Point| {
             gripper.geometry.smallest_free_opening_from(
-                &pieces,
+                &part.polygon.convex_pieces(),
                 p + unit(theta) * t,
                 theta,
                 2.0 * t.abs(),
             )
         };
-        let angle = rng.random_range(0.0..std::f32::consts::TAU);
-        let q = p + unit(angle) * jitter;
-        let (Some(b), Some(bq)) = (free(p, t), free(q, t)) else {
+        let (Some(b), Some(bq)) = (free(part, p), free(&other, q)) else {
             continue;
         };
         grasps += 1;
-        let mut other = part.clone();
         if swap_material {
             other.physics = PhysicalParams::preset(match part.physics.material {
                 Material::Steel => Material::Aluminium,
@@ -109,9 +131,13 @@ fn main() {
         }
     }
     let iou = inter as f64 / union.max(1) as f64;
+    let second = if shape {
+        format!("its corners each moved {:.2} mm", jitter * 1000.0)
+    } else {
+        format!("{:.2} mm away", jitter * 1000.0)
+    };
     println!(
-        "{n} grasps of the 44 test parts, the second {:.2} mm away{}",
-        jitter * 1000.0,
+        "{n} grasps of the 44 test parts, the second {second}{}",
         if swap_material {
             " and of the next material"
         } else {
