@@ -13,10 +13,10 @@
 //! told the density would face (0 mm jitter isolates it).
 //!
 //! With `shape` the gripper stays and the part's outline moves instead:
-//! each corner JITTER_MM in a random direction of its own (a part that
-//! redraws at all). A camera pixel tells an edge's place only to within
-//! a fraction of itself, so this is the outline a network cannot tell from
-//! the one it is shown.
+//! each corner JITTER_MM in a random direction of its own (a moved
+//! outline that breaks the shape limits is skipped). A camera pixel tells
+//! an edge's place only to within a fraction of itself, so this is the
+//! outline a network cannot tell from the one it is shown.
 //!
 //! `cargo run --release -p graspline-sim --example closing_spread -- [N] [JITTER_MM] [material|shape]`
 
@@ -43,8 +43,7 @@ fn main() {
     };
     let n = arg(1, "2000", "N (grasps)") as usize;
     let jitter = arg(2, "0.1", "JITTER_MM") as Real / 1000.0;
-    let mode = std::env::args().nth(3);
-    let (swap_material, shape) = match mode.as_deref() {
+    let (swap_material, shape) = match std::env::args().nth(3).as_deref() {
         None => (false, false),
         Some("material") => (true, false),
         Some("shape") => (false, true),
