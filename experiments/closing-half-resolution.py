@@ -3,12 +3,13 @@
 # 64 x 64 the networks read), targets, labels and the rest unchanged.
 # RESULTS.md "Session 18". Needs `pip install numpy safetensors`.
 #   python3 experiments/closing-half-resolution.py data/closing data/closing-half
-# (copy data/closing/manifest.json into the new folder first)
-import sys, glob, os
+import sys, glob, os, shutil
 import numpy as np
 from safetensors.numpy import load_file, save_file
 from safetensors import safe_open
 src, dst = sys.argv[1], sys.argv[2]
+os.makedirs(dst, exist_ok=True)
+shutil.copy(os.path.join(src, "manifest.json"), dst)
 for f in sorted(glob.glob(os.path.join(src, "*.safetensors"))):
     with safe_open(f, "np") as h:
         meta = h.metadata()
