@@ -264,6 +264,15 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         "closed vs pushed out: tp {} fp {} fn {} tn {}, MCC {:.4}",
         scores.tp, scores.fp, scores.fn_, scores.tn, scores.mcc
     );
+    if let Some(m) = &scores.moved_gripper {
+        println!(
+            "the simulator run again with the gripper moved by less than its camera resolves: its majority against the label MCC {:.4}; {} samples unsure, the model's MCC on the other {} {:.4}",
+            m.mcc_simulator,
+            m.unsure,
+            scores.samples - m.unsure,
+            m.mcc_where_sure
+        );
+    }
     if let Some(s) = &scores.serving {
         println!(
             "from the serving chain's images before closing (2 mm ceiling mask): IoU {:.4} (gripper {:.4}, object {:.4}; the simulator's own motion {:.4}), tp {} fp {} fn {} tn {}, MCC {:.4}",

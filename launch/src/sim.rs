@@ -49,6 +49,12 @@ pub struct DatasetArgs {
     /// serving chain from the 2 mm ceiling mask).
     #[arg(long, value_enum, default_value_t = CameraArg::Gripper)]
     camera: CameraArg,
+    /// Closing sets: simulate each grasp this many more times with the
+    /// gripper moved by less than its camera resolves (0.37 mm, 0.008
+    /// rad) and write the share of runs that end closed (`closed_share`),
+    /// which `graspline train closing --closed-share` learns from.
+    #[arg(long, default_value_t = 0)]
+    closed_share_runs: usize,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -254,6 +260,10 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
         CameraArg::Gripper => ViewCamera::Gripper,
         CameraArg::Ceiling => ViewCamera::Ceiling,
     };
+    spec.closed_share_runs = args.closed_share_runs;
+    if spec.closed_share_runs > 0 && kind != DatasetKind::Closing {
+        bail!("--closed-share-runs is for closing sets only");
+    }
     if spec.parts_train == 0 {
         bail!("--parts must be at least 1");
     }

@@ -50,6 +50,20 @@ pub struct ClosingArgs {
     /// camera's alone.
     #[arg(long, default_value_t = 0.0)]
     ceiling_share: f64,
+    /// Learn closed / pushed out from the set's `closed_share` (made by
+    /// `graspline sim dataset --closed-share-runs K`) instead of its
+    /// label.
+    #[arg(long)]
+    closed_share: bool,
+}
+
+impl ClosingArgs {
+    fn options(&self) -> graspline_closing::net::SetOptions {
+        graspline_closing::net::SetOptions {
+            ceiling_share: self.ceiling_share,
+            closed_share: self.closed_share,
+        }
+    }
 }
 
 #[derive(clap::Args)]
@@ -105,7 +119,7 @@ pub fn run(command: &TrainCommand) -> anyhow::Result<()> {
             began,
             graspline_closing::net::default_model_path(),
             &|dir, width, config, progress| {
-                graspline_closing::net::train(dir, width, config, args.ceiling_share, progress)
+                graspline_closing::net::train(dir, width, config, args.options(), progress)
             },
             (&save_vars, "loss.png"),
         ),
@@ -132,7 +146,7 @@ fn refiner(args: &RefinerArgs, began: Instant) -> anyhow::Result<()> {
                 &base,
                 width,
                 config,
-                args.closing.ceiling_share,
+                args.closing.options(),
                 args.from.as_deref(),
                 progress,
             )

@@ -1,5 +1,6 @@
-//! Each test sample's label and the model's closed / pushed out, one line
-//! each (`label decision`, 1 = closed), so two models can be paired on the
+//! Each test sample's label, the model's closed / pushed out and its
+//! probability of closed, one line each (`label decision p_closed`,
+//! 1 = closed), so two models can be paired on the
 //! same grasps (McNemar: the samples only one of them gets wrong). A model
 //! of another network shape needs the commit that made it: copy this file
 //! there and run it the same way.
@@ -26,7 +27,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .iter()
             .zip(model.predict_bytes(inputs, &density, chunk)?)
         {
-            println!("{} {}", labels[i], u8::from(o.closed));
+            println!("{} {} {:.4}", labels[i], u8::from(o.closed), o.p_closed);
         }
     }
     Ok(())

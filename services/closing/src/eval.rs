@@ -65,6 +65,11 @@ pub struct ClosingScores {
     pub tn: u32,
     /// Test samples.
     pub samples: usize,
+    /// Where the set has `closed_share` (`graspline sim dataset
+    /// --closed-share-runs`): how the simulator's own decision holds up
+    /// under moves of the gripper its camera cannot see, and the model's
+    /// decision where it does.
+    pub moved_gripper: Option<MovedGripper>,
     /// Mirror images the first network's estimate averaged over.
     pub mirrors: usize,
     /// Mirror images the refiner's correction averaged over (0 without
@@ -84,6 +89,23 @@ pub struct ClosingScores {
     /// drawn through the serving chain alone (then the scores above are
     /// those).
     pub serving: Option<Box<ClosingScores>>,
+}
+
+/// Closed / pushed out against the simulator run again with the gripper
+/// moved by less than its camera resolves (the set's `closed_share`).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct MovedGripper {
+    /// MCC of the label against the moved runs' majority (closed at half
+    /// or more): a decider that knew the simulator but not the grasp
+    /// beyond what the picture shows. About what the picture lets any
+    /// model score.
+    pub mcc_simulator: f64,
+    /// Samples whose moved runs do not all end as the label: where the
+    /// outcome turns on less than the picture shows.
+    pub unsure: usize,
+    /// The model's MCC on the other samples, where every moved run ends
+    /// as the label: errors there are the model's, not the simulator's.
+    pub mcc_where_sure: f64,
 }
 
 /// The scores of the samples of one density.
@@ -118,12 +140,20 @@ pub fn evaluate_on(
     let (labels, _) = split.u8s("label")?;
     let (truth, _) = split.f32s("outcome")?;
     let density = densities(&split, dir)?;
+    let closed_share = split
+        .tensors
+        .iter()
+        .any(|c| c.name == "closed_share")
+        .then(|| split.f32s("closed_share"))
+        .transpose()?
+        .map(|(share, _)| share);
     let n = split.len.min(limit);
     let set = Truth {
         targets,
         labels,
         outcome: &truth,
         density: &density,
+        closed_share: closed_share.as_deref(),
     };
     let scored = |inputs: &[u8]| -> Result<ClosingScores, NetError> {
         let mut scores = score(model, inputs, &set, n)?;
@@ -148,6 +178,7 @@ struct Truth<'a> {
     labels: &'a [u8],
     outcome: &'a [f32],
     density: &'a [f32],
+    closed_share: Option<&'a [f32]>,
 }
 
 /// The scores of the first `n` samples, predicting from `inputs`.
@@ -162,6 +193,7 @@ fn score(
         labels,
         outcome: truth,
         density,
+        closed_share,
     } = *set;
     let (view, geometry) = (GripperView::default(), GripperGeometry::default());
     let plane = SIDE * SIDE;
@@ -174,6 +206,9 @@ fn score(
     // [tp, fp, fn, tn]: closed or not, predicted closed or not; and per
     // density, with the pixel tally.
     let mut confusion = [0u32; 4];
+    // Against the moved runs: the simulator's majority, and the model
+    // where every run agrees with the label.
+    let (mut simulator, mut where_sure, mut unsure) = ([0u32; 4], [0u32; 4], 0);
     let mut per_density = std::collections::BTreeMap::<u32, (Tally, [u32; 4])>::new();
     let idx: Vec<usize> = (0..n).collect();
     for chunk in idx.chunks(64) {
@@ -208,12 +243,16 @@ fn score(
                 }),
                 target,
             );
-            let k = match (labels[i] == 1, o.closed) {
-                (true, true) => 0,
-                (false, true) => 1,
-                (true, false) => 2,
-                (false, false) => 3,
-            };
+            let k = cell(labels[i] == 1, o.closed);
+            if let Some(share) = closed_share {
+                let label = f32::from(labels[i]);
+                simulator[cell(labels[i] == 1, share[i] >= 0.5)] += 1;
+                if share[i] == label {
+                    where_sure[k] += 1;
+                } else {
+                    unsure += 1;
+                }
+            }
             let entry = per_density
                 .entry(density[i].round() as u32)
                 .or_insert_with(|| (Tally::default(), [0; 4]));
@@ -256,6 +295,11 @@ fn score(
         fn_,
         tn,
         samples: n,
+        moved_gripper: closed_share.map(|_| MovedGripper {
+            mcc_simulator: mcc4(simulator),
+            unsure,
+            mcc_where_sure: mcc4(where_sure),
+        }),
         mirrors: model.views().len(),
         refiner_mirrors: model.refiner_views().len(),
         refined: model.refined(),
@@ -263,6 +307,20 @@ fn score(
         iou_object_unrefined: None,
         serving: None,
     })
+}
+
+/// The confusion matrix cell [tp, fp, fn, tn] of a label and a decision.
+fn cell(closed: bool, said_closed: bool) -> usize {
+    match (closed, said_closed) {
+        (true, true) => 0,
+        (false, true) => 1,
+        (true, false) => 2,
+        (false, false) => 3,
+    }
+}
+
+fn mcc4([tp, fp, fn_, tn]: [u32; 4]) -> f64 {
+    mcc(tp, fp, fn_, tn)
 }
 
 /// Whether an object channel has a part pixel (half covered or more) on

@@ -128,20 +128,33 @@ impl ClosingNet {
     }
 }
 
+/// What the Closing networks learn from in a closing set, beyond its
+/// images and motions.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SetOptions {
+    /// Share of the training draws that read the serving chain's image
+    /// before closing (`input_ceiling`, drawn from the 2 mm ceiling mask,
+    /// what the stage sees when it runs) instead of the gripper camera's
+    /// (`input`), so the network meets both; validation reads `input`.
+    pub ceiling_share: f64,
+    /// Learn closed / pushed out from the set's `closed_share` (the share
+    /// of runs with the gripper moved by less than the camera resolves
+    /// that end closed; `graspline sim dataset --closed-share-runs`)
+    /// instead of its label: where the simulator's answer turns on less
+    /// than the picture shows, the network is taught how often, not a coin
+    /// toss.
+    pub closed_share: bool,
+}
+
 /// Trains on `dir`'s train split; returns the variables and the history.
-///
-/// `ceiling_share` of the training draws read the serving chain's image
-/// before closing (`input_ceiling`, drawn from the 2 mm ceiling mask,
-/// what the stage sees when it runs) instead of the gripper camera's
-/// (`input`), so the network meets both; validation reads `input`.
 pub fn train(
     dir: &Path,
     width: usize,
     config: &TrainConfig,
-    ceiling_share: f64,
+    options: SetOptions,
     progress: &dyn Fn(usize, usize, usize),
 ) -> Result<(VarMap, History), NetError> {
-    let set = TrainingSet::open(dir, ceiling_share)?;
+    let set = TrainingSet::open(dir, options)?;
     if set.path.is_none() {
         return Err(NetError::Input(format!(
             "{}: the set has no `path` (the part's motion part-way through), which the \
@@ -181,7 +194,9 @@ pub(crate) struct TrainingSet {
     inputs: Vec<u8>,
     /// The serving chain's images and the share of draws that read them.
     ceiling: Option<(Vec<u8>, f64)>,
-    labels: Vec<u8>,
+    /// What the closed logit learns: the label (0 or 1) or its
+    /// `closed_share`.
+    closed: Vec<f32>,
     outcome: Vec<f32>,
     /// The motion part-way through, where the set has it.
     path: Option<Vec<f32>>,
@@ -191,7 +206,8 @@ pub(crate) struct TrainingSet {
 }
 
 impl TrainingSet {
-    pub(crate) fn open(dir: &Path, ceiling_share: f64) -> Result<Self, NetError> {
+    pub(crate) fn open(dir: &Path, options: SetOptions) -> Result<Self, NetError> {
+        let ceiling_share = options.ceiling_share;
         let mut split = Split::open(dir, "train")?;
         if !(0.0..=1.0).contains(&ceiling_share) {
             return Err(NetError::Input(format!(
@@ -212,7 +228,30 @@ impl TrainingSet {
         } else {
             None
         };
-        let (labels, _) = split.take_u8s("label")?;
+        let closed = if options.closed_share {
+            if !split.tensors.iter().any(|c| c.name == "closed_share") {
+                return Err(NetError::Input(format!(
+                    "{}: the set has no `closed_share`; make it with \
+                     `graspline sim dataset --kind closing --closed-share-runs 8`",
+                    dir.display()
+                )));
+            }
+            let (share, _) = split.f32s("closed_share")?;
+            if let Some(bad) = share.iter().find(|p| !(0.0..=1.0).contains(*p)) {
+                return Err(NetError::Input(format!(
+                    "{}: a closed share of {bad} (must be in [0, 1])",
+                    dir.display()
+                )));
+            }
+            share
+        } else {
+            split
+                .u8s("label")?
+                .0
+                .iter()
+                .map(|&l| f32::from(l))
+                .collect()
+        };
         let (inputs, shape) = split.take_u8s("input")?;
         if shape != [2, SIDE, SIDE] {
             return Err(NetError::Input(format!(
@@ -237,7 +276,7 @@ impl TrainingSet {
         Ok(Self {
             inputs,
             ceiling,
-            labels,
+            closed,
             outcome,
             path,
             density,
@@ -281,7 +320,7 @@ impl TrainingSet {
         Targets::of(
             idx,
             mirrors,
-            (&self.labels, &self.outcome, self.path.as_deref()),
+            (&self.closed, &self.outcome, self.path.as_deref()),
             &self.spread,
             device,
         )
@@ -304,7 +343,8 @@ pub fn densities(split: &Split, dir: &Path) -> Result<Vec<f32>, NetError> {
 /// What the simulator did to a batch of (mirrored) samples, scaled as the
 /// networks predict it, and the loss of a prediction against it.
 pub(crate) struct Targets {
-    /// Closed (1) or pushed out (0), [N].
+    /// Closed (1) or pushed out (0), or the share of runs that closed,
+    /// [N].
     closed: Tensor,
     /// Per sample: width, shift x, shift y, turn (mirrored, scaled), then
     /// the visible part's centre (mirrored, scaled like the shift) and
@@ -320,12 +360,12 @@ impl Targets {
     fn of(
         idx: &[usize],
         mirrors: &[Mirror],
-        (labels, outcome, path): (&[u8], &[f32], Option<&[f32]>),
+        (closed, outcome, path): (&[f32], &[f32], Option<&[f32]>),
         spread: &[Spread],
         device: &Device,
     ) -> candle_core::Result<Self> {
         let n = idx.len();
-        let closed: Vec<f32> = idx.iter().map(|&i| labels[i] as f32).collect();
+        let closed: Vec<f32> = idx.iter().map(|&i| closed[i]).collect();
         let mut truth = Vec::with_capacity(n * 7);
         for (&i, m) in idx.iter().zip(mirrors) {
             let o = &outcome[i * 4..i * 4 + 4];
@@ -674,7 +714,7 @@ mod tests {
         Targets::of(
             &[0],
             &[mirror],
-            (&[1], &outcome, path),
+            (&[1.0], &outcome, path),
             &spread,
             &Device::Cpu,
         )

@@ -34,7 +34,8 @@ use graspline_nets::train::{History, TrainConfig, fit};
 use graspline_nets::{NetError, weights};
 
 use crate::net::{
-    ClosingNet, SHIFT_SCALE, SIDE, Spread, TURN_SCALE, TrainingSet, settled, unmirror_motion,
+    ClosingNet, SHIFT_SCALE, SIDE, SetOptions, Spread, TURN_SCALE, TrainingSet, settled,
+    unmirror_motion,
 };
 
 /// Where the refiner's variables sit in the Closing weights file.
@@ -170,7 +171,7 @@ pub fn train(
     base: &ClosingNet,
     width: usize,
     config: &TrainConfig,
-    ceiling_share: f64,
+    options: SetOptions,
     from: Option<&Path>,
     progress: &dyn Fn(usize, usize, usize),
 ) -> Result<(VarMap, History), NetError> {
@@ -200,7 +201,7 @@ pub fn train(
             }
         }
     }
-    let set = TrainingSet::open(dir, ceiling_share)?;
+    let set = TrainingSet::open(dir, options)?;
     let loss = |idx: &[usize], step: Option<u64>| -> Result<Tensor, NetError> {
         let (before, mirrors) = set.draw(idx, step, config.seed);
         let local: Vec<usize> = (0..idx.len()).collect();

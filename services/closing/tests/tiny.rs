@@ -2,12 +2,19 @@
 //! chance on held-out parts; bad weights files and inputs get clear errors.
 
 use graspline_closing::eval::{evaluate, evaluate_on};
-use graspline_closing::net::{ClosingModel, train};
+use graspline_closing::net::{ClosingModel, SetOptions, train};
 use graspline_closing::refine;
 use graspline_nets::train::TrainConfig;
 use graspline_proto::TwoChannelImage;
 use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
 use tempfile::TempDir;
+
+/// Half the training draws from the serving chain's images, as the
+/// committed recipe's share does (a quarter) on a set this small.
+const HALF_CEILING: SetOptions = SetOptions {
+    ceiling_share: 0.5,
+    closed_share: false,
+};
 
 /// The variables of a freshly initialised network of `width`.
 fn untrained(width: usize) -> graspline_nets::VarMap {
@@ -43,7 +50,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
         batch: 32,
         ..TrainConfig::default()
     };
-    let (vars, history) = train(data.path(), 4, &config, 0.5, &|_, _, _| {}).unwrap();
+    let (vars, history) = train(data.path(), 4, &config, HALF_CEILING, &|_, _, _| {}).unwrap();
     assert!(history.validation[history.best] < history.validation[0] || history.best == 0);
     let model = ClosingModel::from_vars(&vars, 4).unwrap();
     let scores = evaluate(&model, data.path(), usize::MAX).unwrap();
@@ -81,8 +88,16 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     let file = data.path().join("closing.safetensors");
     graspline_nets::weights::save(&vars, &file).unwrap();
     let base = refine::load_base(&file, 4).unwrap();
-    let (refiner, history) =
-        refine::train(data.path(), &base, 4, &config, 0.5, None, &|_, _, _| {}).unwrap();
+    let (refiner, history) = refine::train(
+        data.path(),
+        &base,
+        4,
+        &config,
+        HALF_CEILING,
+        None,
+        &|_, _, _| {},
+    )
+    .unwrap();
     assert!(
         history.validation.iter().all(|v| v.is_finite()),
         "{history:?}"
@@ -93,7 +108,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
         &base,
         4,
         &config,
-        0.5,
+        HALF_CEILING,
         Some(&file),
         &|_, _, _| {},
     )
@@ -118,7 +133,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
         &base,
         4,
         &still,
-        0.5,
+        HALF_CEILING,
         Some(&file),
         &|_, _, _| {},
     )
@@ -167,14 +182,69 @@ fn a_set_made_before_the_path_was_recorded_is_refused_with_the_command_to_remake
         epochs: 1,
         ..TrainConfig::default()
     };
-    let err = train(data.path(), 4, &config, 0.0, &|_, _, _| {})
-        .err()
-        .expect("no path to learn from")
-        .to_string();
+    let err = train(
+        data.path(),
+        4,
+        &config,
+        SetOptions::default(),
+        &|_, _, _| {},
+    )
+    .err()
+    .expect("no path to learn from")
+    .to_string();
     assert!(
         err.contains("`path`") && err.contains("graspline sim dataset --kind closing"),
         "{err}"
     );
+}
+
+#[test]
+fn a_closed_share_is_learned_only_from_a_set_that_has_one() {
+    let config = TrainConfig {
+        epochs: 1,
+        batch: 16,
+        ..TrainConfig::default()
+    };
+    let shares = SetOptions {
+        closed_share: true,
+        ..SetOptions::default()
+    };
+    let make = |runs: usize| {
+        let data = dir("share");
+        let mut spec = DatasetSpec::new(DatasetKind::Closing, 5);
+        (spec.n_train, spec.n_test) = (40, 10);
+        spec.closed_share_runs = runs;
+        write_dataset(&spec, data.path(), &|_| {}).unwrap();
+        data
+    };
+    let without = make(0);
+    let err = train(without.path(), 4, &config, shares, &|_, _, _| {})
+        .err()
+        .expect("no closed share to learn from")
+        .to_string();
+    assert!(
+        err.contains("closed_share") && err.contains("--closed-share-runs"),
+        "{err}"
+    );
+    let with = make(2);
+    let (vars, history) = train(with.path(), 4, &config, shares, &|_, _, _| {}).unwrap();
+    assert!(
+        history.validation.iter().all(|v| v.is_finite()),
+        "{history:?}"
+    );
+    // The evaluation sets the model beside the simulator run with the
+    // gripper moved, where the set has those runs.
+    let model = ClosingModel::from_vars(&vars, 4).unwrap();
+    assert!(
+        evaluate(&model, without.path(), 10)
+            .unwrap()
+            .moved_gripper
+            .is_none()
+    );
+    let scores = evaluate(&model, with.path(), 10).unwrap();
+    let moved = scores.moved_gripper.expect("the set has closed shares");
+    assert!(moved.unsure <= scores.samples, "{moved:?}");
+    assert!((-1.0..=1.0).contains(&moved.mcc_simulator), "{moved:?}");
 }
 
 #[test]

@@ -99,7 +99,21 @@ pub struct DatasetSpec {
     /// Lowering search grid.
     #[serde(skip)]
     pub grid: LoweringGrid,
+    /// Closing sets: simulations of each kept grasp again with the gripper
+    /// moved by less than its camera resolves ([`CLOSED_SHARE_SHIFT_M`],
+    /// [`CLOSED_SHARE_TURN_RAD`]); the share of them that end closed is
+    /// written as `closed_share`. 0 writes none.
+    pub closed_share_runs: usize,
 }
+
+/// How far (at most, in a random direction) the gripper moves for the
+/// runs behind `closed_share`: one sample of the gripper camera (a quarter
+/// of its 1.47 mm pixel), so every run is a grasp the picture cannot tell
+/// from the one drawn.
+pub const CLOSED_SHARE_SHIFT_M: Real = 0.000_37;
+/// How far (at most, either way) the gripper turns for those runs: about
+/// a sample at the edge of the view (0.37 mm at 47 mm).
+pub const CLOSED_SHARE_TURN_RAD: Real = 0.008;
 
 impl DatasetSpec {
     /// The paper's sizes for `kind` with the default world.
@@ -121,6 +135,7 @@ impl DatasetSpec {
             view,
             camera: ViewCamera::default(),
             grid: LoweringGrid::default(),
+            closed_share_runs: 0,
         }
     }
 }
@@ -195,6 +210,18 @@ struct Sample {
     images: Vec<Vec<u8>>,
     /// Float features (closing: width; lowering: b, theta, t).
     floats: Vec<f32>,
+    /// Closing: what it takes to simulate the grasp again (for
+    /// `closed_share`).
+    again: Option<Again>,
+}
+
+/// A closing sample's part (its index in the world), grasp and draw
+/// index, kept to simulate it again once the quotas have picked it.
+#[derive(Debug, Clone)]
+struct Again {
+    part: usize,
+    grasp: Grasp,
+    drawn_at: usize,
 }
 
 struct World {
@@ -334,6 +361,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
             object_id,
             images: vec![patch(&w.masks[k], px, 51)],
             floats,
+            again: None,
         });
     }
     let t = rng.random_range(-0.01..0.01);
@@ -407,6 +435,11 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
                     .chain(path)
                     .chain([placed.part.physics.density_kg_m3])
                     .collect(),
+                again: Some(Again {
+                    part: k,
+                    grasp,
+                    drawn_at: i,
+                }),
             })
         }
         DatasetKind::Lifting => {
@@ -427,6 +460,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
                 // The density: the camera cannot see the material, and the
                 // weight it gives decides whether the grip holds.
                 floats: vec![l.utilisation, placed.part.physics.density_kg_m3],
+                again: None,
             })
         }
         DatasetKind::Lowering => unreachable!("handled above"),
@@ -467,6 +501,15 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
                 t("density", "F32", vec![]),
                 t("object_id", "U64", vec![]),
             ]);
+            if spec.closed_share_runs > 0 {
+                // Of `closed_share_runs` more runs of the grasp with the
+                // gripper moved by less than its camera resolves, the
+                // share that ends closed (the label where none could come
+                // down): the label as far as the picture decides it, and
+                // without the drawn run itself, so a test set's share is
+                // a decider that never saw the label.
+                tensors.push(t("closed_share", "F32", vec![]));
+            }
             tensors
         }
         DatasetKind::Lifting => vec![
@@ -599,6 +642,9 @@ fn make_split(
             }
         }
     }
+    if spec.kind == DatasetKind::Closing && spec.closed_share_runs > 0 {
+        add_closed_shares(spec, &w, test, &mut kept);
+    }
     let split_name = if test { "test" } else { "train" };
     let mut shards = Vec::new();
     if let Some(out) = out {
@@ -620,6 +666,59 @@ fn make_split(
         },
         kept,
     ))
+}
+
+/// Appends each kept closing sample's `closed_share` to its floats (the
+/// last F32 tensor): `closed_share_runs` more simulations each, with the
+/// gripper moved, seeded by the sample's draw so the files stay
+/// byte-identical whatever the thread count.
+fn add_closed_shares(spec: &DatasetSpec, w: &World, test: bool, kept: &mut [Sample]) {
+    let per = kept.len().div_ceil(spec.threads.max(1)).max(1);
+    std::thread::scope(|scope| {
+        for chunk in kept.chunks_mut(per) {
+            scope.spawn(move || {
+                for s in chunk {
+                    let again = s.again.as_ref().expect("closing samples keep their grasp");
+                    let share = closed_share(spec, &w.parts[again.part].part, again, test)
+                        .unwrap_or(if s.positive { 1.0 } else { 0.0 });
+                    s.floats.push(share);
+                }
+            });
+        }
+    });
+}
+
+/// The share of the moved runs that end closed; none where the moved
+/// gripper could never come down.
+fn closed_share(spec: &DatasetSpec, part: &Part, again: &Again, test: bool) -> Option<f32> {
+    let split = if test { 0x0005_a1e5 } else { 0x0005_0f75 };
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        spec.seed ^ split ^ (again.drawn_at as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+    );
+    let g = &again.grasp;
+    let closed = |grasp: &Grasp| !closing::close(part, grasp, &spec.gripper, &spec.sim).pushed_out;
+    let (mut runs, mut closes) = (0u32, 0u32);
+    for _ in 0..spec.closed_share_runs {
+        // Uniform over the disc of CLOSED_SHARE_SHIFT_M.
+        let r = CLOSED_SHARE_SHIFT_M * rng.random_range(0.0..1.0 as Real).sqrt();
+        let p = Point::new(g.point[0], g.point[1])
+            + unit(rng.random_range(0.0..std::f32::consts::TAU)) * r;
+        let theta = g.theta_rad + rng.random_range(-CLOSED_SHARE_TURN_RAD..CLOSED_SHARE_TURN_RAD);
+        // The moved gripper opens as far as it must to come down there;
+        // a pose where it cannot is not a grasp the picture shows.
+        let Some(b) = smallest_free_b(part, p, theta, g.t_m, &spec.gripper) else {
+            continue;
+        };
+        let moved = Grasp {
+            point: [p.x, p.y],
+            theta_rad: theta,
+            b_m: b,
+            t_m: g.t_m,
+        };
+        runs += 1;
+        closes += u32::from(closed(&moved));
+    }
+    (runs > 0).then(|| closes as f32 / runs as f32)
 }
 
 fn contact_sheet(path: &Path, spec: &DatasetSpec, samples: &[Sample]) -> Result<(), DatasetError> {

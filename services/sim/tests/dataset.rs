@@ -162,6 +162,53 @@ fn closing_sets_are_balanced_split_by_part_and_hold_what_the_manifest_says() {
 }
 
 #[test]
+fn a_closed_share_mostly_agrees_with_the_label_and_is_the_same_on_any_thread_count() {
+    let runs = 4;
+    let write = |threads: usize| {
+        let dir = temp_dir("share");
+        let mut spec = small(DatasetKind::Closing, threads);
+        spec.closed_share_runs = runs;
+        (spec.n_train, spec.n_test) = (0, 40);
+        let manifest = write_dataset(&spec, dir.path(), &|_| {}).unwrap();
+        assert!(
+            manifest.tensors.iter().any(|t| t.0 == "closed_share"),
+            "{:?}",
+            manifest.tensors
+        );
+        let bytes = std::fs::read(dir.path().join("test-00000.safetensors")).unwrap();
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let share: Vec<f32> = st
+            .tensor("closed_share")
+            .unwrap()
+            .data()
+            .chunks(4)
+            .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+            .collect();
+        let labels = st.tensor("label").unwrap().data().to_vec();
+        (share, labels)
+    };
+    let (share, labels) = write(1);
+    assert_eq!(share.len(), 10, "the first shard's samples");
+    // Every share a count over at most `runs` runs.
+    for &p in &share {
+        let counts = (1..=runs).any(|n| {
+            let k = p * n as f32;
+            (k - k.round()).abs() < 1e-4
+        });
+        assert!(counts, "{p} is no share of {runs} runs");
+    }
+    // Moving the gripper by less than its camera resolves mostly keeps the
+    // outcome.
+    let agree = share
+        .iter()
+        .zip(&labels)
+        .filter(|&(&p, &l)| (p > 0.5) == (l == 1))
+        .count();
+    assert!(agree >= 7, "{share:?} {labels:?}");
+    assert_eq!(write(2), (share, labels), "two threads, other shares");
+}
+
+#[test]
 fn a_set_drawn_through_the_serving_chain_has_no_second_image_before_closing() {
     let dir = temp_dir("ceiling");
     let mut spec = small(DatasetKind::Closing, 2);
