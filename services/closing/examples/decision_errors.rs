@@ -3,7 +3,11 @@
 //! and turned, the final width), by how much of the part the view shows
 //! and by the model's own confidence, with the error rate in each bin.
 //! Also how often a decision read off the predicted motion (is any of the
-//! moved part left between the tips?) is wrong, against the served logit.
+//! moved part left between the tips?) is wrong, against the served logit;
+//! on a set with `closed_share` (`graspline sim dataset
+//! --closed-share-runs`), the errors where the simulator run with the
+//! gripper moved is sure of the label and where it is not; and the parts
+//! with the most wrong decisions.
 //!
 //! `cargo run --release -p graspline-closing --example decision_errors -- DATA [MODEL [WIDTH]]`
 //! (DATA from `graspline sim dataset --kind closing`; MODEL by default the
@@ -33,6 +37,9 @@ struct Row {
     turn_rad: f32,
     /// Object pixels at half coverage or more in the image before closing.
     visible_px: f32,
+    /// Whether every moved run ended as the label, where the set says.
+    sure: Option<bool>,
+    part: u64,
 }
 
 impl Row {
@@ -58,6 +65,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (labels, _) = split.u8s("label")?;
     let (truth, _) = split.f32s("outcome")?;
     let density = densities(&split, &dir)?;
+    let parts = split.u64s("object_id")?;
+    let share = split
+        .tensors
+        .iter()
+        .any(|c| c.name == "closed_share")
+        .then(|| split.f32s("closed_share"))
+        .transpose()?
+        .map(|(share, _)| share);
     let (view, g) = (GripperView::default(), GripperGeometry::default());
     let plane = SIDE * SIDE;
     let idx: Vec<usize> = (0..split.len).collect();
@@ -82,6 +97,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 shift_mm: sim.shift_m[0].hypot(sim.shift_m[1]) * 1000.0,
                 turn_rad: sim.turn_rad.abs(),
                 visible_px: before[plane..].iter().filter(|&&b| b >= 128).count() as f32,
+                sure: share.as_ref().map(|s| s[i] == f32::from(labels[i])),
+                part: parts[i],
             });
         }
     }
@@ -98,7 +115,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         model_path.display()
     );
     type Key = fn(&Row) -> Option<f32>;
-    let tables: [(&str, Key, &[f32]); 6] = [
+    let tables: [(&str, Key, &[f32]); 7] = [
         (
             "|turn| the simulator gave, rad",
             |r| Some(r.turn_rad),
@@ -129,6 +146,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             |r| (!r.closed).then_some(r.shift_mm),
             &[0.0, 8.0, 16.0, 32.0, 200.0],
         ),
+        (
+            "moved runs ([0,1) unsure, [1,2) sure)",
+            |r| r.sure.map(|s| f32::from(u8::from(s))),
+            &[0.0, 1.0, 2.0],
+        ),
     ];
     for (name, key, edges) in tables {
         println!(
@@ -149,6 +171,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 100.0 * e as f64 / inside.len().max(1) as f64
             );
         }
+    }
+    let mut by_part = std::collections::BTreeMap::<u64, (usize, usize)>::new();
+    for r in &rows {
+        let e = by_part.entry(r.part).or_default();
+        e.0 += usize::from(r.wrong());
+        e.1 += 1;
+    }
+    let mut worst: Vec<(u64, (usize, usize))> = by_part.into_iter().collect();
+    worst.sort_by_key(|&(part, (wrong, _))| (std::cmp::Reverse(wrong), part));
+    println!(
+        "\n{:<38} {:>7} {:>7} {:>8}",
+        "the parts most often wrong", "samples", "wrong", "share"
+    );
+    for (part, (wrong, n)) in worst.into_iter().take(5) {
+        println!(
+            "{:<38} {n:>7} {wrong:>7} {:>7.1} %",
+            format!("object {part}"),
+            100.0 * wrong as f64 / n.max(1) as f64
+        );
     }
     Ok(())
 }
