@@ -16,13 +16,24 @@ pub enum TrainCommand {
     /// The Lowering Model's gripper-image ELM.
     Lowering(LoweringArgs),
     /// The Closing network, from `graspline sim dataset --kind closing`.
-    Closing(ClosingArgs),
+    Closing(FirstArgs),
     /// The Closing network's refiner, for the Closing weights in
     /// `--closing-model`: written with them into one file (`--out`, by
     /// default the same file).
     ClosingRefiner(RefinerArgs),
     /// The Lifting network, from `graspline sim dataset --kind lifting`.
     Lifting(LiftingArgs),
+}
+
+#[derive(clap::Args)]
+pub struct FirstArgs {
+    #[command(flatten)]
+    closing: ClosingArgs,
+    /// Start from the first network in this Closing weights file (same
+    /// width) instead of from seeded random weights: to measure what
+    /// training past the hour gives, as a second command.
+    #[arg(long)]
+    from: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -115,11 +126,18 @@ pub fn run(command: &TrainCommand) -> anyhow::Result<()> {
     match command {
         TrainCommand::Lowering(args) => lowering(args),
         TrainCommand::Closing(args) => network(
-            &args.net,
+            &args.closing.net,
             began,
             graspline_closing::net::default_model_path(),
             &|dir, width, config, progress| {
-                graspline_closing::net::train(dir, width, config, args.options(), progress)
+                graspline_closing::net::train(
+                    dir,
+                    width,
+                    config,
+                    args.closing.options(),
+                    args.from.as_deref(),
+                    progress,
+                )
             },
             (&save_vars, "loss.png"),
         ),

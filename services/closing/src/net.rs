@@ -147,11 +147,15 @@ pub struct SetOptions {
 }
 
 /// Trains on `dir`'s train split; returns the variables and the history.
+/// It starts from seeded random weights, or from the first network in the
+/// Closing weights file `from` (same width): to measure what training on
+/// past an hour would give, in steps anyone can rerun.
 pub fn train(
     dir: &Path,
     width: usize,
     config: &TrainConfig,
     options: SetOptions,
+    from: Option<&Path>,
     progress: &dyn Fn(usize, usize, usize),
 ) -> Result<(VarMap, History), NetError> {
     let set = TrainingSet::open(dir, options)?;
@@ -163,9 +167,19 @@ pub fn train(
         )));
     }
     let device = Device::Cpu;
-    let vars = VarMap::new();
+    let mut vars = VarMap::new();
     let net = ClosingNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), width)?;
-    weights::seeded_init(&vars, config.seed)?;
+    match from {
+        // Only the first network's variables are read; a refiner beside
+        // them in the file is left there.
+        Some(path) => vars.load(path).map_err(|e| NetError::File {
+            path: path.display().to_string(),
+            reason: format!(
+                "no Closing network of width {width} to start from ({e}); make one with `{TRAIN_COMMAND}`"
+            ),
+        })?,
+        None => weights::seeded_init(&vars, config.seed)?,
+    }
     let loss = |idx: &[usize], step: Option<u64>| -> Result<Tensor, NetError> {
         let (before, mirrors) = set.draw(idx, step, config.seed);
         let local: Vec<usize> = (0..idx.len()).collect();

@@ -50,8 +50,32 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
         batch: 32,
         ..TrainConfig::default()
     };
-    let (vars, history) = train(data.path(), 4, &config, HALF_CEILING, &|_, _, _| {}).unwrap();
+    let (vars, history) =
+        train(data.path(), 4, &config, HALF_CEILING, None, &|_, _, _| {}).unwrap();
     assert!(history.validation[history.best] < history.validation[0] || history.best == 0);
+    // Gone on from its own file at no learning rate, it is the kept
+    // network: the same validation loss.
+    let saved = data.path().join("first.safetensors");
+    graspline_nets::weights::save(&vars, &saved).unwrap();
+    let still = TrainConfig {
+        epochs: 1,
+        learning_rate: 0.0,
+        ..config
+    };
+    let (_, again) = train(
+        data.path(),
+        4,
+        &still,
+        HALF_CEILING,
+        Some(&saved),
+        &|_, _, _| {},
+    )
+    .unwrap();
+    let kept = history.validation[history.best];
+    assert!(
+        (again.validation[0] - kept).abs() < 1e-6 * kept.abs().max(1.0),
+        "{again:?} {history:?}"
+    );
     let model = ClosingModel::from_vars(&vars, 4).unwrap();
     let scores = evaluate(&model, data.path(), usize::MAX).unwrap();
     assert_eq!(scores.samples, 100);
@@ -187,6 +211,7 @@ fn a_set_made_before_the_path_was_recorded_is_refused_with_the_command_to_remake
         4,
         &config,
         SetOptions::default(),
+        None,
         &|_, _, _| {},
     )
     .err()
@@ -218,7 +243,7 @@ fn a_closed_share_is_learned_only_from_a_set_that_has_one() {
         data
     };
     let without = make(0);
-    let err = train(without.path(), 4, &config, shares, &|_, _, _| {})
+    let err = train(without.path(), 4, &config, shares, None, &|_, _, _| {})
         .err()
         .expect("no closed share to learn from")
         .to_string();
@@ -227,7 +252,7 @@ fn a_closed_share_is_learned_only_from_a_set_that_has_one() {
         "{err}"
     );
     let with = make(2);
-    let (vars, history) = train(with.path(), 4, &config, shares, &|_, _, _| {}).unwrap();
+    let (vars, history) = train(with.path(), 4, &config, shares, None, &|_, _, _| {}).unwrap();
     assert!(
         history.validation.iter().all(|v| v.is_finite()),
         "{history:?}"
