@@ -18,7 +18,7 @@ use std::path::PathBuf;
 use graspline_camera::GripperView;
 use graspline_closing::after::{ClosingOutcome, contact_width, render, tip_gap};
 use graspline_closing::net::{
-    ClosingModel, DEFAULT_WIDTH, SIDE, VIEW_M_PER_PX, default_model_path, densities,
+    ClosingModel, DEFAULT_WIDTH, SIDE, VIEW_M_PER_PX, closed_shares, default_model_path, densities,
 };
 use graspline_geometry::GripperGeometry;
 use graspline_nets::data::Split;
@@ -66,13 +66,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (truth, _) = split.f32s("outcome")?;
     let density = densities(&split, &dir)?;
     let parts = split.u64s("object_id")?;
-    let share = split
-        .tensors
-        .iter()
-        .any(|c| c.name == "closed_share")
-        .then(|| split.f32s("closed_share"))
-        .transpose()?
-        .map(|(share, _)| share);
+    let share = closed_shares(&split)?;
     let (view, g) = (GripperView::default(), GripperGeometry::default());
     let plane = SIDE * SIDE;
     let idx: Vec<usize> = (0..split.len).collect();

@@ -12,7 +12,7 @@ use graspline_nets::encoder::mcc;
 use serde::Serialize;
 
 use crate::after::{ClosingOutcome, iou, render};
-use crate::net::{ClosingModel, SIDE, VIEW_M_PER_PX, densities};
+use crate::net::{ClosingModel, SIDE, VIEW_M_PER_PX, closed_shares, densities};
 
 /// The scores.
 #[derive(Debug, Clone, Serialize)]
@@ -140,13 +140,7 @@ pub fn evaluate_on(
     let (labels, _) = split.u8s("label")?;
     let (truth, _) = split.f32s("outcome")?;
     let density = densities(&split, dir)?;
-    let closed_share = split
-        .tensors
-        .iter()
-        .any(|c| c.name == "closed_share")
-        .then(|| split.f32s("closed_share"))
-        .transpose()?
-        .map(|(share, _)| share);
+    let closed_share = closed_shares(&split)?;
     let n = split.len.min(limit);
     let set = Truth {
         targets,

@@ -243,14 +243,13 @@ impl TrainingSet {
             None
         };
         let closed = if options.closed_share {
-            if !split.tensors.iter().any(|c| c.name == "closed_share") {
-                return Err(NetError::Input(format!(
+            let share = closed_shares(&split)?.ok_or_else(|| {
+                NetError::Input(format!(
                     "{}: the set has no `closed_share`; make it with \
                      `graspline sim dataset --kind closing --closed-share-runs 8`",
                     dir.display()
-                )));
-            }
-            let (share, _) = split.f32s("closed_share")?;
+                ))
+            })?;
             if let Some(bad) = share.iter().find(|p| !(0.0..=1.0).contains(*p)) {
                 return Err(NetError::Input(format!(
                     "{}: a closed share of {bad} (must be in [0, 1])",
@@ -339,6 +338,15 @@ impl TrainingSet {
             device,
         )
     }
+}
+
+/// A closing set's `closed_share` (`graspline sim dataset
+/// --closed-share-runs`), where it has one.
+pub fn closed_shares(split: &Split) -> Result<Option<Vec<f32>>, NetError> {
+    if !split.tensors.iter().any(|c| c.name == "closed_share") {
+        return Ok(None);
+    }
+    Ok(Some(split.f32s("closed_share")?.0))
 }
 
 /// A closing set's densities, refusing a set made before the network read
