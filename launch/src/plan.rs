@@ -60,8 +60,9 @@ impl MaterialArg {
 
 #[derive(clap::Args)]
 pub struct PlanArgs {
-    /// Top-view mask of the part (PNG, any size; part white on black,
-    /// black on white, or opaque on transparent).
+    /// Top-view mask of the part (PNG, any size; part white on black, it
+    /// may touch the edge; black on white with white all round; or opaque
+    /// on transparent; specks under 1 % of the part are ignored).
     pub image: PathBuf,
     /// Scale of the image, millimetres per pixel.
     #[arg(long, default_value_t = 2.0)]

@@ -146,8 +146,10 @@ fn simplify(points: &[Point], tolerance: Real) -> Vec<Point> {
 
 /// Loads a part from a top-view mask of any size at `mm_per_px`
 /// millimetres per pixel: black and white (within 16 grey levels), the
-/// part being the colour that does not own the image border, or the
-/// opaque pixels of an image with a transparent background.
+/// part white on black (it may touch the image's edge: a tight crop), or
+/// black on white where white runs all round the border, or the opaque
+/// pixels of an image with a transparent background. Specks (pieces and
+/// holes under 1 % of the part's area) are ignored with a warning.
 ///
 /// A traced contour runs through the centres of the boundary pixels, half
 /// a pixel inside the true edge (1 mm a side at 2 mm/px: too much for a
@@ -232,24 +234,54 @@ fn part_from_grey(
     if w == 0 || h == 0 {
         return Err(LoadError::Empty { path: name });
     }
-    let border: Vec<bool> = (0..w)
+    let white_at = |x: u32, y: u32| grey.get_pixel(x, y).0[0] >= 128;
+    // A black part on a white sheet shows white all round the border. A
+    // white part cropped tightly owns some of its border (a cropped
+    // rectangle all of it): taking the border's majority colour for the
+    // background would read such a part inside out.
+    let border_white = (0..w)
         .flat_map(|x| [(x, 0), (x, h - 1)])
         .chain((0..h).flat_map(|y| [(0, y), (w - 1, y)]))
-        .map(|(x, y)| grey.get_pixel(x, y).0[0] >= 128)
-        .collect();
-    let invert = border.iter().filter(|&&white| white).count() * 2 > border.len();
+        .all(|(x, y)| white_at(x, y));
+    let invert = border_white && grey.enumerate_pixels().any(|(_, _, p)| p.0[0] < 128);
     let k = [4u32, 2, 1]
         .into_iter()
-        .find(|k| (w * k) as u64 * (h * k) as u64 <= 16_000_000)
+        .find(|k| (w * k + 2) as u64 * (h * k + 2) as u64 <= 16_000_000)
         .unwrap_or(1);
-    let binary = image::GrayImage::from_fn(w * k, h * k, |x, y| {
-        let white = grey.get_pixel(x / k, y / k).0[0] >= 128;
-        image::Luma([if white != invert { 255 } else { 0 }])
+    // A background pixel all round: the tracer starts an outer border only
+    // to the right of a background pixel, so a part touching the image's
+    // edge would trace as a hole in nothing.
+    let mut binary = image::GrayImage::from_fn(w * k + 2, h * k + 2, |x, y| {
+        let inside = (1..=w * k).contains(&x) && (1..=h * k).contains(&y);
+        let white = inside && white_at((x - 1) / k, (y - 1) / k) != invert;
+        image::Luma([if white { 255 } else { 0 }])
     });
+    separate_diagonal_contacts(&mut binary);
     let contours = find_contours::<i32>(&binary);
-    let outers: Vec<_> = contours
+    let areas: Vec<Real> = contours.iter().map(|c| traced_area(&c.points)).collect();
+    let largest = contours
         .iter()
-        .filter(|c| c.border_type == BorderType::Outer)
+        .zip(&areas)
+        .filter(|(c, _)| c.border_type == BorderType::Outer)
+        .map(|(_, &a)| a)
+        .fold(0.0, Real::max);
+    // Specks (a stray pixel, a rasterised corner that hung on by a
+    // diagonal) are not parts or holes a gripper feels.
+    let (specks, kept): (Vec<_>, Vec<_>) = contours
+        .iter()
+        .zip(&areas)
+        .partition(|&(_, &a)| a < SPECK_SHARE * largest);
+    if !specks.is_empty() {
+        tracing::warn!(
+            "{name}: ignored {} speck(s) under {:.0} % of the part's area",
+            specks.len(),
+            SPECK_SHARE * 100.0
+        );
+    }
+    let outers: Vec<_> = kept
+        .iter()
+        .filter(|(c, _)| c.border_type == BorderType::Outer)
+        .map(|(c, _)| *c)
         .collect();
     match outers.len() {
         0 => return Err(LoadError::Empty { path: name }),
@@ -261,9 +293,9 @@ fn part_from_grey(
             });
         }
     }
-    let holes = contours
+    let holes = kept
         .iter()
-        .filter(|c| c.border_type == BorderType::Hole)
+        .filter(|(c, _)| c.border_type == BorderType::Hole)
         .count();
     if holes > 0 {
         return Err(LoadError::Shape {
@@ -276,12 +308,12 @@ fn part_from_grey(
         .iter()
         .map(|p| Point::new(p.x as Real, p.y as Real))
         .collect();
-    // Traced pixel (i, j) of the k-times image has its centre at
-    // ((i + 0.5) / k) original pixels, i.e. that times the scale in metres.
+    // Traced pixel (i, j) of the padded k-times image has its centre at
+    // ((i - 1 + 0.5) / k) original pixels, that times the scale in metres.
     let scale = mm_per_px / 1000.0 / k as Real;
     let outline: Vec<Point> = simplify(&traced, 0.5 * k as Real)
         .into_iter()
-        .map(|p| Point::new((p.x + 0.5) * scale, (p.y + 0.5) * scale))
+        .map(|p| Point::new((p.x - 0.5) * scale, (p.y - 0.5) * scale))
         .collect();
     let polygon = Polygon::new(outline, &ShapeLimits::default())
         .map_err(|error| LoadError::Shape { path: name, error })?;
@@ -290,6 +322,55 @@ fn part_from_grey(
         polygon,
         physics: PhysicalParams::preset(material),
     })
+}
+
+/// Pieces and holes under this share of the part's area are specks.
+const SPECK_SHARE: Real = 0.01;
+
+/// Clears one pixel of every 2 x 2 window whose white pixels touch only
+/// at a corner. The tracer follows 8-connected regions, so an outline
+/// would pass twice through such a corner and touch itself (a
+/// rasterised triangle's tip hangs on by one); cleared, the pieces are
+/// separate and the outline simple. Clearing can make a new such window
+/// beside the old one, hence the passes until none is left.
+fn separate_diagonal_contacts(binary: &mut image::GrayImage) {
+    let (w, h) = binary.dimensions();
+    let white = |b: &image::GrayImage, x: u32, y: u32| b.get_pixel(x, y).0[0] != 0;
+    loop {
+        let mut cleared = false;
+        for y in 0..h.saturating_sub(1) {
+            for x in 0..w.saturating_sub(1) {
+                let [a, b, c, d] = [
+                    white(binary, x, y),
+                    white(binary, x + 1, y),
+                    white(binary, x, y + 1),
+                    white(binary, x + 1, y + 1),
+                ];
+                if a && d && !b && !c {
+                    binary.put_pixel(x, y, image::Luma([0]));
+                    cleared = true;
+                } else if b && c && !a && !d {
+                    binary.put_pixel(x + 1, y, image::Luma([0]));
+                    cleared = true;
+                }
+            }
+        }
+        if !cleared {
+            return;
+        }
+    }
+}
+
+/// Area enclosed by a traced border (pixel centres), px^2.
+fn traced_area(points: &[imageproc::point::Point<i32>]) -> Real {
+    let n = points.len();
+    let twice: i64 = (0..n)
+        .map(|i| {
+            let (p, q) = (points[i], points[(i + 1) % n]);
+            i64::from(p.x) * i64::from(q.y) - i64::from(q.x) * i64::from(p.y)
+        })
+        .sum();
+    twice.unsigned_abs() as Real / 2.0
 }
 
 /// A polygon file: `{"points_mm": [[x, y], ...]}`, any orientation.

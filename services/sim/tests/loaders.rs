@@ -85,6 +85,75 @@ fn a_black_part_on_white_and_a_part_on_a_transparent_background_load_alike() {
 }
 
 #[test]
+fn a_part_cropped_to_the_image_edge_loads_whole() {
+    // Cropped to its bounding box: a rectangle is the whole image, a disc
+    // touches all four edges. Neither reads inside out or as nothing.
+    let rectangle = part_from_png(&png(15, 30, |_, _| true), 2.0, Material::Steel).unwrap();
+    let (lo, hi) = rectangle.polygon.bounds();
+    let size = hi - lo;
+    assert!(
+        (size.x - 0.03).abs() < 0.0006 && (size.y - 0.06).abs() < 0.0006,
+        "{size:?}"
+    );
+    assert!(lo.x.abs() < 0.0006 && lo.y.abs() < 0.0006, "{lo:?}");
+    let disc = png(100, 100, |x, y| {
+        let (dx, dy) = (x as f32 - 49.5, y as f32 - 49.5);
+        dx * dx + dy * dy <= 50.0 * 50.0
+    });
+    let area = part_from_png(&disc, 0.5, Material::Steel)
+        .unwrap()
+        .polygon
+        .area();
+    let expected = std::f32::consts::PI * 0.025 * 0.025;
+    assert!(
+        (area - expected).abs() / expected < 0.02,
+        "{area} vs {expected}"
+    );
+}
+
+#[test]
+fn a_pixel_hanging_on_by_a_corner_and_specks_are_not_part_of_the_outline() {
+    // A rasterised sharp tip ends in a pixel that touches the rest only at
+    // a corner; traced with it the outline would pass twice through that
+    // corner. A stray pixel elsewhere and a one-pixel hole are specks.
+    let rectangle = |x: u32, y: u32| (10..30).contains(&x) && (10..20).contains(&y);
+    let plain = part_from_png(&png(40, 30, rectangle), 2.0, Material::Steel).unwrap();
+    let specked = png(40, 30, |x, y| {
+        (rectangle(x, y) && (x, y) != (20, 15)) || (x, y) == (30, 20) || (x, y) == (2, 27)
+    });
+    let part = part_from_png(&specked, 2.0, Material::Steel).unwrap();
+    // Parting the corner notches it by a quarter of a pixel, which the
+    // simplification (to within half a pixel) may carry along an edge.
+    let (area, plain_area) = (part.polygon.area(), plain.polygon.area());
+    assert!(
+        (area - plain_area).abs() / plain_area < 0.02,
+        "{area} vs {plain_area}"
+    );
+    let ((lo, hi), (plain_lo, plain_hi)) = (part.polygon.bounds(), plain.polygon.bounds());
+    assert!(
+        (lo - plain_lo).norm() < 0.0006 && (hi - plain_hi).norm() < 0.0006,
+        "{lo:?} {hi:?} vs {plain_lo:?} {plain_hi:?}"
+    );
+
+    // A filled triangle with sharp tips, as a drawing program fills it.
+    let (a, b, c) = ((50.0, 50.0), (250.0, 80.0), (150.0, 250.0));
+    let side = |p: (f32, f32), q: (f32, f32), x: f32, y: f32| {
+        (q.0 - p.0) * (y - p.1) - (q.1 - p.1) * (x - p.0)
+    };
+    let triangle = png(300, 300, |x, y| {
+        let (x, y) = (x as f32, y as f32);
+        side(a, b, x, y) >= 0.0 && side(b, c, x, y) >= 0.0 && side(c, a, x, y) >= 0.0
+    });
+    let part = part_from_png(&triangle, 0.3, Material::Steel).unwrap();
+    let expected = 0.5 * (side(a, b, c.0, c.1)) * 0.0003 * 0.0003;
+    let area = part.polygon.area();
+    assert!(
+        (area - expected).abs() / expected < 0.02,
+        "{area} vs {expected}"
+    );
+}
+
+#[test]
 fn any_image_size_and_scale_works() {
     // A 1000 x 700 px image of a disc 400 px across at 0.1 mm/px: 4 cm.
     let path = png(1000, 700, |x, y| {
