@@ -31,4 +31,8 @@ pub enum NetError {
     /// Inside candle.
     #[error("candle: {0}")]
     Candle(#[from] candle_core::Error),
+    /// The training's threads could not be started (the machine's limit,
+    /// not the input's fault).
+    #[error("cannot start the training threads: {0}")]
+    Threads(#[from] rayon::ThreadPoolBuildError),
 }

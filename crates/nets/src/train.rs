@@ -163,8 +163,7 @@ pub fn fit(
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(config.shards.max(1))
         .thread_name(|i| format!("train-shard-{i}"))
-        .build()
-        .map_err(|e| NetError::Input(format!("cannot start the training threads: {e}")))?;
+        .build()?;
     let vars_list = vars.all_vars();
     let mut history = History::default();
     let mut best: Option<(f32, Vec<(String, Tensor)>)> = None;

@@ -149,19 +149,10 @@ pub fn evaluate_on(
         density: &density,
         closed_share: closed_share.as_deref(),
     };
-    let scored = |inputs: &[u8]| -> Result<ClosingScores, NetError> {
-        let mut scores = score(model, inputs, &set, n)?;
-        if model.refined() {
-            let first = score(&model.without_refiner(), inputs, &set, n)?;
-            scores.iou_unrefined = Some(first.iou);
-            scores.iou_object_unrefined = Some(first.iou_object);
-        }
-        Ok(scores)
-    };
-    let mut scores = scored(inputs)?;
+    let mut scores = score(model, inputs, &set, n)?;
     if split.tensors.iter().any(|c| c.name == "input_ceiling") {
         let (serving, _) = split.u8s("input_ceiling")?;
-        scores.serving = Some(Box::new(scored(serving)?));
+        scores.serving = Some(Box::new(score(model, serving, &set, n)?));
     }
     Ok(scores)
 }
@@ -204,14 +195,22 @@ fn score(
     // where every run agrees with the label.
     let (mut simulator, mut where_sure, mut unsure) = ([0u32; 4], [0u32; 4], 0);
     let mut per_density = std::collections::BTreeMap::<u32, (Tally, [u32; 4])>::new();
+    // The first network's own, where a refiner corrects it: both
+    // channels, then the object's.
+    let mut unrefined = [Tally::default(), Tally::default()];
     let idx: Vec<usize> = (0..n).collect();
     for chunk in idx.chunks(64) {
-        let outcomes = model.predict_bytes(inputs, density, chunk)?;
-        for (&i, o) in chunk.iter().zip(&outcomes) {
+        let (outcomes, first) = model.predict_bytes_and_unrefined(inputs, density, chunk)?;
+        for (k, (&i, o)) in chunk.iter().zip(&outcomes).enumerate() {
             let before = &inputs[i * 2 * plane..(i + 1) * 2 * plane];
             let target = &targets[i * 2 * plane..(i + 1) * 2 * plane];
             let draw =
                 |o: &ClosingOutcome| render(&before[plane..], o, &view, &geometry, VIEW_M_PER_PX);
+            if let Some(first) = &first {
+                let after = draw(&first[k]);
+                unrefined[0].add(&after, target);
+                unrefined[1].add(&after[plane..], &target[plane..]);
+            }
             let after = draw(o);
             gripper.add(&after[..plane], &target[..plane]);
             object.add(&after[plane..], &target[plane..]);
@@ -297,8 +296,8 @@ fn score(
         mirrors: model.views().len(),
         refiner_mirrors: model.refiner_views().len(),
         refined: model.refined(),
-        iou_unrefined: None,
-        iou_object_unrefined: None,
+        iou_unrefined: model.refined().then(|| unrefined[0].ratio()),
+        iou_object_unrefined: model.refined().then(|| unrefined[1].ratio()),
         serving: None,
     })
 }

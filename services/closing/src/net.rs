@@ -557,6 +557,18 @@ pub(crate) fn settled(row: &[f32], before: &[u8]) -> (ClosingOutcome, Vec<u8>) {
     (outcome, after)
 }
 
+/// Network output rows, one per sample.
+type Rows = Vec<Vec<f32>>;
+
+/// The outcomes output `rows` say for samples `idx` of packed images.
+fn outcomes(bytes: &[u8], idx: &[usize], rows: &[Vec<f32>]) -> Vec<ClosingOutcome> {
+    let plane = SIDE * SIDE;
+    idx.iter()
+        .zip(rows)
+        .map(|(&i, row)| outcome_of(row, &bytes[i * 2 * plane..(i + 1) * 2 * plane]))
+        .collect()
+}
+
 /// The trained network, ready to serve.
 #[derive(Debug)]
 pub struct ClosingModel {
@@ -680,12 +692,41 @@ impl ClosingModel {
         density: &[f32],
         idx: &[usize],
     ) -> Result<Vec<ClosingOutcome>, NetError> {
+        let (first, refined) = self.rows(bytes, density, idx)?;
+        Ok(outcomes(bytes, idx, &refined.unwrap_or(first)))
+    }
+
+    /// [`Self::predict_bytes`] and, with a refiner, the first network's
+    /// own outcomes before it corrected them, from the same passes (what
+    /// the refiner adds is the difference).
+    pub fn predict_bytes_and_unrefined(
+        &self,
+        bytes: &[u8],
+        density: &[f32],
+        idx: &[usize],
+    ) -> Result<(Vec<ClosingOutcome>, Option<Vec<ClosingOutcome>>), NetError> {
+        let (first, refined) = self.rows(bytes, density, idx)?;
+        let first = outcomes(bytes, idx, &first);
+        Ok(match refined {
+            Some(rows) => (outcomes(bytes, idx, &rows), Some(first)),
+            None => (first, None),
+        })
+    }
+
+    /// The first network's output rows for samples `idx`, and the
+    /// refiner's correction of them where there is one.
+    fn rows(
+        &self,
+        bytes: &[u8],
+        density: &[f32],
+        idx: &[usize],
+    ) -> Result<(Rows, Option<Rows>), NetError> {
         if idx.is_empty() {
-            return Ok(Vec::new());
+            return Ok((Vec::new(), self.refiner.as_ref().map(|_| Vec::new())));
         }
         let images = bytes.len() / (2 * SIDE * SIDE);
         let d = densities_at(density, idx, images, &self.device)?;
-        let out = mean_over_mirrors(
+        let first = mean_over_mirrors(
             bytes,
             idx,
             &self.views,
@@ -693,16 +734,11 @@ impl ClosingModel {
             &|x| self.net.forward(x, &d),
             &unmirror_motion,
         )?;
-        let out = match &self.refiner {
-            Some(refiner) => refiner.refine(bytes, idx, out, &d, &self.refiner_views)?,
-            None => out,
+        let refined = match &self.refiner {
+            Some(refiner) => Some(refiner.refine(bytes, idx, &first, &d, &self.refiner_views)?),
+            None => None,
         };
-        let plane = SIDE * SIDE;
-        Ok(idx
-            .iter()
-            .zip(&out)
-            .map(|(&i, row)| outcome_of(row, &bytes[i * 2 * plane..(i + 1) * 2 * plane]))
-            .collect())
+        Ok((first, refined))
     }
 
     /// The predicted 2-channel images after closing, packed like `bytes`,

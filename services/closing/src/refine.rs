@@ -80,7 +80,7 @@ impl ClosingRefiner {
         &self,
         bytes: &[u8],
         idx: &[usize],
-        rows: Vec<Vec<f32>>,
+        rows: &[Vec<f32>],
         density: &Tensor,
         views: &[Mirror],
     ) -> Result<Vec<Vec<f32>>, NetError> {
@@ -88,7 +88,7 @@ impl ClosingRefiner {
         let mut sum = vec![vec![0.0f32; 5]; idx.len()];
         for &m in views {
             let before = mirrored(bytes, idx, &vec![m; idx.len()]);
-            let mut estimate = rows.clone();
+            let mut estimate = rows.to_vec();
             // A mirror is its own inverse: mapping back maps there too.
             estimate.iter_mut().for_each(|r| unmirror_motion(m, r));
             let flat: Vec<f32> = estimate.iter().flatten().copied().collect();

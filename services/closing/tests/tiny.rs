@@ -178,6 +178,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     let first = evaluate(&served.without_refiner(), data.path(), usize::MAX).unwrap();
     assert!(!first.refined && first.mirrors == 2 && first.refiner_mirrors == 0);
     assert_eq!(refined.iou_unrefined, Some(first.iou), "{refined:?}");
+    assert_eq!(refined.iou_object_unrefined, Some(first.iou_object));
     assert_eq!(scores.iou_unrefined, None);
     assert!(refined.mcc > 0.2 && refined.iou > 0.3, "{refined:?}");
     // Retraining the first network writes a file without the refiner
