@@ -265,18 +265,6 @@ pub fn densities_at(
     Ok(Tensor::from_vec(d, idx.len(), device)?)
 }
 
-/// Matthews correlation coefficient of a confusion matrix (0 when a
-/// margin is empty).
-pub fn mcc(tp: u32, fp: u32, fn_: u32, tn: u32) -> f64 {
-    let (tp, fp, fn_, tn) = (tp as f64, fp as f64, fn_ as f64, tn as f64);
-    let d = ((tp + fp) * (tp + fn_) * (tn + fp) * (tn + fn_)).sqrt();
-    if d == 0.0 {
-        0.0
-    } else {
-        (tp * tn - fp * fn_) / d
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use candle_core::{DType, Module};

@@ -4,6 +4,7 @@
 //! stopping and a PNG loss curve, and weights files checked on load.
 #![warn(missing_docs)]
 
+pub mod confusion;
 pub mod data;
 pub mod encoder;
 mod im2col;

@@ -7,8 +7,8 @@ use std::path::Path;
 use graspline_camera::GripperView;
 use graspline_geometry::GripperGeometry;
 use graspline_nets::NetError;
+use graspline_nets::confusion::Confusion;
 use graspline_nets::data::Split;
-use graspline_nets::encoder::mcc;
 use serde::Serialize;
 
 use crate::after::{ClosingOutcome, iou, render};
@@ -188,13 +188,14 @@ fn score(
     let mut by_label = [Tally::default(), Tally::default()];
     let mut by_extent = [Tally::default(), Tally::default()];
     let mut past_the_edge = 0;
-    // [tp, fp, fn, tn]: closed or not, predicted closed or not; and per
-    // density, with the pixel tally.
-    let mut confusion = [0u32; 4];
+    // Closed or not, predicted closed or not; and per density, with the
+    // pixel tally.
+    let mut confusion = Confusion::default();
     // Against the moved runs: the simulator's majority, and the model
     // where every run agrees with the label.
-    let (mut simulator, mut where_sure, mut unsure) = ([0u32; 4], [0u32; 4], 0);
-    let mut per_density = std::collections::BTreeMap::<u32, (Tally, [u32; 4])>::new();
+    let (mut simulator, mut where_sure, mut unsure) =
+        (Confusion::default(), Confusion::default(), 0);
+    let mut per_density = std::collections::BTreeMap::<u32, (Tally, Confusion)>::new();
     // The first network's own, where a refiner corrects it: both
     // channels, then the object's.
     let mut unrefined = [Tally::default(), Tally::default()];
@@ -236,25 +237,22 @@ fn score(
                 }),
                 target,
             );
-            let k = cell(labels[i] == 1, o.closed);
+            let closed = labels[i] == 1;
             if let Some(share) = closed_share {
-                let label = f32::from(labels[i]);
-                simulator[cell(labels[i] == 1, share[i] >= 0.5)] += 1;
-                if share[i] == label {
-                    where_sure[k] += 1;
+                simulator.add(closed, share[i] >= 0.5);
+                if share[i] == f32::from(labels[i]) {
+                    where_sure.add(closed, o.closed);
                 } else {
                     unsure += 1;
                 }
             }
-            let entry = per_density
-                .entry(density[i].round() as u32)
-                .or_insert_with(|| (Tally::default(), [0; 4]));
+            let entry = per_density.entry(density[i].round() as u32).or_default();
             entry.0.add(&after, target);
-            entry.1[k] += 1;
-            confusion[k] += 1;
+            entry.1.add(closed, o.closed);
+            confusion.add(closed, o.closed);
         }
     }
-    let [tp, fp, fn_, tn] = confusion;
+    let Confusion { tp, fp, fn_, tn } = confusion;
     let both = Tally {
         intersection: gripper.intersection + object.intersection,
         union: gripper.union + object.union,
@@ -273,25 +271,25 @@ fn score(
         past_the_edge,
         by_density: per_density
             .into_iter()
-            .map(|(d, (tally, [tp, fp, fn_, tn]))| {
+            .map(|(d, (tally, c))| {
                 let scores = DensityScores {
                     iou: tally.ratio(),
-                    mcc: mcc(tp, fp, fn_, tn),
-                    samples: (tp + fp + fn_ + tn) as usize,
+                    mcc: c.mcc(),
+                    samples: c.total() as usize,
                 };
                 (d, scores)
             })
             .collect(),
-        mcc: mcc(tp, fp, fn_, tn),
+        mcc: confusion.mcc(),
         tp,
         fp,
         fn_,
         tn,
         samples: n,
         moved_gripper: closed_share.map(|_| MovedGripper {
-            mcc_simulator: mcc4(simulator),
+            mcc_simulator: simulator.mcc(),
             unsure,
-            mcc_where_sure: mcc4(where_sure),
+            mcc_where_sure: where_sure.mcc(),
         }),
         mirrors: model.views().len(),
         refiner_mirrors: model.refiner_views().len(),
@@ -300,20 +298,6 @@ fn score(
         iou_object_unrefined: model.refined().then(|| unrefined[1].ratio()),
         serving: None,
     })
-}
-
-/// The confusion matrix cell [tp, fp, fn, tn] of a label and a decision.
-fn cell(closed: bool, said_closed: bool) -> usize {
-    match (closed, said_closed) {
-        (true, true) => 0,
-        (false, true) => 1,
-        (true, false) => 2,
-        (false, false) => 3,
-    }
-}
-
-fn mcc4([tp, fp, fn_, tn]: [u32; 4]) -> f64 {
-    mcc(tp, fp, fn_, tn)
 }
 
 /// Whether an object channel has a part pixel (half covered or more) on

@@ -11,15 +11,15 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+pub use graspline_nets::confusion::Confusion;
 use graspline_nets::data::Split;
-use graspline_nets::encoder::{DensityNet, DensityNetShape, densities_at, mcc, pack};
+use graspline_nets::encoder::{DensityNet, DensityNetShape, densities_at, pack};
 use graspline_nets::mirror::{
     Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors,
 };
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
-use serde::Serialize;
 
 pub use graspline_nets::encoder::SIDE;
 /// The command that makes the committed weights.
@@ -252,38 +252,7 @@ impl LiftingModel {
     }
 }
 
-/// Confusion of held / slipped and its MCC.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-pub struct Confusion {
-    /// Held, predicted held.
-    pub tp: u32,
-    /// Slipped, predicted held.
-    pub fp: u32,
-    /// Held, predicted slipped.
-    #[serde(rename = "fn")]
-    pub fn_: u32,
-    /// Slipped, predicted slipped.
-    pub tn: u32,
-}
-
-impl Confusion {
-    /// Matthews correlation coefficient (0 when a margin is empty).
-    pub fn mcc(&self) -> f64 {
-        mcc(self.tp, self.fp, self.fn_, self.tn)
-    }
-
-    /// Counts one decision.
-    pub fn add(&mut self, truth: bool, predicted: bool) {
-        match (truth, predicted) {
-            (true, true) => self.tp += 1,
-            (false, true) => self.fp += 1,
-            (true, false) => self.fn_ += 1,
-            (false, false) => self.tn += 1,
-        }
-    }
-}
-
-/// The confusion of `model` on packed images `bytes` (N x 2 x 64 x 64)
+/// The confusion of held / slipped of `model` on packed images `bytes` (N x 2 x 64 x 64)
 /// of parts of `density` against `labels`.
 pub fn confusion(
     model: &LiftingModel,
