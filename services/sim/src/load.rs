@@ -170,7 +170,11 @@ pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result
     })?;
     let image = image::load_from_memory(&bytes).map_err(|e| LoadError::Decode {
         path: name.clone(),
-        reason: e.to_string(),
+        // A JPEG decodes to no binary mask anyway (its edges are grey).
+        reason: match e {
+            image::ImageError::Unsupported(_) => format!("{e}; give the mask as a PNG"),
+            _ => e.to_string(),
+        },
     })?;
     // A transparent background marks the part by its alpha; otherwise the
     // part is whichever colour does not own the image border (white parts

@@ -230,6 +230,15 @@ fn bad_masks_are_refused_with_what_is_wrong() {
         part_from_png(&junk, 0.0, Material::Steel),
         Err(LoadError::BadScale { .. })
     ));
+    // A JPEG's first bytes: a format the loader does not read.
+    let jpeg = temp_path("part.jpg");
+    std::fs::write(
+        &jpeg,
+        [0xFF, 0xD8, 0xFF, 0xE0, 0, 16, b'J', b'F', b'I', b'F', 0],
+    )
+    .unwrap();
+    let err = part_from_png(&jpeg, 2.0, Material::Steel).unwrap_err();
+    assert!(err.to_string().ends_with("give the mask as a PNG)"), "{err}");
     let missing = temp_path("missing.png");
     let err = part_from_png(&missing, 2.0, Material::Steel).unwrap_err();
     assert!(
