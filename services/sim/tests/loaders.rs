@@ -238,7 +238,10 @@ fn bad_masks_are_refused_with_what_is_wrong() {
     )
     .unwrap();
     let err = part_from_png(&jpeg, 2.0, Material::Steel).unwrap_err();
-    assert!(err.to_string().ends_with("give the mask as a PNG)"), "{err}");
+    assert!(
+        err.to_string().ends_with("give the mask as a PNG)"),
+        "{err}"
+    );
     let missing = temp_path("missing.png");
     let err = part_from_png(&missing, 2.0, Material::Steel).unwrap_err();
     assert!(
