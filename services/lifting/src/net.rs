@@ -252,8 +252,8 @@ impl LiftingModel {
     }
 }
 
-/// The confusion of held / slipped of `model` on packed images `bytes` (N x 2 x 64 x 64)
-/// of parts of `density` against `labels`.
+/// The confusion of held / slipped of `model` on packed images `bytes`
+/// (N x 2 x 64 x 64) of parts of `density` against `labels`.
 pub fn confusion(
     model: &LiftingModel,
     bytes: &[u8],

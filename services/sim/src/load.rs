@@ -176,9 +176,9 @@ pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result
             _ => e.to_string(),
         },
     })?;
-    // A transparent background marks the part by its alpha; otherwise the
-    // part is whichever colour does not own the image border (white parts
-    // on black and black parts on white both load).
+    // A transparent background marks the part by its alpha; otherwise
+    // `part_from_grey` tells a white part on black from a black one on
+    // white.
     let rgba = image.to_rgba8();
     let grey = if image.color().has_alpha() && rgba.pixels().any(|p| p.0[3] < 255) {
         image::GrayImage::from_fn(rgba.width(), rgba.height(), |x, y| {
