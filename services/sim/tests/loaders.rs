@@ -43,6 +43,14 @@ fn png(w: u32, h: u32, white: impl Fn(u32, u32) -> bool) -> TempPath {
     path
 }
 
+/// Asserts `area` is within a `share` of `expected`.
+fn assert_area_within(area: f32, expected: f32, share: f32) {
+    assert!(
+        (area - expected).abs() / expected < share,
+        "{area} vs {expected}"
+    );
+}
+
 #[test]
 fn a_15_x_30_px_rectangle_at_2_mm_per_px_is_a_3_x_6_cm_part() {
     let path = png(64, 64, |x, y| {
@@ -105,10 +113,7 @@ fn a_part_cropped_to_the_image_edge_loads_whole() {
         .polygon
         .area();
     let expected = std::f32::consts::PI * 0.025 * 0.025;
-    assert!(
-        (area - expected).abs() / expected < 0.02,
-        "{area} vs {expected}"
-    );
+    assert_area_within(area, expected, 0.02);
 }
 
 #[test]
@@ -125,10 +130,7 @@ fn a_pixel_hanging_on_by_a_corner_and_specks_are_not_part_of_the_outline() {
     // Parting the corner notches it by a quarter of a pixel, which the
     // simplification (to within half a pixel) may carry along an edge.
     let (area, plain_area) = (part.polygon.area(), plain.polygon.area());
-    assert!(
-        (area - plain_area).abs() / plain_area < 0.02,
-        "{area} vs {plain_area}"
-    );
+    assert_area_within(area, plain_area, 0.02);
     let ((lo, hi), (plain_lo, plain_hi)) = (part.polygon.bounds(), plain.polygon.bounds());
     assert!(
         (lo - plain_lo).norm() < 0.0006 && (hi - plain_hi).norm() < 0.0006,
@@ -147,10 +149,7 @@ fn a_pixel_hanging_on_by_a_corner_and_specks_are_not_part_of_the_outline() {
     let part = part_from_png(&triangle, 0.3, Material::Steel).unwrap();
     let expected = 0.5 * (side(a, b, c.0, c.1)) * 0.0003 * 0.0003;
     let area = part.polygon.area();
-    assert!(
-        (area - expected).abs() / expected < 0.02,
-        "{area} vs {expected}"
-    );
+    assert_area_within(area, expected, 0.02);
 }
 
 #[test]
@@ -163,10 +162,7 @@ fn any_image_size_and_scale_works() {
     let part = part_from_png(&path, 0.1, Material::Plastic).unwrap();
     let area = part.polygon.area();
     let expected = std::f32::consts::PI * 0.02 * 0.02;
-    assert!(
-        (area - expected).abs() / expected < 0.01,
-        "{area} vs {expected}"
-    );
+    assert_area_within(area, expected, 0.01);
 }
 
 #[test]
