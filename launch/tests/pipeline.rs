@@ -211,10 +211,11 @@ fn assert_one_terminal_each(report: &graspline_recorder::report::Report, objects
 fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
     let run = Run::new("e2e");
     let up = run.up(&run.launch_file(200, "learned", 1));
-    up.wait(Duration::from_secs(900));
+    // What `up` said (a process it had to kill, say) is part of a failure.
+    let said = up.wait(Duration::from_secs(900));
     let recorded = graspline_recorder::report::read(&run.recording()).unwrap();
     let r = &recorded.report;
-    assert!(r.complete, "{r:?}");
+    assert!(r.complete, "{r:?}\n{said}");
     assert_one_terminal_each(r, 200);
     // Every stage dropped some and some were accepted: all three steps ran.
     assert!(r.accepted > 0);
