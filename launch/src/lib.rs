@@ -100,6 +100,8 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
     };
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
+        // A stage's stderr is its log file: colour codes only on a terminal.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),

@@ -586,7 +586,9 @@ impl Supervisor {
                 &[Role::Lowering, Role::Closing, Role::Lifting][..],
                 Duration::from_secs(15),
             ),
-            (&[Role::Recorder][..], Duration::from_secs(15)),
+            // The recorder writes what it heard before the stop however
+            // long its queue is, and a killed one leaves no summary.
+            (&[Role::Recorder][..], Duration::from_secs(60)),
         ] {
             for p in self.procs.iter_mut().filter(|p| roles.contains(&p.role)) {
                 p.retiring = true;

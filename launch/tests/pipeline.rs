@@ -65,12 +65,32 @@ out = "{out}"
             .arg("--until-done")
             .arg("--logs")
             .arg(self.dir.join("logs"))
+            // The recorder says in its log when it heard the stop and when
+            // its file was finished: what an unfinished recording needs.
+            .env("RUST_LOG", "warn,graspline_recorder=info")
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
         Up(Some(child))
+    }
+
+    /// What the recorder processes wrote to their logs.
+    fn recorder_logs(&self) -> String {
+        let mut text = String::new();
+        for entry in std::fs::read_dir(self.dir.join("logs"))
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if name.starts_with("recorder") {
+                let log = std::fs::read_to_string(entry.path()).unwrap_or_default();
+                text.push_str(&format!("--- {name}\n{log}"));
+            }
+        }
+        text
     }
 
     fn bus(&self) -> Bus {
@@ -215,7 +235,7 @@ fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
     let said = up.wait(Duration::from_secs(900));
     let recorded = graspline_recorder::report::read(&run.recording()).unwrap();
     let r = &recorded.report;
-    assert!(r.complete, "{r:?}\n{said}");
+    assert!(r.complete, "{r:?}\n{said}\n{}", run.recorder_logs());
     assert_one_terminal_each(r, 200);
     // Every stage dropped some and some were accepted: all three steps ran.
     assert!(r.accepted > 0);

@@ -63,7 +63,8 @@ pub struct RecordReport {
     pub undecodable: u64,
 }
 
-/// How long a stopping recorder keeps taking messages at most.
+/// How long after the stop a recorder still takes newly heard messages
+/// (those heard before it are all written).
 const STOP_GRACE: Duration = Duration::from_secs(2);
 
 /// How often a chunk is closed and flushed.
@@ -227,9 +228,16 @@ pub fn record(
     let mut sequence = 0u32;
     let mut last_flush = Instant::now();
     let mut stopping_since: Option<Instant> = None;
+    let mut stopped_at_ns = u64::MAX;
+    let mut last_heard_ns = 0;
     loop {
         if stopping_since.is_none() && stop.is_set() {
+            tracing::info!(
+                messages = report.messages,
+                "stop asked: taking what is still queued"
+            );
             stopping_since = Some(Instant::now());
+            stopped_at_ns = now_ns();
         }
         let wait = if stopping_since.is_some() {
             Duration::from_millis(200)
@@ -238,6 +246,7 @@ pub fn record(
         };
         match rx.recv_timeout(wait) {
             Ok((i, t, bytes)) => {
+                last_heard_ns = t;
                 let (suffix, kind) = topics::ALL[i];
                 let Ok(value) = message_json(kind, &bytes) else {
                     report.undecodable += 1;
@@ -316,9 +325,10 @@ pub fn record(
             }
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         }
-        // Peers on other hosts may go on beating for ever: past a grace
-        // period after the stop, what still arrives is not this run's.
-        if stopping_since.is_some_and(|t| t.elapsed() > STOP_GRACE) {
+        // Peers on other hosts may go on beating for ever: what is heard
+        // a grace period after the stop is not this run's. What was heard
+        // before it is written however long the queue takes to drain.
+        if last_heard_ns > stopped_at_ns.saturating_add(STOP_GRACE.as_nanos() as u64) {
             break;
         }
         if last_flush.elapsed() >= FLUSH_EVERY {
@@ -326,10 +336,19 @@ pub fn record(
             last_flush = Instant::now();
         }
     }
+    // The file is finished before the pumps are waited for: nothing they
+    // hear now is written, and a pump slow to wake must not hold back the
+    // summary (a recorder killed before `finish` leaves a file without one).
+    tracing::info!(
+        messages = report.messages,
+        after_stop_ms = stopping_since.map(|t| t.elapsed().as_millis()),
+        "finishing the file"
+    );
+    writer.finish().map_err(mc)?;
+    tracing::info!("file finished");
     quit.store(true, Ordering::Relaxed);
     for p in pumps {
         let _ = p.join();
     }
-    writer.finish().map_err(mc)?;
     Ok(report)
 }

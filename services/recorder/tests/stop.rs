@@ -1,0 +1,133 @@
+//! The recorder's stop, in-process on iceoryx2: what was heard before the
+//! stop is written and the file is finished; a peer that goes on
+//! publishing after it does not keep the recorder open.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use graspline_bus::{Bus, BusConfig};
+use graspline_pipeline::StopFlag;
+use graspline_proto::{Root, fixtures, topics};
+use graspline_recorder::{RecordError, RecordReport, record, report};
+
+/// A root and folder of the test's own, removed with it.
+struct Scratch {
+    config: BusConfig,
+    dir: PathBuf,
+}
+
+impl Scratch {
+    fn new(tag: &str) -> Self {
+        let root = format!("t{}-rec-{tag}", std::process::id());
+        let dir = std::env::temp_dir().join(format!("graspline-{root}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let config = BusConfig {
+            root: Root::new(&root).unwrap(),
+            ..BusConfig::default()
+        };
+        Self { config, dir }
+    }
+
+    fn recording(&self) -> PathBuf {
+        self.dir.join("run.mcap")
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        Bus::remove_root_leftovers(&self.config);
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+/// A recorder on its own bus node and thread.
+fn start(
+    config: &BusConfig,
+    path: &Path,
+    stop: &StopFlag,
+) -> JoinHandle<Result<RecordReport, RecordError>> {
+    let (config, path, stop) = (config.clone(), path.to_owned(), stop.clone());
+    std::thread::spawn(move || {
+        let bus = Bus::open(&config, "recorder").unwrap();
+        record(&bus, &path, &stop, false)
+    })
+}
+
+/// Joins the recorder, failing rather than hanging if it never returns.
+fn join(recorder: JoinHandle<Result<RecordReport, RecordError>>) -> RecordReport {
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || tx.send(recorder.join()));
+    rx.recv_timeout(Duration::from_secs(120))
+        .expect("the recorder returns after the stop")
+        .expect("the recorder thread does not panic")
+        .expect("the recording succeeds")
+}
+
+#[test]
+fn everything_heard_before_the_stop_is_in_a_finished_file() {
+    let scratch = Scratch::new("all");
+    let stop = StopFlag::new();
+    let recorder = start(&scratch.config, &scratch.recording(), &stop);
+    {
+        let bus = Bus::open(&scratch.config, "peer").unwrap();
+        // Images are the slowest messages to write (JSON, base64), so the
+        // recorder's queue is still long when the stop comes: a recorder
+        // that cut the queue 2 s after the stop wrote 2,065 of these.
+        let objects = bus.publisher(topics::OBJECTS).unwrap();
+        objects
+            .wait_for_subscriber(Duration::from_secs(60))
+            .unwrap();
+        for seq in 0..3000 {
+            objects.publish(&fixtures::object_image(seq)).unwrap();
+        }
+        stop.stop();
+        let returned = join(recorder);
+        assert_eq!(returned.messages, 3000, "{returned:?}");
+    }
+    let recorded = report::read(&scratch.recording()).unwrap();
+    assert!(recorded.report.complete, "{:?}", recorded.report);
+    assert_eq!(recorded.report.channels["/objects"], 3000);
+}
+
+#[test]
+fn a_peer_that_goes_on_publishing_does_not_hold_the_stop() {
+    let scratch = Scratch::new("beat");
+    let stop = StopFlag::new();
+    let recorder = start(&scratch.config, &scratch.recording(), &stop);
+    let quit = Arc::new(AtomicBool::new(false));
+    let config = scratch.config.clone();
+    let (ready_tx, ready) = mpsc::channel();
+    let peer = {
+        let quit = Arc::clone(&quit);
+        std::thread::spawn(move || {
+            let bus = Bus::open(&config, "peer").unwrap();
+            let dropped = bus.publisher(topics::DROPPED).unwrap();
+            dropped
+                .wait_for_subscriber(Duration::from_secs(60))
+                .unwrap();
+            let mut seq = 0;
+            while !quit.load(Ordering::Relaxed) {
+                dropped.publish(&fixtures::drop_event(seq, 0)).unwrap();
+                if seq == 100 {
+                    ready_tx.send(()).unwrap();
+                }
+                seq += 1;
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        })
+    };
+    ready.recv_timeout(Duration::from_secs(60)).unwrap();
+    stop.stop();
+    let returned = join(recorder);
+    quit.store(true, Ordering::Relaxed);
+    peer.join().unwrap();
+    assert!(returned.messages > 100, "{returned:?}");
+    assert!(report::read(&scratch.recording()).unwrap().report.complete);
+}
