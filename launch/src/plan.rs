@@ -33,6 +33,7 @@ use graspline_proto::{
     Outcome, PhysicalParams, Stage, Terminal, topics,
 };
 use graspline_recorder::overlay::{Mark, draw};
+use graspline_sim::load::PartColour;
 use serde_json::json;
 
 use crate::launchfile::LaunchFile;
@@ -58,15 +59,42 @@ impl MaterialArg {
     }
 }
 
+/// Which pixels of the mask are the part (`--part`).
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum PartColourArg {
+    /// White on black, or black on white with white all round the border
+    /// (where both colours touch the border, white, with a warning).
+    Auto,
+    /// The white (or opaque) pixels.
+    White,
+    /// The black (or transparent) pixels: a dark part that reaches the
+    /// edge of a light sheet.
+    Black,
+}
+
+impl From<PartColourArg> for PartColour {
+    fn from(arg: PartColourArg) -> Self {
+        match arg {
+            PartColourArg::Auto => PartColour::Auto,
+            PartColourArg::White => PartColour::White,
+            PartColourArg::Black => PartColour::Black,
+        }
+    }
+}
+
 #[derive(clap::Args)]
 pub struct PlanArgs {
     /// Top-view mask of the part (PNG, any size; part white on black, it
     /// may touch the edge; black on white with white all round; or opaque
-    /// on transparent; specks under 1 % of the part are ignored).
+    /// on transparent; --part black for a dark part that reaches the edge
+    /// of a light sheet; specks under 1 % of the part are ignored).
     pub image: PathBuf,
     /// Scale of the image, millimetres per pixel.
     #[arg(long, default_value_t = 2.0)]
     pub mm_per_px: f32,
+    /// Which pixels are the part.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub part: PartColourArg,
     /// Material of the part.
     #[arg(long, value_enum, default_value = "steel")]
     pub material: MaterialArg,
@@ -124,13 +152,14 @@ impl Prepared {
 pub fn prepare(
     path: &Path,
     mm_per_px: f32,
+    colour: PartColour,
     physics: PhysicalParams,
     id: ObjectId,
 ) -> anyhow::Result<Prepared> {
     if let Some(why) = physics.problem() {
         anyhow::bail!("{}: part physics: {why}", path.display());
     }
-    let mut part = graspline_sim::load::part_from_png(path, mm_per_px, physics.material)?;
+    let mut part = graspline_sim::load::part_from_png(path, mm_per_px, physics.material, colour)?;
     part.physics = physics;
     let (w, h) = image::image_dimensions(path)
         .with_context(|| format!("{}: reading the image size", path.display()))?;
@@ -406,7 +435,13 @@ impl PlanArgs {
 
 pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     let config = args.bus.to_config()?;
-    let prepared = prepare(&args.image, args.mm_per_px, args.physics(), request_id())?;
+    let prepared = prepare(
+        &args.image,
+        args.mm_per_px,
+        args.part.into(),
+        args.physics(),
+        request_id(),
+    )?;
     let bus =
         Bus::open(&config, &format!("plan-{}", std::process::id())).context("joining the bus")?;
     let timeout = Duration::from_secs(args.timeout);

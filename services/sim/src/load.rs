@@ -144,19 +144,39 @@ fn simplify(points: &[Point], tolerance: Real) -> Vec<Point> {
     out
 }
 
+/// Which pixels of a mask are the part.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PartColour {
+    /// White on black; black on white where white runs all round the
+    /// border. Where both colours touch the border the image does not
+    /// say, and the white pixels are taken (with a warning).
+    #[default]
+    Auto,
+    /// The white (or opaque) pixels.
+    White,
+    /// The black (or transparent) pixels.
+    Black,
+}
+
 /// Loads a part from a top-view mask of any size at `mm_per_px`
 /// millimetres per pixel: black and white (within 16 grey levels), the
 /// part white on black (it may touch the image's edge: a tight crop), or
 /// black on white where white runs all round the border, or the opaque
-/// pixels of an image with a transparent background. Specks (pieces and
-/// holes under 1 % of the part's area) are ignored with a warning.
+/// pixels of an image with a transparent background; `colour` says which
+/// where the image does not. Specks (pieces and holes under 1 % of the
+/// part's area) are ignored with a warning.
 ///
 /// A traced contour runs through the centres of the boundary pixels, half
 /// a pixel inside the true edge (1 mm a side at 2 mm/px: too much for a
 /// gripper opening). The mask is therefore traced at `k` times its size
 /// (k = 4 while that stays under 16 M pixels), which leaves 1/(2k) px,
 /// and the outline is simplified to within half an original pixel.
-pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result<Part, LoadError> {
+pub fn part_from_png(
+    path: &Path,
+    mm_per_px: Real,
+    material: Material,
+    colour: PartColour,
+) -> Result<Part, LoadError> {
     let name = path.display().to_string();
     if !(mm_per_px.is_finite() && mm_per_px > 0.0) {
         return Err(LoadError::BadScale {
@@ -187,7 +207,7 @@ pub fn part_from_png(path: &Path, mm_per_px: Real, material: Material) -> Result
     } else {
         image.to_luma8()
     };
-    part_from_grey(name, &grey, mm_per_px, material)
+    part_from_grey(name, &grey, mm_per_px, material, colour)
 }
 
 /// A part from an object mask as it travels on the bus: what the
@@ -205,6 +225,7 @@ pub fn part_from_mask(
         &grey,
         m_per_px * 1000.0,
         physics.material,
+        PartColour::White,
     )?;
     part.physics = physics;
     Ok(part)
@@ -215,6 +236,7 @@ fn part_from_grey(
     grey: &image::GrayImage,
     mm_per_px: Real,
     material: Material,
+    colour: PartColour,
 ) -> Result<Part, LoadError> {
     if !(mm_per_px.is_finite() && mm_per_px > 0.0) {
         return Err(LoadError::BadScale {
@@ -239,15 +261,31 @@ fn part_from_grey(
         return Err(LoadError::Empty { path: name });
     }
     let white_at = |x: u32, y: u32| grey.get_pixel(x, y).0[0] >= 128;
-    // A black part on a white sheet shows white all round the border. A
-    // white part cropped tightly owns some of its border (a cropped
-    // rectangle all of it): taking the border's majority colour for the
-    // background would read such a part inside out.
-    let border_white = (0..w)
-        .flat_map(|x| [(x, 0), (x, h - 1)])
-        .chain((0..h).flat_map(|y| [(0, y), (w - 1, y)]))
-        .all(|(x, y)| white_at(x, y));
-    let invert = border_white && grey.enumerate_pixels().any(|(_, _, p)| p.0[0] < 128);
+    let invert = match colour {
+        PartColour::White => false,
+        PartColour::Black => true,
+        PartColour::Auto => {
+            // A black part on a white sheet shows white all round the
+            // border. A white part cropped tightly owns some of its border
+            // (a cropped rectangle all of it): taking the border's majority
+            // colour for the background would read such a part inside out.
+            let border = || {
+                (0..w)
+                    .flat_map(|x| [(x, 0), (x, h - 1)])
+                    .chain((0..h).flat_map(|y| [(0, y), (w - 1, y)]))
+            };
+            let border_white = border().all(|(x, y)| white_at(x, y));
+            if !border_white && border().any(|(x, y)| white_at(x, y)) {
+                // A cropped white part, or a black one that reaches the
+                // edge of a white sheet: only the user knows which.
+                tracing::warn!(
+                    "{name}: both colours touch the image's border; the white pixels are taken \
+                     for the part (`graspline plan --part black` reads the black ones)"
+                );
+            }
+            border_white && grey.enumerate_pixels().any(|(_, _, p)| p.0[0] < 128)
+        }
+    };
     let k = [4u32, 2, 1]
         .into_iter()
         .find(|k| (w * k + 2) as u64 * (h * k + 2) as u64 <= 16_000_000)

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use graspline_proto::Material;
-use graspline_sim::load::{LoadError, part_from_json, part_from_png};
+use graspline_sim::load::{LoadError, PartColour, part_from_json, part_from_png};
 use image::{GrayImage, Luma};
 use tempfile::TempDir;
 
@@ -56,7 +56,7 @@ fn a_15_x_30_px_rectangle_at_2_mm_per_px_is_a_3_x_6_cm_part() {
     let path = png(64, 64, |x, y| {
         (10..25).contains(&x) && (20..50).contains(&y)
     });
-    let part = part_from_png(&path, 2.0, Material::Steel).unwrap();
+    let part = part_from_png(&path, 2.0, Material::Steel, PartColour::Auto).unwrap();
     let (lo, hi) = part.polygon.bounds();
     let size = hi - lo;
     // Traced at 4x, the outline sits 1/8 px (0.25 mm) inside each edge.
@@ -78,9 +78,15 @@ fn a_15_x_30_px_rectangle_at_2_mm_per_px_is_a_3_x_6_cm_part() {
 #[test]
 fn a_black_part_on_white_and_a_part_on_a_transparent_background_load_alike() {
     let inside = |x: u32, y: u32| (10..25).contains(&x) && (20..50).contains(&y);
-    let white_on_black = part_from_png(&png(64, 64, inside), 2.0, Material::Steel).unwrap();
-    let black_on_white =
-        part_from_png(&png(64, 64, |x, y| !inside(x, y)), 2.0, Material::Steel).unwrap();
+    let white_on_black =
+        part_from_png(&png(64, 64, inside), 2.0, Material::Steel, PartColour::Auto).unwrap();
+    let black_on_white = part_from_png(
+        &png(64, 64, |x, y| !inside(x, y)),
+        2.0,
+        Material::Steel,
+        PartColour::Auto,
+    )
+    .unwrap();
     assert_eq!(white_on_black.polygon, black_on_white.polygon);
     let path = temp_path("alpha.png");
     image::RgbaImage::from_fn(64, 64, |x, y| {
@@ -88,15 +94,46 @@ fn a_black_part_on_white_and_a_part_on_a_transparent_background_load_alike() {
     })
     .save(&path)
     .unwrap();
-    let alpha = part_from_png(&path, 2.0, Material::Steel).unwrap();
+    let alpha = part_from_png(&path, 2.0, Material::Steel, PartColour::Auto).unwrap();
     assert_eq!(alpha.polygon, white_on_black.polygon);
+}
+
+#[test]
+fn a_black_part_reaching_the_edge_of_a_white_sheet_loads_when_its_colour_is_given() {
+    // A black bar across a white image and a black L cropped to its
+    // bounding box: both colours touch the border, so only the user knows
+    // which is the part. Read as white, the bar is two parts and the L a
+    // rectangle of sheet.
+    let bar = |x: u32, y: u32| (15..45).contains(&y) && x < 80;
+    let bar_png = png(80, 60, |x, y| !bar(x, y));
+    assert!(matches!(
+        part_from_png(&bar_png, 1.0, Material::Steel, PartColour::Auto),
+        Err(LoadError::SeveralParts { count: 2, .. })
+    ));
+    let part = part_from_png(&bar_png, 1.0, Material::Steel, PartColour::Black).unwrap();
+    let white_bar = part_from_png(&png(80, 60, bar), 1.0, Material::Steel, PartColour::White);
+    assert_eq!(part.polygon, white_bar.unwrap().polygon);
+    assert_area_within(part.polygon.area(), 0.08 * 0.03, 0.02);
+
+    let l = |x: u32, y: u32| x <= 20 || y >= 40;
+    let l_png = png(60, 60, |x, y| !l(x, y));
+    let sheet = part_from_png(&l_png, 1.0, Material::Steel, PartColour::Auto).unwrap();
+    assert_area_within(sheet.polygon.area(), 0.039 * 0.040, 0.02);
+    let part = part_from_png(&l_png, 1.0, Material::Steel, PartColour::Black).unwrap();
+    assert_area_within(part.polygon.area(), 0.06 * 0.06 - 0.039 * 0.040, 0.02);
 }
 
 #[test]
 fn a_part_cropped_to_the_image_edge_loads_whole() {
     // Cropped to its bounding box: a rectangle is the whole image, a disc
     // touches all four edges. Neither reads inside out or as nothing.
-    let rectangle = part_from_png(&png(15, 30, |_, _| true), 2.0, Material::Steel).unwrap();
+    let rectangle = part_from_png(
+        &png(15, 30, |_, _| true),
+        2.0,
+        Material::Steel,
+        PartColour::Auto,
+    )
+    .unwrap();
     let (lo, hi) = rectangle.polygon.bounds();
     let size = hi - lo;
     assert!(
@@ -108,7 +145,7 @@ fn a_part_cropped_to_the_image_edge_loads_whole() {
         let (dx, dy) = (x as f32 - 49.5, y as f32 - 49.5);
         dx * dx + dy * dy <= 50.0 * 50.0
     });
-    let area = part_from_png(&disc, 0.5, Material::Steel)
+    let area = part_from_png(&disc, 0.5, Material::Steel, PartColour::Auto)
         .unwrap()
         .polygon
         .area();
@@ -122,11 +159,17 @@ fn a_pixel_hanging_on_by_a_corner_and_specks_are_not_part_of_the_outline() {
     // a corner; traced with it the outline would pass twice through that
     // corner. A stray pixel elsewhere and a one-pixel hole are specks.
     let rectangle = |x: u32, y: u32| (10..30).contains(&x) && (10..20).contains(&y);
-    let plain = part_from_png(&png(40, 30, rectangle), 2.0, Material::Steel).unwrap();
+    let plain = part_from_png(
+        &png(40, 30, rectangle),
+        2.0,
+        Material::Steel,
+        PartColour::Auto,
+    )
+    .unwrap();
     let specked = png(40, 30, |x, y| {
         (rectangle(x, y) && (x, y) != (20, 15)) || (x, y) == (30, 20) || (x, y) == (2, 27)
     });
-    let part = part_from_png(&specked, 2.0, Material::Steel).unwrap();
+    let part = part_from_png(&specked, 2.0, Material::Steel, PartColour::Auto).unwrap();
     // Parting the corner notches it by a quarter of a pixel, which the
     // simplification (to within half a pixel) may carry along an edge.
     let (area, plain_area) = (part.polygon.area(), plain.polygon.area());
@@ -146,7 +189,7 @@ fn a_pixel_hanging_on_by_a_corner_and_specks_are_not_part_of_the_outline() {
         let (x, y) = (x as f32, y as f32);
         side(a, b, x, y) >= 0.0 && side(b, c, x, y) >= 0.0 && side(c, a, x, y) >= 0.0
     });
-    let part = part_from_png(&triangle, 0.3, Material::Steel).unwrap();
+    let part = part_from_png(&triangle, 0.3, Material::Steel, PartColour::Auto).unwrap();
     let expected = 0.5 * (side(a, b, c.0, c.1)) * 0.0003 * 0.0003;
     let area = part.polygon.area();
     assert_area_within(area, expected, 0.02);
@@ -159,7 +202,7 @@ fn any_image_size_and_scale_works() {
         let (dx, dy) = (x as f32 - 500.0, y as f32 - 350.0);
         dx * dx + dy * dy <= 200.0 * 200.0
     });
-    let part = part_from_png(&path, 0.1, Material::Plastic).unwrap();
+    let part = part_from_png(&path, 0.1, Material::Plastic, PartColour::Auto).unwrap();
     let area = part.polygon.area();
     let expected = std::f32::consts::PI * 0.02 * 0.02;
     assert_area_within(area, expected, 0.01);
@@ -171,7 +214,7 @@ fn bad_masks_are_refused_with_what_is_wrong() {
     GrayImage::from_fn(20, 20, |x, _| Luma([if x < 10 { 0 } else { 128 }]))
         .save(&grey)
         .unwrap();
-    let err = part_from_png(&grey, 2.0, Material::Steel).unwrap_err();
+    let err = part_from_png(&grey, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(
         matches!(
             err,
@@ -189,7 +232,7 @@ fn bad_masks_are_refused_with_what_is_wrong() {
 
     let empty = png(20, 20, |_, _| false);
     assert!(matches!(
-        part_from_png(&empty, 2.0, Material::Steel),
+        part_from_png(&empty, 2.0, Material::Steel, PartColour::Auto),
         Err(LoadError::Empty { .. })
     ));
 
@@ -197,7 +240,7 @@ fn bad_masks_are_refused_with_what_is_wrong() {
         (5..20).contains(&y) && ((5..20).contains(&x) || (35..50).contains(&x))
     });
     assert!(matches!(
-        part_from_png(&two, 2.0, Material::Steel),
+        part_from_png(&two, 2.0, Material::Steel, PartColour::Auto),
         Err(LoadError::SeveralParts { count: 2, .. })
     ));
 
@@ -206,11 +249,11 @@ fn bad_masks_are_refused_with_what_is_wrong() {
             && (5..35).contains(&y)
             && !((15..25).contains(&x) && (15..25).contains(&y))
     });
-    let err = part_from_png(&ring, 2.0, Material::Steel).unwrap_err();
+    let err = part_from_png(&ring, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(err.to_string().contains("has a hole"), "{err}");
 
     let big = png(80, 80, |x, y| (5..75).contains(&x) && (5..75).contains(&y));
-    let err = part_from_png(&big, 2.0, Material::Steel).unwrap_err();
+    let err = part_from_png(&big, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(
         err.to_string().contains("must fit a 100 mm square"),
         "{err}"
@@ -219,11 +262,11 @@ fn bad_masks_are_refused_with_what_is_wrong() {
     let junk = temp_path("junk.png");
     std::fs::write(&junk, b"not a png at all").unwrap();
     assert!(matches!(
-        part_from_png(&junk, 2.0, Material::Steel),
+        part_from_png(&junk, 2.0, Material::Steel, PartColour::Auto),
         Err(LoadError::Decode { .. })
     ));
     assert!(matches!(
-        part_from_png(&junk, 0.0, Material::Steel),
+        part_from_png(&junk, 0.0, Material::Steel, PartColour::Auto),
         Err(LoadError::BadScale { .. })
     ));
     // A JPEG's first bytes: a format the loader does not read.
@@ -233,13 +276,13 @@ fn bad_masks_are_refused_with_what_is_wrong() {
         [0xFF, 0xD8, 0xFF, 0xE0, 0, 16, b'J', b'F', b'I', b'F', 0],
     )
     .unwrap();
-    let err = part_from_png(&jpeg, 2.0, Material::Steel).unwrap_err();
+    let err = part_from_png(&jpeg, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(
         err.to_string().ends_with("give the mask as a PNG)"),
         "{err}"
     );
     let missing = temp_path("missing.png");
-    let err = part_from_png(&missing, 2.0, Material::Steel).unwrap_err();
+    let err = part_from_png(&missing, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(
         err.to_string().starts_with(&missing.display().to_string()),
         "{err}"
