@@ -185,9 +185,10 @@ pub fn record(
         .add_channel(ann, "/objects/annotations", "json", &Default::default())
         .map_err(mc)?;
 
-    // One raw subscriber per topic, all pumped into one channel; the
-    // subscribers push back on publishers rather than overflow, so under
-    // load the pipeline slows down instead of the recording losing events.
+    // One raw subscriber per topic, each pumped at once into one unbounded
+    // channel: a writer that falls behind queues in this process's memory
+    // rather than filling the bus's queues, where it would hold up (and
+    // after the stall limit fail) the stages' publishing.
     let (tx, rx) = mpsc::channel::<(usize, u64, Vec<u8>)>();
     let quit = Arc::new(AtomicBool::new(false));
     let mut pumps = Vec::new();
