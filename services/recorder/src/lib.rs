@@ -240,6 +240,17 @@ pub fn record(
             stopping_since = Some(Instant::now());
             stopped_at_ns = now_ns();
         }
+        // Peers on other hosts may go on beating for ever: what is heard
+        // a grace period after the stop is not this run's. What was heard
+        // before it is written however long the queue takes to drain.
+        // (Here, not after the message: skipped ones `continue`.)
+        if last_heard_ns > stopped_at_ns.saturating_add(STOP_GRACE.as_nanos() as u64) {
+            break;
+        }
+        if last_flush.elapsed() >= FLUSH_EVERY {
+            writer.flush().map_err(mc)?;
+            last_flush = Instant::now();
+        }
         let wait = if stopping_since.is_some() {
             Duration::from_millis(200)
         } else {
@@ -325,16 +336,6 @@ pub fn record(
                 }
             }
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
-        }
-        // Peers on other hosts may go on beating for ever: what is heard
-        // a grace period after the stop is not this run's. What was heard
-        // before it is written however long the queue takes to drain.
-        if last_heard_ns > stopped_at_ns.saturating_add(STOP_GRACE.as_nanos() as u64) {
-            break;
-        }
-        if last_flush.elapsed() >= FLUSH_EVERY {
-            writer.flush().map_err(mc)?;
-            last_flush = Instant::now();
         }
     }
     // The file is finished before the pumps are waited for: nothing they

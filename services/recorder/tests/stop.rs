@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use graspline_bus::{Bus, BusConfig};
 use graspline_pipeline::StopFlag;
-use graspline_proto::{Root, fixtures, topics};
+use graspline_proto::{Root, codec, fixtures, topics};
 use graspline_recorder::{RecordError, RecordReport, record, report};
 
 /// A root and folder of the test's own, removed with it.
@@ -40,8 +40,18 @@ impl Scratch {
 
 impl Drop for Scratch {
     fn drop(&mut self) {
+        // Every node of the root is gone by now: nothing may be left in
+        // shared memory (the per-root node counter is removed first).
         Bus::remove_root_leftovers(&self.config);
         if !std::thread::panicking() {
+            let prefix = format!("gl_{}_", self.config.root);
+            let left: Vec<String> = std::fs::read_dir("/dev/shm")
+                .unwrap()
+                .flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&prefix))
+                .collect();
+            assert!(left.is_empty(), "left in /dev/shm: {left:?}");
             let _ = std::fs::remove_dir_all(&self.dir);
         }
     }
@@ -97,7 +107,7 @@ fn everything_heard_before_the_stop_is_in_a_finished_file() {
 }
 
 #[test]
-fn a_peer_that_goes_on_publishing_does_not_hold_the_stop() {
+fn a_peer_that_goes_on_publishing_garbage_does_not_hold_the_stop() {
     let scratch = Scratch::new("beat");
     let stop = StopFlag::new();
     let recorder = start(&scratch.config, &scratch.recording(), &stop);
@@ -108,17 +118,28 @@ fn a_peer_that_goes_on_publishing_does_not_hold_the_stop() {
         let quit = Arc::clone(&quit);
         std::thread::spawn(move || {
             let bus = Bus::open(&config, "peer").unwrap();
-            let dropped = bus.publisher(topics::DROPPED).unwrap();
+            let name = format!("{}/{}", config.root, topics::DROPPED.suffix());
+            let dropped = bus.raw_publisher(&name).unwrap();
             dropped
                 .wait_for_subscriber(Duration::from_secs(60))
                 .unwrap();
-            let mut seq = 0;
+            // A hundred records, then only bytes that do not decode (the
+            // recorder counts and skips them) for as long as the test
+            // runs: the recorder is never quiet and writes nothing after
+            // the stop.
+            let event = codec::encode(&fixtures::drop_event(0, 0));
+            let mut sent = 0;
             while !quit.load(Ordering::Relaxed) {
-                dropped.publish(&fixtures::drop_event(seq, 0)).unwrap();
-                if seq == 100 {
+                let bytes: &[u8] = if sent < 100 {
+                    &event
+                } else {
+                    b"\xff not a message"
+                };
+                dropped.publish_bytes(bytes).unwrap();
+                sent += 1;
+                if sent == 100 {
                     ready_tx.send(()).unwrap();
                 }
-                seq += 1;
                 std::thread::sleep(Duration::from_millis(5));
             }
         })
@@ -128,6 +149,7 @@ fn a_peer_that_goes_on_publishing_does_not_hold_the_stop() {
     let returned = join(recorder);
     quit.store(true, Ordering::Relaxed);
     peer.join().unwrap();
-    assert!(returned.messages > 100, "{returned:?}");
+    assert_eq!(returned.messages, 100, "{returned:?}");
+    assert!(returned.undecodable > 0, "{returned:?}");
     assert!(report::read(&scratch.recording()).unwrap().report.complete);
 }
