@@ -157,13 +157,7 @@ impl Drop for Run {
             ..BusConfig::default()
         };
         Bus::remove_root_leftovers(&config);
-        let prefix = format!("gl_{}_", self.root);
-        let left: Vec<String> = std::fs::read_dir("/dev/shm")
-            .unwrap()
-            .flatten()
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| n.starts_with(&prefix))
-            .collect();
+        let left = Bus::shared_memory_files(&config);
         if !std::thread::panicking() {
             assert!(left.is_empty(), "left in /dev/shm: {left:?}");
             let _ = std::fs::remove_dir_all(&self.dir);

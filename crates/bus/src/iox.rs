@@ -33,6 +33,19 @@ fn file_prefix(config: &BusConfig) -> String {
     format!("gl_{}_", config.root.as_str().replace('/', "."))
 }
 
+/// A root's files in /dev/shm but its node counter.
+pub(crate) fn root_files(config: &BusConfig) -> Vec<String> {
+    let prefix = file_prefix(config);
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return Vec::new();
+    };
+    entries
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|f| f.starts_with(&prefix) && !f.ends_with(".global_mgmt"))
+        .collect()
+}
+
 /// Removes iceoryx2's per-prefix node counter of a root (16 bytes in
 /// /dev/shm that outlive the last node by design) once no node of the
 /// root is left, alive or dead. Returns whether it removed it.

@@ -154,6 +154,17 @@ impl Bus {
         config.transport == Transport::Iceoryx2 && iox::remove_root_counter(config)
     }
 
+    /// The files `config`'s root holds in shared memory now, the node
+    /// counter left out (zenoh: none): what a run whose processes have
+    /// all ended must not leave behind.
+    pub fn shared_memory_files(config: &BusConfig) -> Vec<String> {
+        if config.transport == Transport::Iceoryx2 {
+            iox::root_files(config)
+        } else {
+            Vec::new()
+        }
+    }
+
     /// Removes the shared-memory resources of nodes whose process died
     /// without cleaning up (iceoryx2 only; zenoh has none). Returns how many
     /// dead nodes were cleaned.

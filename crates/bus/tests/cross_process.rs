@@ -150,23 +150,9 @@ fn exchange(
 /// one exception is iceoryx2's 16-byte per-prefix node counter, persistent
 /// by design; it is removed here, which is safe with no process left.
 fn assert_shm_clean(root: &str) {
-    let prefix = format!("gl_{root}_");
-    let mut leftovers = Vec::new();
-    for entry in std::fs::read_dir("/dev/shm").expect("/dev/shm") {
-        let name = entry
-            .expect("dir entry")
-            .file_name()
-            .to_string_lossy()
-            .into_owned();
-        if !name.starts_with(&prefix) {
-            continue;
-        }
-        if name.ends_with(".global_mgmt") {
-            std::fs::remove_file(format!("/dev/shm/{name}")).expect("remove node counter");
-        } else {
-            leftovers.push(name);
-        }
-    }
+    let config = config(Transport::Iceoryx2, root);
+    Bus::remove_root_leftovers(&config);
+    let leftovers = Bus::shared_memory_files(&config);
     assert!(leftovers.is_empty(), "left in /dev/shm: {leftovers:?}");
 }
 
@@ -327,6 +313,18 @@ fn zenoh_peers_see_each_other_by_liveliness() {
         .collect();
     assert_eq!(names, ["stage-a", "stage-b"]);
     drop(bus_b);
+}
+
+#[test]
+fn a_root_lists_its_shared_memory_while_in_use_and_none_after() {
+    let config = config(Transport::Iceoryx2, &unique_root("files"));
+    {
+        let bus = Bus::open(&config, "solo").unwrap();
+        let _publisher = bus.publisher(topics::DROPPED).unwrap();
+        assert!(!Bus::shared_memory_files(&config).is_empty());
+    }
+    Bus::remove_root_leftovers(&config);
+    assert_eq!(Bus::shared_memory_files(&config), Vec::<String>::new());
 }
 
 #[test]

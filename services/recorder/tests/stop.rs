@@ -44,13 +44,7 @@ impl Drop for Scratch {
         // shared memory (the per-root node counter is removed first).
         Bus::remove_root_leftovers(&self.config);
         if !std::thread::panicking() {
-            let prefix = format!("gl_{}_", self.config.root);
-            let left: Vec<String> = std::fs::read_dir("/dev/shm")
-                .unwrap()
-                .flatten()
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(&prefix))
-                .collect();
+            let left = Bus::shared_memory_files(&self.config);
             assert!(left.is_empty(), "left in /dev/shm: {left:?}");
             let _ = std::fs::remove_dir_all(&self.dir);
         }
