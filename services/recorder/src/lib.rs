@@ -228,30 +228,29 @@ pub fn record(
     let mut pending = Pending::default();
     let mut sequence = 0u32;
     let mut last_flush = Instant::now();
-    let mut stopping_since: Option<Instant> = None;
-    let mut stopped_at_ns = u64::MAX;
+    // When the stop was seen, on the clock the pumps stamp messages with.
+    let mut stopped_at_ns: Option<u64> = None;
     let mut last_heard_ns = 0;
     loop {
-        if stopping_since.is_none() && stop.is_set() {
+        if stopped_at_ns.is_none() && stop.is_set() {
             tracing::info!(
                 messages = report.messages,
                 "stop asked: taking what is still queued"
             );
-            stopping_since = Some(Instant::now());
-            stopped_at_ns = now_ns();
+            stopped_at_ns = Some(now_ns());
         }
         // Peers on other hosts may go on beating for ever: what is heard
         // a grace period after the stop is not this run's. What was heard
         // before it is written however long the queue takes to drain.
         // (Here, not after the message: skipped ones `continue`.)
-        if last_heard_ns > stopped_at_ns.saturating_add(STOP_GRACE.as_nanos() as u64) {
+        if stopped_at_ns.is_some_and(|t| last_heard_ns > t + STOP_GRACE.as_nanos() as u64) {
             break;
         }
         if last_flush.elapsed() >= FLUSH_EVERY {
             writer.flush().map_err(mc)?;
             last_flush = Instant::now();
         }
-        let wait = if stopping_since.is_some() {
+        let wait = if stopped_at_ns.is_some() {
             Duration::from_millis(200)
         } else {
             Duration::from_millis(50)
@@ -331,7 +330,7 @@ pub fn record(
             Err(mpsc::RecvTimeoutError::Timeout) => {
                 // Stopping: once the queues have been quiet for a while,
                 // everything published before the stop is in.
-                if stopping_since.is_some() {
+                if stopped_at_ns.is_some() {
                     break;
                 }
             }
@@ -343,7 +342,7 @@ pub fn record(
     // summary (a recorder killed before `finish` leaves a file without one).
     tracing::info!(
         messages = report.messages,
-        after_stop_ms = stopping_since.map(|t| t.elapsed().as_millis()),
+        after_stop_ms = stopped_at_ns.map(|t| now_ns().saturating_sub(t) / 1_000_000),
         "finishing the file"
     );
     writer.finish().map_err(mc)?;
