@@ -39,6 +39,9 @@ pub struct Encoder {
 struct Conv {
     weight: Tensor,
     bias: Tensor,
+    /// The weight laid out as the matrix product reads it, where it no
+    /// longer changes ([`Encoder::frozen`]).
+    columns: Option<Tensor>,
     /// For each output pixel and kernel tap, the input pixel it reads.
     gather: Gather,
 }
@@ -73,6 +76,7 @@ impl Conv {
         Ok(Self {
             weight,
             bias,
+            columns: None,
             gather: Gather {
                 taps: taps.into(),
                 per_pixel: kernel * kernel,
@@ -90,17 +94,46 @@ impl Conv {
             .contiguous()?
             .apply_op1(self.gather.clone())?
             .reshape((n * out_pixels, k * k * cin))?;
-        let w = self
-            .weight
-            .permute((0, 2, 3, 1))?
-            .reshape((cout, k * k * cin))?;
+        let w = match &self.columns {
+            Some(w) => w.clone(),
+            None => self.columns_weight()?,
+        };
         cols.matmul(&w.t()?)?
             .broadcast_add(&self.bias)?
             .reshape((n, out_pixels, cout))
     }
 }
 
+impl Conv {
+    /// [out, in, k, k] to [out, (ky, kx, in)], the columns' order.
+    fn columns_weight(&self) -> candle_core::Result<Tensor> {
+        let (cout, cin, k, _) = self.weight.dims4()?;
+        self.weight
+            .permute((0, 2, 3, 1))?
+            .reshape((cout, k * k * cin))
+    }
+}
+
 impl Encoder {
+    /// A copy whose convolutions keep their weights in the matrix
+    /// product's layout instead of permuting them on every pass (that
+    /// strided copy took 4 % of a served Closing prediction, perf): for
+    /// serving, whose weights do not change. It does not follow later
+    /// changes to the variables, so training uses the encoder itself.
+    pub fn frozen(&self) -> candle_core::Result<Self> {
+        let convs = self
+            .convs
+            .iter()
+            .map(|c| {
+                Ok(Conv {
+                    columns: Some(c.columns_weight()?.contiguous()?.detach()),
+                    ..c.clone()
+                })
+            })
+            .collect::<candle_core::Result<_>>()?;
+        Ok(Self { convs })
+    }
+
     /// `width` channels in the first layer, reading `inputs` planes.
     pub fn new(vb: &VarBuilder<'_>, width: usize, inputs: usize) -> candle_core::Result<Self> {
         let w = width;
@@ -190,6 +223,14 @@ impl DensityNet {
         })
     }
 
+    /// A copy for serving: [`Encoder::frozen`].
+    pub fn frozen(&self) -> candle_core::Result<Self> {
+        Ok(Self {
+            encoder: self.encoder.frozen()?,
+            ..self.clone()
+        })
+    }
+
     /// Multiply-adds of one forward pass for one sample.
     pub fn multiply_adds(width: usize, shape: DensityNetShape) -> usize {
         Encoder::multiply_adds(width, shape.inputs)
@@ -210,6 +251,23 @@ impl DensityNet {
         }
         self.head.forward(&h)
     }
+}
+
+/// Most samples a served prediction runs through a network at once; a
+/// longer batch is cut into pieces ([`served_pieces`]). Thirty candidates' activations do
+/// not stay in a core's cache (the first layer's gathered columns alone
+/// are 6 MB a view), six do: the served Closing model takes 0.85x the
+/// time on a batch of 30 in pieces of 6 against one piece (4: 0.90x,
+/// 8: 0.89x; `cargo bench -p graspline-closing`, RESULTS.md). Each sample
+/// is computed on its own either way.
+pub const SERVED_PIECE: usize = 6;
+
+/// `items` in the fewest pieces of at most [`SERVED_PIECE`], as even as
+/// can be: a stage's chunk of 8 runs as 4 + 4, not 6 + 2 (pieces of two
+/// took 1.3x the time per sample of pieces of five, measured as above).
+pub fn served_pieces<T>(items: &[T]) -> impl Iterator<Item = &[T]> {
+    let (n, pieces) = (items.len(), items.len().div_ceil(SERVED_PIECE));
+    (0..pieces).map(move |k| &items[k * n / pieces..(k + 1) * n / pieces])
 }
 
 /// Samples `idx` of packed U8 images (N x 2 x 64 x 64) as an input tensor
@@ -315,6 +373,23 @@ mod tests {
             .unwrap()
             .to_scalar()
             .unwrap()
+    }
+
+    #[test]
+    fn serves_a_batch_in_even_pieces_of_at_most_six() {
+        let sizes = |n: usize| -> Vec<usize> {
+            let items: Vec<usize> = (0..n).collect();
+            let pieces: Vec<&[usize]> = served_pieces(&items).collect();
+            assert_eq!(pieces.concat(), items, "every item once, in order");
+            pieces.iter().map(|p| p.len()).collect()
+        };
+        assert_eq!(sizes(0), Vec::<usize>::new());
+        assert_eq!(sizes(1), [1]);
+        assert_eq!(sizes(6), [6]);
+        assert_eq!(sizes(7), [3, 4]);
+        assert_eq!(sizes(8), [4, 4]);
+        assert_eq!(sizes(30), [6; 5]);
+        assert_eq!(sizes(31), [5, 5, 5, 5, 5, 6]);
     }
 
     #[test]

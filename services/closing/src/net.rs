@@ -38,7 +38,9 @@ use graspline_camera::GripperView;
 use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
-use graspline_nets::encoder::{DensityNet, DensityNetShape, batch, densities_at, pack};
+use graspline_nets::encoder::{
+    DensityNet, DensityNetShape, batch, densities_at, pack, served_pieces,
+};
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS, mean_over_mirrors, mirrored, mixed};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
 use graspline_nets::{NetError, weights};
@@ -108,6 +110,12 @@ impl ClosingNet {
     /// channels in the first layer.
     pub fn new(vb: VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
         DensityNet::new(&vb, width, SHAPE).map(Self)
+    }
+
+    /// A copy for serving, its convolutions' weights laid out once
+    /// ([`graspline_nets::encoder::Encoder::frozen`]).
+    pub(crate) fn frozen(&self) -> candle_core::Result<Self> {
+        self.0.frozen().map(Self)
     }
 
     /// Multiply-adds of one forward pass for one candidate.
@@ -597,7 +605,7 @@ impl ClosingModel {
         } else {
             None
         };
-        Ok(Self::serving(net, refiner, device))
+        Self::serving(net, refiner, device)
     }
 
     /// Wraps a freshly trained network.
@@ -617,17 +625,21 @@ impl ClosingModel {
         } else {
             None
         };
-        Ok(Self::serving(net, refiner, device))
+        Self::serving(net, refiner, device)
     }
 
-    fn serving(net: ClosingNet, refiner: Option<ClosingRefiner>, device: Device) -> Self {
-        Self {
-            net,
-            refiner,
+    fn serving(
+        net: ClosingNet,
+        refiner: Option<ClosingRefiner>,
+        device: Device,
+    ) -> Result<Self, NetError> {
+        Ok(Self {
+            net: net.frozen()?,
+            refiner: refiner.map(|r| r.frozen()).transpose()?,
             views: Mirror::first(SERVED_VIEWS).to_vec(),
             refiner_views: Mirror::first(REFINED_VIEWS).to_vec(),
             device,
-        }
+        })
     }
 
     /// Averages each network's output over `views` instead of the served
@@ -714,16 +726,32 @@ impl ClosingModel {
     }
 
     /// The first network's output rows for samples `idx`, and the
-    /// refiner's correction of them where there is one.
+    /// refiner's correction of them where there is one, computed
+    /// a few samples at a time ([`served_pieces`]).
     fn rows(
         &self,
         bytes: &[u8],
         density: &[f32],
         idx: &[usize],
     ) -> Result<(Rows, Option<Rows>), NetError> {
-        if idx.is_empty() {
-            return Ok((Vec::new(), self.refiner.as_ref().map(|_| Vec::new())));
+        let mut first = Vec::with_capacity(idx.len());
+        let mut refined = self.refiner.as_ref().map(|_| Vec::with_capacity(idx.len()));
+        for piece in served_pieces(idx) {
+            let (f, r) = self.rows_of_piece(bytes, density, piece)?;
+            first.extend(f);
+            if let (Some(all), Some(r)) = (refined.as_mut(), r) {
+                all.extend(r);
+            }
         }
+        Ok((first, refined))
+    }
+
+    fn rows_of_piece(
+        &self,
+        bytes: &[u8],
+        density: &[f32],
+        idx: &[usize],
+    ) -> Result<(Rows, Option<Rows>), NetError> {
         let images = bytes.len() / (2 * SIDE * SIDE);
         let d = densities_at(density, idx, images, &self.device)?;
         let first = mean_over_mirrors(

@@ -63,6 +63,12 @@ impl ClosingRefiner {
         DensityNet::new(&vb, width, SHAPE).map(Self)
     }
 
+    /// A copy for serving, its convolutions' weights laid out once
+    /// ([`graspline_nets::encoder::Encoder::frozen`]).
+    pub(crate) fn frozen(&self) -> candle_core::Result<Self> {
+        self.0.frozen().map(Self)
+    }
+
     /// Multiply-adds of one forward pass for one candidate.
     pub fn multiply_adds(width: usize) -> usize {
         DensityNet::multiply_adds(width, SHAPE)

@@ -13,7 +13,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 pub use graspline_nets::confusion::Confusion;
 use graspline_nets::data::Split;
-use graspline_nets::encoder::{DensityNet, DensityNetShape, densities_at, pack};
+use graspline_nets::encoder::{DensityNet, DensityNetShape, densities_at, pack, served_pieces};
 use graspline_nets::mirror::{
     Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors,
 };
@@ -59,6 +59,12 @@ impl LiftingNet {
     /// Builds (or loads) the network of `width` first-layer channels.
     pub fn new(vb: VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
         DensityNet::new(&vb, width, SHAPE).map(Self)
+    }
+
+    /// A copy for serving, its convolutions' weights laid out once
+    /// ([`graspline_nets::encoder::Encoder::frozen`]).
+    pub(crate) fn frozen(&self) -> candle_core::Result<Self> {
+        self.0.frozen().map(Self)
     }
 
     /// Multiply-adds of one forward pass for one candidate.
@@ -181,22 +187,22 @@ impl LiftingModel {
         let vb = weights::load(path, &device)?;
         let net =
             LiftingNet::new(vb, width).map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
-        Ok(Self::serving(net, device))
+        Self::serving(net, device)
     }
 
     /// Wraps a freshly trained network.
     pub fn from_vars(vars: &VarMap, width: usize) -> Result<Self, NetError> {
         let device = Device::Cpu;
         let net = LiftingNet::new(VarBuilder::from_varmap(vars, DType::F32, &device), width)?;
-        Ok(Self::serving(net, device))
+        Self::serving(net, device)
     }
 
-    fn serving(net: LiftingNet, device: Device) -> Self {
-        Self {
-            net,
+    fn serving(net: LiftingNet, device: Device) -> Result<Self, NetError> {
+        Ok(Self {
+            net: net.frozen()?,
             views: Mirror::first(SERVED_VIEWS).to_vec(),
             device,
-        }
+        })
     }
 
     /// Averages each prediction's logit over `views` instead of the served
@@ -227,16 +233,27 @@ impl LiftingModel {
     }
 
     /// Probabilities for samples `idx` of packed U8 images with per-sample
-    /// `density` (indexed like the images).
+    /// `density` (indexed like the images), computed a few samples at a
+    /// time ([`served_pieces`]).
     pub fn predict_bytes(
         &self,
         bytes: &[u8],
         density: &[f32],
         idx: &[usize],
     ) -> Result<Vec<f32>, NetError> {
-        if idx.is_empty() {
-            return Ok(Vec::new());
+        let mut p = Vec::with_capacity(idx.len());
+        for piece in served_pieces(idx) {
+            p.extend(self.predict_piece(bytes, density, piece)?);
         }
+        Ok(p)
+    }
+
+    fn predict_piece(
+        &self,
+        bytes: &[u8],
+        density: &[f32],
+        idx: &[usize],
+    ) -> Result<Vec<f32>, NetError> {
         let images = bytes.len() / (2 * SIDE * SIDE);
         let d = densities_at(density, idx, images, &self.device)?;
         // Staying is the same in every mirror: the logit needs no mapping back.
