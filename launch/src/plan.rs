@@ -5,6 +5,9 @@
 //! The JSON (stable; `"format": "graspline-plan/1"`):
 //! - `image`: `{"width", "height"}` of the input image in pixels, and
 //!   `m_per_px`: its scale;
+//! - `part_pixels`: which of its pixels were read as the part ("white" |
+//!   "black", or "opaque" | "transparent" for an image with a transparent
+//!   background; what `--part auto` decided);
 //! - `frame`: pixel (u, v) has u right and v down, pixel centres at
 //!   integers; metres are `((u + 0.5) * m_per_px, (v + 0.5) * m_per_px)`
 //!   from the image's top-left corner; angles are radians from +u towards
@@ -33,7 +36,7 @@ use graspline_proto::{
     Outcome, PhysicalParams, Stage, Terminal, topics,
 };
 use graspline_recorder::overlay::{Mark, draw};
-use graspline_sim::load::PartColour;
+use graspline_sim::load::{PartColour, PartPixels};
 use serde_json::json;
 
 use crate::launchfile::LaunchFile;
@@ -123,6 +126,8 @@ pub struct Prepared {
     pub input_size: (u32, u32),
     /// Input scale, m per px.
     pub input_m_per_px: Real,
+    /// Which of the input's pixels were read as the part.
+    pub part_pixels: PartPixels,
     /// Pipeline metres minus input metres.
     pub offset_m: Vector,
 }
@@ -159,7 +164,8 @@ pub fn prepare(
     if let Some(why) = physics.problem() {
         anyhow::bail!("{}: part physics: {why}", path.display());
     }
-    let mut part = graspline_sim::load::part_from_png(path, mm_per_px, physics.material, colour)?;
+    let (mut part, part_pixels) =
+        graspline_sim::load::part_from_png(path, mm_per_px, physics.material, colour)?;
     part.physics = physics;
     let (w, h) = image::image_dimensions(path)
         .with_context(|| format!("{}: reading the image size", path.display()))?;
@@ -193,6 +199,7 @@ pub fn prepare(
         object,
         input_size: (w, h),
         input_m_per_px: mm_per_px / 1000.0,
+        part_pixels,
         offset_m: offset,
     })
 }
@@ -365,6 +372,7 @@ pub fn plan_json(p: &Prepared, rows: &[Row], geometry: &GripperGeometry) -> serd
         "format": "graspline-plan/1",
         "image": {"width": p.input_size.0, "height": p.input_size.1},
         "m_per_px": p.input_m_per_px,
+        "part_pixels": p.part_pixels.as_str(),
         "frame": "pixel (u, v): u right, v down, centres at integers; metres ((u + 0.5) * m_per_px, (v + 0.5) * m_per_px) from the top-left corner; theta in rad from +u towards +v",
         "physics": {
             "material": format!("{:?}", physics.material).to_lowercase(),
@@ -537,5 +545,9 @@ fn print_table(p: &Prepared, rows: &[Row]) {
             reason
         );
     }
-    println!("{accepted} of {} candidates accepted", rows.len());
+    println!(
+        "{accepted} of {} candidates accepted (the part: the image's {} pixels)",
+        rows.len(),
+        p.part_pixels.as_str()
+    );
 }

@@ -233,13 +233,17 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
         String::from_utf8_lossy(&out.stderr)
     );
     let table = String::from_utf8_lossy(&out.stdout);
-    assert!(table.contains("candidates accepted"), "{table}");
+    assert!(
+        table.contains("candidates accepted (the part: the image's white pixels)"),
+        "{table}"
+    );
     let plan: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json_path).unwrap()).unwrap();
     assert_eq!(plan["format"], "graspline-plan/1");
     assert_eq!(plan["image"]["width"], 40);
     assert_eq!(plan["image"]["height"], 110);
     assert_eq!(plan["m_per_px"].as_f64().unwrap() as f32, 0.001);
+    assert_eq!(plan["part_pixels"], "white");
     assert_eq!(plan["physics"]["material"], "aluminium");
     let candidates = plan["candidates"].as_array().unwrap();
     assert!(candidates.len() >= 10, "{}", candidates.len());

@@ -158,6 +158,32 @@ pub enum PartColour {
     Black,
 }
 
+/// Which pixels of a mask were read as the part: what `--part auto`
+/// decided, for the plan's JSON and table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PartPixels {
+    /// The white pixels of a mask without transparency.
+    White,
+    /// Its black pixels.
+    Black,
+    /// The opaque pixels of a mask with a transparent background.
+    Opaque,
+    /// Its transparent pixels.
+    Transparent,
+}
+
+impl PartPixels {
+    /// The name the plan's JSON gives.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::White => "white",
+            Self::Black => "black",
+            Self::Opaque => "opaque",
+            Self::Transparent => "transparent",
+        }
+    }
+}
+
 /// Loads a part from a top-view mask of any size at `mm_per_px`
 /// millimetres per pixel: black and white (within 16 grey levels), the
 /// part white on black (it may touch the image's edge: a tight crop), or
@@ -176,7 +202,7 @@ pub fn part_from_png(
     mm_per_px: Real,
     material: Material,
     colour: PartColour,
-) -> Result<Part, LoadError> {
+) -> Result<(Part, PartPixels), LoadError> {
     let name = path.display().to_string();
     if !(mm_per_px.is_finite() && mm_per_px > 0.0) {
         return Err(LoadError::BadScale {
@@ -200,14 +226,22 @@ pub fn part_from_png(
     // `part_from_grey` tells a white part on black from a black one on
     // white.
     let rgba = image.to_rgba8();
-    let grey = if image.color().has_alpha() && rgba.pixels().any(|p| p.0[3] < 255) {
+    let alpha = image.color().has_alpha() && rgba.pixels().any(|p| p.0[3] < 255);
+    let grey = if alpha {
         image::GrayImage::from_fn(rgba.width(), rgba.height(), |x, y| {
             image::Luma([rgba.get_pixel(x, y).0[3]])
         })
     } else {
         image.to_luma8()
     };
-    part_from_grey(name, &grey, mm_per_px, material, colour)
+    let (part, black) = part_from_grey(name, &grey, mm_per_px, material, colour)?;
+    let pixels = match (alpha, black) {
+        (false, false) => PartPixels::White,
+        (false, true) => PartPixels::Black,
+        (true, false) => PartPixels::Opaque,
+        (true, true) => PartPixels::Transparent,
+    };
+    Ok((part, pixels))
 }
 
 /// A part from an object mask as it travels on the bus: what the
@@ -220,7 +254,7 @@ pub fn part_from_mask(
     let grey = image::GrayImage::from_fn(mask.width(), mask.height(), |u, v| {
         image::Luma([if mask.get(u, v) { 255 } else { 0 }])
     });
-    let mut part = part_from_grey(
+    let (mut part, _) = part_from_grey(
         "object image".into(),
         &grey,
         m_per_px * 1000.0,
@@ -231,13 +265,14 @@ pub fn part_from_mask(
     Ok(part)
 }
 
+/// The part and whether its pixels were the black ones.
 fn part_from_grey(
     name: String,
     grey: &image::GrayImage,
     mm_per_px: Real,
     material: Material,
     colour: PartColour,
-) -> Result<Part, LoadError> {
+) -> Result<(Part, bool), LoadError> {
     if !(mm_per_px.is_finite() && mm_per_px > 0.0) {
         return Err(LoadError::BadScale {
             path: name,
@@ -359,11 +394,14 @@ fn part_from_grey(
         .collect();
     let polygon = Polygon::new(outline, &ShapeLimits::default())
         .map_err(|error| LoadError::Shape { path: name, error })?;
-    Ok(Part {
-        family: None,
-        polygon,
-        physics: PhysicalParams::preset(material),
-    })
+    Ok((
+        Part {
+            family: None,
+            polygon,
+            physics: PhysicalParams::preset(material),
+        },
+        invert,
+    ))
 }
 
 /// Pieces and holes under this share of the part's area are specks.

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use graspline_proto::Material;
-use graspline_sim::load::{LoadError, PartColour, part_from_json, part_from_png};
+use graspline_sim::load::{LoadError, PartColour, PartPixels, part_from_json, part_from_png};
 use image::{GrayImage, Luma};
 use tempfile::TempDir;
 
@@ -56,7 +56,7 @@ fn a_15_x_30_px_rectangle_at_2_mm_per_px_is_a_3_x_6_cm_part() {
     let path = png(64, 64, |x, y| {
         (10..25).contains(&x) && (20..50).contains(&y)
     });
-    let part = part_from_png(&path, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    let (part, _) = part_from_png(&path, 2.0, Material::Steel, PartColour::Auto).unwrap();
     let (lo, hi) = part.polygon.bounds();
     let size = hi - lo;
     // Traced at 4x, the outline sits 1/8 px (0.25 mm) inside each edge.
@@ -78,15 +78,21 @@ fn a_15_x_30_px_rectangle_at_2_mm_per_px_is_a_3_x_6_cm_part() {
 #[test]
 fn a_black_part_on_white_and_a_part_on_a_transparent_background_load_alike() {
     let inside = |x: u32, y: u32| (10..25).contains(&x) && (20..50).contains(&y);
-    let white_on_black =
+    let (white_on_black, pixels) =
         part_from_png(&png(64, 64, inside), 2.0, Material::Steel, PartColour::Auto).unwrap();
-    let black_on_white = part_from_png(
+    assert_eq!(pixels, PartPixels::White);
+    let (black_on_white, pixels) = part_from_png(
         &png(64, 64, |x, y| !inside(x, y)),
         2.0,
         Material::Steel,
         PartColour::Auto,
     )
     .unwrap();
+    assert_eq!(
+        pixels,
+        PartPixels::Black,
+        "auto reads a white sheet's black part"
+    );
     assert_eq!(white_on_black.polygon, black_on_white.polygon);
     let path = temp_path("alpha.png");
     image::RgbaImage::from_fn(64, 64, |x, y| {
@@ -94,8 +100,19 @@ fn a_black_part_on_white_and_a_part_on_a_transparent_background_load_alike() {
     })
     .save(&path)
     .unwrap();
-    let alpha = part_from_png(&path, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    let (alpha, pixels) = part_from_png(&path, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    assert_eq!(pixels, PartPixels::Opaque);
     assert_eq!(alpha.polygon, white_on_black.polygon);
+    // A hole cut in an opaque sheet.
+    let cut = temp_path("cut.png");
+    image::RgbaImage::from_fn(64, 64, |x, y| {
+        image::Rgba([200, 30, 30, if inside(x, y) { 0 } else { 255 }])
+    })
+    .save(&cut)
+    .unwrap();
+    let (hole, pixels) = part_from_png(&cut, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    assert_eq!(pixels, PartPixels::Transparent);
+    assert_eq!(hole.polygon, white_on_black.polygon);
 }
 
 #[test]
@@ -110,16 +127,22 @@ fn a_black_part_reaching_the_edge_of_a_white_sheet_loads_when_its_colour_is_give
         part_from_png(&bar_png, 1.0, Material::Steel, PartColour::Auto),
         Err(LoadError::SeveralParts { count: 2, .. })
     ));
-    let part = part_from_png(&bar_png, 1.0, Material::Steel, PartColour::Black).unwrap();
+    let (part, pixels) = part_from_png(&bar_png, 1.0, Material::Steel, PartColour::Black).unwrap();
+    assert_eq!(pixels, PartPixels::Black);
     let white_bar = part_from_png(&png(80, 60, bar), 1.0, Material::Steel, PartColour::White);
-    assert_eq!(part.polygon, white_bar.unwrap().polygon);
+    assert_eq!(part.polygon, white_bar.unwrap().0.polygon);
     assert_area_within(part.polygon.area(), 0.08 * 0.03, 0.02);
 
     let l = |x: u32, y: u32| x <= 20 || y >= 40;
     let l_png = png(60, 60, |x, y| !l(x, y));
-    let sheet = part_from_png(&l_png, 1.0, Material::Steel, PartColour::Auto).unwrap();
+    let (sheet, pixels) = part_from_png(&l_png, 1.0, Material::Steel, PartColour::Auto).unwrap();
+    assert_eq!(
+        pixels,
+        PartPixels::White,
+        "auto takes white where both touch the border"
+    );
     assert_area_within(sheet.polygon.area(), 0.039 * 0.040, 0.02);
-    let part = part_from_png(&l_png, 1.0, Material::Steel, PartColour::Black).unwrap();
+    let (part, _) = part_from_png(&l_png, 1.0, Material::Steel, PartColour::Black).unwrap();
     assert_area_within(part.polygon.area(), 0.06 * 0.06 - 0.039 * 0.040, 0.02);
 }
 
@@ -127,13 +150,14 @@ fn a_black_part_reaching_the_edge_of_a_white_sheet_loads_when_its_colour_is_give
 fn a_part_cropped_to_the_image_edge_loads_whole() {
     // Cropped to its bounding box: a rectangle is the whole image, a disc
     // touches all four edges. Neither reads inside out or as nothing.
-    let rectangle = part_from_png(
+    let (rectangle, pixels) = part_from_png(
         &png(15, 30, |_, _| true),
         2.0,
         Material::Steel,
         PartColour::Auto,
     )
     .unwrap();
+    assert_eq!(pixels, PartPixels::White);
     let (lo, hi) = rectangle.polygon.bounds();
     let size = hi - lo;
     assert!(
@@ -147,6 +171,7 @@ fn a_part_cropped_to_the_image_edge_loads_whole() {
     });
     let area = part_from_png(&disc, 0.5, Material::Steel, PartColour::Auto)
         .unwrap()
+        .0
         .polygon
         .area();
     let expected = std::f32::consts::PI * 0.025 * 0.025;
@@ -159,7 +184,7 @@ fn a_pixel_hanging_on_by_a_corner_and_specks_are_not_part_of_the_outline() {
     // a corner; traced with it the outline would pass twice through that
     // corner. A stray pixel elsewhere and a one-pixel hole are specks.
     let rectangle = |x: u32, y: u32| (10..30).contains(&x) && (10..20).contains(&y);
-    let plain = part_from_png(
+    let (plain, _) = part_from_png(
         &png(40, 30, rectangle),
         2.0,
         Material::Steel,
@@ -169,7 +194,7 @@ fn a_pixel_hanging_on_by_a_corner_and_specks_are_not_part_of_the_outline() {
     let specked = png(40, 30, |x, y| {
         (rectangle(x, y) && (x, y) != (20, 15)) || (x, y) == (30, 20) || (x, y) == (2, 27)
     });
-    let part = part_from_png(&specked, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    let (part, _) = part_from_png(&specked, 2.0, Material::Steel, PartColour::Auto).unwrap();
     // Parting the corner notches it by a quarter of a pixel, which the
     // simplification (to within half a pixel) may carry along an edge.
     let (area, plain_area) = (part.polygon.area(), plain.polygon.area());
@@ -189,7 +214,7 @@ fn a_pixel_hanging_on_by_a_corner_and_specks_are_not_part_of_the_outline() {
         let (x, y) = (x as f32, y as f32);
         side(a, b, x, y) >= 0.0 && side(b, c, x, y) >= 0.0 && side(c, a, x, y) >= 0.0
     });
-    let part = part_from_png(&triangle, 0.3, Material::Steel, PartColour::Auto).unwrap();
+    let (part, _) = part_from_png(&triangle, 0.3, Material::Steel, PartColour::Auto).unwrap();
     let expected = 0.5 * (side(a, b, c.0, c.1)) * 0.0003 * 0.0003;
     let area = part.polygon.area();
     assert_area_within(area, expected, 0.02);
@@ -202,7 +227,7 @@ fn any_image_size_and_scale_works() {
         let (dx, dy) = (x as f32 - 500.0, y as f32 - 350.0);
         dx * dx + dy * dy <= 200.0 * 200.0
     });
-    let part = part_from_png(&path, 0.1, Material::Plastic, PartColour::Auto).unwrap();
+    let (part, _) = part_from_png(&path, 0.1, Material::Plastic, PartColour::Auto).unwrap();
     let area = part.polygon.area();
     let expected = std::f32::consts::PI * 0.02 * 0.02;
     assert_area_within(area, expected, 0.01);
