@@ -73,7 +73,7 @@ out = "{out}"
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
-        Up(Some(child))
+        Up::new(child)
     }
 
     /// What the recorder processes wrote to their logs.
@@ -103,22 +103,34 @@ out = "{out}"
 }
 
 /// `graspline up`, stopped and reaped whatever happens to the test.
-struct Up(Option<Child>);
+struct Up {
+    child: Option<Child>,
+    /// Its stderr, read as it comes: a pipe left unread blocks `up` once
+    /// it has written a pipe's worth.
+    stderr: Option<std::thread::JoinHandle<String>>,
+}
 
 impl Up {
+    fn new(mut child: Child) -> Self {
+        let mut pipe = child.stderr.take().unwrap();
+        let stderr = std::thread::spawn(move || {
+            let mut err = String::new();
+            use std::io::Read;
+            let _ = pipe.read_to_string(&mut err);
+            err
+        });
+        Self {
+            child: Some(child),
+            stderr: Some(stderr),
+        }
+    }
+
     fn wait(mut self, limit: Duration) -> String {
-        let mut child = self.0.take().unwrap();
+        let mut child = self.child.take().unwrap();
         let deadline = Instant::now() + limit;
         loop {
             if let Some(status) = child.try_wait().unwrap() {
-                let mut err = String::new();
-                use std::io::Read;
-                child
-                    .stderr
-                    .take()
-                    .unwrap()
-                    .read_to_string(&mut err)
-                    .unwrap();
+                let err = self.stderr.take().unwrap().join().unwrap();
                 assert!(status.success(), "graspline up failed: {status}\n{err}");
                 return err;
             }
@@ -133,7 +145,7 @@ impl Up {
 
 impl Drop for Up {
     fn drop(&mut self) {
-        if let Some(c) = &mut self.0 {
+        if let Some(c) = &mut self.child {
             let _ = nix::sys::signal::kill(
                 nix::unistd::Pid::from_raw(c.id() as i32),
                 nix::sys::signal::Signal::SIGTERM,
