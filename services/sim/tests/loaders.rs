@@ -43,6 +43,17 @@ fn png(w: u32, h: u32, white: impl Fn(u32, u32) -> bool) -> TempPath {
     path
 }
 
+/// A red mask whose `opaque` pixels are opaque and the rest transparent.
+fn rgba_png(w: u32, h: u32, opaque: impl Fn(u32, u32) -> bool) -> TempPath {
+    let path = temp_path("alpha.png");
+    image::RgbaImage::from_fn(w, h, |x, y| {
+        image::Rgba([200, 30, 30, if opaque(x, y) { 255 } else { 0 }])
+    })
+    .save(&path)
+    .unwrap();
+    path
+}
+
 /// Asserts `area` is within a `share` of `expected`.
 fn assert_area_within(area: f32, expected: f32, share: f32) {
     assert!(
@@ -94,22 +105,12 @@ fn a_black_part_on_white_and_a_part_on_a_transparent_background_load_alike() {
         "auto reads a white sheet's black part"
     );
     assert_eq!(white_on_black.polygon, black_on_white.polygon);
-    let path = temp_path("alpha.png");
-    image::RgbaImage::from_fn(64, 64, |x, y| {
-        image::Rgba([200, 30, 30, if inside(x, y) { 255 } else { 0 }])
-    })
-    .save(&path)
-    .unwrap();
-    let (alpha, pixels) = part_from_png(&path, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    let alpha = rgba_png(64, 64, inside);
+    let (alpha, pixels) = part_from_png(&alpha, 2.0, Material::Steel, PartColour::Auto).unwrap();
     assert_eq!(pixels, PartPixels::Opaque);
     assert_eq!(alpha.polygon, white_on_black.polygon);
     // A hole cut in an opaque sheet.
-    let cut = temp_path("cut.png");
-    image::RgbaImage::from_fn(64, 64, |x, y| {
-        image::Rgba([200, 30, 30, if inside(x, y) { 0 } else { 255 }])
-    })
-    .save(&cut)
-    .unwrap();
+    let cut = rgba_png(64, 64, |x, y| !inside(x, y));
     let (hole, pixels) = part_from_png(&cut, 2.0, Material::Steel, PartColour::Auto).unwrap();
     assert_eq!(pixels, PartPixels::Transparent);
     assert_eq!(hole.polygon, white_on_black.polygon);
