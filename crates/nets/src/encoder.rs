@@ -102,9 +102,7 @@ impl Conv {
             .broadcast_add(&self.bias)?
             .reshape((n, out_pixels, cout))
     }
-}
 
-impl Conv {
     /// [out, in, k, k] to [out, (ky, kx, in)], the columns' order.
     fn columns_weight(&self) -> candle_core::Result<Tensor> {
         let (cout, cin, k, _) = self.weight.dims4()?;
@@ -254,12 +252,12 @@ impl DensityNet {
 }
 
 /// Most samples a served prediction runs through a network at once; a
-/// longer batch is cut into pieces ([`served_pieces`]). Thirty candidates' activations do
-/// not stay in a core's cache (the first layer's gathered columns alone
-/// are 6 MB a view), six do: the served Closing model takes 0.85x the
-/// time on a batch of 30 in pieces of 6 against one piece (4: 0.90x,
-/// 8: 0.89x; `cargo bench -p graspline-closing`, RESULTS.md). Each sample
-/// is computed on its own either way.
+/// longer batch is cut into pieces ([`served_pieces`]). Thirty
+/// candidates' activations do not stay in a core's cache (the first
+/// layer's gathered columns alone are 6 MB a view), six do: the served
+/// Closing model took 0.85x the time on a batch of 30 in pieces of 6
+/// against one piece (4: 0.90x, 8: 0.89x; criterion, RESULTS.md "Session
+/// 22"). Each sample is computed on its own either way.
 pub const SERVED_PIECE: usize = 6;
 
 /// `items` in the fewest pieces of at most [`SERVED_PIECE`], as even as

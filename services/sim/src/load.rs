@@ -190,7 +190,8 @@ impl PartPixels {
 /// black on white where white runs all round the border, or the opaque
 /// pixels of an image with a transparent background; `colour` says which
 /// where the image does not. Specks (pieces and holes under 1 % of the
-/// part's area) are ignored with a warning.
+/// part's area) are ignored with a warning. Gives the part and which
+/// pixels were read as it.
 ///
 /// A traced contour runs through the centres of the boundary pixels, half
 /// a pixel inside the true edge (1 mm a side at 2 mm/px: too much for a
