@@ -182,22 +182,28 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     assert_eq!(scores.iou_unrefined, None);
     assert!(refined.mcc > 0.2 && refined.iou > 0.3, "{refined:?}");
     // A batch is served a few samples at a time; each sample's outcome is
-    // what it would be alone.
+    // what it would be alone, with the refiner and without.
     let split = graspline_nets::data::Split::open(data.path(), "test").unwrap();
     let (inputs, _) = split.u8s("input").unwrap();
     let density = vec![2700.0; inputs.len() / (2 * 64 * 64)];
     let idx: Vec<usize> = (0..13).collect();
-    let together = served.predict_bytes(inputs, &density, &idx).unwrap();
-    for (&i, t) in idx.iter().zip(&together) {
-        let alone = &served.predict_bytes(inputs, &density, &[i]).unwrap()[0];
-        let near = |a: f32, b: f32| (a - b).abs() < 1e-4;
-        assert!(
-            near(t.p_closed, alone.p_closed)
-                && near(t.turn_rad, alone.turn_rad)
-                && near(t.shift_m[0], alone.shift_m[0])
-                && near(t.width_m, alone.width_m),
-            "sample {i}: {t:?} in a batch of 13, {alone:?} alone"
-        );
+    for model in [&served, &served.without_refiner()] {
+        let together = model.predict_bytes(inputs, &density, &idx).unwrap();
+        for (&i, t) in idx.iter().zip(&together) {
+            let alone = &model.predict_bytes(inputs, &density, &[i]).unwrap()[0];
+            let near = |a: f32, b: f32| (a - b).abs() < 1e-4;
+            // The width is measured on the drawn image, where a rounding
+            // difference can move an edge by a pixel (1.5 mm).
+            assert!(
+                near(t.p_closed, alone.p_closed)
+                    && near(t.turn_rad, alone.turn_rad)
+                    && near(t.shift_m[0], alone.shift_m[0])
+                    && near(t.shift_m[1], alone.shift_m[1])
+                    && (t.width_m - alone.width_m).abs() < 0.002,
+                "sample {i}: {t:?} in a batch of 13, {alone:?} alone (refined: {})",
+                model.refined()
+            );
+        }
     }
     // Retraining the first network writes a file without the refiner
     // (which was trained on the old one's errors).

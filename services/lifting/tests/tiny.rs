@@ -68,6 +68,17 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
     let c = confusion(&model, images, &density, labels).unwrap();
     assert_eq!(c.tp + c.fp + c.fn_ + c.tn, 100);
     assert!(c.mcc() > 0.2, "{c:?} mcc {}", c.mcc());
+    // A batch is served a few samples at a time; each sample's
+    // probability is what it would be alone.
+    let idx: Vec<usize> = (0..13).collect();
+    let together = model.predict_bytes(images, &density, &idx).unwrap();
+    for (&i, p) in idx.iter().zip(&together) {
+        let alone = model.predict_bytes(images, &density, &[i]).unwrap()[0];
+        assert!(
+            (p - alone).abs() < 1e-5,
+            "sample {i}: {p} in a batch of 13, {alone} alone"
+        );
+    }
 }
 
 #[test]
