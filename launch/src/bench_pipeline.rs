@@ -1,6 +1,7 @@
 //! `graspline bench pipeline`: the running pipeline's throughput with one
 //! and two Lowering instances, and one object's latency end to end as
-//! separate processes against the same stages called in-process.
+//! separate processes against the same stages called in-process on one
+//! thread, with each step's share.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -28,7 +29,8 @@ pub struct BenchPipelineArgs {
     /// Objects streamed per throughput run.
     #[arg(long, default_value_t = 60)]
     objects: u64,
-    /// Objects sent one at a time for the latency.
+    /// Objects sent one at a time for the latency (after one more,
+    /// untimed, that warms the processes up).
     #[arg(long, default_value_t = 40)]
     latency_objects: u64,
     /// Seed of the objects.
@@ -98,8 +100,13 @@ fn throughput(objects: u64, seed: u64, lowering: u16, implementation: &str) -> a
     Ok((objects - n0) as f64 / end.duration_since(t0).as_secs_f64())
 }
 
-/// Milliseconds per object through the running processes, one at a time.
-fn latency_processes(objects: &[graspline_proto::ObjectImage]) -> anyhow::Result<Vec<f64>> {
+/// Milliseconds per object through the running processes, one at a time,
+/// after `warm_up` (untimed: each process's first network pass costs
+/// several times a later one, page faults and first allocations).
+fn latency_processes(
+    warm_up: &graspline_proto::ObjectImage,
+    objects: &[graspline_proto::ObjectImage],
+) -> anyhow::Result<Vec<f64>> {
     let root = format!("bench-{}-latency", std::process::id());
     let mut s = Supervisor::start(launch(&root, 0, 1, 1, "learned"), options(&root))?;
     let bus = Bus::open(s.bus_config(), &format!("bench-{}", std::process::id()))?;
@@ -115,6 +122,7 @@ fn latency_processes(objects: &[graspline_proto::ObjectImage]) -> anyhow::Result
     }
     drop(ledger);
     let mut client = PlanClient::new(&bus)?;
+    client.run(warm_up, Duration::from_secs(120), &mut || s.step())?;
     let mut ms = Vec::new();
     for o in objects {
         let t0 = Instant::now();
@@ -126,11 +134,25 @@ fn latency_processes(objects: &[graspline_proto::ObjectImage]) -> anyhow::Result
     Ok(ms)
 }
 
-/// Milliseconds per object with the same stages called in this process.
+/// The in-process steps, in order.
+const STEPS: [&str; 4] = ["candidates", "lowering", "closing", "lifting"];
+
+/// One object's milliseconds in one process: end to end, then each step's
+/// share (making the candidates, Lowering, Closing, Lifting), and how
+/// many candidates each step decided.
+struct InProcess {
+    total: f64,
+    steps: [f64; 4],
+    decided: [usize; 3],
+}
+
+/// The same stages called one after another in this process, per object,
+/// after `warm_up` (untimed).
 fn latency_in_process(
+    warm_up: &graspline_proto::ObjectImage,
     objects: &[graspline_proto::ObjectImage],
     seed: u64,
-) -> anyhow::Result<Vec<f64>> {
+) -> anyhow::Result<Vec<InProcess>> {
     let elm = Elm::load(&graspline_lowering::elm::default_model_path())?;
     let table = TipTable::for_elm(&elm);
     let lowering = LoweringStage::learned_shared(Arc::new(elm), Arc::new(table), Optimiser::Gde3);
@@ -150,16 +172,31 @@ fn latency_in_process(
             })
             .collect()
     };
-    let mut ms = Vec::new();
-    for o in objects {
+    let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+    let mut out = Vec::new();
+    for (k, o) in std::iter::once(warm_up).chain(objects).enumerate() {
         let t0 = Instant::now();
         let candidates = make_candidates(o, seed);
+        let made = ms(t0);
+        let t = Instant::now();
         let after_lowering = passed(candidates.iter().map(|c| lowering.process(c)).collect());
+        let lowered = ms(t);
+        let t = Instant::now();
         let after_closing = passed(closing.decide(&after_lowering));
+        let closed = ms(t);
+        let t = Instant::now();
         std::hint::black_box(lifting.decide(&after_closing));
-        ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        let lifted = ms(t);
+        if k == 0 {
+            continue;
+        }
+        out.push(InProcess {
+            total: ms(t0),
+            steps: [made, lowered, closed, lifted],
+            decided: [candidates.len(), after_lowering.len(), after_closing.len()],
+        });
     }
-    Ok(ms)
+    Ok(out)
 }
 
 pub fn run(args: &BenchPipelineArgs) -> anyhow::Result<()> {
@@ -169,7 +206,7 @@ pub fn run(args: &BenchPipelineArgs) -> anyhow::Result<()> {
     );
     let one = throughput(args.objects, args.seed, 1, &args.lowering)?;
     let two = throughput(args.objects, args.seed, 2, &args.lowering)?;
-    let mut feed = SimFeed::new(args.latency_objects, args.seed);
+    let mut feed = SimFeed::new(args.latency_objects + 1, args.seed);
     // Request ids (a running source's own count from 0); the same ids,
     // hence the same candidates, for both measurements.
     let objects: Vec<_> = std::iter::from_fn(|| feed.next_object())
@@ -179,16 +216,31 @@ pub fn run(args: &BenchPipelineArgs) -> anyhow::Result<()> {
             o
         })
         .collect();
-    let mut processes = latency_processes(&objects)?;
-    let mut in_process = latency_in_process(&objects, 1)?;
+    let (warm_up, objects) = objects.split_first().context("no objects to time")?;
+    let mut processes = latency_processes(warm_up, objects)?;
+    let in_process = latency_in_process(warm_up, objects, 1)?;
     let (p50, p99) = (
         percentile(&mut processes, 0.5),
         percentile(&mut processes, 0.99),
     );
-    let (i50, i99) = (
-        percentile(&mut in_process, 0.5),
-        percentile(&mut in_process, 0.99),
-    );
+    let mut totals: Vec<f64> = in_process.iter().map(|o| o.total).collect();
+    let (i50, i99) = (percentile(&mut totals, 0.5), percentile(&mut totals, 0.99));
+    let n = in_process.len() as f64;
+    let steps: Vec<serde_json::Value> = STEPS
+        .iter()
+        .enumerate()
+        .map(|(k, name)| {
+            let mut v: Vec<f64> = in_process.iter().map(|o| o.steps[k]).collect();
+            let decided = (k > 0)
+                .then(|| in_process.iter().map(|o| o.decided[k - 1]).sum::<usize>() as f64 / n);
+            serde_json::json!({
+                "step": name,
+                "mean_ms": v.iter().sum::<f64>() / n,
+                "p50_ms": percentile(&mut v, 0.5),
+                "candidates_per_object": decided,
+            })
+        })
+        .collect();
     let overhead = p50 / i50 - 1.0;
     if args.json {
         println!(
@@ -198,7 +250,7 @@ pub fn run(args: &BenchPipelineArgs) -> anyhow::Result<()> {
                 "lowering": args.lowering,
                 "latency_ms": {
                     "processes": {"p50": p50, "p99": p99},
-                    "in_process": {"p50": i50, "p99": i99},
+                    "in_process": {"p50": i50, "p99": i99, "steps": steps},
                     "overhead_p50": overhead,
                 },
                 "objects": args.objects,
@@ -223,5 +275,22 @@ pub fn run(args: &BenchPipelineArgs) -> anyhow::Result<()> {
     println!("{:<22} {:>10.1} {:>10.1}", "processes (iceoryx2)", p50, p99);
     println!("{:<22} {:>10.1} {:>10.1}", "in-process", i50, i99);
     println!("overhead at p50: {:+.1} %", overhead * 100.0);
+    println!();
+    println!("in-process, where an object's time goes");
+    println!(
+        "{:<22} {:>10} {:>10} {:>12}",
+        "step", "mean ms", "p50 ms", "candidates"
+    );
+    for s in &steps {
+        println!(
+            "{:<22} {:>10.2} {:>10.2} {:>12}",
+            s["step"].as_str().unwrap_or_default(),
+            s["mean_ms"].as_f64().unwrap_or_default(),
+            s["p50_ms"].as_f64().unwrap_or_default(),
+            s["candidates_per_object"]
+                .as_f64()
+                .map_or_else(String::new, |c| format!("{c:.1}")),
+        );
+    }
     Ok(())
 }

@@ -79,7 +79,7 @@ enum BenchCommand {
     /// Time per candidate of the Lowering exact twin on simulated parts.
     Lowering(bench_lowering::BenchLoweringArgs),
     /// The running pipeline: objects/s with 1 and 2 Lowering instances,
-    /// one object's latency as processes and in-process.
+    /// one object's latency as processes and in-process (one thread, per step).
     Pipeline(bench_pipeline::BenchPipelineArgs),
     /// The echo half of `bench bus` (started by it; not for people).
     #[command(hide = true)]

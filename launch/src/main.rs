@@ -5,7 +5,16 @@
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() {
-    if std::env::args_os().nth(1).is_some_and(|a| a == "train") {
+    let args: Vec<_> = std::env::args_os().skip(1).take(2).collect();
+    // Training runs its own threads; `bench pipeline`'s in-process
+    // reference runs the stages on one thread, as each stage process does
+    // (candle on two threads took longer than on one on these 2-core VMs).
+    let one_thread = match args.as_slice() {
+        [a, ..] if a == "train" => true,
+        [a, b] => a == "bench" && b == "pipeline",
+        _ => false,
+    };
+    if one_thread {
         // SAFETY: the first thing the process does; no other thread runs.
         unsafe { graspline_nets::train::kernels_on_calling_thread() };
     }

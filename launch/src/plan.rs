@@ -276,16 +276,28 @@ impl PlanClient {
                     outcomes.insert(t.outcome.id(), t.outcome);
                 }
             }
-            if let Some(d) = self.done.recv_timeout(Duration::from_millis(1))?
-                && d.object_id == id
-            {
-                expected = Some(d.candidates);
-            }
             if let Some(n) = expected
                 && outcomes.len() >= n as usize
                 && points.len() >= n as usize
             {
                 break;
+            }
+            // Sleep on `done`: the source publishes it after the object's
+            // last record, which is then already in our queue (iceoryx2
+            // delivers at publish time), so the next drain finds it. A
+            // timed wait on this VM overshoots (1 ms took 4-8, RESULTS.md),
+            // and polling here with short waits had cost about one of
+            // them per object; a short one remains where `done` came
+            // first (zenoh does not order two topics).
+            let wait = if expected.is_some() {
+                Duration::from_millis(1)
+            } else {
+                Duration::from_millis(50)
+            };
+            if let Some(d) = self.done.recv_timeout(wait)?
+                && d.object_id == id
+            {
+                expected = Some(d.candidates);
             }
             if Instant::now() > deadline {
                 bail!(

@@ -3,10 +3,8 @@
 //! trials; a trial replaces its parent when it weakly dominates it, is
 //! dropped when the parent dominates it, and otherwise both survive; the
 //! grown population is cut back by non-dominated rank, then crowding
-//! distance (moors' sorting).
+//! distance.
 
-use moors::non_dominated_sorting::fast_non_dominated_sorting;
-use ndarray::Array2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -65,14 +63,71 @@ fn crowding(front: &[usize], f: &[Objectives]) -> Vec<f64> {
     d
 }
 
+/// moors' `fast_non_dominated_sorting` (Deb's algorithm) on two
+/// objectives: the same fronts, each in the same order, stopping at the
+/// front that reaches `min_survivors`. Its generic form (rows as ndarray
+/// views, a vector of dominated members allocated per member per call)
+/// took 34 % of a lowerable search and 60 % of a blocked one (perf on the
+/// criterion bench, RESULTS.md); here the dominated sets are bit rows,
+/// read in ascending order as moors' vectors are filled. A member with a
+/// NaN objective compares as moors compares it.
+fn fronts(f: &[Objectives], min_survivors: usize) -> Vec<Vec<usize>> {
+    let n = f.len();
+    let words = n.div_ceil(64);
+    let mut dominated = vec![0u64; n * words];
+    let mut count = vec![0u32; n];
+    // moors' test: no objective worse and one better (a NaN is neither).
+    let not_worse = |a: f64, b: f64| a.partial_cmp(&b) != Some(std::cmp::Ordering::Greater);
+    let beats = |a: &Objectives, b: &Objectives| {
+        not_worse(a[0], b[0]) && not_worse(a[1], b[1]) && (a[0] < b[0] || a[1] < b[1])
+    };
+    for p in 0..n {
+        for q in p + 1..n {
+            if beats(&f[p], &f[q]) {
+                dominated[p * words + q / 64] |= 1 << (q % 64);
+                count[q] += 1;
+            } else if beats(&f[q], &f[p]) {
+                dominated[q * words + p / 64] |= 1 << (p % 64);
+                count[p] += 1;
+            }
+        }
+    }
+    let mut current: Vec<usize> = (0..n).filter(|&i| count[i] == 0).collect();
+    let mut total = current.len();
+    let mut out = Vec::new();
+    loop {
+        let mut next = Vec::new();
+        if total < min_survivors {
+            for &p in &current {
+                for (w, &bits) in dominated[p * words..(p + 1) * words].iter().enumerate() {
+                    let mut bits = bits;
+                    while bits != 0 {
+                        let q = w * 64 + bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        count[q] -= 1;
+                        if count[q] == 0 {
+                            next.push(q);
+                        }
+                    }
+                }
+            }
+        }
+        out.push(current);
+        if next.is_empty() {
+            return out;
+        }
+        total += next.len();
+        current = next;
+    }
+}
+
 /// Keeps `n` of (x, f) by rank, then by crowding distance.
 fn truncate(x: Vec<Genes>, f: Vec<Objectives>, n: usize) -> (Vec<Genes>, Vec<Objectives>) {
     if x.len() <= n {
         return (x, f);
     }
-    let fit = Array2::from_shape_fn((f.len(), 2), |(r, m)| f[r][m]);
     let mut keep = Vec::with_capacity(n);
-    for front in fast_non_dominated_sorting(&fit, n) {
+    for front in fronts(&f, n) {
         if keep.len() + front.len() <= n {
             keep.extend_from_slice(&front);
             continue;
@@ -152,6 +207,28 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sorts_fronts_as_moors_does() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for case in 0..300 {
+            let n = rng.random_range(0..130);
+            // Few distinct values, so ties and duplicates are common; a
+            // NaN now and then.
+            let level = |rng: &mut ChaCha8Rng| match rng.random_range(0..40) {
+                0 => f64::NAN,
+                k => f64::from(k % 7),
+            };
+            let f: Vec<Objectives> = (0..n).map(|_| [level(&mut rng), level(&mut rng)]).collect();
+            let min = rng.random_range(0..=n + 2);
+            let fit = ndarray::Array2::from_shape_fn((n, 2), |(r, m)| f[r][m]);
+            assert_eq!(
+                fronts(&f, min),
+                moors::non_dominated_sorting::fast_non_dominated_sorting(&fit, min),
+                "case {case}: {n} members, {min} survivors"
+            );
+        }
+    }
 
     #[test]
     fn gde3_spreads_along_a_known_front() {
