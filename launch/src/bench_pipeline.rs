@@ -146,6 +146,16 @@ struct InProcess {
     decided: [usize; 3],
 }
 
+/// One in-process step over all timed objects.
+#[derive(serde::Serialize)]
+struct StepSummary {
+    step: &'static str,
+    mean_ms: f64,
+    p50_ms: f64,
+    /// Candidates it decided per object (none for making them).
+    candidates_per_object: Option<f64>,
+}
+
 /// The same stages called one after another in this process, per object,
 /// after `warm_up` (untimed).
 fn latency_in_process(
@@ -226,19 +236,18 @@ pub fn run(args: &BenchPipelineArgs) -> anyhow::Result<()> {
     let mut totals: Vec<f64> = in_process.iter().map(|o| o.total).collect();
     let (i50, i99) = (percentile(&mut totals, 0.5), percentile(&mut totals, 0.99));
     let n = in_process.len() as f64;
-    let steps: Vec<serde_json::Value> = STEPS
+    let steps: Vec<StepSummary> = STEPS
         .iter()
         .enumerate()
-        .map(|(k, name)| {
+        .map(|(k, &step)| {
             let mut v: Vec<f64> = in_process.iter().map(|o| o.steps[k]).collect();
-            let decided = (k > 0)
-                .then(|| in_process.iter().map(|o| o.decided[k - 1]).sum::<usize>() as f64 / n);
-            serde_json::json!({
-                "step": name,
-                "mean_ms": v.iter().sum::<f64>() / n,
-                "p50_ms": percentile(&mut v, 0.5),
-                "candidates_per_object": decided,
-            })
+            StepSummary {
+                step,
+                mean_ms: v.iter().sum::<f64>() / n,
+                p50_ms: percentile(&mut v, 0.5),
+                candidates_per_object: (k > 0)
+                    .then(|| in_process.iter().map(|o| o.decided[k - 1]).sum::<usize>() as f64 / n),
+            }
         })
         .collect();
     let overhead = p50 / i50 - 1.0;
@@ -284,11 +293,10 @@ pub fn run(args: &BenchPipelineArgs) -> anyhow::Result<()> {
     for s in &steps {
         println!(
             "{:<22} {:>10.2} {:>10.2} {:>12}",
-            s["step"].as_str().unwrap_or_default(),
-            s["mean_ms"].as_f64().unwrap_or_default(),
-            s["p50_ms"].as_f64().unwrap_or_default(),
-            s["candidates_per_object"]
-                .as_f64()
+            s.step,
+            s.mean_ms,
+            s.p50_ms,
+            s.candidates_per_object
                 .map_or_else(String::new, |c| format!("{c:.1}")),
         );
     }

@@ -285,10 +285,10 @@ impl PlanClient {
             // Sleep on `done`: the source publishes it after the object's
             // last record, which is then already in our queue (iceoryx2
             // delivers at publish time), so the next drain finds it. A
-            // timed wait on this VM overshoots (1 ms took 4-8, RESULTS.md),
-            // and polling here with short waits had cost about one of
-            // them per object; a short one remains where `done` came
-            // first (zenoh does not order two topics).
+            // timed wait on these VMs overshoots by milliseconds, and
+            // polling here with 1 ms waits had cost about one of them per
+            // object (`bench pipeline`, RESULTS.md); a short one remains
+            // where `done` came first (zenoh does not order two topics).
             let wait = if expected.is_some() {
                 Duration::from_millis(1)
             } else {
