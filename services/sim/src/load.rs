@@ -1,5 +1,6 @@
-//! Parts from outside: a binary top-view PNG mask (object pixels white) at
-//! a given scale, or a polygon JSON file. Every refusal names the file and
+//! Parts from outside: a binary top-view PNG mask (object pixels white;
+//! a soft, anti-aliased edge is read at mid-grey) at a given scale, or a
+//! polygon JSON file. Every refusal names the file and
 //! what is wrong with it.
 
 use std::path::Path;
@@ -31,14 +32,14 @@ pub enum LoadError {
         /// The decoder's words.
         reason: String,
     },
-    /// Grey pixels in what should be a mask.
+    /// Grey pixels in what should be a mask, other than a soft edge's.
     #[error(
-        "{path}: not a binary mask: {count} pixels are neither black nor white (first at ({x}, {y}), value {value}); threshold it first"
+        "{path}: not a binary mask: {count} pixels are neither black nor white away from the part's edge (first at ({x}, {y}), value {value}); threshold it first"
     )]
     NotBinary {
         /// The file.
         path: String,
-        /// How many grey pixels.
+        /// How many grey pixels away from the edge.
         count: usize,
         /// First one, column.
         x: u32,
@@ -90,6 +91,49 @@ pub enum LoadError {
 /// Grey values within this distance of 0 or 255 still count as binary
 /// (PNG encoders and resizers leave such noise at edges).
 const BINARY_TOLERANCE: u8 = 16;
+
+/// How far (pixels, in x and y) a grey pixel may lie from both a black
+/// and a white one and still be edge: the soft edge a resized or
+/// anti-aliased mask has is 1-3 pixels wide; 3 admits up to 5.
+const SOFT_EDGE_REACH: u8 = 3;
+
+/// The grey pixels of a mask, all of them edge (each within
+/// [`SOFT_EDGE_REACH`] of a black and of a white pixel): they are read at
+/// mid-grey, where an anti-aliased edge's coverage puts the true edge.
+/// Grey anywhere else (a photograph, a grey part or background) is no
+/// mask: `Err((count, x, y, value))` gives how many such pixels and the
+/// first.
+fn soft_edge_pixels(grey: &image::GrayImage) -> Result<usize, (usize, u32, u32, u8)> {
+    let is_grey = |v: u8| v > BINARY_TOLERANCE && v < 255 - BINARY_TOLERANCE;
+    let soft = grey.pixels().filter(|p| is_grey(p.0[0])).count();
+    if soft == 0 {
+        return Ok(0);
+    }
+    let near = |pure: fn(u8) -> bool| {
+        let seeds = image::GrayImage::from_fn(grey.width(), grey.height(), |x, y| {
+            image::Luma([if pure(grey.get_pixel(x, y).0[0]) {
+                255
+            } else {
+                0
+            }])
+        });
+        imageproc::morphology::dilate(
+            &seeds,
+            imageproc::distance_transform::Norm::LInf,
+            SOFT_EDGE_REACH,
+        )
+    };
+    let near_black = near(|v| v <= BINARY_TOLERANCE);
+    let near_white = near(|v| v >= 255 - BINARY_TOLERANCE);
+    let mut stray = grey.enumerate_pixels().filter(|&(x, y, p)| {
+        is_grey(p.0[0])
+            && (near_black.get_pixel(x, y).0[0] == 0 || near_white.get_pixel(x, y).0[0] == 0)
+    });
+    match stray.next() {
+        None => Ok(soft),
+        Some((x, y, p)) => Err((1 + stray.count(), x, y, p.0[0])),
+    }
+}
 
 /// Ramer-Douglas-Peucker simplification of a closed outline (in pixels):
 /// a traced contour has a vertex per boundary pixel, mostly collinear.
@@ -280,17 +324,15 @@ fn part_from_grey(
             mm_per_px,
         });
     }
-    let mut grey_pixels = grey
-        .enumerate_pixels()
-        .filter(|(_, _, p)| p.0[0] > BINARY_TOLERANCE && p.0[0] < 255 - BINARY_TOLERANCE);
-    if let Some((x, y, p)) = grey_pixels.next() {
-        return Err(LoadError::NotBinary {
-            path: name,
-            count: 1 + grey_pixels.count(),
-            x,
-            y,
-            value: p.0[0],
-        });
+    let soft = soft_edge_pixels(grey).map_err(|(count, x, y, value)| LoadError::NotBinary {
+        path: name.clone(),
+        count,
+        x,
+        y,
+        value,
+    })?;
+    if soft > 0 {
+        tracing::info!("{name}: {soft} soft-edge pixel(s) read at mid-grey");
     }
     let (w, h) = grey.dimensions();
     if w == 0 || h == 0 {

@@ -234,6 +234,77 @@ fn any_image_size_and_scale_works() {
     assert_area_within(area, expected, 0.01);
 }
 
+/// A disc of `radius` px at (cx, cy), each pixel's grey its covered
+/// share (16 x 16 samples), as resizing or anti-aliasing draws it.
+fn soft_disc(w: u32, h: u32, (cx, cy): (f32, f32), radius: f32) -> GrayImage {
+    GrayImage::from_fn(w, h, |x, y| {
+        let inside = (0..256)
+            .filter(|k| {
+                let sx = x as f32 + (k % 16) as f32 / 16.0 + 1.0 / 32.0 - cx;
+                let sy = y as f32 + (k / 16) as f32 / 16.0 + 1.0 / 32.0 - cy;
+                sx * sx + sy * sy <= radius * radius
+            })
+            .count();
+        Luma([(inside * 255 / 256) as u8])
+    })
+}
+
+#[test]
+fn a_soft_edge_is_read_at_mid_grey_and_a_grey_picture_is_not() {
+    // 4 cm across at 0.2 mm/px, its edge grey as an anti-aliased mask's.
+    let soft = soft_disc(300, 260, (150.3, 129.6), 100.0);
+    let greys = soft
+        .pixels()
+        .filter(|p| (17..239).contains(&p.0[0]))
+        .count();
+    assert!(greys > 300, "the edge is soft: {greys} grey pixels");
+    let path = temp_path("soft.png");
+    soft.save(&path).unwrap();
+    let (part, pixels) = part_from_png(&path, 0.2, Material::Steel, PartColour::Auto).unwrap();
+    assert_eq!(pixels, PartPixels::White);
+    assert_area_within(
+        part.polygon.area(),
+        std::f32::consts::PI * 0.02 * 0.02,
+        0.005,
+    );
+
+    // The same edge blurred over 9 pixels is no mask: its middle lies
+    // more than 3 px from both black and white.
+    let blurred = image::imageops::blur(&soft, 3.0);
+    let path = temp_path("blurred.png");
+    blurred.save(&path).unwrap();
+    assert!(matches!(
+        part_from_png(&path, 0.2, Material::Steel, PartColour::Auto),
+        Err(LoadError::NotBinary { .. })
+    ));
+
+    // Nor is a grey part on black, however sharp: grey with no white near.
+    let path = temp_path("grey-part.png");
+    GrayImage::from_fn(60, 60, |x, y| {
+        Luma([if (20..40).contains(&x) && (20..40).contains(&y) {
+            180
+        } else {
+            0
+        }])
+    })
+    .save(&path)
+    .unwrap();
+    let err = part_from_png(&path, 1.0, Material::Steel, PartColour::Auto).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            LoadError::NotBinary {
+                count: 400,
+                x: 20,
+                y: 20,
+                value: 180,
+                ..
+            }
+        ),
+        "{err}"
+    );
+}
+
 #[test]
 fn bad_masks_are_refused_with_what_is_wrong() {
     let grey = temp_path("grey.png");
