@@ -8,7 +8,6 @@ use graspline_camera::CeilingCamera;
 use graspline_geometry::GripperGeometry;
 use graspline_lowering::candidates::{CandidateConfig, patch_at, pick_candidates};
 use graspline_lowering::exact::{SearchGrid, decide};
-use graspline_proto::ObjectId;
 use graspline_sim::objects::default_set;
 
 #[derive(clap::Args)]
@@ -36,9 +35,9 @@ pub fn run(args: &BenchLoweringArgs) -> anyhow::Result<()> {
     );
     let mut times_ms = Vec::new();
     let mut passed = 0;
-    for (i, part) in default_set(args.objects, args.seed).iter().enumerate() {
+    for part in &default_set(args.objects, args.seed) {
         let mask = camera.render(&part.polygon, &camera.centred())?;
-        for c in pick_candidates(&mask, ObjectId(i as u64), args.seed, &config) {
+        for c in pick_candidates(&mask, args.seed, &config) {
             let patch = patch_at(&mask, c, &config)?;
             let t0 = Instant::now();
             let decision = std::hint::black_box(decide(&patch, camera.m_per_px, &geometry, &grid));

@@ -28,14 +28,14 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use graspline_bus::{Bus, BusArgs, BusConfig, Publisher, Subscriber};
 use graspline_camera::CeilingCamera;
-use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::{Isometry, Real, Vector};
+use graspline_geometry::{GripperGeometry, Polygon};
 use graspline_pipeline::StopFlag;
 use graspline_proto::{
     Candidate, CandidateId, Evidence, GripperPose, Material, ObjectDone, ObjectId, ObjectImage,
     Outcome, PhysicalParams, Stage, Terminal, topics,
 };
-use graspline_recorder::overlay::{Mark, draw};
+use graspline_recorder::overlay::{Mark, Window, background, draw_marks};
 use graspline_sim::load::{PartColour, PartPixels};
 use serde_json::json;
 
@@ -128,6 +128,8 @@ pub struct Prepared {
     pub input_m_per_px: Real,
     /// Which of the input's pixels were read as the part.
     pub part_pixels: PartPixels,
+    /// The part's outline as read, in the input's metres.
+    pub outline: Polygon,
     /// Pipeline metres minus input metres.
     pub offset_m: Vector,
 }
@@ -169,13 +171,7 @@ pub fn prepare(
     part.physics = physics;
     let (w, h) = image::image_dimensions(path)
         .with_context(|| format!("{}: reading the image size", path.display()))?;
-    let (lo, hi) = part.polygon.points().iter().fold(
-        (
-            Vector::repeat(Real::INFINITY),
-            Vector::repeat(Real::NEG_INFINITY),
-        ),
-        |(lo, hi), p| (lo.inf(&p.coords), hi.sup(&p.coords)),
-    );
+    let (lo, hi) = bounds(&part.polygon);
     // A 51 px patch and the open gripper around any point of the part.
     let margin_px = 40.0;
     let extent = (hi - lo).max() / PIPELINE_M_PER_PX + 2.0 * margin_px;
@@ -200,6 +196,7 @@ pub fn prepare(
         input_size: (w, h),
         input_m_per_px: mm_per_px / 1000.0,
         part_pixels,
+        outline: part.polygon,
         offset_m: offset,
     })
 }
@@ -402,27 +399,67 @@ pub fn plan_json(p: &Prepared, rows: &[Row], geometry: &GripperGeometry) -> serd
     })
 }
 
-/// The overlay of a plan, at the pipeline's scale.
-pub fn plan_overlay(p: &Prepared, rows: &[Row], geometry: &GripperGeometry) -> image::RgbImage {
+/// The longer side of a plan's overlay, px.
+pub const PLAN_OVERLAY_PX: u32 = 800;
+
+/// The overlay of a plan: the outline as read, drawn fine enough to
+/// check against the input image whatever its scale (the pipeline's own
+/// 2 mm picture shows a 4 cm part 20 px across), framing the part and
+/// the accepted grasps' tips.
+pub fn plan_overlay(
+    p: &Prepared,
+    rows: &[Row],
+    geometry: &GripperGeometry,
+) -> anyhow::Result<image::RgbImage> {
+    // The part and every accepted grasp's tips, with a tenth to spare.
+    let (mut lo, mut hi) = bounds(&p.outline);
+    for r in rows {
+        if let Outcome::Accepted(a) = &r.outcome {
+            let c = Vector::from(p.to_input_m(a.grasp_px));
+            let reach = Real::hypot(
+                a.pose.b_m / 2.0 + geometry.tip_depth_m,
+                geometry.tip_width_m / 2.0,
+            );
+            lo = lo.inf(&c.add_scalar(-reach));
+            hi = hi.sup(&c.add_scalar(reach));
+        }
+    }
+    let m_per_px = 1.2 * (hi - lo).max() / PLAN_OVERLAY_PX as Real;
+    let camera = CeilingCamera {
+        size_px: PLAN_OVERLAY_PX,
+        m_per_px,
+    };
+    // Input metres plus `shift` are the overlay's metres.
+    let shift = Vector::repeat(PLAN_OVERLAY_PX as Real * m_per_px / 2.0) - (lo + hi) / 2.0;
+    let mask = camera
+        .render(&p.outline, &Isometry::translation(shift.x, shift.y))
+        .context("drawing the overlay")?;
+    let to_img = |px: [Real; 2]| {
+        let m = p.to_input_m(px);
+        ((m[0] + shift.x) / m_per_px, (m[1] + shift.y) / m_per_px)
+    };
     let marks: Vec<Mark> = rows
         .iter()
-        .map(|r| Mark {
-            point_px: r.point_px,
-            dropped_by: match &r.outcome {
-                Outcome::Accepted(_) => None,
-                Outcome::Dropped(d) => Some(d.stage),
-            },
-            grasp: match &r.outcome {
-                Outcome::Accepted(a) => Some((a.grasp_px, a.pose)),
-                Outcome::Dropped(_) => None,
-            },
-        })
+        .map(|r| Mark::new(r.point_px, &r.outcome))
         .collect();
-    draw(
-        &p.object.mask,
-        PIPELINE_M_PER_PX,
+    Ok(draw_marks(
+        background(&mask, Window::all(&mask), 1),
+        &to_img,
+        1.0 / m_per_px,
+        (PLAN_OVERLAY_PX / 160) as i32,
         &marks,
         (geometry.tip_depth_m, geometry.tip_width_m),
+    ))
+}
+
+/// The smallest box around a polygon's corners.
+fn bounds(polygon: &Polygon) -> (Vector, Vector) {
+    polygon.points().iter().fold(
+        (
+            Vector::repeat(Real::INFINITY),
+            Vector::repeat(Real::NEG_INFINITY),
+        ),
+        |(lo, hi), p| (lo.inf(&p.coords), hi.sup(&p.coords)),
     )
 }
 
@@ -496,11 +533,11 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         println!("JSON: {}", path.display());
     }
     if let Some(path) = &args.png {
-        plan_overlay(&prepared, &rows, &geometry)
+        plan_overlay(&prepared, &rows, &geometry)?
             .save(path)
             .with_context(|| format!("writing {}", path.display()))?;
         println!(
-            "overlay: {} (green accepted; red lowering, orange closing, blue lifting)",
+            "overlay: {} (green accepted; red lowering, orange closing, blue lifting; labels: the id column)",
             path.display()
         );
     }

@@ -172,7 +172,7 @@ impl ObjectFeed for SimFeed {
 /// around each.
 pub fn make_candidates(object: &ObjectImage, seed: u64) -> Vec<Candidate> {
     let config = CandidateConfig::default();
-    let points = pick_candidates(&object.mask, object.object_id, seed, &config);
+    let points = pick_candidates(&object.mask, seed, &config);
     let of = points.len() as u16;
     points
         .into_iter()

@@ -210,23 +210,26 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     bar_png(&png, 20.0, 90.0, 1.0);
     let (json_path, overlay) = (dir.join("plan.json"), dir.join("plan.png"));
     let root = format!("plan-{}", std::process::id());
-    let out = Command::new(GRASPLINE)
-        .arg("plan")
-        .arg(&png)
-        .args([
-            "--mm-per-px",
-            "1",
-            "--material",
-            "aluminium",
-            "--root",
-            &root,
-        ])
-        .arg("--json")
-        .arg(&json_path)
-        .arg("--png")
-        .arg(&overlay)
-        .output()
-        .unwrap();
+    let run_plan = |json: &std::path::Path| {
+        Command::new(GRASPLINE)
+            .arg("plan")
+            .arg(&png)
+            .args([
+                "--mm-per-px",
+                "1",
+                "--material",
+                "aluminium",
+                "--root",
+                &root,
+            ])
+            .arg("--json")
+            .arg(json)
+            .arg("--png")
+            .arg(&overlay)
+            .output()
+            .unwrap()
+    };
+    let out = run_plan(&json_path);
     assert!(
         out.status.success(),
         "{}",
@@ -277,7 +280,27 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
         }
     }
     assert!(accepted > 0, "a 2 cm aluminium bar has grasps");
-    assert!(image::open(&overlay).is_ok());
+    // Drawn finer than the pipeline's 2 mm (a 128 px picture here).
+    assert_eq!(image::image_dimensions(&overlay).unwrap(), (800, 800));
+
+    // The same part planned again: the same candidates, fates and poses
+    // (the random choices follow the picture, not the request's id).
+    let again = dir.join("again.json");
+    assert!(run_plan(&again).status.success());
+    let fates = |plan: &serde_json::Value| -> Vec<String> {
+        plan["candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| {
+                let b = c["b"].as_f64().map(|b| (b * 1e4).round());
+                format!("{} {} {} {b:?}", c["px"], c["outcome"], c["reason"])
+            })
+            .collect()
+    };
+    let second: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&again).unwrap()).unwrap();
+    assert_eq!(fates(&plan), fates(&second));
 
     // A grey picture is refused in one line, before any pipeline starts.
     let grey = dir.join("grey.png");

@@ -1,7 +1,8 @@
 //! Grasp candidates: up to 30 random object pixels at least 5 px (1 cm)
-//! apart, seeded per object, and the 51 x 51 patch around each.
+//! apart, seeded by the object's picture, and the 51 x 51 patch around
+//! each.
 
-use graspline_proto::{BinaryMask, ImageError, ObjectId};
+use graspline_proto::{BinaryMask, ImageError};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -28,20 +29,16 @@ impl Default for CandidateConfig {
 }
 
 /// Random object pixels of `mask`, pairwise at least `min_distance_px`
-/// apart, at most `max_candidates`; the same object id and seed give the
-/// same points. Object pixels are visited in a seeded random order and a
-/// pixel is kept when it is far enough from all kept so far.
-pub fn pick_candidates(
-    mask: &BinaryMask,
-    object: ObjectId,
-    seed: u64,
-    config: &CandidateConfig,
-) -> Vec<[u32; 2]> {
+/// apart, at most `max_candidates`; the same picture and seed give the
+/// same points, whatever the object's id, so planning one part twice
+/// gives one plan. Object pixels are visited in a seeded random order and
+/// a pixel is kept when it is far enough from all kept so far.
+pub fn pick_candidates(mask: &BinaryMask, seed: u64, config: &CandidateConfig) -> Vec<[u32; 2]> {
     let mut pixels: Vec<[u32; 2]> = (0..mask.height())
         .flat_map(|v| (0..mask.width()).map(move |u| [u, v]))
         .filter(|&[u, v]| mask.get(u, v))
         .collect();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ object.0.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ picture_seed(mask));
     pixels.shuffle(&mut rng);
     let min2 = config.min_distance_px * config.min_distance_px;
     let mut kept: Vec<[u32; 2]> = Vec::new();
@@ -58,6 +55,17 @@ pub fn pick_candidates(
         }
     }
     kept
+}
+
+/// A seed from a mask's size and pixels (CRC-32, spread over 64 bits):
+/// what the random choices made for a picture are keyed by, so that they
+/// follow the input, not the id it travels under.
+pub fn picture_seed(mask: &BinaryMask) -> u64 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(&mask.width().to_le_bytes());
+    h.update(&mask.height().to_le_bytes());
+    h.update(mask.packed());
+    u64::from(h.finalize()).wrapping_mul(0x9e37_79b9_7f4a_7c15)
 }
 
 /// The patch centred on a candidate.
@@ -88,7 +96,7 @@ mod tests {
     #[test]
     fn thirty_candidates_on_the_object_at_least_5_px_apart_and_reproducible() {
         let mask = disc(20.0);
-        let c = pick_candidates(&mask, ObjectId(3), 1, &CandidateConfig::default());
+        let c = pick_candidates(&mask, 1, &CandidateConfig::default());
         assert_eq!(c.len(), 30);
         for (i, p) in c.iter().enumerate() {
             assert!(mask.get(p[0], p[1]));
@@ -98,22 +106,21 @@ mod tests {
                 assert!(d >= 5.0, "{p:?} {q:?}");
             }
         }
-        assert_eq!(
-            c,
-            pick_candidates(&mask, ObjectId(3), 1, &CandidateConfig::default())
-        );
-        assert_ne!(
-            c,
-            pick_candidates(&mask, ObjectId(4), 1, &CandidateConfig::default())
-        );
+        assert_eq!(c, pick_candidates(&mask, 1, &CandidateConfig::default()));
+        assert_ne!(c, pick_candidates(&mask, 2, &CandidateConfig::default()));
+        // Another picture, other points: one pixel fewer is enough.
+        let mut bitten = mask.clone();
+        bitten.set(44, 63, false);
+        assert!(mask.get(44, 63));
+        assert_ne!(c, pick_candidates(&bitten, 1, &CandidateConfig::default()));
     }
 
     #[test]
     fn a_small_object_gets_fewer_candidates_and_an_empty_one_none() {
-        let few = pick_candidates(&disc(4.0), ObjectId(1), 1, &CandidateConfig::default());
+        let few = pick_candidates(&disc(4.0), 1, &CandidateConfig::default());
         assert!((1..30).contains(&few.len()), "{}", few.len());
         let empty = BinaryMask::new(64, 64).unwrap();
-        assert!(pick_candidates(&empty, ObjectId(1), 1, &CandidateConfig::default()).is_empty());
+        assert!(pick_candidates(&empty, 1, &CandidateConfig::default()).is_empty());
     }
 
     #[test]

@@ -145,9 +145,9 @@ impl LoweringStage {
                     Ok(p) => p,
                     Err(e) => return invalid(c, e.to_string()),
                 };
-                let seed = self.seed
-                    ^ c.id.object.0.wrapping_mul(0x9e37_79b9_7f4a_7c15)
-                    ^ u64::from(c.id.index);
+                // Keyed by what is searched, not by ids: the same patch
+                // gets the same answer in any object, run or replay.
+                let seed = self.seed ^ crate::candidates::picture_seed(&centre);
                 let found = match search(&problem, *optimiser, &self.search, seed) {
                     Ok(f) => f,
                     Err(e) => return invalid(c, e.to_string()),

@@ -291,17 +291,7 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
         unique.insert(id);
         replayed += (term.attempts > 1) as u64;
         e2e.push(term.latency_us as f64 / 1e3);
-        let mark = Mark {
-            point_px: points.get(&id).copied().unwrap_or([0.0; 2]),
-            dropped_by: match &term.outcome {
-                Outcome::Accepted(_) => None,
-                Outcome::Dropped(d) => Some(d.stage),
-            },
-            grasp: match &term.outcome {
-                Outcome::Accepted(a) => Some((a.grasp_px, a.pose)),
-                Outcome::Dropped(_) => None,
-            },
-        };
+        let mark = Mark::new(points.get(&id).copied().unwrap_or([0.0; 2]), &term.outcome);
         marks.entry(id.object).or_default().push(mark);
         match &term.outcome {
             Outcome::Accepted(_) => accepted += 1,
