@@ -315,7 +315,7 @@ impl PlanClient {
     }
 }
 
-fn evidence_map(evidence: &[Evidence]) -> serde_json::Map<String, serde_json::Value> {
+pub(crate) fn evidence_map(evidence: &[Evidence]) -> serde_json::Map<String, serde_json::Value> {
     evidence
         .iter()
         .map(|e| (format!("{}.{}", e.stage.as_str(), e.name), json!(e.value)))

@@ -1,9 +1,13 @@
 //! `graspline report run.mcap`: counts by stage and reason, latency per
-//! stage, and the overlays of the recorded objects.
+//! stage, the overlays of the recorded objects, and with `--drops` each
+//! drop-out with its evidence (by stage, reason, object and time).
 
 use std::path::PathBuf;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use graspline_recorder::report::{Report, read, write_overlays};
+use anyhow::Context;
+use graspline_proto::{DropEvent, ObjectId, ReasonCode, Stage};
+use graspline_recorder::report::{DropFilter, Recorded, Report, read, write_overlays};
 
 #[derive(clap::Args)]
 pub struct ReportArgs {
@@ -18,6 +22,130 @@ pub struct ReportArgs {
     /// Most overlays to write.
     #[arg(long, default_value_t = 50)]
     pub max_overlays: usize,
+    /// List each drop-out with its reason and evidence (any filter below
+    /// lists them too, narrowed; with --json, as `drops`).
+    #[arg(long)]
+    pub drops: bool,
+    /// Only drop-outs of this stage (lowering, closing, lifting).
+    #[arg(long, value_parser = parse_stage)]
+    pub stage: Option<Stage>,
+    /// Only drop-outs for this reason code (as in the counts table).
+    #[arg(long, value_parser = parse_reason)]
+    pub reason: Option<ReasonCode>,
+    /// Only drop-outs of this object id.
+    #[arg(long)]
+    pub object: Option<u64>,
+    /// Only drop-outs logged at or after this time, UTC
+    /// (2026-12-15, 2026-12-15T08:00:00 or RFC 3339).
+    #[arg(long, value_parser = parse_time)]
+    pub since: Option<SystemTime>,
+    /// Only drop-outs logged before this time, UTC (as --since).
+    #[arg(long, value_parser = parse_time)]
+    pub until: Option<SystemTime>,
+    /// Most drop-outs to list (the rest are counted).
+    #[arg(long, default_value_t = 200)]
+    pub limit: usize,
+}
+
+fn parse_stage(s: &str) -> Result<Stage, String> {
+    [
+        Stage::Lowering,
+        Stage::Closing,
+        Stage::Lifting,
+        Stage::Source,
+    ]
+    .into_iter()
+    .find(|st| st.as_str() == s)
+    .ok_or_else(|| format!("no stage {s:?}: lowering, closing, lifting or source"))
+}
+
+fn parse_reason(s: &str) -> Result<ReasonCode, String> {
+    ReasonCode::ALL
+        .into_iter()
+        .find(|r| r.as_str() == s)
+        .ok_or_else(|| {
+            let all: Vec<&str> = ReasonCode::ALL.iter().map(|r| r.as_str()).collect();
+            format!("no reason code {s:?}: one of {}", all.join(", "))
+        })
+}
+
+/// A day (its midnight), a time without a zone, or RFC 3339; UTC.
+fn parse_time(s: &str) -> Result<SystemTime, String> {
+    let full = if s.len() == 10 {
+        format!("{s}T00:00:00Z")
+    } else {
+        s.to_owned()
+    };
+    humantime::parse_rfc3339_weak(&full)
+        .map_err(|e| format!("{s:?}: {e} (give 2026-12-15, 2026-12-15T08:00:00 or RFC 3339)"))
+}
+
+fn ns_since_epoch(t: SystemTime) -> u64 {
+    t.duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// An evidence number to 4 significant digits.
+fn short(v: f32) -> String {
+    let digits = if v == 0.0 || !v.is_finite() {
+        0
+    } else {
+        (3 - v.abs().log10().floor() as i32).clamp(0, 8) as usize
+    };
+    format!("{v:.digits$}")
+}
+
+fn drop_json(t_ns: u64, d: &DropEvent) -> serde_json::Value {
+    serde_json::json!({
+        "log_time_ns": t_ns,
+        "object": d.id.object.0,
+        "index": d.id.index,
+        "stage": d.stage.as_str(),
+        "reason": d.reason.as_str(),
+        "detail": d.detail,
+        "evidence": crate::plan::evidence_map(&d.evidence),
+    })
+}
+
+fn print_drops(recorded: &Recorded, filter: &DropFilter, limit: usize) {
+    let all: Vec<(u64, &DropEvent)> = recorded.drops(filter).collect();
+    println!();
+    println!(
+        "{} drop-out(s) match{}",
+        all.len(),
+        if all.len() > limit {
+            format!("; the first {limit} (--limit)")
+        } else {
+            String::new()
+        }
+    );
+    if all.is_empty() {
+        return;
+    }
+    println!(
+        "{:<24} {:>20} {:>4} {:<9} {:<22} evidence",
+        "logged (UTC)", "object", "id", "stage", "reason"
+    );
+    for (t, d) in all.iter().take(limit) {
+        let when = humantime::format_rfc3339_millis(UNIX_EPOCH + Duration::from_nanos(*t));
+        let evidence: Vec<String> = d
+            .evidence
+            .iter()
+            .map(|e| format!("{}={}", e.name, short(e.value)))
+            .collect();
+        println!(
+            "{:<24} {:>20} {:>4} {:<9} {:<22} {}",
+            when.to_string(),
+            d.id.object.0,
+            d.id.index,
+            d.stage.as_str(),
+            d.reason.as_str(),
+            evidence.join(" ")
+        );
+        if !d.detail.is_empty() {
+            println!("{:>24}   {}", "", d.detail);
+        }
+    }
 }
 
 pub fn print_report(r: &Report, json: bool) -> anyhow::Result<()> {
@@ -72,7 +200,34 @@ pub fn print_report(r: &Report, json: bool) -> anyhow::Result<()> {
 
 pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
     let recorded = read(&args.recording)?;
-    print_report(&recorded.report, args.json)?;
+    let filter = DropFilter {
+        stage: args.stage,
+        reason: args.reason,
+        object: args.object.map(ObjectId),
+        since_ns: args.since.map(ns_since_epoch),
+        until_ns: args.until.map(ns_since_epoch),
+    };
+    // A filter asks for the list too.
+    let list = args.drops || filter != DropFilter::default();
+    if list && args.json {
+        let mut v = serde_json::to_value(&recorded.report)?;
+        let drops: Vec<_> = recorded
+            .drops(&filter)
+            .take(args.limit)
+            .map(|(t, d)| drop_json(t, d))
+            .collect();
+        v["drops_matching"] = recorded.drops(&filter).count().into();
+        v["drops"] = drops.into();
+        println!(
+            "{}",
+            serde_json::to_string(&v).context("writing the report")?
+        );
+    } else {
+        print_report(&recorded.report, args.json)?;
+        if list {
+            print_drops(&recorded, &filter, args.limit);
+        }
+    }
     let dir = args.overlays.clone().unwrap_or_else(|| {
         let stem = args
             .recording

@@ -266,6 +266,44 @@ fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
     assert_eq!(json["accepted"], r.accepted);
     assert!(run.dir.join("overlays/object-0.png").exists());
 
+    // `--stage closing` lists every Closing drop-out, each with its
+    // reason and the numbers behind it; a day with nothing lists none.
+    let report = |filters: &[&str]| -> serde_json::Value {
+        let out = Command::new(EXE)
+            .args(["report", "--json", "--limit", "100000", "--overlays"])
+            .arg(run.dir.join("overlays"))
+            .args(filters)
+            .arg(run.recording())
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let closing = report(&["--stage", "closing"]);
+    let counted: u64 = r
+        .dropped
+        .iter()
+        .filter(|d| d.stage == "closing")
+        .map(|d| d.count)
+        .sum();
+    let drops = closing["drops"].as_array().unwrap();
+    assert_eq!(drops.len() as u64, counted);
+    assert_eq!(closing["drops_matching"], counted);
+    for d in drops {
+        assert_eq!(d["stage"], "closing", "{d}");
+        assert!(d["evidence"]["closing.p_closed"].is_number(), "{d}");
+        assert!(!d["detail"].as_str().unwrap().is_empty(), "{d}");
+    }
+    let object = drops[0]["object"].as_u64().unwrap();
+    let one = report(&["--object", &object.to_string()]);
+    let listed = one["drops"].as_array().unwrap();
+    assert!(!listed.is_empty() && listed.iter().all(|d| d["object"] == object));
+    assert_eq!(report(&["--until", "2000-01-01"])["drops_matching"], 0);
+
     // The mcap Python package reads every channel, schema and count.
     let script = r#"
 import json, sys, collections

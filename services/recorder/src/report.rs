@@ -1,12 +1,15 @@
 //! `graspline report`: what a recording says. Counts by stage and reason
 //! from the terminal records, latency per stage from the times each
-//! candidate was heard on each stage's topic, and the overlays of its
-//! objects.
+//! candidate was heard on each stage's topic, the overlays of its
+//! objects, and each drop-out with its evidence (filtered by
+//! [`DropFilter`]).
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
 
-use graspline_proto::{CandidateId, ObjectId, ObjectImage, Outcome, Stage, Terminal, topics};
+use graspline_proto::{
+    CandidateId, DropEvent, ObjectId, ObjectImage, Outcome, ReasonCode, Stage, Terminal, topics,
+};
 use serde::Serialize;
 
 use crate::overlay::{Mark, draw};
@@ -120,7 +123,8 @@ impl Seen {
     }
 }
 
-/// Everything needed to draw a recording's objects.
+/// Everything needed to draw a recording's objects and list its
+/// decisions.
 pub struct Recorded {
     /// The report.
     pub report: Report,
@@ -128,6 +132,51 @@ pub struct Recorded {
     pub objects: BTreeMap<ObjectId, ObjectImage>,
     /// Marks per object.
     pub marks: BTreeMap<ObjectId, Vec<Mark>>,
+    /// Every terminal record in the order recorded, with the time the
+    /// recorder logged it (ns since the Unix epoch).
+    pub terminals: Vec<(u64, Terminal)>,
+}
+
+/// Which drop-outs to list: every field given must match.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DropFilter {
+    /// The stage that dropped it.
+    pub stage: Option<Stage>,
+    /// Its reason code.
+    pub reason: Option<ReasonCode>,
+    /// Its object.
+    pub object: Option<ObjectId>,
+    /// Logged at or after (ns since the Unix epoch).
+    pub since_ns: Option<u64>,
+    /// Logged before (ns since the Unix epoch).
+    pub until_ns: Option<u64>,
+}
+
+impl DropFilter {
+    /// Whether a drop-out logged at `t_ns` is one asked for.
+    pub fn matches(&self, t_ns: u64, d: &DropEvent) -> bool {
+        self.stage.is_none_or(|s| s == d.stage)
+            && self.reason.is_none_or(|r| r == d.reason)
+            && self.object.is_none_or(|o| o == d.id.object)
+            && self.since_ns.is_none_or(|t| t_ns >= t)
+            && self.until_ns.is_none_or(|t| t_ns < t)
+    }
+}
+
+impl Recorded {
+    /// The drop-outs `filter` asks for, in the order recorded, with their
+    /// log times.
+    pub fn drops<'a>(
+        &'a self,
+        filter: &'a DropFilter,
+    ) -> impl Iterator<Item = (u64, &'a DropEvent)> + 'a {
+        self.terminals
+            .iter()
+            .filter_map(|(t, term)| match &term.outcome {
+                Outcome::Dropped(d) if filter.matches(*t, d) => Some((*t, d)),
+                _ => None,
+            })
+    }
 }
 
 fn id_of(v: &serde_json::Value) -> Option<CandidateId> {
@@ -355,6 +404,7 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
         report,
         objects,
         marks,
+        terminals,
     })
 }
 
@@ -411,4 +461,58 @@ pub fn write_overlays(recorded: &Recorded, dir: &Path, limit: usize) -> std::io:
 fn graspline_tip() -> (f32, f32) {
     let g = graspline_geometry::GripperGeometry::default();
     (g.tip_depth_m, g.tip_width_m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn drop_of(object: u64, stage: Stage, reason: ReasonCode) -> DropEvent {
+        DropEvent {
+            id: CandidateId {
+                object: ObjectId(object),
+                index: 0,
+            },
+            of: 1,
+            stage,
+            reason,
+            detail: String::new(),
+            evidence: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_drop_filter_matches_only_what_every_given_field_allows() {
+        let d = drop_of(7, Stage::Closing, ReasonCode::PushedOut);
+        assert!(DropFilter::default().matches(5, &d));
+        let by = |f: DropFilter| f.matches(5, &d);
+        assert!(by(DropFilter {
+            stage: Some(Stage::Closing),
+            reason: Some(ReasonCode::PushedOut),
+            object: Some(ObjectId(7)),
+            since_ns: Some(5),
+            until_ns: Some(6),
+        }));
+        assert!(!by(DropFilter {
+            stage: Some(Stage::Lifting),
+            ..DropFilter::default()
+        }));
+        assert!(!by(DropFilter {
+            reason: Some(ReasonCode::SlipsWhileLifting),
+            ..DropFilter::default()
+        }));
+        assert!(!by(DropFilter {
+            object: Some(ObjectId(8)),
+            ..DropFilter::default()
+        }));
+        // Since is inclusive, until is not.
+        assert!(!by(DropFilter {
+            since_ns: Some(6),
+            ..DropFilter::default()
+        }));
+        assert!(!by(DropFilter {
+            until_ns: Some(5),
+            ..DropFilter::default()
+        }));
+    }
 }
