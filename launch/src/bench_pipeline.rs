@@ -164,7 +164,10 @@ fn latency_in_process(
     seed: u64,
 ) -> anyhow::Result<Vec<InProcess>> {
     let elm = Elm::load(&graspline_lowering::elm::default_model_path())?;
-    let table = TipTable::for_elm(&elm);
+    let table = TipTable::for_elm_cached(
+        &elm,
+        graspline_lowering::bits::default_cache_dir().as_deref(),
+    );
     let lowering = LoweringStage::learned_shared(Arc::new(elm), Arc::new(table), Optimiser::Gde3);
     let closing = ClosingStage::new(ClosingModel::load(
         &graspline_closing::net::default_model_path(),

@@ -139,7 +139,10 @@ fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
     let path = args.model.clone().unwrap_or_else(default_model_path);
     let elm = Elm::load(&path)?;
     let started = Instant::now();
-    let table = TipTable::for_elm(&elm);
+    let table = TipTable::for_elm_cached(
+        &elm,
+        graspline_lowering::bits::default_cache_dir().as_deref(),
+    );
     let table_s = started.elapsed().as_secs_f64();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let patches: Vec<EvalPatch> = lowering_test_patches(args.seed, args.patches, threads, &|_| {})?

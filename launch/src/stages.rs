@@ -326,7 +326,10 @@ fn decider(args: &StageArgs, stage: Stage) -> anyhow::Result<Box<dyn Decider>> {
                 graspline_lowering::elm::default_model_path(),
             );
             let elm = Elm::load(&path)?;
-            let table = TipTable::for_elm(&elm);
+            let table = TipTable::for_elm_cached(
+                &elm,
+                graspline_lowering::bits::default_cache_dir().as_deref(),
+            );
             Box::new(Lowering(LoweringStage::learned_shared(
                 Arc::new(elm),
                 Arc::new(table),

@@ -82,6 +82,13 @@ pub struct StageOptions {
     /// A draining member exits after this long whatever the ledger says
     /// (default 60 s); what it held is replayed.
     pub drain_limit: Duration,
+    /// A draining member that holds nothing, and that the ledger last
+    /// listed with nothing in flight, exits once the ledger has been
+    /// silent this long (default 500 ms; it speaks every 100 ms): the
+    /// source finished and left, as at a clean shutdown, where waiting
+    /// `orphan_after` would only hold up the exit (2 of `graspline
+    /// plan`'s 5.5 s).
+    pub idle_orphan_after: Duration,
 }
 
 impl Default for StageOptions {
@@ -94,6 +101,7 @@ impl Default for StageOptions {
             object_wait: Duration::from_secs(5),
             orphan_after: Duration::from_secs(2),
             drain_limit: Duration::from_secs(60),
+            idle_orphan_after: Duration::from_millis(500),
         }
     }
 }
@@ -353,6 +361,8 @@ pub fn run_stage(
     let mut state = MemberState::Serving;
     let mut drain_started: Option<Instant> = None;
     let mut last_ledger: Option<Instant> = None;
+    // Whether the last ledger status heard had nothing in flight here.
+    let mut ledger_holds_none = true;
     let mut waiting: HashMap<ObjectId, Vec<(Instant, Candidate)>> = HashMap::new();
     let mut groups: HashMap<ObjectId, Group> = HashMap::new();
     // Housekeeping (drain deadlines, abandoned waits) runs at least this
@@ -373,10 +383,16 @@ pub fn run_stage(
             next_check = now + options.beat;
         }
         if let Some(started) = drain_started {
-            let orphaned = last_ledger
-                .is_none_or(|t| now.duration_since(t.max(started)) > options.orphan_after)
-                && now.duration_since(started) > options.orphan_after;
-            if orphaned || now.duration_since(started) > options.drain_limit {
+            // The ledger silent for `after` since the drain began.
+            let silent = |after: Duration| {
+                last_ledger.is_none_or(|t| now.duration_since(t.max(started)) > after)
+                    && now.duration_since(started) > after
+            };
+            let idle = ledger_holds_none && waiting.is_empty() && groups.is_empty();
+            if silent(options.orphan_after)
+                || (idle && silent(options.idle_orphan_after))
+                || now.duration_since(started) > options.drain_limit
+            {
                 break Ok(());
             }
         }
@@ -420,6 +436,7 @@ pub fn run_stage(
                     .members
                     .iter()
                     .find(|m| m.stage == stage && m.member == member);
+                ledger_holds_none = mine.is_none_or(|m| m.in_flight == 0);
                 // Done draining once the ledger has seen this member
                 // draining and holds nothing for it any more.
                 if state == MemberState::Draining
@@ -484,5 +501,64 @@ pub fn run_stage(
     match (result, beat_result) {
         (Ok(()), Ok(Err(e))) => Err(e),
         (result, _) => result.map(|()| report),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use graspline_bus::BusConfig;
+
+    use super::*;
+
+    struct PassAll;
+
+    impl Decider for PassAll {
+        fn decide(&mut self, batch: &[Candidate]) -> Vec<Verdict> {
+            batch
+                .iter()
+                .map(|c| Verdict::Pass(Box::new(c.clone())))
+                .collect()
+        }
+    }
+
+    /// A member told to stop with nothing held and no ledger to hear
+    /// (the source finished and left): it exits after
+    /// `idle_orphan_after`, not the hour `orphan_after` is set to here.
+    #[test]
+    fn a_member_holding_nothing_exits_soon_after_the_ledger_falls_silent() {
+        let root = format!("t{}-idle-drain", std::process::id());
+        let config = BusConfig {
+            root: graspline_proto::Root::new(&root).unwrap(),
+            ..BusConfig::default()
+        };
+        let (done_tx, done_rx) = mpsc::channel();
+        let stop = StopFlag::new();
+        stop.stop();
+        let thread_config = config.clone();
+        let member = std::thread::spawn(move || {
+            let bus = Bus::open(&thread_config, "closing-1").unwrap();
+            let spec = MemberSpec {
+                stage: Stage::Closing,
+                member: 1,
+                implementation: "pass-all".into(),
+            };
+            let options = StageOptions {
+                orphan_after: Duration::from_secs(3600),
+                drain_limit: Duration::from_secs(3600),
+                idle_orphan_after: Duration::from_millis(100),
+                ..StageOptions::default()
+            };
+            let report = run_stage(&bus, &spec, &mut PassAll, &stop, &options);
+            done_tx.send(report.map_err(|e| e.to_string())).unwrap();
+        });
+        // Generous: the rule under test takes a tenth of a second; without
+        // it the member would wait an hour.
+        let report = done_rx.recv_timeout(Duration::from_secs(120));
+        assert!(
+            matches!(report, Ok(Ok(StageReport { processed: 0, .. }))),
+            "{report:?}"
+        );
+        member.join().unwrap();
+        Bus::remove_root_leftovers(&config);
     }
 }

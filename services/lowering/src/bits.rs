@@ -1,7 +1,7 @@
 //! Bit-packed collision counting for the search. The object patch is one
 //! `u64` per row; the ELM's tip images are evaluated once, when the model
-//! is loaded, on a lattice of (b, theta), and each image is split into its
-//! two tips. A tip is then indexed by its inner face's distance r from the
+//! is loaded (or read from a cache of earlier runs), on a lattice of
+//! (b, theta), and each image is split into its two tips. A tip is then indexed by its inner face's distance r from the
 //! candidate and its outward direction phi in [0, 2 pi): the gripper
 //! (b, theta, t) has its tips at (b/2 + t, theta) and (b/2 - t, theta + pi),
 //! so a translated gripper is scored exactly in t (to the lattice's 0.5 mm
@@ -9,11 +9,31 @@
 //! evaluation is two table lookups and an AND + popcount per tip row
 //! instead of a 400 x 2601 forward pass.
 
+use std::path::{Path, PathBuf};
+
 use graspline_geometry::math::Real;
 use graspline_proto::BinaryMask;
 use nalgebra::DMatrix;
 
 use crate::elm::Elm;
+
+/// Bumped whenever [`TipTable`]'s fields change, so that cached tables of
+/// an older layout are not read.
+const TABLE_FORMAT: u32 = 1;
+
+/// Where cached tip tables go: `$GRASPLINE_CACHE` (empty: none), else
+/// `$XDG_CACHE_HOME/graspline`, else `~/.cache/graspline`.
+pub fn default_cache_dir() -> Option<PathBuf> {
+    match std::env::var_os("GRASPLINE_CACHE") {
+        Some(dir) if dir.is_empty() => None,
+        Some(dir) => Some(PathBuf::from(dir)),
+        None => std::env::var_os("XDG_CACHE_HOME")
+            .filter(|d| !d.is_empty())
+            .map(PathBuf::from)
+            .or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".cache")))
+            .map(|d| d.join("graspline")),
+    }
+}
 
 /// Largest patch side that fits a row in one word.
 pub const MAX_SIDE: u32 = 64;
@@ -99,7 +119,7 @@ pub struct TipBits<'a> {
 pub type TipSource<'a> = dyn Fn(&[(Real, Real)]) -> DMatrix<f32> + Sync + 'a;
 
 /// The ELM's tips at every lattice point (r, phi), packed.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TipTable {
     /// Lattice step of the inner-face distance r, m (half the b step).
     pub r_step_m: Real,
@@ -225,6 +245,68 @@ impl TipTable {
         Self::build(elm, Self::B_STEP_M, Self::THETA_STEP_DEG)
     }
 
+    /// [`Self::for_elm`], kept in `cache` between runs. Building takes 2 s
+    /// of both cores (21,780 ELM images), which every Lowering process
+    /// paid at start: most of `graspline plan`'s start-up, and the delay
+    /// before a restarted or added instance serves. The file is named by
+    /// the ELM's [`Elm::fingerprint`] and the lattice, so another model
+    /// gets its own; one that does not read back whole is rebuilt and
+    /// rewritten (through a temporary file and a rename, so processes
+    /// starting together never read a half-written one). Without a cache
+    /// directory, or where it cannot be written, the table is built.
+    pub fn for_elm_cached(elm: &Elm, cache: Option<&Path>) -> Self {
+        Self::build_cached(elm, Self::B_STEP_M, Self::THETA_STEP_DEG, cache)
+    }
+
+    /// [`Self::build`], kept in `cache` (see [`Self::for_elm_cached`]).
+    pub fn build_cached(
+        elm: &Elm,
+        b_step_m: Real,
+        theta_step_deg: Real,
+        cache: Option<&Path>,
+    ) -> Self {
+        let build = || Self::build(elm, b_step_m, theta_step_deg);
+        let Some(dir) = cache else {
+            return build();
+        };
+        let key = format!(
+            "tip-table-v{TABLE_FORMAT}-{:08x}-{b_step_m}-{theta_step_deg}.postcard",
+            elm.fingerprint(),
+        );
+        let path = dir.join(key);
+        if let Some(table) = std::fs::read(&path)
+            .ok()
+            .and_then(|bytes| postcard::from_bytes::<Self>(&bytes).ok())
+            .filter(|t| t.consistent())
+        {
+            return table;
+        }
+        let table = build();
+        let tmp = dir.join(format!(".{}.{}", std::process::id(), TABLE_FORMAT));
+        let written = std::fs::create_dir_all(dir)
+            .and_then(|()| {
+                let bytes = postcard::to_stdvec(&table).map_err(std::io::Error::other)?;
+                std::fs::write(&tmp, bytes)
+            })
+            .and_then(|()| std::fs::rename(&tmp, &path));
+        if let Err(e) = written {
+            let _ = std::fs::remove_file(&tmp);
+            tracing::debug!("tip table not cached in {}: {e}", dir.display());
+        }
+        table
+    }
+
+    /// Whether every span lies inside `rows` and the lattice is whole: a
+    /// file that decodes but is not such a table is not used.
+    fn consistent(&self) -> bool {
+        self.spans.len() == self.n_r * self.n_phi
+            && self.side <= MAX_SIDE as usize
+            && self.spans.iter().all(|&(first, len, at)| {
+                usize::from(first) + usize::from(len) <= self.side
+                    && at as usize + usize::from(len) <= self.rows.len()
+            })
+    }
+
     /// Radii on the lattice (inner-face distances 0, step, ...).
     pub fn radii(&self) -> usize {
         self.n_r
@@ -300,6 +382,37 @@ mod tests {
         );
         let table = TipTable::build(&elm, 0.004, 6.0);
         (elm, table)
+    }
+
+    #[test]
+    fn a_cached_table_reads_back_equal_and_a_damaged_one_is_rebuilt() {
+        let (elm, built) = tiny_table();
+        let dir = tempfile::tempdir().unwrap();
+        let cached = |d: &Path| TipTable::build_cached(&elm, 0.004, 6.0, Some(d));
+        assert_eq!(cached(dir.path()), built, "first: built and written");
+        let files: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        assert_eq!(files.len(), 1, "one file, no temporary left: {files:?}");
+        assert_eq!(cached(dir.path()), built, "then read back");
+        // Another lattice is another file, not this one misread.
+        let coarse = TipTable::build_cached(&elm, 0.008, 6.0, Some(dir.path()));
+        assert_eq!(coarse, TipTable::build(&elm, 0.008, 6.0));
+        assert_ne!(coarse, built);
+        // Cut short, or with a span past its rows: rebuilt and rewritten.
+        let bytes = std::fs::read(&files[0]).unwrap();
+        std::fs::write(&files[0], &bytes[..bytes.len() / 2]).unwrap();
+        assert_eq!(cached(dir.path()), built);
+        assert_eq!(std::fs::read(&files[0]).unwrap(), bytes);
+        let mut bad = built.clone();
+        bad.spans[0] = (0, 1, bad.rows.len() as u32);
+        std::fs::write(&files[0], postcard::to_stdvec(&bad).unwrap()).unwrap();
+        assert_eq!(cached(dir.path()), built);
+        // A directory that cannot be made: built all the same.
+        let blocked = dir.path().join("file");
+        std::fs::write(&blocked, b"").unwrap();
+        assert_eq!(cached(&blocked.join("sub")), built);
     }
 
     #[test]

@@ -121,6 +121,21 @@ fn features(b: Real, theta: Real, b_max: Real) -> [f64; 3] {
 }
 
 impl Elm {
+    /// CRC-32 of every weight and of the patch and range it was made
+    /// for: what a cache of tables computed from it is keyed by.
+    pub fn fingerprint(&self) -> u32 {
+        let mut h = crc32fast::Hasher::new();
+        for m in [self.w.as_slice(), self.c.as_slice(), self.beta.as_slice()] {
+            for v in m {
+                h.update(&v.to_le_bytes());
+            }
+        }
+        h.update(&self.patch.side_px.to_le_bytes());
+        h.update(&self.patch.m_per_px.to_le_bytes());
+        h.update(&self.b_max_m.to_le_bytes());
+        h.finalize()
+    }
+
     fn hidden64(w: &DMatrix<f64>, c: &DVector<f64>, x: [f64; 3]) -> DVector<f64> {
         DVector::from_fn(w.nrows(), |j, _| {
             (w[(j, 0)] * x[0] + w[(j, 1)] * x[1] + w[(j, 2)] * x[2] + c[j]).tanh()

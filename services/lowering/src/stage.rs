@@ -47,15 +47,15 @@ pub struct LoweringStage {
     pub geometry: GripperGeometry,
     /// The gripper-camera view made for Closing.
     pub view: GripperView,
-    /// Base seed; each candidate's search is seeded by it and its id, so a
-    /// replayed candidate gets the same answer.
+    /// Base seed; each candidate's search is seeded by it and the patch
+    /// searched, so a replayed candidate gets the same answer.
     pub seed: u64,
 }
 
 impl LoweringStage {
     /// The learned stage with `optimiser`.
     pub fn learned(elm: Elm, optimiser: Optimiser) -> Self {
-        let table = TipTable::for_elm(&elm);
+        let table = TipTable::for_elm_cached(&elm, crate::bits::default_cache_dir().as_deref());
         Self::learned_shared(Arc::new(elm), Arc::new(table), optimiser)
     }
 
