@@ -8,6 +8,8 @@
 //! - `part_pixels`: which of its pixels were read as the part ("white" |
 //!   "black", or "opaque" | "transparent" for an image with a transparent
 //!   background; what `--part auto` decided);
+//! - `holes_filled`: how many holes `--fill-holes` filled (0 otherwise:
+//!   a part with holes is refused without it);
 //! - `frame`: pixel (u, v) has u right and v down, pixel centres at
 //!   integers; metres are `((u + 0.5) * m_per_px, (v + 0.5) * m_per_px)`
 //!   from the image's top-left corner; angles are radians from +u towards
@@ -28,6 +30,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use graspline_bus::{Bus, BusArgs, BusConfig, Publisher, Subscriber};
 use graspline_camera::CeilingCamera;
+use graspline_geometry::ShapeError;
 use graspline_geometry::math::{Isometry, Real, Vector};
 use graspline_geometry::{GripperGeometry, Polygon};
 use graspline_pipeline::StopFlag;
@@ -36,7 +39,7 @@ use graspline_proto::{
     Outcome, PhysicalParams, Stage, Terminal, topics,
 };
 use graspline_recorder::overlay::{Mark, Window, background, draw_marks};
-use graspline_sim::load::{PartColour, PartPixels};
+use graspline_sim::load::{self, LoadError, PartColour, PartPixels};
 use serde_json::json;
 
 use crate::launchfile::LaunchFile;
@@ -105,6 +108,11 @@ pub struct PlanArgs {
     /// Lifting networks read it; replaces --material's).
     #[arg(long)]
     pub density: Option<f32>,
+    /// Plan a part with holes as a solid plate of its outline (heavier
+    /// than the part, no tip put into a hole; the models know plates
+    /// without holes only). Without it such a part is refused.
+    #[arg(long)]
+    pub fill_holes: bool,
     /// Write the JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -118,6 +126,15 @@ pub struct PlanArgs {
     pub bus: BusArgs,
 }
 
+/// How to read the input image.
+#[derive(Debug, Clone, Copy)]
+pub struct Reading {
+    /// Which pixels are the part.
+    pub colour: PartColour,
+    /// Fill holes instead of refusing the part.
+    pub fill_holes: bool,
+}
+
 /// The object as the pipeline sees it, and how to map back to the input.
 pub struct Prepared {
     /// The object image at the pipeline's scale.
@@ -128,6 +145,9 @@ pub struct Prepared {
     pub input_m_per_px: Real,
     /// Which of the input's pixels were read as the part.
     pub part_pixels: PartPixels,
+    /// Holes filled (`--fill-holes`): the part was planned as a solid
+    /// plate of its outline.
+    pub holes_filled: usize,
     /// The part's outline as read, in the input's metres.
     pub outline: Polygon,
     /// Pipeline metres minus input metres.
@@ -159,15 +179,28 @@ impl Prepared {
 pub fn prepare(
     path: &Path,
     mm_per_px: f32,
-    colour: PartColour,
+    reading: Reading,
     physics: PhysicalParams,
     id: ObjectId,
 ) -> anyhow::Result<Prepared> {
     if let Some(why) = physics.problem() {
         anyhow::bail!("{}: part physics: {why}", path.display());
     }
-    let (mut part, part_pixels) =
-        graspline_sim::load::part_from_png(path, mm_per_px, physics.material, colour)?;
+    let (mut part, part_pixels, holes_filled) = if reading.fill_holes {
+        load::part_from_png_filling_holes(path, mm_per_px, physics.material, reading.colour)?
+    } else {
+        let (part, pixels) = load::part_from_png(path, mm_per_px, physics.material, reading.colour)
+            .map_err(|e| match e {
+                LoadError::Shape {
+                    error: ShapeError::Holed(_),
+                    ..
+                } => {
+                    anyhow::anyhow!("{e} (`--fill-holes` plans it as a solid plate of its outline)")
+                }
+                e => e.into(),
+            })?;
+        (part, pixels, 0)
+    };
     part.physics = physics;
     let (w, h) = image::image_dimensions(path)
         .with_context(|| format!("{}: reading the image size", path.display()))?;
@@ -196,6 +229,7 @@ pub fn prepare(
         input_size: (w, h),
         input_m_per_px: mm_per_px / 1000.0,
         part_pixels,
+        holes_filled,
         outline: part.polygon,
         offset_m: offset,
     })
@@ -382,6 +416,7 @@ pub fn plan_json(p: &Prepared, rows: &[Row], geometry: &GripperGeometry) -> serd
         "image": {"width": p.input_size.0, "height": p.input_size.1},
         "m_per_px": p.input_m_per_px,
         "part_pixels": p.part_pixels.as_str(),
+        "holes_filled": p.holes_filled,
         "frame": "pixel (u, v): u right, v down, centres at integers; metres ((u + 0.5) * m_per_px, (v + 0.5) * m_per_px) from the top-left corner; theta in rad from +u towards +v",
         "physics": {
             "material": format!("{:?}", physics.material).to_lowercase(),
@@ -495,7 +530,10 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     let prepared = prepare(
         &args.image,
         args.mm_per_px,
-        args.part.into(),
+        Reading {
+            colour: args.part.into(),
+            fill_holes: args.fill_holes,
+        },
         args.physics(),
         request_id(),
     )?;
@@ -595,8 +633,12 @@ fn print_table(p: &Prepared, rows: &[Row]) {
         );
     }
     println!(
-        "{accepted} of {} candidates accepted (the part: the image's {} pixels)",
+        "{accepted} of {} candidates accepted (the part: the image's {} pixels{})",
         rows.len(),
-        p.part_pixels.as_str()
+        p.part_pixels.as_str(),
+        match p.holes_filled {
+            0 => String::new(),
+            n => format!("; {n} hole(s) filled: planned as a solid plate"),
+        }
     );
 }

@@ -318,6 +318,29 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
         err.contains("not a binary mask") && err.lines().count() == 1,
         "{err}"
     );
+    // So is a part with a hole, naming the way to plan it anyway.
+    let ring = dir.join("ring.png");
+    image::GrayImage::from_fn(40, 40, |x, y| {
+        let hole = (15..25).contains(&x) && (15..25).contains(&y);
+        image::Luma([if (5..35).contains(&x) && (5..35).contains(&y) && !hole {
+            255
+        } else {
+            0
+        }])
+    })
+    .save(&ring)
+    .unwrap();
+    let out = Command::new(GRASPLINE)
+        .arg("plan")
+        .arg(&ring)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("has a hole") && err.contains("--fill-holes") && err.lines().count() == 1,
+        "{err}"
+    );
     // So is a density that is not a positive number.
     let out = Command::new(GRASPLINE)
         .arg("plan")

@@ -248,6 +248,31 @@ pub fn part_from_png(
     material: Material,
     colour: PartColour,
 ) -> Result<(Part, PartPixels), LoadError> {
+    let (part, pixels, _) = read_png(path, mm_per_px, material, colour, false)?;
+    Ok((part, pixels))
+}
+
+/// [`part_from_png`] for a part with holes: it is read as its outline,
+/// the holes filled, and the count of holes filled comes back. The plate
+/// planned is then heavier than the part and its holes are material: no
+/// tip is put into one (the plans are plates without holes, as every
+/// model here was trained on).
+pub fn part_from_png_filling_holes(
+    path: &Path,
+    mm_per_px: Real,
+    material: Material,
+    colour: PartColour,
+) -> Result<(Part, PartPixels, usize), LoadError> {
+    read_png(path, mm_per_px, material, colour, true)
+}
+
+fn read_png(
+    path: &Path,
+    mm_per_px: Real,
+    material: Material,
+    colour: PartColour,
+    fill_holes: bool,
+) -> Result<(Part, PartPixels, usize), LoadError> {
     let name = path.display().to_string();
     if !(mm_per_px.is_finite() && mm_per_px > 0.0) {
         return Err(LoadError::BadScale {
@@ -279,14 +304,15 @@ pub fn part_from_png(
     } else {
         image.to_luma8()
     };
-    let (part, black) = part_from_grey(name, &grey, mm_per_px, material, colour)?;
+    let (part, black, holes) =
+        part_from_grey(name, &grey, mm_per_px, material, colour, fill_holes)?;
     let pixels = match (alpha, black) {
         (false, false) => PartPixels::White,
         (false, true) => PartPixels::Black,
         (true, false) => PartPixels::Opaque,
         (true, true) => PartPixels::Transparent,
     };
-    Ok((part, pixels))
+    Ok((part, pixels, holes))
 }
 
 /// A part from an object mask as it travels on the bus: what the
@@ -299,25 +325,28 @@ pub fn part_from_mask(
     let grey = image::GrayImage::from_fn(mask.width(), mask.height(), |u, v| {
         image::Luma([if mask.get(u, v) { 255 } else { 0 }])
     });
-    let (mut part, _) = part_from_grey(
+    let (mut part, _, _) = part_from_grey(
         "object image".into(),
         &grey,
         m_per_px * 1000.0,
         physics.material,
         PartColour::White,
+        false,
     )?;
     part.physics = physics;
     Ok(part)
 }
 
-/// The part and whether its pixels were the black ones.
+/// The part, whether its pixels were the black ones, and how many holes
+/// were filled (`fill_holes`; else a hole is refused).
 fn part_from_grey(
     name: String,
     grey: &image::GrayImage,
     mm_per_px: Real,
     material: Material,
     colour: PartColour,
-) -> Result<(Part, bool), LoadError> {
+    fill_holes: bool,
+) -> Result<(Part, bool, usize), LoadError> {
     if !(mm_per_px.is_finite() && mm_per_px > 0.0) {
         return Err(LoadError::BadScale {
             path: name,
@@ -417,7 +446,7 @@ fn part_from_grey(
         .iter()
         .filter(|(c, _)| c.border_type == BorderType::Hole)
         .count();
-    if holes > 0 {
+    if holes > 0 && !fill_holes {
         return Err(LoadError::Shape {
             path: name,
             error: ShapeError::Holed(holes),
@@ -444,6 +473,7 @@ fn part_from_grey(
             physics: PhysicalParams::preset(material),
         },
         invert,
+        holes,
     ))
 }
 

@@ -3,7 +3,9 @@
 use std::path::{Path, PathBuf};
 
 use graspline_proto::Material;
-use graspline_sim::load::{LoadError, PartColour, PartPixels, part_from_json, part_from_png};
+use graspline_sim::load::{
+    LoadError, PartColour, PartPixels, part_from_json, part_from_png, part_from_png_filling_holes,
+};
 use image::{GrayImage, Luma};
 use tempfile::TempDir;
 
@@ -348,6 +350,15 @@ fn bad_masks_are_refused_with_what_is_wrong() {
     });
     let err = part_from_png(&ring, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(err.to_string().contains("has a hole"), "{err}");
+    // Asked to, the loader fills it: the 6 cm square's outline, solid
+    // (traced an eighth of a pixel inside the edge, as every outline).
+    let (filled, pixels, holes) =
+        part_from_png_filling_holes(&ring, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    assert_eq!((pixels, holes), (PartPixels::White, 1));
+    assert_area_within(filled.polygon.area(), 0.06 * 0.06, 0.02);
+    let solid = png(40, 40, |x, y| (5..35).contains(&x) && (5..35).contains(&y));
+    let (square, _) = part_from_png(&solid, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    assert_eq!(filled.polygon, square.polygon);
 
     let big = png(80, 80, |x, y| (5..75).contains(&x) && (5..75).contains(&y));
     let err = part_from_png(&big, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
