@@ -302,23 +302,27 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
         serde_json::from_str(&std::fs::read_to_string(&again).unwrap()).unwrap();
     assert_eq!(fates(&plan), fates(&second));
 
-    // A grey picture is refused in one line, before any pipeline starts.
+    // Bad input is refused in one line, before any pipeline starts.
+    let refused = |image: &std::path::Path, args: &[&str]| -> String {
+        let out = Command::new(GRASPLINE)
+            .arg("plan")
+            .arg(image)
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert_eq!(err.lines().count(), 1, "{err}");
+        err
+    };
+    // A grey picture.
     let grey = dir.join("grey.png");
     image::GrayImage::from_pixel(20, 20, image::Luma([100]))
         .save(&grey)
         .unwrap();
-    let out = Command::new(GRASPLINE)
-        .arg("plan")
-        .arg(&grey)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("not a binary mask") && err.lines().count() == 1,
-        "{err}"
-    );
-    // So is a part with a hole, naming the way to plan it anyway.
+    let err = refused(&grey, &[]);
+    assert!(err.contains("not a binary mask"), "{err}");
+    // A part with a hole, naming the way to plan it anyway.
     let ring = dir.join("ring.png");
     image::GrayImage::from_fn(40, 40, |x, y| {
         let hole = (15..25).contains(&x) && (15..25).contains(&y);
@@ -330,28 +334,12 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     })
     .save(&ring)
     .unwrap();
-    let out = Command::new(GRASPLINE)
-        .arg("plan")
-        .arg(&ring)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refused(&ring, &[]);
     assert!(
-        err.contains("has a hole") && err.contains("--fill-holes") && err.lines().count() == 1,
+        err.contains("has a hole") && err.contains("--fill-holes"),
         "{err}"
     );
-    // So is a density that is not a positive number.
-    let out = Command::new(GRASPLINE)
-        .arg("plan")
-        .arg(&png)
-        .args(["--density", "0"])
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("density 0 kg/m^3") && err.lines().count() == 1,
-        "{err}"
-    );
+    // A density that is not a positive number.
+    let err = refused(&png, &["--density", "0"]);
+    assert!(err.contains("density 0 kg/m^3"), "{err}");
 }

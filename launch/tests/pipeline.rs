@@ -250,24 +250,6 @@ fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
     }
 
     // `graspline report --json` says the same.
-    let out = Command::new(EXE)
-        .args(["report", "--json", "--overlays"])
-        .arg(run.dir.join("overlays"))
-        .arg(run.recording())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(json["terminal"], r.terminal);
-    assert_eq!(json["accepted"], r.accepted);
-    assert!(run.dir.join("overlays/object-0.png").exists());
-
-    // `--stage closing` lists every Closing drop-out, each with its
-    // reason and the numbers behind it; a day with nothing lists none.
     let report = |filters: &[&str]| -> serde_json::Value {
         let out = Command::new(EXE)
             .args(["report", "--json", "--limit", "100000", "--overlays"])
@@ -283,6 +265,13 @@ fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
         );
         serde_json::from_slice(&out.stdout).unwrap()
     };
+    let json = report(&[]);
+    assert_eq!(json["terminal"], r.terminal);
+    assert_eq!(json["accepted"], r.accepted);
+    assert!(run.dir.join("overlays/object-0.png").exists());
+
+    // `--stage closing` lists every Closing drop-out, each with its
+    // reason and the numbers behind it; a day with nothing lists none.
     let closing = report(&["--stage", "closing"]);
     let counted: u64 = r
         .dropped
