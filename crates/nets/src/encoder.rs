@@ -10,6 +10,24 @@ use crate::im2col::{Gather, PADDING};
 /// Input side in pixels.
 pub const SIDE: usize = 64;
 
+/// The ceiling scale (m per pixel) the gripper views both networks read
+/// are drawn from: the view's field is a fixed multiple of it, so a view
+/// from another scale shows another size of the world, and the networks'
+/// motions and widths (in metres) would be read at the wrong size.
+pub const VIEW_M_PER_PX: f32 = 0.002;
+
+/// Why a candidate seen at `m_per_px` cannot be read by the networks, if
+/// it cannot (1 % either side of [`VIEW_M_PER_PX`] is the same scale).
+pub fn scale_problem(m_per_px: f32) -> Option<String> {
+    ((m_per_px - VIEW_M_PER_PX).abs() > 0.01 * VIEW_M_PER_PX).then(|| {
+        format!(
+            "candidate at {:.2} mm/px; the networks were trained on views drawn from {:.2} mm/px (resample the image: `graspline plan` does)",
+            m_per_px * 1e3,
+            VIEW_M_PER_PX * 1e3
+        )
+    })
+}
+
 /// Density scale of the networks' physics input (steel = 1): the camera
 /// cannot see the material, and a part's weight sets both how far the
 /// force-limited tips push it across the table and whether their grip

@@ -52,7 +52,7 @@ use crate::refine::{ClosingRefiner, REFINER_PREFIX, REFINER_TRAIN_COMMAND};
 pub use graspline_nets::encoder::SIDE;
 /// The ceiling scale the view is drawn at (`graspline plan` redraws any
 /// mask at it); the motion and width are in metres at this scale.
-pub const VIEW_M_PER_PX: Real = 0.002;
+pub use graspline_nets::encoder::VIEW_M_PER_PX;
 const WIDTH_SCALE: f32 = 0.08;
 pub(crate) const SHIFT_SCALE: f32 = 0.01;
 pub(crate) const TURN_SCALE: f32 = 0.5;

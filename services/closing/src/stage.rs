@@ -34,6 +34,9 @@ pub fn checked_image(c: &Candidate, side: u32) -> Result<&TwoChannelImage, Strin
         // Both networks read the density: the camera cannot see it.
         return Err(format!("part physics: {why}"));
     }
+    if let Some(why) = graspline_nets::encoder::scale_problem(c.m_per_px) {
+        return Err(why);
+    }
     if image.width() != side || image.height() != side {
         return Err(format!(
             "gripper image is {} x {}, the network reads {side} x {side}",

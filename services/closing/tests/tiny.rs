@@ -387,17 +387,34 @@ fn lowered(density_kg_m3: f32, index: u16) -> graspline_proto::Candidate {
 }
 
 #[test]
-fn a_candidate_whose_density_is_not_a_number_is_refused_and_the_rest_decided() {
+fn a_candidate_whose_density_or_scale_the_network_cannot_read_is_refused_and_the_rest_decided() {
     use graspline_closing::stage::ClosingStage;
     use graspline_proto::{ReasonCode, Verdict};
     let vars = untrained(4);
     let stage = ClosingStage::new(ClosingModel::from_vars(&vars, 4).unwrap());
-    let verdicts = stage.decide(&[lowered(f32::NAN, 0), lowered(2700.0, 1)]);
+    // Seen from 1 mm/px, the view shows half the world the network knows.
+    let finer = graspline_proto::Candidate {
+        m_per_px: 0.001,
+        ..lowered(2700.0, 2)
+    };
+    let verdicts = stage.decide(&[lowered(f32::NAN, 0), lowered(2700.0, 1), finer]);
     let Verdict::Drop(refused) = &verdicts[0] else {
         panic!("a NaN density must be refused: {:?}", verdicts[0])
     };
     assert_eq!(refused.reason, ReasonCode::InvalidCandidate);
     assert!(refused.detail.contains("density NaN"), "{}", refused.detail);
+    let Verdict::Drop(refused) = &verdicts[2] else {
+        panic!(
+            "a view from another scale must be refused: {:?}",
+            verdicts[2]
+        )
+    };
+    assert_eq!(refused.reason, ReasonCode::InvalidCandidate);
+    assert!(
+        refused.detail.contains("at 1.00 mm/px"),
+        "{}",
+        refused.detail
+    );
     // The other candidate of the batch is decided by the network.
     match &verdicts[1] {
         Verdict::Drop(d) => assert_eq!(d.reason, ReasonCode::PushedOut, "{d:?}"),

@@ -81,6 +81,10 @@ impl LiftingStage {
                 refused.push(Some(invalid(c, format!("part physics: {why}"))));
                 continue;
             }
+            if let Some(why) = graspline_nets::encoder::scale_problem(c.m_per_px) {
+                refused.push(Some(invalid(c, why)));
+                continue;
+            }
             match (c.pose, &c.image) {
                 (None, _) => refused.push(Some(invalid(c, "no gripper pose".into()))),
                 (_, None) => refused.push(Some(invalid(c, "no image after closing".into()))),

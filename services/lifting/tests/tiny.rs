@@ -110,7 +110,7 @@ fn missing_weights_and_wrong_inputs_are_refused_by_name() {
 }
 
 #[test]
-fn a_candidate_whose_density_is_not_positive_is_refused_by_name() {
+fn a_candidate_whose_density_or_scale_the_network_cannot_read_is_refused_by_name() {
     use graspline_lifting::stage::LiftingStage;
     use graspline_proto::{
         Candidate, CandidateId, GripperPose, Material, ObjectId, PhysicalParams, ReasonCode,
@@ -142,10 +142,28 @@ fn a_candidate_whose_density_is_not_positive_is_refused_by_name() {
         attempt: 0,
         group: 1,
     };
-    let verdicts = stage.decide(&[candidate]);
+    // Seen from 1 mm/px, the view shows half the world the network knows.
+    let finer = Candidate {
+        m_per_px: 0.001,
+        physics: PhysicalParams::preset(Material::Steel),
+        ..candidate.clone()
+    };
+    let verdicts = stage.decide(&[candidate, finer]);
     let Verdict::Drop(refused) = &verdicts[0] else {
         panic!("a negative density must be refused: {:?}", verdicts[0])
     };
     assert_eq!(refused.reason, ReasonCode::InvalidCandidate);
     assert!(refused.detail.contains("density -1"), "{}", refused.detail);
+    let Verdict::Drop(refused) = &verdicts[1] else {
+        panic!(
+            "a view from another scale must be refused: {:?}",
+            verdicts[1]
+        )
+    };
+    assert_eq!(refused.reason, ReasonCode::InvalidCandidate);
+    assert!(
+        refused.detail.contains("at 1.00 mm/px") && refused.detail.contains("2.00 mm/px"),
+        "{}",
+        refused.detail
+    );
 }
