@@ -93,7 +93,8 @@ pub struct PlanArgs {
     /// Top-view mask of the part (PNG, any size; part white on black, it
     /// may touch the edge; black on white with white all round; or opaque
     /// on transparent; --part black for a dark part that reaches the edge
-    /// of a light sheet; specks under 1 % of the part are ignored).
+    /// of a light sheet; a soft, anti-aliased edge is read at mid-grey;
+    /// specks under 1 % of the part are ignored).
     pub image: PathBuf,
     /// Scale of the image, millimetres per pixel.
     #[arg(long, default_value_t = 2.0)]
@@ -116,7 +117,8 @@ pub struct PlanArgs {
     /// Write the JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// Write the overlay picture here.
+    /// Write the overlay picture here (the outline as read, 800 px, each
+    /// candidate labelled with its id and coloured by its outcome).
     #[arg(long)]
     pub png: Option<PathBuf>,
     /// How long to wait for the result, s.
