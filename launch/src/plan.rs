@@ -1,6 +1,7 @@
-//! `graspline plan part.png`: one object image through the running
-//! pipeline (a local one is started if none runs), every candidate's
-//! outcome as a table, a JSON for the robot program and an overlay.
+//! `graspline plan part.png [more.png ...]`: object images through the
+//! running pipeline one after another (a local one is started if none
+//! runs), every candidate's outcome as a table, a JSON for the robot
+//! program and an overlay per image.
 //!
 //! The JSON (stable; `"format": "graspline-plan/1"`):
 //! - `image`: `{"width", "height"}` of the input image in pixels, and
@@ -94,8 +95,10 @@ pub struct PlanArgs {
     /// may touch the edge; black on white with white all round; or opaque
     /// on transparent; --part black for a dark part that reaches the edge
     /// of a light sheet; a soft, anti-aliased edge is read at mid-grey;
-    /// specks under 1 % of the part are ignored).
-    pub image: PathBuf,
+    /// specks under 1 % of the part are ignored). Several are planned one
+    /// after another through one pipeline.
+    #[arg(required = true, value_name = "IMAGE")]
+    pub images: Vec<PathBuf>,
     /// Scale of the image, millimetres per pixel.
     #[arg(long, default_value_t = 2.0)]
     pub mm_per_px: f32,
@@ -121,6 +124,10 @@ pub struct PlanArgs {
     /// candidate labelled with its id and coloured by its outcome).
     #[arg(long)]
     pub png: Option<PathBuf>,
+    /// Write each image's JSON and overlay into this folder, as
+    /// `<name>.json` and `<name>.png` (for several images).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// How long to wait for the result, s.
     #[arg(long, default_value_t = 300)]
     pub timeout: u64,
@@ -529,21 +536,39 @@ impl PlanArgs {
 
 pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     let config = args.bus.to_config()?;
-    let prepared = prepare(
-        &args.image,
-        args.mm_per_px,
-        Reading {
-            colour: args.part.into(),
-            fill_holes: args.fill_holes,
-        },
-        args.physics(),
-        request_id(),
-    )?;
+    if args.images.len() > 1 && (args.json.is_some() || args.png.is_some()) {
+        bail!("--json and --png name one file each; for several images give --out DIR");
+    }
+    let reading = Reading {
+        colour: args.part.into(),
+        fill_holes: args.fill_holes,
+    };
+    // Every image is read before the pipeline starts: one that cannot be
+    // planned is said at once, and the rest are planned all the same.
+    let mut refused = 0;
+    let mut parts = Vec::new();
+    for path in &args.images {
+        match prepare(path, args.mm_per_px, reading, args.physics(), request_id()) {
+            Ok(p) => parts.push((path, p)),
+            Err(e) if args.images.len() == 1 => return Err(e),
+            Err(e) => {
+                eprintln!("graspline: {e:#}");
+                refused += 1;
+            }
+        }
+    }
+    if parts.is_empty() {
+        bail!("none of the {} images can be planned", args.images.len());
+    }
     let bus =
         Bus::open(&config, &format!("plan-{}", std::process::id())).context("joining the bus")?;
     let timeout = Duration::from_secs(args.timeout);
-    let rows = if pipeline_running(&bus)? {
-        PlanClient::new(&bus)?.run(&prepared.object, timeout, &mut || Ok(()))?
+    let plans = if pipeline_running(&bus)? {
+        let mut client = PlanClient::new(&bus)?;
+        parts
+            .iter()
+            .map(|(_, p)| client.run(&p.object, timeout, &mut || Ok(())))
+            .collect::<anyhow::Result<Vec<_>>>()?
     } else {
         eprintln!(
             "graspline plan: no pipeline on root {:?}; starting a local one",
@@ -551,11 +576,18 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         );
         let mut supervisor = local_pipeline(&config)?;
         let stop = StopFlag::from_signals()?;
-        let result = PlanClient::new(&bus)?.run(&prepared.object, timeout, &mut || {
-            if stop.is_set() {
-                bail!("interrupted");
-            }
-            supervisor.step()
+        let result = PlanClient::new(&bus).and_then(|mut client| {
+            parts
+                .iter()
+                .map(|(_, p)| {
+                    client.run(&p.object, timeout, &mut || {
+                        if stop.is_set() {
+                            bail!("interrupted");
+                        }
+                        supervisor.step()
+                    })
+                })
+                .collect::<anyhow::Result<Vec<_>>>()
         });
         supervisor.shutdown()?;
         if result.is_ok() {
@@ -565,15 +597,66 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     };
     drop(bus);
     Bus::remove_root_leftovers(&config);
-    print_table(&prepared, &rows);
+    if let Some(dir) = &args.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let mut names = std::collections::HashSet::new();
+    for ((path, prepared), rows) in parts.iter().zip(&plans) {
+        if args.images.len() > 1 {
+            println!("\n{}", path.display());
+        }
+        // `<name>.json` and `<name>.png` in --out, the name made unique.
+        let out = args.out.as_ref().map(|dir| {
+            let stem = path
+                .file_stem()
+                .map_or("part".into(), |s| s.to_string_lossy().into_owned());
+            let name = (1..)
+                .map(|k| {
+                    if k == 1 {
+                        stem.clone()
+                    } else {
+                        format!("{stem}-{k}")
+                    }
+                })
+                .find(|n| names.insert(n.clone()))
+                .expect("an unused name");
+            dir.join(name)
+        });
+        let json = args
+            .json
+            .clone()
+            .or_else(|| out.as_ref().map(|o| o.with_extension("json")));
+        let png = args
+            .png
+            .clone()
+            .or_else(|| out.as_ref().map(|o| o.with_extension("png")));
+        write_plan(prepared, rows, json.as_deref(), png.as_deref())?;
+    }
+    if refused > 0 {
+        bail!(
+            "{refused} of {} images could not be planned (above)",
+            args.images.len()
+        );
+    }
+    Ok(())
+}
+
+/// The table, and the JSON and overlay where asked for.
+fn write_plan(
+    prepared: &Prepared,
+    rows: &[Row],
+    json: Option<&Path>,
+    png: Option<&Path>,
+) -> anyhow::Result<()> {
+    print_table(prepared, rows);
     let geometry = GripperGeometry::default();
-    if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&plan_json(&prepared, &rows, &geometry))?;
+    if let Some(path) = json {
+        let text = serde_json::to_string_pretty(&plan_json(prepared, rows, &geometry))?;
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
         println!("JSON: {}", path.display());
     }
-    if let Some(path) = &args.png {
-        plan_overlay(&prepared, &rows, &geometry)?
+    if let Some(path) = png {
+        plan_overlay(prepared, rows, &geometry)?
             .save(path)
             .with_context(|| format!("writing {}", path.display()))?;
         println!(

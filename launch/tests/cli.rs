@@ -210,26 +210,23 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     bar_png(&png, 20.0, 90.0, 1.0);
     let (json_path, overlay) = (dir.join("plan.json"), dir.join("plan.png"));
     let root = format!("plan-{}", std::process::id());
-    let run_plan = |json: &std::path::Path| {
-        Command::new(GRASPLINE)
-            .arg("plan")
-            .arg(&png)
-            .args([
-                "--mm-per-px",
-                "1",
-                "--material",
-                "aluminium",
-                "--root",
-                &root,
-            ])
-            .arg("--json")
-            .arg(json)
-            .arg("--png")
-            .arg(&overlay)
-            .output()
-            .unwrap()
-    };
-    let out = run_plan(&json_path);
+    let out = Command::new(GRASPLINE)
+        .arg("plan")
+        .arg(&png)
+        .args([
+            "--mm-per-px",
+            "1",
+            "--material",
+            "aluminium",
+            "--root",
+            &root,
+        ])
+        .arg("--json")
+        .arg(&json_path)
+        .arg("--png")
+        .arg(&overlay)
+        .output()
+        .unwrap();
     assert!(
         out.status.success(),
         "{}",
@@ -283,10 +280,42 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     // Drawn finer than the pipeline's 2 mm (a 128 px picture here).
     assert_eq!(image::image_dimensions(&overlay).unwrap(), (800, 800));
 
-    // The same part planned again: the same candidates, fates and poses
-    // (the random choices follow the picture, not the request's id).
-    let again = dir.join("again.json");
-    assert!(run_plan(&again).status.success());
+    // Planned again, twice in one run beside a picture that is no mask:
+    // the same candidates, fates and poses each time (the random choices
+    // follow the picture, not the request's id), the bad one said in one
+    // line and the exit non-zero.
+    let noise = dir.join("noise.png");
+    image::GrayImage::from_fn(30, 30, |x, y| image::Luma([((x * 7 + y * 13) % 256) as u8]))
+        .save(&noise)
+        .unwrap();
+    let out_dir = dir.join("plans");
+    let out = Command::new(GRASPLINE)
+        .arg("plan")
+        .args([&png, &noise, &png])
+        .args([
+            "--mm-per-px",
+            "1",
+            "--material",
+            "aluminium",
+            "--root",
+            &root,
+        ])
+        .arg("--out")
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.lines()
+            .any(|l| l.contains("noise.png: not a binary mask"))
+            && err
+                .lines()
+                .last()
+                .unwrap()
+                .contains("1 of 3 images could not be planned"),
+        "{err}"
+    );
     let fates = |plan: &serde_json::Value| -> Vec<String> {
         plan["candidates"]
             .as_array()
@@ -298,9 +327,24 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
             })
             .collect()
     };
-    let second: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&again).unwrap()).unwrap();
-    assert_eq!(fates(&plan), fates(&second));
+    for name in ["bar", "bar-2"] {
+        let again: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out_dir.join(format!("{name}.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(fates(&plan), fates(&again), "{name}");
+        assert!(image::open(out_dir.join(format!("{name}.png"))).is_ok());
+    }
+    // One file cannot hold several plans.
+    let out = Command::new(GRASPLINE)
+        .arg("plan")
+        .args([&png, &png])
+        .arg("--json")
+        .arg(dir.join("both.json"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--out DIR"));
 
     // Bad input is refused in one line, before any pipeline starts.
     let refused = |image: &std::path::Path, args: &[&str]| -> String {
