@@ -76,12 +76,17 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     print_report(&recorded.report, args.json)?;
     if !args.json {
         println!(
-            "recording: {} (open in Foxglove, or `graspline report {}`)",
+            "(the demo streams its parts as fast as the pipeline admits them, so these \
+             latencies include the wait in each stage's queue; `graspline bench pipeline` \
+             times one part alone)"
+        );
+        println!(
+            "recording: {} (open in Foxglove; `graspline report {} --drops` lists each drop-out with its evidence)",
             recording.display(),
             recording.display()
         );
         println!(
-            "overlays:  {} ({n} objects; green accepted, red lowering, orange closing, blue lifting)",
+            "overlays:  {} ({n} objects; green accepted, red lowering, orange closing, blue lifting; labels: candidate ids)",
             overlays.display()
         );
         println!("logs:      {}", args.out.join("logs").display());
