@@ -109,7 +109,8 @@ pub struct PlanArgs {
     #[arg(long, value_enum, default_value = "steel")]
     pub material: MaterialArg,
     /// Density of a part of another material, kg/m^3 (the Closing and
-    /// Lifting networks read it; replaces --material's).
+    /// Lifting networks read it; replaces --material's; outside the
+    /// 1,200-7,850 they were trained on, a warning says so).
     #[arg(long)]
     pub density: Option<f32>,
     /// Plan a part with holes as a solid plate of its outline (heavier
@@ -559,6 +560,15 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     }
     if parts.is_empty() {
         bail!("none of the {} images can be planned", args.images.len());
+    }
+    // The networks read the density; they learned three.
+    let (lo, hi) = graspline_sim::objects::density_range();
+    let density = args.physics().density_kg_m3;
+    if !(lo..=hi).contains(&density) {
+        eprintln!(
+            "graspline plan: warning: density {density} kg/m^3 lies outside the {lo}-{hi} the \
+             Closing and Lifting networks were trained on; their answers for it are extrapolated"
+        );
     }
     let bus =
         Bus::open(&config, &format!("plan-{}", std::process::id())).context("joining the bus")?;

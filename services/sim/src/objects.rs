@@ -240,16 +240,30 @@ pub fn generate(family: Family, material: Material, rng: &mut ChaCha8Rng) -> Par
     unreachable!("no valid {family:?} in 100 draws")
 }
 
+/// The materials of the default object set, and so of every dataset the
+/// networks were trained on.
+pub const MATERIALS: [Material; 3] = [Material::Steel, Material::Aluminium, Material::Plastic];
+
+/// The densities the default object set's parts have, kg/m^3, least and
+/// most: the networks read the density and know only these.
+pub fn density_range() -> (f32, f32) {
+    MATERIALS
+        .iter()
+        .map(|&m| PhysicalParams::preset(m).density_kg_m3)
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), d| {
+            (lo.min(d), hi.max(d))
+        })
+}
+
 /// The default object set: `n` parts cycling through every family and the
-/// three material presets, from `seed`.
+/// three material presets ([`MATERIALS`]), from `seed`.
 pub fn default_set(n: usize, seed: u64) -> Vec<Part> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let materials = [Material::Steel, Material::Aluminium, Material::Plastic];
     (0..n)
         .map(|i| {
             generate(
                 Family::ALL[i % Family::ALL.len()],
-                materials[(i / Family::ALL.len()) % 3],
+                MATERIALS[(i / Family::ALL.len()) % MATERIALS.len()],
                 &mut rng,
             )
         })
@@ -272,5 +286,15 @@ mod tests {
             assert!(x.polygon.centroid().coords.norm() < 1e-5);
         }
         assert_ne!(a[0].polygon, default_set(1, 8)[0].polygon);
+    }
+
+    #[test]
+    fn the_set_spans_the_materials_and_density_range_it_names() {
+        let set = default_set(3 * Family::ALL.len(), 1);
+        let densities: Vec<f32> = set.iter().map(|p| p.physics.density_kg_m3).collect();
+        let (lo, hi) = density_range();
+        assert_eq!((lo, hi), (1200.0, 7850.0));
+        assert!(densities.contains(&lo) && densities.contains(&hi));
+        assert!(densities.iter().all(|d| (lo..=hi).contains(d)));
     }
 }
