@@ -107,6 +107,20 @@ fn drop_json(t_ns: u64, d: &DropEvent) -> serde_json::Value {
     })
 }
 
+/// How many of `drops` each stage dropped for each reason: the counts of
+/// the drop-outs a filter picked (the report's table counts them all).
+fn by_reason(
+    drops: &[(u64, &DropEvent)],
+) -> std::collections::BTreeMap<(&'static str, &'static str), u64> {
+    let mut counts = std::collections::BTreeMap::new();
+    for (_, d) in drops {
+        *counts
+            .entry((d.stage.as_str(), d.reason.as_str()))
+            .or_insert(0) += 1;
+    }
+    counts
+}
+
 fn print_drops(recorded: &Recorded, filter: &DropFilter, limit: usize) {
     let all: Vec<(u64, &DropEvent)> = recorded.drops(filter).collect();
     println!();
@@ -121,6 +135,9 @@ fn print_drops(recorded: &Recorded, filter: &DropFilter, limit: usize) {
     );
     if all.is_empty() {
         return;
+    }
+    for ((stage, reason), n) in by_reason(&all) {
+        println!("  {stage:<9} {reason:<22} {n:>8}");
     }
     println!(
         "{:<24} {:>20} {:>4} {:<9} {:<22} evidence",
@@ -216,7 +233,15 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
             .take(args.limit)
             .map(|(t, d)| drop_json(t, d))
             .collect();
-        v["drops_matching"] = recorded.drops(&filter).count().into();
+        let matching: Vec<(u64, &DropEvent)> = recorded.drops(&filter).collect();
+        v["drops_matching"] = matching.len().into();
+        v["drops_by_reason"] = by_reason(&matching)
+            .into_iter()
+            .map(|((stage, reason), count)| {
+                serde_json::json!({"stage": stage, "reason": reason, "count": count})
+            })
+            .collect::<Vec<_>>()
+            .into();
         v["drops"] = drops.into();
         println!(
             "{}",

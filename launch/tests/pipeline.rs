@@ -282,6 +282,16 @@ fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
     let drops = closing["drops"].as_array().unwrap();
     assert_eq!(drops.len() as u64, counted);
     assert_eq!(closing["drops_matching"], counted);
+    let tallied: u64 = closing["drops_by_reason"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| {
+            assert_eq!(t["stage"], "closing", "{t}");
+            t["count"].as_u64().unwrap()
+        })
+        .sum();
+    assert_eq!(tallied, counted);
     for d in drops {
         assert_eq!(d["stage"], "closing", "{d}");
         assert!(d["evidence"]["closing.p_closed"].is_number(), "{d}");
