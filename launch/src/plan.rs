@@ -540,6 +540,12 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     if args.images.len() > 1 && (args.json.is_some() || args.png.is_some()) {
         bail!("--json and --png name one file each; for several images give --out DIR");
     }
+    if args.out.is_some() && (args.json.is_some() || args.png.is_some()) {
+        bail!("--out names the files itself; give it or --json / --png");
+    }
+    if let Some(why) = args.physics().problem() {
+        bail!("part physics: {why}");
+    }
     let reading = Reading {
         colour: args.part.into(),
         fill_holes: args.fill_holes,
@@ -615,31 +621,16 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         if args.images.len() > 1 {
             println!("\n{}", path.display());
         }
-        // `<name>.json` and `<name>.png` in --out, the name made unique.
-        let out = args.out.as_ref().map(|dir| {
-            let stem = path
-                .file_stem()
-                .map_or("part".into(), |s| s.to_string_lossy().into_owned());
-            let name = (1..)
-                .map(|k| {
-                    if k == 1 {
-                        stem.clone()
-                    } else {
-                        format!("{stem}-{k}")
-                    }
-                })
-                .find(|n| names.insert(n.clone()))
-                .expect("an unused name");
-            dir.join(name)
-        });
-        let json = args
-            .json
-            .clone()
-            .or_else(|| out.as_ref().map(|o| o.with_extension("json")));
-        let png = args
-            .png
-            .clone()
-            .or_else(|| out.as_ref().map(|o| o.with_extension("png")));
+        let (json, png) = match &args.out {
+            Some(dir) => {
+                let name = unique_name(path, &mut names);
+                (
+                    Some(dir.join(format!("{name}.json"))),
+                    Some(dir.join(format!("{name}.png"))),
+                )
+            }
+            None => (args.json.clone(), args.png.clone()),
+        };
         write_plan(prepared, rows, json.as_deref(), png.as_deref())?;
     }
     if refused > 0 {
@@ -649,6 +640,21 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The image's file name without its extension, `-2`, `-3`... added when
+/// an earlier image of the run had it (two `part.png` from two folders).
+fn unique_name(path: &Path, taken: &mut std::collections::HashSet<String>) -> String {
+    let stem = path
+        .file_stem()
+        .map_or("part".into(), |s| s.to_string_lossy().into_owned());
+    (1..)
+        .map(|k| match k {
+            1 => stem.clone(),
+            k => format!("{stem}-{k}"),
+        })
+        .find(|n| taken.insert(n.clone()))
+        .expect("an unused name")
 }
 
 /// The table, and the JSON and overlay where asked for.
