@@ -210,17 +210,18 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     bar_png(&png, 20.0, 90.0, 1.0);
     let (json_path, overlay) = (dir.join("plan.json"), dir.join("plan.png"));
     let root = format!("plan-{}", std::process::id());
+    let part_args = [
+        "--mm-per-px",
+        "1",
+        "--material",
+        "aluminium",
+        "--root",
+        &root,
+    ];
     let out = Command::new(GRASPLINE)
         .arg("plan")
         .arg(&png)
-        .args([
-            "--mm-per-px",
-            "1",
-            "--material",
-            "aluminium",
-            "--root",
-            &root,
-        ])
+        .args(part_args)
         .arg("--json")
         .arg(&json_path)
         .arg("--png")
@@ -292,14 +293,7 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     let out = Command::new(GRASPLINE)
         .arg("plan")
         .args([&png, &noise, &png])
-        .args([
-            "--mm-per-px",
-            "1",
-            "--material",
-            "aluminium",
-            "--root",
-            &root,
-        ])
+        .args(part_args)
         .arg("--out")
         .arg(&out_dir)
         .output()
