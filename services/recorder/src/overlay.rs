@@ -45,7 +45,8 @@ pub fn colour(dropped_by: Option<Stage>) -> Rgb<u8> {
     Rgb([(r * 255.0) as u8, (g * 255.0) as u8, (b * 255.0) as u8])
 }
 
-/// The longer side of an overlay, at least (px).
+/// The longer side an overlay is magnified towards, px (at most this:
+/// each mask pixel becomes a whole number of pixels).
 pub const OVERLAY_PX: u32 = 512;
 
 /// Draws the overlay of the part and what is drawn around it (the
