@@ -187,7 +187,7 @@ fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
         report.part_truth_agrees
     );
     println!(
-        "model: {} ({} hidden units; tip table {:.1} MB built in {table_s:.2} s); population {}, {} generations; one thread",
+        "model: {} ({} hidden units; tip table {:.1} MB ready in {table_s:.2} s, read from the cache or built); population {}, {} generations; one thread",
         path.display(),
         elm.hidden(),
         table.bytes() as f64 / 1e6,

@@ -36,7 +36,7 @@ enum Command {
     /// The main job: stream simulated objects through the local pipeline
     /// and show what happened to every candidate.
     Demo(demo::DemoArgs),
-    /// Plan grasps on one part image through the pipeline.
+    /// Plan grasps on part images through the pipeline.
     Plan(plan::PlanArgs),
     /// Run the processes of a launch file (supervised).
     Up(up::UpArgs),
@@ -88,6 +88,26 @@ enum BenchCommand {
 
 /// Runs the CLI on `args` and returns the process exit code: 0 on success,
 /// 2 with a one-line error on stderr otherwise.
+/// The weights files' names, as the stages look for them in a models
+/// folder.
+const MODEL_FILES: [&str; 3] = [
+    "lowering_elm.safetensors",
+    "closing.safetensors",
+    "lifting.safetensors",
+];
+
+/// A `models` folder beside the executable `exe` holding any of the
+/// weights files: where an installed copy of the binary finds them (the
+/// default otherwise is the source tree compiled in, which a copy on
+/// another machine does not have).
+pub fn models_beside(exe: &std::path::Path) -> Option<std::path::PathBuf> {
+    let dir = exe.parent()?.join("models");
+    MODEL_FILES
+        .iter()
+        .any(|f| dir.join(f).is_file())
+        .then_some(dir)
+}
+
 pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
     let cli = match Cli::try_parse_from(args) {
         Ok(cli) => cli,

@@ -14,8 +14,18 @@ fn main() {
         [a, b] => a == "bench" && b == "pipeline",
         _ => false,
     };
-    if one_thread {
+    // An installed copy with `models/` beside it reads its weights from
+    // there, and so do the stage processes it starts (they inherit it).
+    if std::env::var_os("GRASPLINE_MODELS").is_none()
+        && let Some(dir) = std::env::current_exe()
+            .ok()
+            .and_then(|exe| graspline::models_beside(&exe))
+    {
         // SAFETY: the first thing the process does; no other thread runs.
+        unsafe { std::env::set_var("GRASPLINE_MODELS", dir) };
+    }
+    if one_thread {
+        // SAFETY: before any thread of this process starts.
         unsafe { graspline_nets::train::kernels_on_calling_thread() };
     }
     std::process::exit(graspline::main_with_args(std::env::args_os()));

@@ -381,3 +381,37 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     let err = refused(&png, &["--density", "0"]);
     assert!(err.contains("density 0 kg/m^3"), "{err}");
 }
+
+#[test]
+fn a_copy_of_the_binary_reads_the_models_folder_beside_it() {
+    let tmp = tempfile::Builder::new()
+        .prefix("graspline-installed-")
+        .tempdir()
+        .unwrap();
+    let bin = tmp.path().join("bin");
+    std::fs::create_dir_all(bin.join("models")).unwrap();
+    let exe = bin.join("graspline");
+    std::fs::copy(GRASPLINE, &exe).unwrap();
+    // A weights file that is not one: the error must name this copy's.
+    let beside = bin.join("models/lowering_elm.safetensors");
+    std::fs::write(&beside, b"not safetensors").unwrap();
+    let out = Command::new(&exe)
+        .args(["eval", "lowering", "--patches", "5"])
+        .env_remove("GRASPLINE_MODELS")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&beside.display().to_string()) && err.lines().count() == 1,
+        "{err}"
+    );
+    // GRASPLINE_MODELS still wins.
+    let out = Command::new(&exe)
+        .args(["eval", "lowering", "--patches", "5"])
+        .env("GRASPLINE_MODELS", tmp.path().join("elsewhere"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("elsewhere"));
+}
