@@ -55,6 +55,16 @@ pub struct DatasetArgs {
     /// which `graspline train closing --closed-share` learns from.
     #[arg(long, default_value_t = 0)]
     closed_share_runs: usize,
+    /// Grip force per tip, N (default: the gripper preset's): a test set
+    /// of other physics than the networks learned, for `graspline eval`.
+    #[arg(long)]
+    force_n: Option<f32>,
+    /// Tip-part friction coefficient (default: the material presets').
+    #[arg(long)]
+    mu_tip: Option<f32>,
+    /// Part-table friction coefficient (default: the material presets').
+    #[arg(long)]
+    mu_table: Option<f32>,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -261,6 +271,14 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
         CameraArg::Ceiling => ViewCamera::Ceiling,
     };
     spec.closed_share_runs = args.closed_share_runs;
+    spec.gripper.force_n = args.force_n.unwrap_or(spec.gripper.force_n);
+    spec.mu_tip = args.mu_tip;
+    spec.mu_table = args.mu_table;
+    let positive = |v: Option<f32>| v.is_none_or(|v| v.is_finite() && v > 0.0);
+    let friction = |v: Option<f32>| v.is_none_or(|v| v.is_finite() && v >= 0.0);
+    if !positive(args.force_n) || !friction(args.mu_tip) || !friction(args.mu_table) {
+        bail!("--force-n must be a positive number, --mu-tip and --mu-table numbers >= 0");
+    }
     if spec.closed_share_runs > 0 && kind != DatasetKind::Closing {
         bail!("--closed-share-runs is for closing sets only");
     }

@@ -104,6 +104,13 @@ pub struct DatasetSpec {
     /// [`CLOSED_SHARE_TURN_RAD`]); the share of them that end closed is
     /// written as `closed_share`. 0 writes none.
     pub closed_share_runs: usize,
+    /// Tip-part friction of every part instead of its material preset's
+    /// (a world other than the networks learned, to test them on).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mu_tip: Option<Real>,
+    /// Part-table friction of every part instead of its preset's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mu_table: Option<Real>,
 }
 
 /// How far (at most, in a random direction) the gripper moves for the
@@ -136,6 +143,8 @@ impl DatasetSpec {
             camera: ViewCamera::default(),
             grid: LoweringGrid::default(),
             closed_share_runs: 0,
+            mu_tip: None,
+            mu_table: None,
         }
     }
 }
@@ -252,6 +261,8 @@ fn world(spec: &DatasetSpec, test: bool) -> World {
     let mut ids = Vec::new();
     let mut masks = Vec::new();
     for (i, mut part) in default_set(n, seed).into_iter().enumerate() {
+        part.physics.mu_tip = spec.mu_tip.unwrap_or(part.physics.mu_tip);
+        part.physics.mu_table = spec.mu_table.unwrap_or(part.physics.mu_table);
         if spec.kind == DatasetKind::Lowering {
             // Lowering only fails where a part is wider than the opening
             // every way: grow each part to fill the 10 cm box so that such

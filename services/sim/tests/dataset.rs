@@ -243,3 +243,32 @@ fn lowering_patches_are_51_px_with_the_grid_search_pose() {
         }
     }
 }
+
+#[test]
+fn a_set_of_other_friction_is_simulated_with_it_and_says_so() {
+    let write = |mu_tip: Option<f32>| {
+        let dir = temp_dir("friction");
+        let mut spec = small(DatasetKind::Closing, 2);
+        (spec.n_train, spec.n_test) = (0, 8);
+        spec.mu_tip = mu_tip;
+        write_dataset(&spec, dir.path(), &|_| {}).unwrap();
+        let manifest = std::fs::read_to_string(dir.path().join("manifest.json")).unwrap();
+        (files(dir.path()), manifest)
+    };
+    let (preset, preset_manifest) = write(None);
+    let (slippery, manifest) = write(Some(0.05));
+    assert!(!preset_manifest.contains("mu_tip"), "{preset_manifest}");
+    let m: serde_json::Value = serde_json::from_str(&manifest).unwrap();
+    assert!(
+        (m["spec"]["mu_tip"].as_f64().unwrap() - 0.05).abs() < 1e-6,
+        "{m}"
+    );
+    // Tips a fifth as grippy end other grasps: the shards differ.
+    let shards = |f: &[(String, Vec<u8>)]| -> Vec<Vec<u8>> {
+        f.iter()
+            .filter(|(n, _)| n.ends_with(".safetensors"))
+            .map(|(_, b)| b.clone())
+            .collect()
+    };
+    assert_ne!(shards(&preset), shards(&slippery));
+}
