@@ -55,8 +55,16 @@ pub struct DatasetArgs {
     /// which `graspline train closing --closed-share` learns from.
     #[arg(long, default_value_t = 0)]
     closed_share_runs: usize,
-    /// Grip force per tip, N (default: the gripper preset's): a test set
-    /// of other physics than the networks learned, for `graspline eval`.
+    /// Other physics than the presets: a test set of a world the networks
+    /// did not learn, for `graspline eval`.
+    #[command(flatten)]
+    physics: PhysicsArgs,
+}
+
+/// The simulator's physics where it should differ from the presets.
+#[derive(clap::Args)]
+pub struct PhysicsArgs {
+    /// Grip force per tip, N (default: the gripper preset's).
     #[arg(long)]
     force_n: Option<f32>,
     /// Tip-part friction coefficient (default: the material presets').
@@ -65,6 +73,24 @@ pub struct DatasetArgs {
     /// Part-table friction coefficient (default: the material presets').
     #[arg(long)]
     mu_table: Option<f32>,
+}
+
+impl PhysicsArgs {
+    /// Refuses a force that is not positive or a friction below 0.
+    fn check(&self) -> anyhow::Result<()> {
+        let positive = |v: Option<f32>| v.is_none_or(|v| v.is_finite() && v > 0.0);
+        let friction = |v: Option<f32>| v.is_none_or(|v| v.is_finite() && v >= 0.0);
+        if !positive(self.force_n) || !friction(self.mu_tip) || !friction(self.mu_table) {
+            bail!("--force-n must be a positive number, --mu-tip and --mu-table numbers >= 0");
+        }
+        Ok(())
+    }
+
+    /// The gripper with the force given.
+    fn gripper(&self, mut gripper: GripperSpec) -> GripperSpec {
+        gripper.force_n = self.force_n.unwrap_or(gripper.force_n);
+        gripper
+    }
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -104,15 +130,8 @@ pub struct CalibrateArgs {
     /// Seed of the parts and the grasps.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Grip force per tip, N (default: the gripper preset's).
-    #[arg(long)]
-    force_n: Option<f32>,
-    /// Tip-part friction coefficient (default: the material presets').
-    #[arg(long)]
-    mu_tip: Option<f32>,
-    /// Part-table friction coefficient (default: the material presets').
-    #[arg(long)]
-    mu_table: Option<f32>,
+    #[command(flatten)]
+    physics: PhysicsArgs,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -197,13 +216,14 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
     if args.n == 0 || args.parts == 0 {
         bail!("--n and --parts must be at least 1");
     }
+    args.physics.check()?;
     let mut parts = default_set(args.parts, args.seed);
+    let p = &args.physics;
     for part in &mut parts {
-        part.physics.mu_tip = args.mu_tip.unwrap_or(part.physics.mu_tip);
-        part.physics.mu_table = args.mu_table.unwrap_or(part.physics.mu_table);
+        part.physics.mu_tip = p.mu_tip.unwrap_or(part.physics.mu_tip);
+        part.physics.mu_table = p.mu_table.unwrap_or(part.physics.mu_table);
     }
-    let mut gripper = GripperSpec::default();
-    gripper.force_n = args.force_n.unwrap_or(gripper.force_n);
+    let gripper = p.gripper(GripperSpec::default());
     let config = SimConfig::default();
     let threads = args
         .threads
@@ -271,14 +291,10 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
         CameraArg::Ceiling => ViewCamera::Ceiling,
     };
     spec.closed_share_runs = args.closed_share_runs;
-    spec.gripper.force_n = args.force_n.unwrap_or(spec.gripper.force_n);
-    spec.mu_tip = args.mu_tip;
-    spec.mu_table = args.mu_table;
-    let positive = |v: Option<f32>| v.is_none_or(|v| v.is_finite() && v > 0.0);
-    let friction = |v: Option<f32>| v.is_none_or(|v| v.is_finite() && v >= 0.0);
-    if !positive(args.force_n) || !friction(args.mu_tip) || !friction(args.mu_table) {
-        bail!("--force-n must be a positive number, --mu-tip and --mu-table numbers >= 0");
-    }
+    args.physics.check()?;
+    spec.gripper = args.physics.gripper(spec.gripper);
+    spec.mu_tip = args.physics.mu_tip;
+    spec.mu_table = args.physics.mu_table;
     if spec.closed_share_runs > 0 && kind != DatasetKind::Closing {
         bail!("--closed-share-runs is for closing sets only");
     }
