@@ -11,6 +11,7 @@ use graspline_lowering::bits::TipTable;
 use graspline_lowering::elm::{Elm, default_model_path};
 use graspline_lowering::eval::{EvalPatch, Method, evaluate, truth_grid};
 use graspline_lowering::search::{Optimiser, SearchConfig};
+use graspline_nets::encoder::Physics;
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
 use graspline_sim::dataset::lowering_test_patches;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -296,7 +297,7 @@ fn closing_examples(
     let (inputs, _) = split.u8s("input")?;
     let (targets, _) = split.u8s("target")?;
     let (labels, _) = split.u8s("label")?;
-    let density = graspline_closing::net::densities(&split, dir)?;
+    let physics = graspline_closing::net::physics(&split, dir)?;
     let pick: Vec<usize> = (0..split.len)
         .filter(|&i| labels[i] == 1)
         .take(4)
@@ -311,7 +312,7 @@ fn closing_examples(
         pick.len() as u32 * (tile + gap) + gap,
         image::Rgb([40, 40, 40]),
     );
-    let outcomes = model.predict_bytes(inputs, &density, &pick)?;
+    let outcomes = model.predict_bytes(inputs, &physics, &pick)?;
     let (view, geometry) = (
         graspline_camera::GripperView::default(),
         GripperGeometry::default(),
@@ -361,12 +362,12 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
     let (after, _) = split.u8s("input")?;
     let (before, _) = split.u8s("before")?;
     let (labels, _) = split.u8s("label")?;
-    let (density, _) = split.f32s("density")?;
-    let on_sim = confusion(&model, after, &density, labels)?;
+    let physics = Physics::of_split(&split, &args.data, "Lifting")?;
+    let on_sim = confusion(&model, after, &physics, labels)?;
     // What the Lifting stage sees when serving: the Closing network's
     // rendering of the image after closing.
-    let predicted = closing.predict_after_bytes(before, &density)?;
-    let on_predicted = confusion(&model, &predicted, &density, labels)?;
+    let predicted = closing.predict_after_bytes(before, &physics)?;
+    let on_predicted = confusion(&model, &predicted, &physics, labels)?;
     if args.json {
         println!(
             "{}",

@@ -113,6 +113,18 @@ pub struct PlanArgs {
     /// 1,200-7,850 they were trained on, a warning says so).
     #[arg(long)]
     pub density: Option<f32>,
+    /// Plate thickness, mm (the networks read the weight per area,
+    /// density times thickness).
+    #[arg(long, default_value_t = 5.0)]
+    pub thickness_mm: f32,
+    /// Tip-part friction coefficient of the cell's jaws (default: the
+    /// material preset's, 0.25; the networks learned 0.15-0.75).
+    #[arg(long)]
+    pub mu_tip: Option<f32>,
+    /// Part-table friction coefficient (default: the material preset's,
+    /// 0.3; the networks learned 0.15-0.6).
+    #[arg(long)]
+    pub mu_table: Option<f32>,
     /// Plan a part with holes as a solid plate of its outline (heavier
     /// than the part, no tip put into a hole; the models know plates
     /// without holes only). Without it such a part is refused.
@@ -525,13 +537,17 @@ pub fn request_id() -> ObjectId {
 impl PlanArgs {
     /// The physics the part is planned with.
     fn physics(&self) -> PhysicalParams {
-        match self.density {
+        let mut physics = match self.density {
             Some(density_kg_m3) => PhysicalParams {
                 density_kg_m3,
                 ..PhysicalParams::preset(Material::Custom)
             },
             None => PhysicalParams::preset(self.material.material()),
-        }
+        };
+        physics.thickness_m = self.thickness_mm / 1000.0;
+        physics.mu_tip = self.mu_tip.unwrap_or(physics.mu_tip);
+        physics.mu_table = self.mu_table.unwrap_or(physics.mu_table);
+        physics
     }
 }
 
@@ -567,14 +583,8 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     if parts.is_empty() {
         bail!("none of the {} images can be planned", args.images.len());
     }
-    // The networks read the density; they learned three.
-    let (lo, hi) = graspline_sim::objects::density_range();
-    let density = args.physics().density_kg_m3;
-    if !(lo..=hi).contains(&density) {
-        eprintln!(
-            "graspline plan: warning: density {density} kg/m^3 lies outside the {lo}-{hi} the \
-             Closing and Lifting networks were trained on; their answers for it are extrapolated"
-        );
+    for warning in graspline_sim::dataset::unlearned_physics(&args.physics()) {
+        eprintln!("graspline plan: warning: {warning}");
     }
     let bus =
         Bus::open(&config, &format!("plan-{}", std::process::id())).context("joining the bus")?;

@@ -59,6 +59,12 @@ pub struct DatasetArgs {
     /// did not learn, for `graspline eval`.
     #[command(flatten)]
     physics: PhysicsArgs,
+    /// Draw each Closing or Lifting sample's tip and table friction anew
+    /// (tip 0.15-0.75, table 0.15-0.6, a third kept at the presets), for
+    /// networks that serve any cell's friction; --mu-tip / --mu-table
+    /// still fix theirs.
+    #[arg(long)]
+    vary_friction: bool,
 }
 
 /// The simulator's physics where it should differ from the presets.
@@ -295,6 +301,7 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
     spec.gripper = args.physics.gripper(spec.gripper);
     spec.mu_tip = args.physics.mu_tip;
     spec.mu_table = args.physics.mu_table;
+    spec.vary_friction = args.vary_friction;
     if spec.closed_share_runs > 0 && kind != DatasetKind::Closing {
         bail!("--closed-share-runs is for closing sets only");
     }

@@ -7,6 +7,7 @@ use anyhow::Context;
 use graspline_geometry::GripperGeometry;
 use graspline_lowering::elm::{Elm, ElmConfig, pixel_errors};
 use graspline_lowering::tip_image::PatchSpec;
+use graspline_nets::encoder::Physics;
 use graspline_nets::mirror::Mirror;
 use graspline_nets::train::{History, Schedule, TrainConfig};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -30,8 +31,9 @@ pub struct FirstArgs {
     #[command(flatten)]
     closing: ClosingArgs,
     /// Start from the first network in this Closing weights file (same
-    /// width) instead of from seeded random weights: to measure what
-    /// training past the hour gives, as a second command.
+    /// width; a network that read fewer physics inputs starts blind to
+    /// the new ones) instead of from seeded random weights: to train on
+    /// past the hour, as a second command.
     #[arg(long)]
     from: Option<PathBuf>,
 }
@@ -95,6 +97,11 @@ pub struct LiftingArgs {
     /// images Lifting learns from).
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=4))]
     closing_mirrors: Option<u8>,
+    /// Start from this Lifting weights file (same width; a network that
+    /// read fewer physics inputs starts blind to the new ones) instead of
+    /// from seeded random weights.
+    #[arg(long)]
+    from: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -192,9 +199,9 @@ fn lifting(args: &LiftingArgs, began: Instant) -> anyhow::Result<()> {
             .with_views(args.closing_mirrors.map_or(&[][..], Mirror::first));
         let split = graspline_nets::data::Split::open(&args.net.data, "train")?;
         let (before, _) = split.u8s("before")?;
-        let (density, _) = split.f32s("density")?;
+        let physics = Physics::of_split(&split, &args.net.data, "Lifting")?;
         let started = Instant::now();
-        let images = closing.predict_after_bytes(before, &density)?;
+        let images = closing.predict_after_bytes(before, &physics)?;
         eprintln!(
             "{} training images after closing predicted by {} in {:.0} s",
             split.len,
@@ -216,7 +223,7 @@ fn lifting(args: &LiftingArgs, began: Instant) -> anyhow::Result<()> {
         began,
         graspline_lifting::net::default_model_path(),
         &|dir, width, config, progress| {
-            graspline_lifting::net::train(dir, width, config, mix, progress)
+            graspline_lifting::net::train(dir, width, config, mix, args.from.as_deref(), progress)
         },
         (&save_vars, "loss.png"),
     )

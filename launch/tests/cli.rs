@@ -380,6 +380,49 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     // A density that is not a positive number.
     let err = refused(&png, &["--density", "0"]);
     assert!(err.contains("density 0 kg/m^3"), "{err}");
+    let err = refused(&png, &["--mu-tip=-0.1"]);
+    assert!(err.contains("friction coefficients"), "{err}");
+
+    // The cell's own friction and plate thickness reach the plan, and
+    // what the networks did not learn is said.
+    let grippy = dir.join("grippy.json");
+    let out = Command::new(GRASPLINE)
+        .arg("plan")
+        .arg(&png)
+        .args(part_args)
+        .args([
+            "--mu-tip",
+            "0.9",
+            "--mu-table",
+            "0.5",
+            "--thickness-mm",
+            "3",
+        ])
+        .arg("--json")
+        .arg(&grippy)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("warning: tip friction 0.9 lies outside the 0.15-0.75"),
+        "{err}"
+    );
+    assert!(!err.contains("table friction"), "{err}");
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&grippy).unwrap()).unwrap();
+    let near = |v: &serde_json::Value, x: f64| (v.as_f64().unwrap() - x).abs() < 1e-6;
+    assert!(near(&plan["physics"]["mu_tip"], 0.9), "{}", plan["physics"]);
+    assert!(
+        near(&plan["physics"]["mu_table"], 0.5),
+        "{}",
+        plan["physics"]
+    );
+    assert!(
+        near(&plan["physics"]["thickness_m"], 0.003),
+        "{}",
+        plan["physics"]
+    );
 }
 
 #[test]

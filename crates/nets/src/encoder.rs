@@ -28,11 +28,83 @@ pub fn scale_problem(m_per_px: f32) -> Option<String> {
     })
 }
 
-/// Density scale of the networks' physics input (steel = 1): the camera
-/// cannot see the material, and a part's weight sets both how far the
-/// force-limited tips push it across the table and whether their grip
-/// holds it.
-pub const DENSITY_SCALE: f32 = 7850.0;
+/// Areal density (kg/m^2) the networks read as 1: a 5 mm steel plate.
+pub const AREAL_DENSITY_SCALE: f32 = 7850.0 * 0.005;
+
+/// Numbers the networks read beside the picture ([`Physics::inputs`]).
+pub const PHYSICS_INPUTS: usize = 3;
+
+/// What decides a grasp that the camera cannot see: the part's weight per
+/// area (density times thickness), which sets how far the force-limited
+/// tips push it across the table and how much their grip must carry, and
+/// the tip and table friction. A cell whose jaws or table are not the
+/// presets' closes and lifts otherwise: the committed density-only
+/// networks lost 0.11 of Closing MCC at the design's first friction
+/// guess (RESULTS.md, "Session 25").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Physics {
+    /// Density times plate thickness, kg/m^2.
+    pub areal_density_kg_m2: f32,
+    /// Tip-part friction coefficient.
+    pub mu_tip: f32,
+    /// Part-table friction coefficient.
+    pub mu_table: f32,
+}
+
+impl Physics {
+    /// A candidate's physics.
+    pub fn of(p: &graspline_proto::PhysicalParams) -> Self {
+        Self {
+            areal_density_kg_m2: p.density_kg_m3 * p.thickness_m,
+            mu_tip: p.mu_tip,
+            mu_table: p.mu_table,
+        }
+    }
+
+    /// A material's presets ([`graspline_proto::PhysicalParams::preset`]).
+    pub fn preset(material: graspline_proto::Material) -> Self {
+        Self::of(&graspline_proto::PhysicalParams::preset(material))
+    }
+
+    /// The networks' input, each of order one.
+    pub fn inputs(&self) -> [f32; PHYSICS_INPUTS] {
+        [
+            self.areal_density_kg_m2 / AREAL_DENSITY_SCALE,
+            self.mu_tip,
+            self.mu_table,
+        ]
+    }
+
+    /// Each sample's physics from a set's `density`, `thickness`,
+    /// `mu_tip` and `mu_table` tensors; a set made before they were all
+    /// written is refused with the command that remakes it.
+    pub fn of_split(
+        split: &crate::data::Split,
+        dir: &std::path::Path,
+        network: &str,
+    ) -> Result<Vec<Self>, NetError> {
+        let column = |name: &str| -> Result<Vec<f32>, NetError> {
+            if !split.tensors.iter().any(|c| c.name == name) {
+                return Err(NetError::Input(format!(
+                    "{}: the set has no {name:?}, which the {network} network reads; \
+                     remake it with `graspline sim dataset --out {}`",
+                    dir.display(),
+                    dir.display()
+                )));
+            }
+            Ok(split.f32s(name)?.0)
+        };
+        let (density, thickness) = (column("density")?, column("thickness")?);
+        let (mu_tip, mu_table) = (column("mu_tip")?, column("mu_table")?);
+        Ok((0..split.len)
+            .map(|i| Self {
+                areal_density_kg_m2: density[i] * thickness[i],
+                mu_tip: mu_tip[i],
+                mu_table: mu_table[i],
+            })
+            .collect())
+    }
+}
 
 /// Four stride-2 convolutions (w, 2w, 4w, 4w channels; 64 -> 4 px), ReLU,
 /// flattened channel-major like candle's NCHW. Variables `c1`..`c4`, each
@@ -196,11 +268,11 @@ impl Encoder {
 }
 
 /// The shape all three networks share: the [`Encoder`], the part's
-/// density beside its features (scaled by [`DENSITY_SCALE`]), one or more
+/// [`Physics`] beside its features, one or more
 /// hidden ReLU layers and a linear head. Variables: the encoder's
 /// `c1`..`c4`, then `fc`, `fc2`.. (the further hidden layers) and `head`.
 #[derive(Debug, Clone)]
-pub struct DensityNet {
+pub struct PhysicsNet {
     encoder: Encoder,
     hidden: Linear,
     /// The hidden layers after the first, `hidden` units each.
@@ -208,10 +280,10 @@ pub struct DensityNet {
     head: Linear,
 }
 
-/// What a [`DensityNet`] reads and gives: input planes, hidden units,
+/// What a [`PhysicsNet`] reads and gives: input planes, hidden units,
 /// outputs.
 #[derive(Debug, Clone, Copy)]
-pub struct DensityNetShape {
+pub struct PhysicsNetShape {
     /// Planes of the input image.
     pub inputs: usize,
     /// Units of each hidden layer.
@@ -222,16 +294,20 @@ pub struct DensityNetShape {
     pub outputs: usize,
 }
 
-impl DensityNet {
+impl PhysicsNet {
     /// Builds (or loads) the network of `width` first-layer channels.
     pub fn new(
         vb: &VarBuilder<'_>,
         width: usize,
-        shape: DensityNetShape,
+        shape: PhysicsNetShape,
     ) -> candle_core::Result<Self> {
         Ok(Self {
             encoder: Encoder::new(vb, width, shape.inputs)?,
-            hidden: linear(Encoder::features(width) + 1, shape.hidden, vb.pp("fc"))?,
+            hidden: linear(
+                Encoder::features(width) + PHYSICS_INPUTS,
+                shape.hidden,
+                vb.pp("fc"),
+            )?,
             deeper: (2..=shape.layers)
                 .map(|k| linear(shape.hidden, shape.hidden, vb.pp(format!("fc{k}"))))
                 .collect::<candle_core::Result<_>>()?,
@@ -248,19 +324,18 @@ impl DensityNet {
     }
 
     /// Multiply-adds of one forward pass for one sample.
-    pub fn multiply_adds(width: usize, shape: DensityNetShape) -> usize {
+    pub fn multiply_adds(width: usize, shape: PhysicsNetShape) -> usize {
         Encoder::multiply_adds(width, shape.inputs)
-            + (Encoder::features(width) + 1) * shape.hidden
+            + (Encoder::features(width) + PHYSICS_INPUTS) * shape.hidden
             + shape.layers.saturating_sub(1) * shape.hidden * shape.hidden
             + shape.hidden * shape.outputs
     }
 
-    /// Planes [N, inputs, 64, 64] in [0, 1] and densities [N] in kg/m^3
-    /// to [N, outputs].
-    pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
+    /// Planes [N, inputs, 64, 64] in [0, 1] and [`Physics::inputs`]
+    /// [N, PHYSICS_INPUTS] ([`physics_at`]) to [N, outputs].
+    pub fn forward(&self, x: &Tensor, physics: &Tensor) -> candle_core::Result<Tensor> {
         let h = self.encoder.forward(x)?;
-        let d = (density / f64::from(DENSITY_SCALE))?.unsqueeze(1)?;
-        let h = Tensor::cat(&[&h, &d], 1)?;
+        let h = Tensor::cat(&[&h, physics], 1)?;
         let mut h = self.hidden.forward(&h)?.relu()?;
         for layer in &self.deeper {
             h = layer.forward(&h)?.relu()?;
@@ -320,23 +395,30 @@ pub fn pack(
     Ok(bytes)
 }
 
-/// The densities of samples `idx` (kg/m^3, indexed like the `images`
-/// they go with) as the networks' [N] input, refusing a list that misses
-/// any of them.
-pub fn densities_at(
-    density: &[f32],
+/// The physics of samples `idx` (indexed like the `images` they go
+/// with) as the networks' [N, PHYSICS_INPUTS] input, refusing a list
+/// that misses any of them.
+pub fn physics_at(
+    physics: &[Physics],
     idx: &[usize],
     images: usize,
     device: &Device,
 ) -> Result<Tensor, NetError> {
     let d = idx
         .iter()
-        .map(|&i| density.get(i).copied())
-        .collect::<Option<Vec<f32>>>()
+        .map(|&i| physics.get(i).map(Physics::inputs))
+        .collect::<Option<Vec<_>>>()
         .ok_or_else(|| {
-            NetError::Input(format!("{} densities for {images} images", density.len()))
+            NetError::Input(format!(
+                "physics of {} parts for {images} images",
+                physics.len()
+            ))
         })?;
-    Ok(Tensor::from_vec(d, idx.len(), device)?)
+    Ok(Tensor::from_vec(
+        d.concat(),
+        (idx.len(), PHYSICS_INPUTS),
+        device,
+    )?)
 }
 
 #[cfg(test)]

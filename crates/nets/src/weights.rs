@@ -72,3 +72,103 @@ pub fn refused(path: &Path, e: candle_core::Error, train: &str) -> NetError {
         reason: format!("does not fit this network ({e}); retrain it with `{train}`"),
     }
 }
+
+/// Sets every variable of `vars` from the weights file `path`, to train
+/// on from there. Where the file's matrix has fewer columns than the
+/// variable (a network that reads more numbers beside the picture than
+/// the file's did, such as the density-only networks before friction),
+/// its columns come first and the new ones start at zero: training starts
+/// from the file's function, blind to the new inputs, and learns to use
+/// them. Any other difference is refused.
+pub fn warm_start(vars: &VarMap, path: &Path, train: &str) -> Result<(), NetError> {
+    let err = |reason: String| NetError::File {
+        path: path.display().to_string(),
+        reason,
+    };
+    let file = candle_core::safetensors::load(path, &Device::Cpu)
+        .map_err(|e| err(format!("cannot read the weights ({e})")))?;
+    let data = vars
+        .data()
+        .lock()
+        .expect("the var map lock is not poisoned");
+    for (name, var) in data.iter() {
+        let saved = file.get(name).ok_or_else(|| {
+            err(format!(
+                "has no {name:?} to start from; make a network of this width with `{train}`"
+            ))
+        })?;
+        let (want, have) = (var.dims(), saved.dims());
+        let value = if want == have {
+            saved.clone()
+        } else if let ([rows, cols], [r, c]) = (want, have)
+            && rows == r
+            && c < cols
+        {
+            let zeros = Tensor::zeros((*rows, cols - c), saved.dtype(), saved.device())?;
+            Tensor::cat(&[saved, &zeros], 1)?
+        } else {
+            return Err(err(format!(
+                "{name:?} is {have:?}, this network's {want:?}; make one with `{train}`"
+            )));
+        };
+        var.set(&value.to_dtype(var.dtype())?)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_warm_start_keeps_the_files_columns_and_zeroes_the_new_ones() {
+        let dir = tempfile::Builder::new()
+            .prefix("graspline-warm-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("old.safetensors");
+        let device = Device::Cpu;
+        let old = VarMap::new();
+        let vb = VarBuilder::from_varmap(&old, DType::F32, &device);
+        candle_nn::linear(3, 2, vb.pp("fc")).unwrap();
+        seeded_init(&old, 1).unwrap();
+        save(&old, &path).unwrap();
+
+        let new = VarMap::new();
+        let vb = VarBuilder::from_varmap(&new, DType::F32, &device);
+        let fc = candle_nn::linear(5, 2, vb.pp("fc")).unwrap();
+        warm_start(&new, &path, "train it").unwrap();
+        let w = fc.weight().to_vec2::<f32>().unwrap();
+        let was = old.data().lock().unwrap()["fc.weight"]
+            .as_tensor()
+            .to_vec2::<f32>()
+            .unwrap();
+        for (row, was) in w.iter().zip(&was) {
+            assert_eq!(&row[..3], &was[..]);
+            assert_eq!(&row[3..], [0.0, 0.0]);
+        }
+        assert!(was.iter().flatten().any(|&v| v != 0.0));
+
+        // Fewer inputs than the file's, or other rows: refused, named.
+        let narrow = VarMap::new();
+        let vb = VarBuilder::from_varmap(&narrow, DType::F32, &device);
+        candle_nn::linear(2, 2, vb.pp("fc")).unwrap();
+        let e = warm_start(&narrow, &path, "train it")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("old.safetensors") && e.contains("\"fc.weight\""),
+            "{e}"
+        );
+        let other = VarMap::new();
+        let vb = VarBuilder::from_varmap(&other, DType::F32, &device);
+        candle_nn::linear(3, 2, vb.pp("head")).unwrap();
+        let e = warm_start(&other, &path, "train it")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("no \"head.bias\"") || e.contains("no \"head.weight\""),
+            "{e}"
+        );
+    }
+}

@@ -7,9 +7,10 @@ use graspline_camera::GripperView;
 use graspline_closing::net::{ClosingModel, ClosingNet, SIDE, VIEW_M_PER_PX};
 use graspline_closing::refine::{ClosingRefiner, REFINER_PREFIX};
 use graspline_geometry::GripperGeometry;
+use graspline_nets::encoder::Physics;
 use graspline_nets::mirror::Mirror;
 use graspline_nets::{DType, Device, VarMap};
-use graspline_proto::TwoChannelImage;
+use graspline_proto::{Material, TwoChannelImage};
 
 // The allocator `graspline stage` serves with.
 #[global_allocator]
@@ -43,16 +44,17 @@ fn bench(c: &mut Criterion) {
     let model = ClosingModel::from_vars(&vars, 16).unwrap();
     let images = views_of_a_bar();
     let batch: Vec<&TwoChannelImage> = images.iter().collect();
+    let aluminium = Physics::preset(Material::Aluminium);
     // As served (the first network on SERVED_VIEWS, the refiner on
     // REFINED_VIEWS), the first network alone as it serves without a
     // refiner, then one, two and four views of both, to read the cost of
     // each as a ratio in one run.
     c.bench_function("closing network, batch of 30, as served", |b| {
-        b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap())
+        b.iter(|| model.predict(&batch, &[aluminium; 30]).unwrap())
     });
     c.bench_function(
         "closing network, batch of 30, without the refiner (2 views)",
-        |b| b.iter(|| first.predict(&batch, &[2700.0; 30]).unwrap()),
+        |b| b.iter(|| first.predict(&batch, &[aluminium; 30]).unwrap()),
     );
     for views in [1, 2, 4] {
         let model = ClosingModel::from_vars(&vars, 16)
@@ -60,7 +62,7 @@ fn bench(c: &mut Criterion) {
             .with_views(Mirror::first(views));
         c.bench_function(
             &format!("closing network and refiner, batch of 30, mean of {views} mirror images"),
-            |b| b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap()),
+            |b| b.iter(|| model.predict(&batch, &[aluminium; 30]).unwrap()),
         );
     }
 }

@@ -18,7 +18,7 @@ use std::path::PathBuf;
 use graspline_camera::GripperView;
 use graspline_closing::after::{ClosingOutcome, contact_width, render, tip_gap};
 use graspline_closing::net::{
-    ClosingModel, DEFAULT_WIDTH, SIDE, VIEW_M_PER_PX, closed_shares, default_model_path, densities,
+    ClosingModel, DEFAULT_WIDTH, SIDE, VIEW_M_PER_PX, closed_shares, default_model_path, physics,
 };
 use graspline_geometry::GripperGeometry;
 use graspline_nets::data::Split;
@@ -64,7 +64,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (inputs, _) = split.u8s("input")?;
     let (labels, _) = split.u8s("label")?;
     let (truth, _) = split.f32s("outcome")?;
-    let density = densities(&split, &dir)?;
+    let physics = physics(&split, &dir)?;
     let parts = split.u64s("object_id")?;
     let share = closed_shares(&split)?;
     let (view, g) = (GripperView::default(), GripperGeometry::default());
@@ -74,7 +74,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for chunk in idx.chunks(64) {
         for (&i, o) in chunk
             .iter()
-            .zip(model.predict_bytes(inputs, &density, chunk)?)
+            .zip(model.predict_bytes(inputs, &physics, chunk)?)
         {
             let before = &inputs[i * 2 * plane..(i + 1) * 2 * plane];
             let sim = ClosingOutcome::simulated(labels[i], &truth[i * 4..i * 4 + 4]);

@@ -9,7 +9,7 @@
 
 use std::path::PathBuf;
 
-use graspline_closing::net::{ClosingModel, DEFAULT_WIDTH, default_model_path, densities};
+use graspline_closing::net::{ClosingModel, DEFAULT_WIDTH, default_model_path, physics};
 use graspline_nets::data::Split;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -20,12 +20,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let split = Split::open(&dir, "test")?;
     let (inputs, _) = split.u8s("input")?;
     let (labels, _) = split.u8s("label")?;
-    let density = densities(&split, &dir)?;
+    let physics = physics(&split, &dir)?;
     let idx: Vec<usize> = (0..split.len).collect();
     for chunk in idx.chunks(64) {
         for (&i, o) in chunk
             .iter()
-            .zip(model.predict_bytes(inputs, &density, chunk)?)
+            .zip(model.predict_bytes(inputs, &physics, chunk)?)
         {
             println!("{} {} {:.4}", labels[i], u8::from(o.closed), o.p_closed);
         }

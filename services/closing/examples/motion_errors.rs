@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use graspline_camera::GripperView;
 use graspline_closing::after::{ClosingOutcome, contact_extent, iou, render, tip_gap};
 use graspline_closing::net::{
-    ClosingModel, DEFAULT_WIDTH, SIDE, VIEW_M_PER_PX, default_model_path, densities,
+    ClosingModel, DEFAULT_WIDTH, SIDE, VIEW_M_PER_PX, default_model_path, physics,
 };
 use graspline_geometry::GripperGeometry;
 use graspline_nets::data::Split;
@@ -29,7 +29,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (targets, _) = split.u8s("target")?;
     let (labels, _) = split.u8s("label")?;
     let (truth, _) = split.f32s("outcome")?;
-    let density = densities(&split, &dir)?;
+    let physics = physics(&split, &dir)?;
     let (view, g) = (GripperView::default(), GripperGeometry::default());
     let plane = SIDE * SIDE;
     let names = [
@@ -49,7 +49,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for chunk in idx.chunks(64) {
         for (&i, o) in chunk
             .iter()
-            .zip(model.predict_bytes(inputs, &density, chunk)?)
+            .zip(model.predict_bytes(inputs, &physics, chunk)?)
         {
             let before = &inputs[i * 2 * plane..(i + 1) * 2 * plane];
             let target = &targets[i * 2 * plane + plane..(i + 1) * 2 * plane];

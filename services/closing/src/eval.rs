@@ -12,7 +12,7 @@ use graspline_nets::data::Split;
 use serde::Serialize;
 
 use crate::after::{ClosingOutcome, iou, render};
-use crate::net::{ClosingModel, SIDE, VIEW_M_PER_PX, closed_shares, densities};
+use crate::net::{ClosingModel, SIDE, VIEW_M_PER_PX, closed_shares, physics};
 
 /// The scores.
 #[derive(Debug, Clone, Serialize)]
@@ -139,13 +139,15 @@ pub fn evaluate_on(
     let (targets, _) = split.u8s("target")?;
     let (labels, _) = split.u8s("label")?;
     let (truth, _) = split.f32s("outcome")?;
-    let density = densities(&split, dir)?;
+    let physics = physics(&split, dir)?;
+    let (density, _) = split.f32s("density")?;
     let closed_share = closed_shares(&split)?;
     let n = split.len.min(limit);
     let set = Truth {
         targets,
         labels,
         outcome: &truth,
+        physics: &physics,
         density: &density,
         closed_share: closed_share.as_deref(),
     };
@@ -162,6 +164,8 @@ struct Truth<'a> {
     targets: &'a [u8],
     labels: &'a [u8],
     outcome: &'a [f32],
+    physics: &'a [graspline_nets::encoder::Physics],
+    /// kg/m^3, for the scores per material.
     density: &'a [f32],
     closed_share: Option<&'a [f32]>,
 }
@@ -177,6 +181,7 @@ fn score(
         targets,
         labels,
         outcome: truth,
+        physics,
         density,
         closed_share,
     } = *set;
@@ -201,7 +206,7 @@ fn score(
     let mut unrefined = [Tally::default(), Tally::default()];
     let idx: Vec<usize> = (0..n).collect();
     for chunk in idx.chunks(64) {
-        let (outcomes, first) = model.predict_bytes_and_unrefined(inputs, density, chunk)?;
+        let (outcomes, first) = model.predict_bytes_and_unrefined(inputs, physics, chunk)?;
         for (k, (&i, o)) in chunk.iter().zip(&outcomes).enumerate() {
             let before = &inputs[i * 2 * plane..(i + 1) * 2 * plane];
             let target = &targets[i * 2 * plane..(i + 1) * 2 * plane];

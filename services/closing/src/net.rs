@@ -1,15 +1,16 @@
 //! The Closing network: a small strided-convolution encoder from the
-//! 2-channel image after lowering and the part's density to five numbers
+//! 2-channel image after lowering and the part's physics to five numbers
 //! (closed logit, final width, the part's shift x and y and its turn),
 //! trained on the simulator's closing dataset beside nine it learns and
 //! does not serve (the motion part-way through, [`PATH_OUTPUTS`]).
 //!
-//! The density is an input because the picture cannot show it and the
-//! outcome depends on it: the same grasp of the same test parts simulated
-//! in the next material ends in a different image (pair IoU 0.84) and
-//! differs in closed / pushed out one time in eight (`closing_spread`
-//! example, RESULTS.md). Each tip is force-limited and the table's
-//! friction grows with the part's weight.
+//! The physics (weight per area, tip and table friction,
+//! [`graspline_nets::encoder::Physics`]) is an input because the picture
+//! cannot show it and the outcome depends on it: the same grasp of the
+//! same test parts simulated in the next material ends in a different
+//! image (pair IoU 0.84) and differs in closed / pushed out one time in
+//! eight (`closing_spread` example, RESULTS.md). Each tip is force-limited
+//! and the table's friction grows with the part's weight.
 //!
 //! The served width is not the regressed one: the tips stop where the
 //! moved part is, so it is measured on the predicted image after closing
@@ -39,7 +40,7 @@ use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{
-    DensityNet, DensityNetShape, batch, densities_at, pack, served_pieces,
+    Physics, PhysicsNet, PhysicsNetShape, batch, pack, physics_at, served_pieces,
 };
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS, mean_over_mirrors, mirrored, mixed};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
@@ -81,7 +82,7 @@ pub fn default_model_path() -> std::path::PathBuf {
 
 /// The network.
 #[derive(Debug, Clone)]
-pub struct ClosingNet(DensityNet);
+pub struct ClosingNet(PhysicsNet);
 
 /// Reads the 2-channel image; gives the closed logit, width, shift x, y
 /// and turn. Two hidden layers of 256: the 4 x 4 grid of features to a
@@ -89,7 +90,7 @@ pub struct ClosingNet(DensityNet);
 /// same recipe: validation loss 0.718 -> 0.637, the motion's
 /// `iou_true_width` 0.829 -> 0.851, for 5 % more multiply-adds; the
 /// decision stayed where it was, RESULTS.md "Session 15").
-const SHAPE: DensityNetShape = DensityNetShape {
+const SHAPE: PhysicsNetShape = PhysicsNetShape {
     inputs: 2,
     hidden: 256,
     layers: 2,
@@ -109,7 +110,7 @@ impl ClosingNet {
     /// Builds (or loads, from a file's var builder) the network of `width`
     /// channels in the first layer.
     pub fn new(vb: VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
-        DensityNet::new(&vb, width, SHAPE).map(Self)
+        PhysicsNet::new(&vb, width, SHAPE).map(Self)
     }
 
     /// A copy for serving, its convolutions' weights laid out once
@@ -120,19 +121,19 @@ impl ClosingNet {
 
     /// Multiply-adds of one forward pass for one candidate.
     pub fn multiply_adds(width: usize) -> usize {
-        DensityNet::multiply_adds(width, SHAPE)
+        PhysicsNet::multiply_adds(width, SHAPE)
     }
 
-    /// Images [N, 2, 64, 64] in [0, 1] and densities [N] in kg/m^3 to
-    /// [N, 5].
-    pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
-        self.0.forward(x, density)?.narrow(1, 0, OUTPUTS)
+    /// Images [N, 2, 64, 64] in [0, 1] and physics [N, 3]
+    /// ([`physics_at`]) to [N, 5].
+    pub fn forward(&self, x: &Tensor, physics: &Tensor) -> candle_core::Result<Tensor> {
+        self.0.forward(x, physics)?.narrow(1, 0, OUTPUTS)
     }
 
     /// [`Self::forward`] and the path after it, [N, 14]: what training
     /// fits.
-    fn forward_with_path(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
-        self.0.forward(x, density)
+    fn forward_with_path(&self, x: &Tensor, physics: &Tensor) -> candle_core::Result<Tensor> {
+        self.0.forward(x, physics)
     }
 }
 
@@ -156,8 +157,9 @@ pub struct SetOptions {
 
 /// Trains on `dir`'s train split; returns the variables and the history.
 /// It starts from seeded random weights, or from the first network in the
-/// Closing weights file `from` (same width): to measure what training on
-/// past an hour would give, in steps anyone can rerun.
+/// Closing weights file `from` (same width; [`weights::warm_start`], so a
+/// network that read fewer physics inputs starts blind to the new ones):
+/// to train on past an hour in steps anyone can rerun.
 pub fn train(
     dir: &Path,
     width: usize,
@@ -175,24 +177,19 @@ pub fn train(
         )));
     }
     let device = Device::Cpu;
-    let mut vars = VarMap::new();
+    let vars = VarMap::new();
     let net = ClosingNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), width)?;
     match from {
         // Only the first network's variables are read; a refiner beside
         // them in the file is left there.
-        Some(path) => vars.load(path).map_err(|e| NetError::File {
-            path: path.display().to_string(),
-            reason: format!(
-                "no Closing network of width {width} to start from ({e}); make one with `{TRAIN_COMMAND}`"
-            ),
-        })?,
+        Some(path) => weights::warm_start(&vars, path, TRAIN_COMMAND)?,
         None => weights::seeded_init(&vars, config.seed)?,
     }
     let loss = |idx: &[usize], step: Option<u64>| -> Result<Tensor, NetError> {
         let (before, mirrors) = set.draw(idx, step, config.seed);
         let local: Vec<usize> = (0..idx.len()).collect();
         let x = batch(&before, &local, &device)?;
-        let out = net.forward_with_path(&x, &set.densities(idx, &device)?)?;
+        let out = net.forward_with_path(&x, &set.physics(idx, &device)?)?;
         let targets = set.targets(idx, &mirrors, &device)?;
         let col = |t: &Tensor, k: usize| t.narrow(1, k, 1).and_then(|c| c.squeeze(1));
         // Squared, in units of b_max: weighed lightly, since the served
@@ -222,7 +219,7 @@ pub(crate) struct TrainingSet {
     outcome: Vec<f32>,
     /// The motion part-way through, where the set has it.
     path: Option<Vec<f32>>,
-    density: Vec<f32>,
+    physics: Vec<Physics>,
     pub(crate) groups: Vec<u64>,
     spread: Vec<Spread>,
 }
@@ -236,7 +233,7 @@ impl TrainingSet {
                 "the share of serving-chain images must be in [0, 1], got {ceiling_share}"
             )));
         }
-        let density = densities(&split, dir)?;
+        let physics = physics(&split, dir)?;
         let (outcome, groups) = (split.f32s("outcome")?.0, split.u64s("object_id")?);
         let path = if split.tensors.iter().any(|c| c.name == "path") {
             let (path, shape) = split.f32s("path")?;
@@ -300,7 +297,7 @@ impl TrainingSet {
             closed,
             outcome,
             path,
-            density,
+            physics,
             groups,
             spread,
         })
@@ -328,8 +325,8 @@ impl TrainingSet {
         (before, mirrors)
     }
 
-    pub(crate) fn densities(&self, idx: &[usize], device: &Device) -> Result<Tensor, NetError> {
-        densities_at(&self.density, idx, self.density.len(), device)
+    pub(crate) fn physics(&self, idx: &[usize], device: &Device) -> Result<Tensor, NetError> {
+        physics_at(&self.physics, idx, self.physics.len(), device)
     }
 
     pub(crate) fn targets(
@@ -357,17 +354,10 @@ pub fn closed_shares(split: &Split) -> Result<Option<Vec<f32>>, NetError> {
     Ok(Some(split.f32s("closed_share")?.0))
 }
 
-/// A closing set's densities, refusing a set made before the network read
-/// them.
-pub fn densities(split: &Split, dir: &Path) -> Result<Vec<f32>, NetError> {
-    if !split.tensors.iter().any(|c| c.name == "density") {
-        return Err(NetError::Input(format!(
-            "{}: the set has no part densities, which the Closing network reads; \
-             make it again with `graspline sim dataset --kind closing`",
-            dir.display()
-        )));
-    }
-    Ok(split.f32s("density")?.0)
+/// A closing set's physics per sample, refusing a set made before the
+/// network read it all.
+pub fn physics(split: &Split, dir: &Path) -> Result<Vec<Physics>, NetError> {
+    Physics::of_split(split, dir, "Closing")
 }
 
 /// What the simulator did to a batch of (mirrored) samples, scaled as the
@@ -684,27 +674,26 @@ impl ClosingModel {
         }
     }
 
-    /// The outcome for each image and its part's density in kg/m^3 (one
-    /// batch).
+    /// The outcome for each image and its part's physics (one batch).
     pub fn predict(
         &self,
         batch: &[&TwoChannelImage],
-        density: &[f32],
+        physics: &[Physics],
     ) -> Result<Vec<ClosingOutcome>, NetError> {
         let bytes = pack(batch, "Closing")?;
         let idx: Vec<usize> = (0..batch.len()).collect();
-        self.predict_bytes(&bytes, density, &idx)
+        self.predict_bytes(&bytes, physics, &idx)
     }
 
     /// The outcome for samples `idx` of packed U8 images with per-sample
-    /// `density` (indexed like the images).
+    /// `physics` (indexed like the images).
     pub fn predict_bytes(
         &self,
         bytes: &[u8],
-        density: &[f32],
+        physics: &[Physics],
         idx: &[usize],
     ) -> Result<Vec<ClosingOutcome>, NetError> {
-        let (first, refined) = self.rows(bytes, density, idx)?;
+        let (first, refined) = self.rows(bytes, physics, idx)?;
         Ok(outcomes(bytes, idx, &refined.unwrap_or(first)))
     }
 
@@ -714,10 +703,10 @@ impl ClosingModel {
     pub fn predict_bytes_and_unrefined(
         &self,
         bytes: &[u8],
-        density: &[f32],
+        physics: &[Physics],
         idx: &[usize],
     ) -> Result<(Vec<ClosingOutcome>, Option<Vec<ClosingOutcome>>), NetError> {
-        let (first, refined) = self.rows(bytes, density, idx)?;
+        let (first, refined) = self.rows(bytes, physics, idx)?;
         let first = outcomes(bytes, idx, &first);
         Ok(match refined {
             Some(rows) => (outcomes(bytes, idx, &rows), Some(first)),
@@ -731,13 +720,13 @@ impl ClosingModel {
     fn rows(
         &self,
         bytes: &[u8],
-        density: &[f32],
+        physics: &[Physics],
         idx: &[usize],
     ) -> Result<(Rows, Option<Rows>), NetError> {
         let mut first = Vec::with_capacity(idx.len());
         let mut refined = self.refiner.as_ref().map(|_| Vec::with_capacity(idx.len()));
         for piece in served_pieces(idx) {
-            let (f, r) = self.rows_of_piece(bytes, density, piece)?;
+            let (f, r) = self.rows_of_piece(bytes, physics, piece)?;
             first.extend(f);
             if let (Some(all), Some(r)) = (refined.as_mut(), r) {
                 all.extend(r);
@@ -749,11 +738,11 @@ impl ClosingModel {
     fn rows_of_piece(
         &self,
         bytes: &[u8],
-        density: &[f32],
+        physics: &[Physics],
         idx: &[usize],
     ) -> Result<(Rows, Option<Rows>), NetError> {
         let images = bytes.len() / (2 * SIDE * SIDE);
-        let d = densities_at(density, idx, images, &self.device)?;
+        let d = physics_at(physics, idx, images, &self.device)?;
         let first = mean_over_mirrors(
             bytes,
             idx,
@@ -770,15 +759,19 @@ impl ClosingModel {
     }
 
     /// The predicted 2-channel images after closing, packed like `bytes`,
-    /// for all its images and their parts' `density`: what the Lifting
+    /// for all its images and their parts' `physics`: what the Lifting
     /// stage sees when serving.
-    pub fn predict_after_bytes(&self, bytes: &[u8], density: &[f32]) -> Result<Vec<u8>, NetError> {
+    pub fn predict_after_bytes(
+        &self,
+        bytes: &[u8],
+        physics: &[Physics],
+    ) -> Result<Vec<u8>, NetError> {
         let plane = SIDE * SIDE;
         let (view, geometry) = (GripperView::default(), GripperGeometry::default());
         let idx: Vec<usize> = (0..bytes.len() / (2 * plane)).collect();
         let mut after = Vec::with_capacity(idx.len() * 2 * plane);
         for chunk in idx.chunks(64) {
-            for (&i, o) in chunk.iter().zip(self.predict_bytes(bytes, density, chunk)?) {
+            for (&i, o) in chunk.iter().zip(self.predict_bytes(bytes, physics, chunk)?) {
                 let object = &bytes[i * 2 * plane + plane..(i + 1) * 2 * plane];
                 after.extend(render(object, &o, &view, &geometry, VIEW_M_PER_PX));
             }

@@ -14,7 +14,7 @@
 //!
 //! Input: four planes, the gripper and object planes before closing and
 //! after it as the estimate draws them (tips at the estimate's contact
-//! width), and the part's density. Output: a correction of the motion, a
+//! width), and the part's physics. Output: a correction of the motion, a
 //! shift and a turn; closed / pushed out stays the first network's (a
 //! refiner that corrected its logit too, trained on 18,000 draws, shifted
 //! the decision towards closed: width MCC 0.897 -> 0.881). The turn is about where the estimate put the
@@ -28,7 +28,7 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use graspline_nets::encoder::{DensityNet, DensityNetShape, batch};
+use graspline_nets::encoder::{PhysicsNet, PhysicsNetShape, batch};
 use graspline_nets::mirror::{Mirror, mirrored};
 use graspline_nets::train::{History, TrainConfig, fit};
 use graspline_nets::{NetError, weights};
@@ -47,10 +47,10 @@ const INPUTS: usize = 4;
 
 /// The network.
 #[derive(Debug, Clone)]
-pub struct ClosingRefiner(DensityNet);
+pub struct ClosingRefiner(PhysicsNet);
 
 /// Reads before and after; gives the correction of shift x, y and turn.
-const SHAPE: DensityNetShape = DensityNetShape {
+const SHAPE: PhysicsNetShape = PhysicsNetShape {
     inputs: INPUTS,
     hidden: 128,
     layers: 1,
@@ -60,7 +60,7 @@ const SHAPE: DensityNetShape = DensityNetShape {
 impl ClosingRefiner {
     /// Builds (or loads) the refiner of `width` first-layer channels.
     pub fn new(vb: VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
-        DensityNet::new(&vb, width, SHAPE).map(Self)
+        PhysicsNet::new(&vb, width, SHAPE).map(Self)
     }
 
     /// A copy for serving, its convolutions' weights laid out once
@@ -71,13 +71,14 @@ impl ClosingRefiner {
 
     /// Multiply-adds of one forward pass for one candidate.
     pub fn multiply_adds(width: usize) -> usize {
-        DensityNet::multiply_adds(width, SHAPE)
+        PhysicsNet::multiply_adds(width, SHAPE)
     }
 
-    /// Planes [N, 4, 64, 64] in [0, 1] and densities [N] in kg/m^3 to
-    /// corrections [N, 3]: shift x, y, turn (scaled).
-    pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
-        self.0.forward(x, density)
+    /// Planes [N, 4, 64, 64] in [0, 1] and physics [N, 3]
+    /// ([`graspline_nets::encoder::physics_at`]) to corrections [N, 3]:
+    /// shift x, y, turn (scaled).
+    pub fn forward(&self, x: &Tensor, physics: &Tensor) -> candle_core::Result<Tensor> {
+        self.0.forward(x, physics)
     }
 
     /// The estimates `rows` (the first network's outputs for samples `idx`
@@ -87,10 +88,10 @@ impl ClosingRefiner {
         bytes: &[u8],
         idx: &[usize],
         rows: &[Vec<f32>],
-        density: &Tensor,
+        physics: &Tensor,
         views: &[Mirror],
     ) -> Result<Vec<Vec<f32>>, NetError> {
-        let device = density.device();
+        let device = physics.device();
         let mut sum = vec![vec![0.0f32; 5]; idx.len()];
         for &m in views {
             let before = mirrored(bytes, idx, &vec![m; idx.len()]);
@@ -100,7 +101,7 @@ impl ClosingRefiner {
             let flat: Vec<f32> = estimate.iter().flatten().copied().collect();
             let estimate_t = Tensor::from_vec(flat, (idx.len(), 5), device)?;
             let x = planes(&before, &estimate, device)?;
-            let delta = self.forward(&x, density)?;
+            let delta = self.forward(&x, physics)?;
             let out = corrected(&estimate_t, &delta, &centres(&before, device)?)?;
             for (s, mut r) in sum.iter_mut().zip(out.to_vec2::<f32>()?) {
                 unmirror_motion(m, &mut r);
@@ -182,16 +183,11 @@ pub fn train(
     progress: &dyn Fn(usize, usize, usize),
 ) -> Result<(VarMap, History), NetError> {
     let device = Device::Cpu;
-    let mut vars = VarMap::new();
+    let vars = VarMap::new();
     let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
     let refiner = ClosingRefiner::new(vb.pp(REFINER_PREFIX), width)?;
     match from {
-        Some(path) => vars.load(path).map_err(|e| NetError::File {
-            path: path.display().to_string(),
-            reason: format!(
-                "no refiner of width {width} to start from ({e}); make one with `{REFINER_TRAIN_COMMAND}`"
-            ),
-        })?,
+        Some(path) => weights::warm_start(&vars, path, REFINER_TRAIN_COMMAND)?,
         None => {
             weights::seeded_init(&vars, config.seed)?;
             // Start at no correction: the first epochs then only improve
@@ -211,7 +207,7 @@ pub fn train(
     let loss = |idx: &[usize], step: Option<u64>| -> Result<Tensor, NetError> {
         let (before, mirrors) = set.draw(idx, step, config.seed);
         let local: Vec<usize> = (0..idx.len()).collect();
-        let d = set.densities(idx, &device)?;
+        let d = set.physics(idx, &device)?;
         let estimate = base
             .forward(&batch(&before, &local, &device)?, &d)?
             .detach();

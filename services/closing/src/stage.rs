@@ -5,6 +5,7 @@
 
 use graspline_camera::{GripperView, channel_pose};
 use graspline_geometry::GripperGeometry;
+use graspline_nets::encoder::Physics;
 use graspline_proto::{
     Candidate, DropEvent, Evidence, ReasonCode, Stage, TwoChannelImage, Verdict,
 };
@@ -31,7 +32,7 @@ pub fn checked_image(c: &Candidate, side: u32) -> Result<&TwoChannelImage, Strin
     }
     let image = c.image.as_ref().ok_or("no gripper-camera image")?;
     if let Some(why) = c.physics.problem() {
-        // Both networks read the density: the camera cannot see it.
+        // Both networks read the physics: the camera cannot see it.
         return Err(format!("part physics: {why}"));
     }
     if let Some(why) = graspline_nets::encoder::scale_problem(c.m_per_px) {
@@ -82,13 +83,13 @@ impl ClosingStage {
                 Err(why) => verdicts.push(Some(Verdict::invalid(c, Stage::Closing, why))),
             }
         }
-        let density: Vec<f32> = batch
+        let physics: Vec<Physics> = batch
             .iter()
             .zip(&verdicts)
             .filter(|(_, v)| v.is_none())
-            .map(|(c, _)| c.physics.density_kg_m3)
+            .map(|(c, _)| Physics::of(&c.physics))
             .collect();
-        let outcomes = match self.model.predict(&images, &density) {
+        let outcomes = match self.model.predict(&images, &physics) {
             Ok(o) => o,
             Err(e) => {
                 // Sizes were checked above; a failure here is the

@@ -4,8 +4,9 @@
 use graspline_closing::eval::{evaluate, evaluate_on};
 use graspline_closing::net::{ClosingModel, SetOptions, train};
 use graspline_closing::refine;
+use graspline_nets::encoder::Physics;
 use graspline_nets::train::TrainConfig;
-use graspline_proto::TwoChannelImage;
+use graspline_proto::{Material, TwoChannelImage};
 use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
 use tempfile::TempDir;
 
@@ -185,12 +186,12 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     // what it would be alone, with the refiner and without.
     let split = graspline_nets::data::Split::open(data.path(), "test").unwrap();
     let (inputs, _) = split.u8s("input").unwrap();
-    let density = vec![2700.0; inputs.len() / (2 * 64 * 64)];
+    let physics = vec![Physics::preset(Material::Aluminium); inputs.len() / (2 * 64 * 64)];
     let idx: Vec<usize> = (0..13).collect();
     for model in [&served, &served.without_refiner()] {
-        let together = model.predict_bytes(inputs, &density, &idx).unwrap();
+        let together = model.predict_bytes(inputs, &physics, &idx).unwrap();
         for (&i, t) in idx.iter().zip(&together) {
-            let alone = &model.predict_bytes(inputs, &density, &[i]).unwrap()[0];
+            let alone = &model.predict_bytes(inputs, &physics, &[i]).unwrap()[0];
             let near = |a: f32, b: f32| (a - b).abs() < 1e-4;
             // The width is measured on the drawn image, where a rounding
             // difference can move an edge by a pixel (1.5 mm).
@@ -344,11 +345,15 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
     );
     let model = ClosingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
     let small = TwoChannelImage::new(32, 32).unwrap();
-    let err = model.predict(&[&small], &[7850.0]).unwrap_err();
+    let err = model
+        .predict(&[&small], &[Physics::preset(Material::Steel)])
+        .unwrap_err();
     assert!(err.to_string().contains("32 x 32"), "{err}");
     // One density per image: the camera cannot see the material.
     let image = TwoChannelImage::new(64, 64).unwrap();
-    let err = model.predict(&[&image, &image], &[7850.0]).unwrap_err();
+    let err = model
+        .predict(&[&image, &image], &[Physics::preset(Material::Steel)])
+        .unwrap_err();
     assert!(
         err.to_string().contains("1 densities for 2 images"),
         "{err}"

@@ -4,9 +4,10 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use graspline_lifting::net::{LiftingModel, LiftingNet};
+use graspline_nets::encoder::Physics;
 use graspline_nets::mirror::Mirror;
 use graspline_nets::{DType, Device, VarMap};
-use graspline_proto::TwoChannelImage;
+use graspline_proto::{Material, TwoChannelImage};
 
 // The allocator `graspline stage` serves with.
 #[global_allocator]
@@ -29,10 +30,11 @@ fn bench(c: &mut Criterion) {
         .map(|_| TwoChannelImage::new(64, 64).unwrap())
         .collect();
     let batch: Vec<&TwoChannelImage> = images.iter().collect();
+    let aluminium = Physics::preset(Material::Aluminium);
     // As served (the mean over SERVED_VIEWS mirror images), then one view
     // and all four, to read the cost of each view as a ratio in one run.
     c.bench_function("lifting network, batch of 30, as served", |b| {
-        b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap())
+        b.iter(|| model.predict(&batch, &[aluminium; 30]).unwrap())
     });
     for views in [1, 4] {
         let model = LiftingModel::from_vars(&vars, 16)
@@ -40,7 +42,7 @@ fn bench(c: &mut Criterion) {
             .with_views(Mirror::first(views));
         c.bench_function(
             &format!("lifting network, batch of 30, mean of {views} mirror images"),
-            |b| b.iter(|| model.predict(&batch, &[2700.0; 30]).unwrap()),
+            |b| b.iter(|| model.predict(&batch, &[aluminium; 30]).unwrap()),
         );
     }
 }

@@ -13,7 +13,9 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 pub use graspline_nets::confusion::Confusion;
 use graspline_nets::data::Split;
-use graspline_nets::encoder::{DensityNet, DensityNetShape, densities_at, pack, served_pieces};
+use graspline_nets::encoder::{
+    Physics, PhysicsNet, PhysicsNetShape, pack, physics_at, served_pieces,
+};
 use graspline_nets::mirror::{
     Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors,
 };
@@ -40,15 +42,15 @@ pub fn default_model_path() -> std::path::PathBuf {
         .join("lifting.safetensors")
 }
 
-/// The network: the image's features and the part's density (which the
-/// camera cannot see, and which sets the weight the grip must hold) into
-/// a logit and the predicted margin.
+/// The network: the image's features and the part's physics (which the
+/// camera cannot see: the weight the grip must hold and the tip friction
+/// it holds with) into a logit and the predicted margin.
 #[derive(Debug)]
-pub struct LiftingNet(DensityNet);
+pub struct LiftingNet(PhysicsNet);
 
 /// Reads the 2-channel image after closing; gives the held logit and the
 /// margin.
-const SHAPE: DensityNetShape = DensityNetShape {
+const SHAPE: PhysicsNetShape = PhysicsNetShape {
     inputs: 2,
     hidden: 64,
     layers: 1,
@@ -58,7 +60,7 @@ const SHAPE: DensityNetShape = DensityNetShape {
 impl LiftingNet {
     /// Builds (or loads) the network of `width` first-layer channels.
     pub fn new(vb: VarBuilder<'_>, width: usize) -> candle_core::Result<Self> {
-        DensityNet::new(&vb, width, SHAPE).map(Self)
+        PhysicsNet::new(&vb, width, SHAPE).map(Self)
     }
 
     /// A copy for serving, its convolutions' weights laid out once
@@ -69,13 +71,13 @@ impl LiftingNet {
 
     /// Multiply-adds of one forward pass for one candidate.
     pub fn multiply_adds(width: usize) -> usize {
-        DensityNet::multiply_adds(width, SHAPE)
+        PhysicsNet::multiply_adds(width, SHAPE)
     }
 
-    /// Images [N, 2, 64, 64] in [0, 1] and densities [N] in kg/m^3 to
-    /// [N, 2]: the held logit, then the predicted margin.
-    pub fn forward(&self, x: &Tensor, density: &Tensor) -> candle_core::Result<Tensor> {
-        self.0.forward(x, density)
+    /// Images [N, 2, 64, 64] in [0, 1] and physics [N, 3] ([`physics_at`])
+    /// to [N, 2]: the held logit, then the predicted margin.
+    pub fn forward(&self, x: &Tensor, physics: &Tensor) -> candle_core::Result<Tensor> {
+        self.0.forward(x, physics)
     }
 }
 
@@ -101,12 +103,15 @@ pub struct PredictedMix<'a> {
     pub share: f64,
 }
 
-/// Trains on `dir`'s train split, with `mix` of predicted images if given.
+/// Trains on `dir`'s train split, with `mix` of predicted images if given,
+/// from seeded random weights or from the Lifting weights file `from`
+/// (same width; [`weights::warm_start`]).
 pub fn train(
     dir: &Path,
     width: usize,
     config: &TrainConfig,
     mix: Option<PredictedMix<'_>>,
+    from: Option<&Path>,
     progress: &dyn Fn(usize, usize, usize),
 ) -> Result<(VarMap, History), NetError> {
     let split = Split::open(dir, "train")?;
@@ -118,7 +123,7 @@ pub fn train(
         )));
     }
     let (labels, _) = split.u8s("label")?;
-    let (density, _) = split.f32s("density")?;
+    let physics = Physics::of_split(&split, dir, "Lifting")?;
     let (utilisation, _) = split.f32s("utilisation")?;
     let groups = split.u64s("object_id")?;
     if let Some(m) = mix
@@ -135,10 +140,12 @@ pub fn train(
     let device = Device::Cpu;
     let vars = VarMap::new();
     let net = LiftingNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), width)?;
-    weights::seeded_init(&vars, config.seed)?;
+    match from {
+        Some(path) => weights::warm_start(&vars, path, TRAIN_COMMAND)?,
+        None => weights::seeded_init(&vars, config.seed)?,
+    }
     let loss = |idx: &[usize], step: Option<u64>| -> Result<Tensor, NetError> {
-        let d: Vec<f32> = idx.iter().map(|&i| density[i]).collect();
-        let d = Tensor::from_vec(d, idx.len(), &device)?;
+        let d = physics_at(&physics, idx, physics.len(), &device)?;
         // The label is mirror-invariant; validation sees the samples as drawn.
         let mirrors: Vec<Mirror> = idx
             .iter()
@@ -220,30 +227,30 @@ impl LiftingModel {
         &self.views
     }
 
-    /// Probability that the part stays, per image and part density in
-    /// kg/m^3 (one batch).
+    /// Probability that the part stays, per image and part physics (one
+    /// batch).
     pub fn predict(
         &self,
         batch: &[&TwoChannelImage],
-        density: &[f32],
+        physics: &[Physics],
     ) -> Result<Vec<f32>, NetError> {
         let bytes = pack(batch, "Lifting")?;
         let idx: Vec<usize> = (0..batch.len()).collect();
-        self.predict_bytes(&bytes, density, &idx)
+        self.predict_bytes(&bytes, physics, &idx)
     }
 
     /// Probabilities for samples `idx` of packed U8 images with per-sample
-    /// `density` (indexed like the images), computed a few samples at a
+    /// `physics` (indexed like the images), computed a few samples at a
     /// time ([`served_pieces`]).
     pub fn predict_bytes(
         &self,
         bytes: &[u8],
-        density: &[f32],
+        physics: &[Physics],
         idx: &[usize],
     ) -> Result<Vec<f32>, NetError> {
         let mut p = Vec::with_capacity(idx.len());
         for piece in served_pieces(idx) {
-            p.extend(self.predict_piece(bytes, density, piece)?);
+            p.extend(self.predict_piece(bytes, physics, piece)?);
         }
         Ok(p)
     }
@@ -251,11 +258,11 @@ impl LiftingModel {
     fn predict_piece(
         &self,
         bytes: &[u8],
-        density: &[f32],
+        physics: &[Physics],
         idx: &[usize],
     ) -> Result<Vec<f32>, NetError> {
         let images = bytes.len() / (2 * SIDE * SIDE);
-        let d = densities_at(density, idx, images, &self.device)?;
+        let d = physics_at(physics, idx, images, &self.device)?;
         // Staying is the same in every mirror: the logit needs no mapping back.
         let out = mean_over_mirrors(
             bytes,
@@ -270,11 +277,11 @@ impl LiftingModel {
 }
 
 /// The confusion of held / slipped of `model` on packed images `bytes`
-/// (N x 2 x 64 x 64) of parts of `density` against `labels`.
+/// (N x 2 x 64 x 64) of parts of `physics` against `labels`.
 pub fn confusion(
     model: &LiftingModel,
     bytes: &[u8],
-    density: &[f32],
+    physics: &[Physics],
     labels: &[u8],
 ) -> Result<Confusion, NetError> {
     let mut c = Confusion::default();
@@ -282,7 +289,7 @@ pub fn confusion(
     for chunk in idx.chunks(64) {
         for (&i, p) in chunk
             .iter()
-            .zip(model.predict_bytes(bytes, density, chunk)?)
+            .zip(model.predict_bytes(bytes, physics, chunk)?)
         {
             c.add(labels[i] == 1, p >= 0.5);
         }

@@ -6,6 +6,7 @@
 
 use graspline_geometry::GripperPose2;
 use graspline_geometry::math::{Point, Real, Vector, unit};
+use graspline_nets::encoder::Physics;
 use graspline_proto::{AcceptedGrasp, Candidate, DropEvent, Evidence, ReasonCode, Stage, Verdict};
 
 use crate::net::LiftingModel;
@@ -77,7 +78,7 @@ impl LiftingStage {
         let mut refused: Vec<Option<Verdict>> = Vec::with_capacity(batch.len());
         for c in batch {
             if let Some(why) = c.physics.problem() {
-                // The network reads the density: the camera cannot see it.
+                // The network reads the physics: the camera cannot see it.
                 refused.push(Some(invalid(c, format!("part physics: {why}"))));
                 continue;
             }
@@ -103,13 +104,13 @@ impl LiftingStage {
                 }
             }
         }
-        let density: Vec<f32> = batch
+        let physics: Vec<Physics> = batch
             .iter()
             .zip(&refused)
             .filter(|(_, r)| r.is_none())
-            .map(|(c, _)| c.physics.density_kg_m3)
+            .map(|(c, _)| Physics::of(&c.physics))
             .collect();
-        let p = match self.model.predict(&images, &density) {
+        let p = match self.model.predict(&images, &physics) {
             Ok(p) => p,
             Err(e) => {
                 return batch

@@ -3,8 +3,9 @@
 
 use graspline_lifting::net::{LiftingModel, PredictedMix, confusion, train};
 use graspline_nets::data::Split;
+use graspline_nets::encoder::Physics;
 use graspline_nets::train::TrainConfig;
-use graspline_proto::TwoChannelImage;
+use graspline_proto::{Material, TwoChannelImage};
 use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
 use tempfile::TempDir;
 
@@ -49,7 +50,7 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
         images: &inputs[..inputs.len() / 2],
         share: 0.5,
     };
-    let Err(err) = train(data.path(), 4, &config, Some(short), &|_, _, _| {}) else {
+    let Err(err) = train(data.path(), 4, &config, Some(short), None, &|_, _, _| {}) else {
         panic!("half the predicted images were accepted");
     };
     assert!(err.to_string().contains("predicted image bytes"), "{err}");
@@ -59,21 +60,21 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
         images: inputs,
         share: 0.5,
     };
-    let (vars, _) = train(data.path(), 4, &config, Some(mix), &|_, _, _| {}).unwrap();
+    let (vars, _) = train(data.path(), 4, &config, Some(mix), None, &|_, _, _| {}).unwrap();
     let model = LiftingModel::from_vars(&vars, 4).unwrap();
     let test = Split::open(data.path(), "test").unwrap();
     let (images, _) = test.u8s("input").unwrap();
     let (labels, _) = test.u8s("label").unwrap();
-    let (density, _) = test.f32s("density").unwrap();
-    let c = confusion(&model, images, &density, labels).unwrap();
+    let physics = Physics::of_split(&test, data.path(), "Lifting").unwrap();
+    let c = confusion(&model, images, &physics, labels).unwrap();
     assert_eq!(c.tp + c.fp + c.fn_ + c.tn, 100);
     assert!(c.mcc() > 0.2, "{c:?} mcc {}", c.mcc());
     // A batch is served a few samples at a time; each sample's
     // probability is what it would be alone.
     let idx: Vec<usize> = (0..13).collect();
-    let together = model.predict_bytes(images, &density, &idx).unwrap();
+    let together = model.predict_bytes(images, &physics, &idx).unwrap();
     for (&i, p) in idx.iter().zip(&together) {
-        let alone = model.predict_bytes(images, &density, &[i]).unwrap()[0];
+        let alone = model.predict_bytes(images, &physics, &[i]).unwrap()[0];
         assert!(
             (p - alone).abs() < 1e-5,
             "sample {i}: {p} in a batch of 13, {alone} alone"
@@ -98,11 +99,16 @@ fn missing_weights_and_wrong_inputs_are_refused_by_name() {
     );
     let model = LiftingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
     let err = model
-        .predict(&[&TwoChannelImage::new(48, 64).unwrap()], &[7850.0])
+        .predict(
+            &[&TwoChannelImage::new(48, 64).unwrap()],
+            &[Physics::preset(Material::Steel)],
+        )
         .unwrap_err();
     assert!(err.to_string().contains("48 x 64"), "{err}");
     let image = TwoChannelImage::new(64, 64).unwrap();
-    let err = model.predict(&[&image, &image], &[7850.0]).unwrap_err();
+    let err = model
+        .predict(&[&image, &image], &[Physics::preset(Material::Steel)])
+        .unwrap_err();
     assert!(
         err.to_string().contains("1 densities for 2 images"),
         "{err}"

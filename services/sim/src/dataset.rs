@@ -111,6 +111,84 @@ pub struct DatasetSpec {
     /// Part-table friction of every part instead of its preset's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mu_table: Option<Real>,
+    /// Draw each sample's tip and table friction anew ([`vary_friction`]),
+    /// where `mu_tip` / `mu_table` do not fix them: a set to learn the
+    /// friction from, so the networks serve a cell whose jaws or table
+    /// are not the presets'.
+    pub vary_friction: bool,
+}
+
+/// Tip-part friction a `vary_friction` sample draws from (uniform): from
+/// hard, smooth jaws on oily steel to rubber-faced ones.
+pub const MU_TIP_RANGE: std::ops::RangeInclusive<Real> = 0.15..=0.75;
+/// Part-table friction a `vary_friction` sample draws from (uniform).
+pub const MU_TABLE_RANGE: std::ops::RangeInclusive<Real> = 0.15..=0.6;
+/// Share of `vary_friction` samples that keep their material's preset
+/// friction: every run that names no friction is served at the presets,
+/// so they stay as densely sampled as the rest of the range together.
+pub const PRESET_FRICTION_SHARE: f64 = 1.0 / 3.0;
+
+/// What of `physics` lies outside what the Closing and Lifting networks
+/// learned (a `vary_friction` set of the default parts), each said in a
+/// line: their answers there are extrapolated.
+pub fn unlearned_physics(physics: &PhysicalParams) -> Vec<String> {
+    let (lo, hi) = crate::objects::density_range();
+    let thickness = PhysicalParams::preset(Material::Steel).thickness_m;
+    let areal = physics.density_kg_m3 * physics.thickness_m;
+    let mut out = Vec::new();
+    if !(lo * thickness..=hi * thickness).contains(&areal) {
+        out.push(format!(
+            "{:.0} kg/m^3 at {:.1} mm is {areal:.1} kg/m^2, outside the {:.1}-{:.1} the \
+             Closing and Lifting networks learned ({lo:.0}-{hi:.0} kg/m^3 at {:.0} mm); \
+             their answers for it are extrapolated",
+            physics.density_kg_m3,
+            physics.thickness_m * 1e3,
+            lo * thickness,
+            hi * thickness,
+            thickness * 1e3,
+        ));
+    }
+    for (name, mu, range) in [
+        ("tip", physics.mu_tip, MU_TIP_RANGE),
+        ("table", physics.mu_table, MU_TABLE_RANGE),
+    ] {
+        if !range.contains(&mu) {
+            out.push(format!(
+                "{name} friction {mu} lies outside the {}-{} the Closing and Lifting networks \
+                 learned; their answers for it are extrapolated",
+                range.start(),
+                range.end()
+            ));
+        }
+    }
+    out
+}
+
+/// Sample `i`'s physics: the part's, with the spec's fixed friction, or
+/// for a `vary_friction` set one drawn from [`MU_TIP_RANGE`] and
+/// [`MU_TABLE_RANGE`] (or kept at the preset, [`PRESET_FRICTION_SHARE`]).
+/// Its own stream, so the grasps drawn are those of the same set without
+/// it.
+pub fn vary_friction(
+    spec: &DatasetSpec,
+    part: &PhysicalParams,
+    test: bool,
+    i: usize,
+) -> PhysicalParams {
+    let mut physics = *part;
+    if spec.vary_friction {
+        let split = if test { 0x00f1_c7e5 } else { 0x00f1_c7a1 };
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            spec.seed ^ split ^ (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+        );
+        if !rng.random_bool(PRESET_FRICTION_SHARE) {
+            physics.mu_tip = rng.random_range(MU_TIP_RANGE);
+            physics.mu_table = rng.random_range(MU_TABLE_RANGE);
+        }
+    }
+    physics.mu_tip = spec.mu_tip.unwrap_or(physics.mu_tip);
+    physics.mu_table = spec.mu_table.unwrap_or(physics.mu_table);
+    physics
 }
 
 /// How far (at most, in a random direction) the gripper moves for the
@@ -145,6 +223,7 @@ impl DatasetSpec {
             closed_share_runs: 0,
             mu_tip: None,
             mu_table: None,
+            vary_friction: false,
         }
     }
 }
@@ -229,6 +308,8 @@ struct Sample {
 #[derive(Debug, Clone)]
 struct Again {
     part: usize,
+    /// The sample's physics ([`vary_friction`]).
+    physics: PhysicalParams,
     grasp: Grasp,
     drawn_at: usize,
 }
@@ -261,8 +342,6 @@ fn world(spec: &DatasetSpec, test: bool) -> World {
     let mut ids = Vec::new();
     let mut masks = Vec::new();
     for (i, mut part) in default_set(n, seed).into_iter().enumerate() {
-        part.physics.mu_tip = spec.mu_tip.unwrap_or(part.physics.mu_tip);
-        part.physics.mu_table = spec.mu_table.unwrap_or(part.physics.mu_table);
         if spec.kind == DatasetKind::Lowering {
             // Lowering only fails where a part is wider than the opening
             // every way: grow each part to fill the 10 cm box so that such
@@ -377,6 +456,11 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
     }
     let t = rng.random_range(-0.01..0.01);
     let b = smallest_free_b(&placed.part, p, theta, t, &spec.gripper)?;
+    let physics = vary_friction(spec, &placed.part.physics, test, i);
+    let part = Part {
+        physics,
+        ..placed.part.clone()
+    };
     let grasp = Grasp {
         point: [p.x, p.y],
         theta_rad: theta,
@@ -384,7 +468,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
         t_m: t,
     };
     let m_per_px = placed.camera.m_per_px;
-    let r = closing::close(&placed.part, &grasp, &spec.gripper, &spec.sim);
+    let r = closing::close(&part, &grasp, &spec.gripper, &spec.sim);
     let moved = placed.part.polygon.transformed(&r.object_motion(&grasp));
     let geometry = &spec.gripper.geometry;
     // What serving's Closing Model reads: the ceiling mask through the chain.
@@ -444,10 +528,11 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
                 floats: [r.final_width_m, shift.x, shift.y, r.object_turn_rad]
                     .into_iter()
                     .chain(path)
-                    .chain([placed.part.physics.density_kg_m3])
+                    .chain(physics_floats(&physics))
                     .collect(),
                 again: Some(Again {
                     part: k,
+                    physics,
                     grasp,
                     drawn_at: i,
                 }),
@@ -457,7 +542,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
             if r.pushed_out {
                 return None;
             }
-            let l = lifting::lift(&placed.part, &r, &spec.gripper, &spec.sim);
+            let l = lifting::lift(&part, &r, &spec.gripper, &spec.sim);
             Some(Sample {
                 positive: l.holds,
                 object_id,
@@ -468,9 +553,12 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
                     after.as_bytes().to_vec(),
                     serving_before.as_bytes().to_vec(),
                 ],
-                // The density: the camera cannot see the material, and the
-                // weight it gives decides whether the grip holds.
-                floats: vec![l.utilisation, placed.part.physics.density_kg_m3],
+                // The physics: the camera cannot see the material or the
+                // friction, and they decide whether the grip holds.
+                floats: [l.utilisation]
+                    .into_iter()
+                    .chain(physics_floats(&physics))
+                    .collect(),
                 again: None,
             })
         }
@@ -506,10 +594,14 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
                 // turn at each of `closing::PATH_FRACTIONS` of the tips'
                 // travel): a teacher for how the part swings.
                 t("path", "F32", vec![closing::PATH_FRACTIONS.len(), 3]),
-                // The part's density, kg/m^3: the camera cannot see the
-                // material, and how far the tips push a part depends on
-                // its weight (the table's friction) against their force.
+                // The part's density, kg/m^3, thickness, m, and tip and
+                // table friction: the camera cannot see them, and how far
+                // the tips push a part depends on its weight and the
+                // table's friction against their force and grip.
                 t("density", "F32", vec![]),
+                t("thickness", "F32", vec![]),
+                t("mu_tip", "F32", vec![]),
+                t("mu_table", "F32", vec![]),
                 t("object_id", "U64", vec![]),
             ]);
             if spec.closed_share_runs > 0 {
@@ -529,9 +621,22 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
             t("label", "U8", vec![]),
             t("utilisation", "F32", vec![]),
             t("density", "F32", vec![]),
+            t("thickness", "F32", vec![]),
+            t("mu_tip", "F32", vec![]),
+            t("mu_table", "F32", vec![]),
             t("object_id", "U64", vec![]),
         ],
     }
+}
+
+/// The physics tensors of a sample, in layout order.
+fn physics_floats(physics: &PhysicalParams) -> [f32; 4] {
+    [
+        physics.density_kg_m3,
+        physics.thickness_m,
+        physics.mu_tip,
+        physics.mu_table,
+    ]
 }
 
 fn write_shard(path: &Path, spec: &DatasetSpec, samples: &[Sample]) -> Result<(), DatasetError> {
@@ -690,8 +795,15 @@ fn add_closed_shares(spec: &DatasetSpec, w: &World, test: bool, kept: &mut [Samp
             scope.spawn(move || {
                 for s in chunk {
                     let again = s.again.as_ref().expect("closing samples keep their grasp");
-                    let share = closed_share(spec, &w.parts[again.part].part, again, test)
-                        .unwrap_or(if s.positive { 1.0 } else { 0.0 });
+                    let part = Part {
+                        physics: again.physics,
+                        ..w.parts[again.part].part.clone()
+                    };
+                    let share = closed_share(spec, &part, again, test).unwrap_or(if s.positive {
+                        1.0
+                    } else {
+                        0.0
+                    });
                     s.floats.push(share);
                 }
             });

@@ -272,3 +272,68 @@ fn a_set_of_other_friction_is_simulated_with_it_and_says_so() {
     };
     assert_ne!(shards(&preset), shards(&slippery));
 }
+
+#[test]
+fn a_set_of_varied_friction_writes_each_samples_own_within_the_ranges() {
+    use graspline_sim::dataset::{MU_TABLE_RANGE, MU_TIP_RANGE, unlearned_physics};
+    let dir = temp_dir("vary");
+    let mut spec = small(DatasetKind::Lifting, 2);
+    (spec.n_train, spec.n_test) = (40, 0);
+    spec.vary_friction = true;
+    write_dataset(&spec, dir.path(), &|_| {}).unwrap();
+    let (mut tip, mut table, mut thickness) = (Vec::new(), Vec::new(), Vec::new());
+    for (name, bytes) in files(dir.path()) {
+        if !name.starts_with("train-") {
+            continue;
+        }
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let floats = |name: &str| -> Vec<f32> {
+            let t = st.tensor(name).unwrap();
+            t.data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+                .collect()
+        };
+        tip.extend(floats("mu_tip"));
+        table.extend(floats("mu_table"));
+        thickness.extend(floats("thickness"));
+    }
+    assert_eq!(tip.len(), 40);
+    let preset = graspline_proto::PhysicalParams::preset(graspline_proto::Material::Steel);
+    let at_preset = tip.iter().filter(|&&m| m == preset.mu_tip).count();
+    assert!(
+        (5..=25).contains(&at_preset),
+        "{at_preset} of 40 at the preset: {tip:?}"
+    );
+    for (&t, &b) in tip.iter().zip(&table) {
+        assert!(
+            MU_TIP_RANGE.contains(&t) && MU_TABLE_RANGE.contains(&b),
+            "{t} {b}"
+        );
+    }
+    let distinct: std::collections::BTreeSet<u32> = tip.iter().map(|m| m.to_bits()).collect();
+    assert!(distinct.len() > 10, "{tip:?}");
+    assert!(thickness.iter().all(|&t| t == 0.005), "{thickness:?}");
+
+    // What plan warns of: the learned ranges' edges, and the weight per
+    // area rather than the density alone.
+    assert!(unlearned_physics(&preset).is_empty());
+    let grippy = graspline_proto::PhysicalParams {
+        mu_tip: 0.9,
+        ..preset
+    };
+    let w = unlearned_physics(&grippy);
+    assert!(w.len() == 1 && w[0].contains("tip friction 0.9"), "{w:?}");
+    let thick = graspline_proto::PhysicalParams {
+        thickness_m: 0.02,
+        ..preset
+    };
+    let w = unlearned_physics(&thick);
+    assert!(w.len() == 1 && w[0].contains("kg/m^2"), "{w:?}");
+    let thin_steel_as_thick_plastic = graspline_proto::PhysicalParams {
+        density_kg_m3: 1200.0,
+        thickness_m: 0.02,
+        ..preset
+    };
+    assert!(unlearned_physics(&thin_steel_as_thick_plastic).is_empty());
+}
