@@ -410,7 +410,7 @@ pub fn physics_at(
         .collect::<Option<Vec<_>>>()
         .ok_or_else(|| {
             NetError::Input(format!(
-                "physics of {} parts for {images} images",
+                "physics for {} of the {images} images",
                 physics.len()
             ))
         })?;

@@ -349,13 +349,13 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
         .predict(&[&small], &[Physics::preset(Material::Steel)])
         .unwrap_err();
     assert!(err.to_string().contains("32 x 32"), "{err}");
-    // One density per image: the camera cannot see the material.
+    // Physics for every image: the camera cannot see it.
     let image = TwoChannelImage::new(64, 64).unwrap();
     let err = model
         .predict(&[&image, &image], &[Physics::preset(Material::Steel)])
         .unwrap_err();
     assert!(
-        err.to_string().contains("1 densities for 2 images"),
+        err.to_string().contains("physics for 1 of the 2 images"),
         "{err}"
     );
 }

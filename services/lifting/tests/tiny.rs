@@ -110,7 +110,7 @@ fn missing_weights_and_wrong_inputs_are_refused_by_name() {
         .predict(&[&image, &image], &[Physics::preset(Material::Steel)])
         .unwrap_err();
     assert!(
-        err.to_string().contains("1 densities for 2 images"),
+        err.to_string().contains("physics for 1 of the 2 images"),
         "{err}"
     );
 }

@@ -257,7 +257,11 @@ fn a_set_of_other_friction_is_simulated_with_it_and_says_so() {
     };
     let (preset, preset_manifest) = write(None);
     let (slippery, manifest) = write(Some(0.05));
-    assert!(!preset_manifest.contains("mu_tip"), "{preset_manifest}");
+    let preset_spec: serde_json::Value = serde_json::from_str(&preset_manifest).unwrap();
+    assert!(
+        preset_spec["spec"].get("mu_tip").is_none(),
+        "{preset_manifest}"
+    );
     let m: serde_json::Value = serde_json::from_str(&manifest).unwrap();
     assert!(
         (m["spec"]["mu_tip"].as_f64().unwrap() - 0.05).abs() < 1e-6,
