@@ -68,6 +68,7 @@ fn options(root: &str) -> SupervisorOptions {
         log_dir: std::env::temp_dir().join(format!("graspline-{root}")),
         until_done: true,
         status: false,
+        give_up_after: Some(3),
     }
 }
 

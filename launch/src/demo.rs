@@ -66,6 +66,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             log_dir: args.out.join("logs"),
             until_done: true,
             status: true,
+            give_up_after: Some(3),
         },
     )?;
     supervisor.run(&stop)?;

@@ -589,40 +589,11 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     let bus =
         Bus::open(&config, &format!("plan-{}", std::process::id())).context("joining the bus")?;
     let timeout = Duration::from_secs(args.timeout);
-    let plans = if pipeline_running(&bus)? {
-        let mut client = PlanClient::new(&bus)?;
-        parts
-            .iter()
-            .map(|(_, p)| client.run(&p.object, timeout, &mut || Ok(())))
-            .collect::<anyhow::Result<Vec<_>>>()?
-    } else {
-        eprintln!(
-            "graspline plan: no pipeline on root {:?}; starting a local one",
-            config.root.as_str()
-        );
-        let mut supervisor = local_pipeline(&config)?;
-        let stop = StopFlag::from_signals()?;
-        let result = PlanClient::new(&bus).and_then(|mut client| {
-            parts
-                .iter()
-                .map(|(_, p)| {
-                    client.run(&p.object, timeout, &mut || {
-                        if stop.is_set() {
-                            bail!("interrupted");
-                        }
-                        supervisor.step()
-                    })
-                })
-                .collect::<anyhow::Result<Vec<_>>>()
-        });
-        supervisor.shutdown()?;
-        if result.is_ok() {
-            supervisor.remove_logs();
-        }
-        result?
-    };
+    let plans = plan_all(&bus, &config, &parts, timeout);
+    // On an error too: this process's node is the root's last.
     drop(bus);
     Bus::remove_root_leftovers(&config);
+    let plans = plans?;
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -650,6 +621,51 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// Each part's plan, from the pipeline on the bus or a local one started
+/// for them.
+fn plan_all(
+    bus: &Bus,
+    config: &BusConfig,
+    parts: &[(&PathBuf, Prepared)],
+    timeout: Duration,
+) -> anyhow::Result<Vec<Vec<Row>>> {
+    if pipeline_running(bus)? {
+        let mut client = PlanClient::new(bus)?;
+        parts
+            .iter()
+            .map(|(_, p)| client.run(&p.object, timeout, &mut || Ok(())))
+            .collect()
+    } else {
+        eprintln!(
+            "graspline plan: no pipeline on root {:?}; starting a local one",
+            config.root.as_str()
+        );
+        let mut supervisor = local_pipeline(config)?;
+        let stop = StopFlag::from_signals()?;
+        let result = PlanClient::new(bus).and_then(|mut client| {
+            parts
+                .iter()
+                .map(|(_, p)| {
+                    client.run(&p.object, timeout, &mut || {
+                        if stop.is_set() {
+                            bail!("interrupted");
+                        }
+                        supervisor.step()
+                    })
+                })
+                .collect::<anyhow::Result<Vec<_>>>()
+        });
+        // A run that failed ends at once (dropped: every process killed,
+        // its ports removed): its stages may never finish what the
+        // source waits for, and it keeps its logs to read.
+        if result.is_ok() {
+            supervisor.shutdown()?;
+            supervisor.remove_logs();
+        }
+        result
+    }
 }
 
 /// The image's file name without its extension, `-2`, `-3`... added when
@@ -706,6 +722,7 @@ pub fn local_pipeline(config: &BusConfig) -> anyhow::Result<Supervisor> {
             log_dir: std::env::temp_dir().join(format!("graspline-plan-{}", std::process::id())),
             until_done: false,
             status: false,
+            give_up_after: Some(3),
         },
     )
 }

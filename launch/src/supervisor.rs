@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use anyhow::Context;
+use anyhow::{Context, bail};
 use graspline_bus::{Bus, BusArgs, BusConfig, Subscriber};
 use graspline_pipeline::{SUPERVISED_ENV, StopFlag};
 use graspline_proto::{ControlReply, ControlRequest, LedgerStatus, MemberState, Stage, topics};
@@ -56,6 +56,31 @@ pub struct SupervisorOptions {
     pub until_done: bool,
     /// Print a status line.
     pub status: bool,
+    /// Stop the run with a process's own last words once it has exited
+    /// this many times in a row, each time within [`STEADY_RUN`] of its
+    /// start: for a throwaway run (`plan`, `demo`, `bench`), whose stage
+    /// that cannot start (weights missing or of another network) would
+    /// otherwise be restarted until the caller's timeout. `None` restarts
+    /// it for ever (`up`: the line keeps running while someone mends it).
+    pub give_up_after: Option<u32>,
+}
+
+/// A process that ran this long before it exited was running: its
+/// restart backoff starts again, and it does not count towards
+/// [`SupervisorOptions::give_up_after`].
+const STEADY_RUN: Duration = Duration::from_secs(10);
+
+/// The last line a process wrote to its log, without the binary's
+/// `graspline: ` prefix: what it died of, if it said.
+fn last_words(log: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(log).ok()?;
+    let line = text.lines().rev().find(|l| !l.trim().is_empty())?;
+    Some(
+        line.strip_prefix("graspline: ")
+            .unwrap_or(line)
+            .trim()
+            .to_owned(),
+    )
 }
 
 /// The running pipeline.
@@ -326,9 +351,26 @@ impl Supervisor {
                 p.child = None;
                 reap = true;
                 if !p.retiring {
+                    let log =
+                        self.options
+                            .log_dir
+                            .join(format!("{}-{}.log", p.role.as_str(), p.member));
+                    let why = last_words(&log).map_or_else(String::new, |w| format!(": {w}"));
+                    let in_a_row = if p.started.elapsed() > STEADY_RUN {
+                        1
+                    } else {
+                        p.restarts + 1
+                    };
+                    if self.options.give_up_after.is_some_and(|n| in_a_row >= n) {
+                        bail!(
+                            "the {} stage exits as it starts ({status}{why}); its log: {}",
+                            p.role.as_str(),
+                            log.display()
+                        );
+                    }
                     let delay = backoff(p.restarts);
                     eprintln!(
-                        "graspline up: {} {} exited ({status}); restarting in {} ms",
+                        "graspline up: {} {} exited ({status}{why}); restarting in {} ms",
                         p.role.as_str(),
                         p.member,
                         delay.as_millis()
@@ -353,8 +395,8 @@ impl Supervisor {
             let (role, implementation) = (self.procs[i].role, self.procs[i].implementation.clone());
             let child = self.command(role, member, &implementation, true)?.spawn()?;
             let p = &mut self.procs[i];
-            // Backoff grows with crashes in a row; a run of 10 s resets it.
-            p.restarts = if p.started.elapsed() > Duration::from_secs(10) {
+            // Backoff grows with crashes in a row; a steady run resets it.
+            p.restarts = if p.started.elapsed() > STEADY_RUN {
                 1
             } else {
                 p.restarts + 1
@@ -627,12 +669,18 @@ impl Supervisor {
 
 impl Drop for Supervisor {
     fn drop(&mut self) {
-        // An error path must not leave processes behind.
+        // An error path must not leave processes behind, nor their ports
+        // in shared memory: they are killed, so they cannot remove them.
+        let mut killed = false;
         for p in &mut self.procs {
             if let Some(c) = &mut p.child {
                 let _ = c.kill();
                 let _ = c.wait();
+                killed = true;
             }
+        }
+        if killed {
+            self.bus.reap_dead_nodes();
         }
     }
 }

@@ -48,6 +48,7 @@ pub fn up(args: &UpArgs) -> anyhow::Result<()> {
             log_dir: log_dir.clone(),
             until_done: args.until_done,
             status: true,
+            give_up_after: None,
         },
     )?;
     eprintln!(

@@ -426,6 +426,54 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
 }
 
 #[test]
+fn plan_with_weights_of_another_network_fails_at_once_naming_the_file() {
+    let tmp = tempfile::Builder::new()
+        .prefix("graspline-plan-weights-")
+        .tempdir()
+        .unwrap();
+    let (dir, models) = (tmp.path(), tmp.path().join("models"));
+    std::fs::create_dir_all(&models).unwrap();
+    let committed = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    for f in ["lowering_elm.safetensors", "lifting.safetensors"] {
+        std::fs::copy(committed.join(f), models.join(f)).unwrap();
+    }
+    // A Closing file of another shape (the Lifting network's weights):
+    // the stage cannot start, and is not restarted until the timeout.
+    let wrong = models.join("closing.safetensors");
+    std::fs::copy(committed.join("lifting.safetensors"), &wrong).unwrap();
+    let png = dir.join("bar.png");
+    bar_png(&png, 20.0, 90.0, 1.0);
+    let root = format!("plan-weights-{}", std::process::id());
+    let out = Command::new(GRASPLINE)
+        .arg("plan")
+        .arg(&png)
+        .args(["--mm-per-px", "1", "--root", &root, "--timeout", "600"])
+        .env("GRASPLINE_MODELS", &models)
+        .env("RUST_BACKTRACE", "1")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    let last = err.lines().last().unwrap_or_default();
+    assert!(
+        last.contains("the closing stage exits as it starts")
+            && last.contains(&wrong.display().to_string())
+            && last.contains("graspline train closing"),
+        "{err}"
+    );
+    // Nothing of the run is left in shared memory.
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.contains(&root))
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+#[test]
 fn a_copy_of_the_binary_reads_the_models_folder_beside_it() {
     let tmp = tempfile::Builder::new()
         .prefix("graspline-installed-")

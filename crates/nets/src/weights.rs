@@ -67,6 +67,10 @@ pub fn save(vars: &VarMap, path: &Path) -> Result<(), NetError> {
 /// Wraps a shape or lookup error from building a network on a loaded file
 /// so it names the file and says what to do.
 pub fn refused(path: &Path, e: candle_core::Error, train: &str) -> NetError {
+    // candle appends a backtrace where RUST_BACKTRACE asks for one; the
+    // error stays one line.
+    let e = e.to_string();
+    let e = e.lines().next().unwrap_or_default();
     NetError::File {
         path: path.display().to_string(),
         reason: format!("does not fit this network ({e}); retrain it with `{train}`"),
