@@ -423,6 +423,25 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
         "{}",
         plan["physics"]
     );
+    // Each learned decision names the friction its network read.
+    let mut read = 0;
+    for c in plan["candidates"].as_array().unwrap() {
+        let stages: &[&str] = match (c["outcome"].as_str(), c["stage"].as_str()) {
+            (Some("accepted"), _) => &["closing", "lifting"],
+            (_, Some("closing")) => &["closing"],
+            (_, Some("lifting")) => &["lifting"],
+            _ => &[],
+        };
+        for stage in stages {
+            assert!(near(&c["evidence"][format!("{stage}.mu_tip")], 0.9), "{c}");
+            assert!(
+                near(&c["evidence"][format!("{stage}.mu_table")], 0.5),
+                "{c}"
+            );
+            read += 1;
+        }
+    }
+    assert!(read > 0, "{plan}");
 }
 
 #[test]

@@ -66,6 +66,32 @@ impl Physics {
         Self::of(&graspline_proto::PhysicalParams::preset(material))
     }
 
+    /// The physics as the evidence of a decision the networks made from
+    /// it (`mu_tip`, `mu_table`, `areal_density_kg_m2`): what a person
+    /// checking it must know the network assumed.
+    pub fn evidence(&self, stage: graspline_proto::Stage) -> Vec<graspline_proto::Evidence> {
+        [
+            ("mu_tip", self.mu_tip),
+            ("mu_table", self.mu_table),
+            ("areal_density_kg_m2", self.areal_density_kg_m2),
+        ]
+        .into_iter()
+        .map(|(name, value)| graspline_proto::Evidence {
+            stage,
+            name: name.into(),
+            value,
+        })
+        .collect()
+    }
+
+    /// In words, for a drop-out's detail.
+    pub fn describe(&self) -> String {
+        format!(
+            "tip friction {:.2}, table friction {:.2}, {:.1} kg/m^2",
+            self.mu_tip, self.mu_table, self.areal_density_kg_m2
+        )
+    }
+
     /// The networks' input, each of order one.
     pub fn inputs(&self) -> [f32; PHYSICS_INPUTS] {
         [

@@ -127,6 +127,8 @@ impl ClosingStage {
                 ("motion_turn_rad", o.turn_rad),
             ],
         );
+        let physics = Physics::of(&c.physics);
+        evidence.extend(physics.evidence(Stage::Closing));
         if !o.closed {
             return Verdict::Drop(DropEvent {
                 id: c.id,
@@ -134,8 +136,9 @@ impl ClosingStage {
                 stage: Stage::Closing,
                 reason: ReasonCode::PushedOut,
                 detail: format!(
-                    "pushed out of the gripper: the network gives the tips a {:.0} % chance of stopping on the part",
-                    o.p_closed * 100.0
+                    "pushed out of the gripper: the network gives the tips a {:.0} % chance of stopping on the part ({})",
+                    o.p_closed * 100.0,
+                    physics.describe()
                 ),
                 evidence,
             });

@@ -128,11 +128,13 @@ impl LiftingStage {
     }
 
     fn verdict(&self, c: &Candidate, p_stays: f32) -> Verdict {
-        let evidence = vec![Evidence {
+        let physics = Physics::of(&c.physics);
+        let mut evidence = vec![Evidence {
             stage: Stage::Lifting,
             name: "p_stays".into(),
             value: p_stays,
         }];
+        evidence.extend(physics.evidence(Stage::Lifting));
         if p_stays < self.threshold {
             return Verdict::Drop(DropEvent {
                 id: c.id,
@@ -140,8 +142,9 @@ impl LiftingStage {
                 stage: Stage::Lifting,
                 reason: ReasonCode::SlipsWhileLifting,
                 detail: format!(
-                    "slips while lifting: the network gives the part a {:.0} % chance of staying between the tips",
-                    p_stays * 100.0
+                    "slips while lifting: the network gives the part a {:.0} % chance of staying between the tips ({})",
+                    p_stays * 100.0,
+                    physics.describe()
                 ),
                 evidence,
             });
