@@ -108,9 +108,10 @@ pub struct PlanArgs {
     /// Material of the part.
     #[arg(long, value_enum, default_value = "steel")]
     pub material: MaterialArg,
-    /// Density of a part of another material, kg/m^3 (the Closing and
-    /// Lifting networks read it; replaces --material's; outside the
-    /// 1,200-7,850 they were trained on, a warning says so).
+    /// Density of a part of another material, kg/m^3 (replaces
+    /// --material's; the Closing and Lifting networks read the weight per
+    /// area, density times thickness, and outside the 6-39 kg/m^2 they
+    /// learned a warning says so).
     #[arg(long)]
     pub density: Option<f32>,
     /// Plate thickness, mm (the networks read the weight per area,

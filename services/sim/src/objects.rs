@@ -245,7 +245,7 @@ pub fn generate(family: Family, material: Material, rng: &mut ChaCha8Rng) -> Par
 pub const MATERIALS: [Material; 3] = [Material::Steel, Material::Aluminium, Material::Plastic];
 
 /// The densities the default object set's parts have, kg/m^3, least and
-/// most: the networks read the density and know only these.
+/// most: at the 5 mm of every part, the weights per area the networks know.
 pub fn density_range() -> (f32, f32) {
     MATERIALS
         .iter()
