@@ -480,6 +480,12 @@ fn plan_with_weights_of_another_network_fails_at_once_naming_the_file() {
             && last.contains("graspline train closing"),
         "{err}"
     );
+    // The failed run keeps its logs to read, where the error says; read,
+    // they go.
+    let log = std::path::Path::new(last.rsplit("its log: ").next().unwrap());
+    let said = std::fs::read_to_string(log).unwrap();
+    assert!(said.contains("does not fit this network"), "{said}");
+    std::fs::remove_dir_all(log.parent().unwrap()).unwrap();
     // Nothing of the run is left in shared memory.
     let left: Vec<String> = std::fs::read_dir("/dev/shm")
         .map(|d| {
