@@ -126,6 +126,10 @@ pub struct PlanArgs {
     /// 0.3; the networks learned 0.15-0.6).
     #[arg(long)]
     pub mu_table: Option<f32>,
+    /// Grip force per tip of the cell's gripper, N (the networks learned
+    /// 1-4).
+    #[arg(long, default_value_t = graspline_proto::DEFAULT_GRIP_FORCE_N)]
+    pub grip_force_n: f32,
     /// Plan a part with holes as a solid plate of its outline (heavier
     /// than the part, no tip put into a hole; the models know plates
     /// without holes only). Without it such a part is refused.
@@ -452,6 +456,7 @@ pub fn plan_json(p: &Prepared, rows: &[Row], geometry: &GripperGeometry) -> serd
             "tip_depth_m": geometry.tip_depth_m,
             "tip_width_m": geometry.tip_width_m,
             "b_max_m": geometry.b_max_m,
+            "grip_force_n": physics.grip_force_n,
         },
         "candidates": candidates,
     })
@@ -548,6 +553,7 @@ impl PlanArgs {
         physics.thickness_m = self.thickness_mm / 1000.0;
         physics.mu_tip = self.mu_tip.unwrap_or(physics.mu_tip);
         physics.mu_table = self.mu_table.unwrap_or(physics.mu_table);
+        physics.grip_force_n = self.grip_force_n;
         physics
     }
 }

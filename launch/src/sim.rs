@@ -65,6 +65,11 @@ pub struct DatasetArgs {
     /// still fix theirs.
     #[arg(long)]
     vary_friction: bool,
+    /// Draw each Closing or Lifting sample's grip force anew (1-4 N per
+    /// tip, a third kept at --force-n or the gripper's 2 N), for networks
+    /// that serve any gripper's force.
+    #[arg(long)]
+    vary_force: bool,
 }
 
 /// The simulator's physics where it should differ from the presets.
@@ -302,6 +307,7 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
     spec.mu_tip = args.physics.mu_tip;
     spec.mu_table = args.physics.mu_table;
     spec.vary_friction = args.vary_friction;
+    spec.vary_force = args.vary_force;
     if spec.closed_share_runs > 0 && kind != DatasetKind::Closing {
         bail!("--closed-share-runs is for closing sets only");
     }

@@ -382,6 +382,8 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     assert!(err.contains("density 0 kg/m^3"), "{err}");
     let err = refused(&png, &["--mu-tip=-0.1"]);
     assert!(err.contains("friction coefficients"), "{err}");
+    let err = refused(&png, &["--grip-force-n", "0"]);
+    assert!(err.contains("grip force 0 N"), "{err}");
 
     // The cell's own friction and plate thickness reach the plan, and
     // what the networks did not learn is said.
@@ -397,6 +399,8 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
             "0.5",
             "--thickness-mm",
             "3",
+            "--grip-force-n",
+            "3.2",
         ])
         .arg("--json")
         .arg(&grippy)
@@ -423,7 +427,12 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
         "{}",
         plan["physics"]
     );
-    // Each learned decision names the friction its network read.
+    assert!(
+        near(&plan["gripper"]["grip_force_n"], 3.2),
+        "{}",
+        plan["gripper"]
+    );
+    // Each learned decision names the friction and force its network read.
     let mut read = 0;
     for c in plan["candidates"].as_array().unwrap() {
         let stages: &[&str] = match (c["outcome"].as_str(), c["stage"].as_str()) {
@@ -436,6 +445,10 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
             assert!(near(&c["evidence"][format!("{stage}.mu_tip")], 0.9), "{c}");
             assert!(
                 near(&c["evidence"][format!("{stage}.mu_table")], 0.5),
+                "{c}"
+            );
+            assert!(
+                near(&c["evidence"][format!("{stage}.grip_force_n")], 3.2),
                 "{c}"
             );
             read += 1;

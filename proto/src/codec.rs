@@ -17,7 +17,8 @@ use serde::{Serialize, de::DeserializeOwned};
 /// Version of the wire format. Bump on any change an old peer would misread.
 /// - 1: first version.
 /// - 2: candidates carry their route and attempt; control messages.
-pub const WIRE_VERSION: u8 = 2;
+/// - 3: physics carry the grip force.
+pub const WIRE_VERSION: u8 = 3;
 
 const MAGIC: [u8; 2] = *b"GL";
 

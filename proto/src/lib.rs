@@ -38,8 +38,8 @@ pub use control::{
 pub use ids::{CandidateId, ObjectId};
 pub use image::{BinaryMask, ImageError, TwoChannelImage};
 pub use messages::{
-    AcceptedGrasp, Candidate, DropEvent, Evidence, GripperPose, Material, ObjectImage,
-    PhysicalParams, Route, Stage, Verdict,
+    AcceptedGrasp, Candidate, DEFAULT_GRIP_FORCE_N, DropEvent, Evidence, GripperPose, Material,
+    ObjectImage, PhysicalParams, Route, Stage, Verdict,
 };
 pub use reason::ReasonCode;
 pub use topic::{Root, RootError, Topic, topics};

@@ -72,7 +72,15 @@ pub struct PhysicalParams {
     pub mu_table: f32,
     /// Coulomb friction coefficient tip-object (default 0.25).
     pub mu_tip: f32,
+    /// The gripper's force limit per tip, N (default
+    /// [`DEFAULT_GRIP_FORCE_N`]): the cell's, not the part's, but it
+    /// decides how far the tips push the part and whether their grip
+    /// carries it, so it travels with the rest of the physics.
+    pub grip_force_n: f32,
 }
+
+/// Grip force per tip of the design's gripper, N: a light pneumatic one.
+pub const DEFAULT_GRIP_FORCE_N: f32 = 2.0;
 
 impl PhysicalParams {
     /// The calibrated defaults for a material: a 5 mm plate, table
@@ -91,12 +99,13 @@ impl PhysicalParams {
             thickness_m: 0.005,
             mu_table: 0.3,
             mu_tip: 0.25,
+            grip_force_n: DEFAULT_GRIP_FORCE_N,
         }
     }
 
     /// Why these physics cannot be simulated or fed to a network, if they
-    /// cannot: a density or thickness that is not a positive number, or a
-    /// friction coefficient that is negative or not a number.
+    /// cannot: a density, thickness or grip force that is not a positive
+    /// number, or a friction coefficient that is negative or not a number.
     pub fn problem(&self) -> Option<String> {
         let positive = |v: f32| v.is_finite() && v > 0.0;
         let friction = |v: f32| v.is_finite() && v >= 0.0;
@@ -109,6 +118,11 @@ impl PhysicalParams {
             Some(format!(
                 "thickness {} m is not a positive number",
                 self.thickness_m
+            ))
+        } else if !positive(self.grip_force_n) {
+            Some(format!(
+                "grip force {} N is not a positive number",
+                self.grip_force_n
             ))
         } else if !friction(self.mu_table) || !friction(self.mu_tip) {
             Some(format!(

@@ -32,15 +32,16 @@ pub fn scale_problem(m_per_px: f32) -> Option<String> {
 pub const AREAL_DENSITY_SCALE: f32 = 7850.0 * 0.005;
 
 /// Numbers the networks read beside the picture ([`Physics::inputs`]).
-pub const PHYSICS_INPUTS: usize = 3;
+pub const PHYSICS_INPUTS: usize = 4;
 
 /// What decides a grasp that the camera cannot see: the part's weight per
 /// area (density times thickness), which sets how far the force-limited
-/// tips push it across the table and how much their grip must carry, and
-/// the tip and table friction. A cell whose jaws or table are not the
-/// presets' closes and lifts otherwise: the committed density-only
-/// networks lost 0.11 of Closing MCC at the design's first friction
-/// guess (RESULTS.md, "Session 25").
+/// tips push it across the table and how much their grip must carry, the
+/// tip and table friction, and the grip force itself. A cell whose jaws,
+/// table or gripper are not the presets' closes and lifts otherwise: the
+/// density-only networks lost 0.11 of Closing MCC at the design's first
+/// friction guess (RESULTS.md, "Session 25"), and the friction-reading
+/// ones 0.03 at a fifth more grip force ("Session 26").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Physics {
     /// Density times plate thickness, kg/m^2.
@@ -49,6 +50,8 @@ pub struct Physics {
     pub mu_tip: f32,
     /// Part-table friction coefficient.
     pub mu_table: f32,
+    /// Grip force limit per tip, N.
+    pub grip_force_n: f32,
 }
 
 impl Physics {
@@ -58,6 +61,7 @@ impl Physics {
             areal_density_kg_m2: p.density_kg_m3 * p.thickness_m,
             mu_tip: p.mu_tip,
             mu_table: p.mu_table,
+            grip_force_n: p.grip_force_n,
         }
     }
 
@@ -67,13 +71,14 @@ impl Physics {
     }
 
     /// The physics as the evidence of a decision the networks made from
-    /// it (`mu_tip`, `mu_table`, `areal_density_kg_m2`): what a person
+    /// it (`mu_tip`, `mu_table`, `areal_density_kg_m2`, `grip_force_n`): what a person
     /// checking it must know the network assumed.
     pub fn evidence(&self, stage: graspline_proto::Stage) -> Vec<graspline_proto::Evidence> {
         [
             ("mu_tip", self.mu_tip),
             ("mu_table", self.mu_table),
             ("areal_density_kg_m2", self.areal_density_kg_m2),
+            ("grip_force_n", self.grip_force_n),
         ]
         .into_iter()
         .map(|(name, value)| graspline_proto::Evidence {
@@ -87,8 +92,8 @@ impl Physics {
     /// In words, for a drop-out's detail.
     pub fn describe(&self) -> String {
         format!(
-            "tip friction {:.2}, table friction {:.2}, {:.1} kg/m^2",
-            self.mu_tip, self.mu_table, self.areal_density_kg_m2
+            "tip friction {:.2}, table friction {:.2}, {:.1} kg/m^2, {:.1} N grip",
+            self.mu_tip, self.mu_table, self.areal_density_kg_m2, self.grip_force_n
         )
     }
 
@@ -98,12 +103,15 @@ impl Physics {
             self.areal_density_kg_m2 / AREAL_DENSITY_SCALE,
             self.mu_tip,
             self.mu_table,
+            self.grip_force_n / graspline_proto::DEFAULT_GRIP_FORCE_N,
         ]
     }
 
     /// Each sample's physics from a set's `density`, `thickness`,
     /// `mu_tip` and `mu_table` tensors; a set made before they were all
-    /// written is refused with the command that remakes it.
+    /// written is refused with the command that remakes it. The grip
+    /// force comes from its `grip_force` tensor, or for a set made before
+    /// that was written, from the one force its manifest records.
     pub fn of_split(
         split: &crate::data::Split,
         dir: &std::path::Path,
@@ -122,14 +130,44 @@ impl Physics {
         };
         let (density, thickness) = (column("density")?, column("thickness")?);
         let (mu_tip, mu_table) = (column("mu_tip")?, column("mu_table")?);
+        let grip_force = if split.tensors.iter().any(|c| c.name == "grip_force") {
+            split.f32s("grip_force")?.0
+        } else {
+            vec![manifest_grip_force(dir)?; split.len]
+        };
         Ok((0..split.len)
             .map(|i| Self {
                 areal_density_kg_m2: density[i] * thickness[i],
                 mu_tip: mu_tip[i],
                 mu_table: mu_table[i],
+                grip_force_n: grip_force[i],
             })
             .collect())
     }
+}
+
+/// The grip force every sample of a set made before sets wrote a
+/// `grip_force` tensor was simulated with: its manifest's
+/// `spec.gripper.force_n`.
+fn manifest_grip_force(dir: &std::path::Path) -> Result<f32, NetError> {
+    let path = dir.join("manifest.json");
+    let err = |reason: String| NetError::File {
+        path: path.display().to_string(),
+        reason,
+    };
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        err(format!(
+            "{e}; a set without a `grip_force` tensor takes its force from its manifest"
+        ))
+    })?;
+    let manifest: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| err(format!("not JSON: {e}")))?;
+    manifest["spec"]["gripper"]["force_n"]
+        .as_f64()
+        .map(|f| f as f32)
+        .ok_or_else(|| {
+            err("records no spec.gripper.force_n, and the set has no `grip_force` tensor".into())
+        })
 }
 
 /// Four stride-2 convolutions (w, 2w, 4w, 4w channels; 64 -> 4 px), ReLU,
@@ -573,5 +611,54 @@ mod tests {
                 var.dims()
             );
         }
+    }
+
+    /// A split of two samples with the physics columns, plus those named.
+    fn physics_split(extra: &[(&str, [f32; 2])]) -> crate::data::Split {
+        let column = |name: &str, v: [f32; 2]| crate::data::Column {
+            name: name.into(),
+            dtype: safetensors::Dtype::F32,
+            shape: vec![],
+            data: v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        };
+        let mut tensors = vec![
+            column("density", [7850.0, 1200.0]),
+            column("thickness", [0.005, 0.01]),
+            column("mu_tip", [0.25, 0.5]),
+            column("mu_table", [0.3, 0.2]),
+        ];
+        tensors.extend(extra.iter().map(|&(n, v)| column(n, v)));
+        tensors.sort_by(|a, b| a.name.cmp(&b.name));
+        crate::data::Split { len: 2, tensors }
+    }
+
+    #[test]
+    fn reads_the_grip_force_per_sample_or_from_an_older_sets_manifest() {
+        let dir = tempfile::tempdir().unwrap();
+        let with = Physics::of_split(
+            &physics_split(&[("grip_force", [1.5, 3.5])]),
+            dir.path(),
+            "Closing",
+        )
+        .unwrap();
+        assert_eq!(
+            with.iter().map(|p| p.grip_force_n).collect::<Vec<_>>(),
+            [1.5, 3.5]
+        );
+        assert_eq!(with[1].areal_density_kg_m2, 12.0);
+        assert_eq!(with[1].inputs()[3], 3.5 / 2.0);
+
+        // A set made before sets wrote the force: its manifest's, and a
+        // clear error where the manifest is gone.
+        let older = physics_split(&[]);
+        let err = Physics::of_split(&older, dir.path(), "Closing").unwrap_err();
+        assert!(err.to_string().contains("manifest.json"), "{err}");
+        std::fs::write(
+            dir.path().join("manifest.json"),
+            r#"{"spec": {"gripper": {"force_n": 2.4}}}"#,
+        )
+        .unwrap();
+        let old = Physics::of_split(&older, dir.path(), "Closing").unwrap();
+        assert!(old.iter().all(|p| p.grip_force_n == 2.4));
     }
 }

@@ -74,7 +74,7 @@ impl LiftingNet {
         PhysicsNet::multiply_adds(width, SHAPE)
     }
 
-    /// Images [N, 2, 64, 64] in [0, 1] and physics [N, 3] ([`physics_at`])
+    /// Images [N, 2, 64, 64] in [0, 1] and physics [N, PHYSICS_INPUTS] ([`physics_at`])
     /// to [N, 2]: the held logit, then the predicted margin.
     pub fn forward(&self, x: &Tensor, physics: &Tensor) -> candle_core::Result<Tensor> {
         self.0.forward(x, physics)

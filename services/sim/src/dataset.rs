@@ -111,11 +111,15 @@ pub struct DatasetSpec {
     /// Part-table friction of every part instead of its preset's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mu_table: Option<Real>,
-    /// Draw each sample's tip and table friction anew ([`vary_friction`]),
+    /// Draw each sample's tip and table friction anew ([`sample_physics`]),
     /// where `mu_tip` / `mu_table` do not fix them: a set to learn the
     /// friction from, so the networks serve a cell whose jaws or table
     /// are not the presets'.
     pub vary_friction: bool,
+    /// Draw each sample's grip force anew from [`GRIP_FORCE_RANGE`]
+    /// ([`sample_physics`]) instead of `gripper.force_n` for all: a set to
+    /// learn the force from, so the networks serve another gripper's.
+    pub vary_force: bool,
 }
 
 /// Tip-part friction a `vary_friction` sample draws from (uniform): from
@@ -124,9 +128,13 @@ pub const MU_TIP_RANGE: std::ops::RangeInclusive<Real> = 0.15..=0.75;
 /// Part-table friction a `vary_friction` sample draws from (uniform).
 pub const MU_TABLE_RANGE: std::ops::RangeInclusive<Real> = 0.15..=0.6;
 /// Share of `vary_friction` samples that keep their material's preset
-/// friction: every run that names no friction is served at the presets,
-/// so they stay as densely sampled as the rest of the range together.
+/// friction (and of `vary_force` samples that keep the gripper's force):
+/// every run that names none is served at the presets, so they stay as
+/// densely sampled as the rest of the range together.
 pub const PRESET_FRICTION_SHARE: f64 = 1.0 / 3.0;
+/// Grip force per tip a `vary_force` sample draws from (uniform), N: half
+/// to twice the design gripper's 2 N.
+pub const GRIP_FORCE_RANGE: std::ops::RangeInclusive<Real> = 1.0..=4.0;
 
 /// What of `physics` lies outside what the Closing and Lifting networks
 /// learned (a `vary_friction` set of the default parts), each said in a
@@ -148,6 +156,15 @@ pub fn unlearned_physics(physics: &PhysicalParams) -> Vec<String> {
             thickness * 1e3,
         ));
     }
+    if !GRIP_FORCE_RANGE.contains(&physics.grip_force_n) {
+        out.push(format!(
+            "grip force {} N per tip lies outside the {}-{} N the Closing and Lifting networks \
+             learned; their answers for it are extrapolated",
+            physics.grip_force_n,
+            GRIP_FORCE_RANGE.start(),
+            GRIP_FORCE_RANGE.end()
+        ));
+    }
     for (name, mu, range) in [
         ("tip", physics.mu_tip, MU_TIP_RANGE),
         ("table", physics.mu_table, MU_TABLE_RANGE),
@@ -164,23 +181,32 @@ pub fn unlearned_physics(physics: &PhysicalParams) -> Vec<String> {
     out
 }
 
-/// Sample `i`'s physics: the part's, with the spec's fixed friction, or
-/// for a `vary_friction` set one drawn from [`MU_TIP_RANGE`] and
-/// [`MU_TABLE_RANGE`] (or kept at the preset, [`PRESET_FRICTION_SHARE`]).
-/// Its own stream, so the grasps drawn are those of the same set without
-/// it.
-pub fn vary_friction(
+/// Sample `i`'s physics: the part's, with the spec's fixed friction and
+/// its gripper's force; for a `vary_friction` set friction drawn from
+/// [`MU_TIP_RANGE`] and [`MU_TABLE_RANGE`], for a `vary_force` set a force
+/// from [`GRIP_FORCE_RANGE`] (each kept at the preset in
+/// [`PRESET_FRICTION_SHARE`] of the samples). Each draw has its own
+/// stream, so the grasps drawn are those of the same set without it, and
+/// a set that varies both has the friction of the set that varies that
+/// alone.
+pub fn sample_physics(
     spec: &DatasetSpec,
     part: &PhysicalParams,
     test: bool,
     i: usize,
 ) -> PhysicalParams {
     let mut physics = *part;
+    physics.grip_force_n = spec.gripper.force_n;
+    if spec.vary_force {
+        let split = if test { 0x0f0c_e7e5 } else { 0x0f0c_e7a1 };
+        let mut rng = sample_rng(spec, split, i);
+        if !rng.random_bool(PRESET_FRICTION_SHARE) {
+            physics.grip_force_n = rng.random_range(GRIP_FORCE_RANGE);
+        }
+    }
     if spec.vary_friction {
         let split = if test { 0x00f1_c7e5 } else { 0x00f1_c7a1 };
-        let mut rng = ChaCha8Rng::seed_from_u64(
-            spec.seed ^ split ^ (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
-        );
+        let mut rng = sample_rng(spec, split, i);
         if !rng.random_bool(PRESET_FRICTION_SHARE) {
             physics.mu_tip = rng.random_range(MU_TIP_RANGE);
             physics.mu_table = rng.random_range(MU_TABLE_RANGE);
@@ -189,6 +215,13 @@ pub fn vary_friction(
     physics.mu_tip = spec.mu_tip.unwrap_or(physics.mu_tip);
     physics.mu_table = spec.mu_table.unwrap_or(physics.mu_table);
     physics
+}
+
+/// Sample `i`'s random stream of one kind (`split` tells the kinds and
+/// the training and test splits apart): each draw of a sample its own, so
+/// adding one leaves the others as they were.
+fn sample_rng(spec: &DatasetSpec, split: u64, i: usize) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(spec.seed ^ split ^ (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))
 }
 
 /// How far (at most, in a random direction) the gripper moves for the
@@ -224,6 +257,18 @@ impl DatasetSpec {
             mu_tip: None,
             mu_table: None,
             vary_friction: false,
+            vary_force: false,
+        }
+    }
+}
+
+impl DatasetSpec {
+    /// The gripper that simulates a sample of `physics`: this set's, at
+    /// the sample's grip force.
+    fn gripper_of(&self, physics: &PhysicalParams) -> GripperSpec {
+        GripperSpec {
+            force_n: physics.grip_force_n,
+            ..self.gripper
         }
     }
 }
@@ -308,7 +353,7 @@ struct Sample {
 #[derive(Debug, Clone)]
 struct Again {
     part: usize,
-    /// The sample's physics ([`vary_friction`]).
+    /// The sample's physics ([`sample_physics`]).
     physics: PhysicalParams,
     grasp: Grasp,
     drawn_at: usize,
@@ -414,9 +459,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
     let k = i % w.parts.len();
     let placed = &w.parts[k];
     let split = if test { 0xdead_beef } else { 0x00dd_ba11 };
-    let mut rng = ChaCha8Rng::seed_from_u64(
-        spec.seed ^ split ^ (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
-    );
+    let mut rng = sample_rng(spec, split, i);
     let p = random_point(&placed.part, &mut rng);
     let theta = rng.random_range(0.0..std::f32::consts::PI);
     let object_id = w.ids[k];
@@ -456,7 +499,8 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
     }
     let t = rng.random_range(-0.01..0.01);
     let b = smallest_free_b(&placed.part, p, theta, t, &spec.gripper)?;
-    let physics = vary_friction(spec, &placed.part.physics, test, i);
+    let physics = sample_physics(spec, &placed.part.physics, test, i);
+    let gripper = spec.gripper_of(&physics);
     let part = Part {
         physics,
         ..placed.part.clone()
@@ -468,7 +512,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
         t_m: t,
     };
     let m_per_px = placed.camera.m_per_px;
-    let r = closing::close(&part, &grasp, &spec.gripper, &spec.sim);
+    let r = closing::close(&part, &grasp, &gripper, &spec.sim);
     let moved = placed.part.polygon.transformed(&r.object_motion(&grasp));
     let geometry = &spec.gripper.geometry;
     // What serving's Closing Model reads: the ceiling mask through the chain.
@@ -542,7 +586,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
             if r.pushed_out {
                 return None;
             }
-            let l = lifting::lift(&part, &r, &spec.gripper, &spec.sim);
+            let l = lifting::lift(&part, &r, &gripper, &spec.sim);
             Some(Sample {
                 positive: l.holds,
                 object_id,
@@ -602,6 +646,8 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
                 t("thickness", "F32", vec![]),
                 t("mu_tip", "F32", vec![]),
                 t("mu_table", "F32", vec![]),
+                // Grip force per tip, N (the gripper's, or drawn).
+                t("grip_force", "F32", vec![]),
                 t("object_id", "U64", vec![]),
             ]);
             if spec.closed_share_runs > 0 {
@@ -624,18 +670,20 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
             t("thickness", "F32", vec![]),
             t("mu_tip", "F32", vec![]),
             t("mu_table", "F32", vec![]),
+            t("grip_force", "F32", vec![]),
             t("object_id", "U64", vec![]),
         ],
     }
 }
 
 /// The physics tensors of a sample, in layout order.
-fn physics_floats(physics: &PhysicalParams) -> [f32; 4] {
+fn physics_floats(physics: &PhysicalParams) -> [f32; 5] {
     [
         physics.density_kg_m3,
         physics.thickness_m,
         physics.mu_tip,
         physics.mu_table,
+        physics.grip_force_n,
     ]
 }
 
@@ -815,11 +863,10 @@ fn add_closed_shares(spec: &DatasetSpec, w: &World, test: bool, kept: &mut [Samp
 /// gripper could never come down.
 fn closed_share(spec: &DatasetSpec, part: &Part, again: &Again, test: bool) -> Option<f32> {
     let split = if test { 0x0005_a1e5 } else { 0x0005_0f75 };
-    let mut rng = ChaCha8Rng::seed_from_u64(
-        spec.seed ^ split ^ (again.drawn_at as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
-    );
+    let mut rng = sample_rng(spec, split, again.drawn_at);
     let g = &again.grasp;
-    let closed = |grasp: &Grasp| !closing::close(part, grasp, &spec.gripper, &spec.sim).pushed_out;
+    let gripper = spec.gripper_of(&part.physics);
+    let closed = |grasp: &Grasp| !closing::close(part, grasp, &gripper, &spec.sim).pushed_out;
     let (mut runs, mut closes) = (0u32, 0u32);
     for _ in 0..spec.closed_share_runs {
         // Uniform over the disc of CLOSED_SHARE_SHIFT_M.

@@ -279,13 +279,17 @@ fn a_set_of_other_friction_is_simulated_with_it_and_says_so() {
 
 #[test]
 fn a_set_of_varied_friction_writes_each_samples_own_within_the_ranges() {
-    use graspline_sim::dataset::{MU_TABLE_RANGE, MU_TIP_RANGE, unlearned_physics};
+    use graspline_sim::dataset::{
+        GRIP_FORCE_RANGE, MU_TABLE_RANGE, MU_TIP_RANGE, unlearned_physics,
+    };
     let dir = temp_dir("vary");
     let mut spec = small(DatasetKind::Lifting, 2);
     (spec.n_train, spec.n_test) = (40, 0);
     spec.vary_friction = true;
+    spec.vary_force = true;
     write_dataset(&spec, dir.path(), &|_| {}).unwrap();
-    let (mut tip, mut table, mut thickness) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut tip, mut table, mut thickness, mut force) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for (name, bytes) in files(dir.path()) {
         if !name.starts_with("train-") {
             continue;
@@ -301,6 +305,7 @@ fn a_set_of_varied_friction_writes_each_samples_own_within_the_ranges() {
         tip.extend(floats("mu_tip"));
         table.extend(floats("mu_table"));
         thickness.extend(floats("thickness"));
+        force.extend(floats("grip_force"));
     }
     assert_eq!(tip.len(), 40);
     let preset = graspline_proto::PhysicalParams::preset(graspline_proto::Material::Steel);
@@ -318,6 +323,27 @@ fn a_set_of_varied_friction_writes_each_samples_own_within_the_ranges() {
     let distinct: std::collections::BTreeSet<u32> = tip.iter().map(|m| m.to_bits()).collect();
     assert!(distinct.len() > 10, "{tip:?}");
     assert!(thickness.iter().all(|&t| t == 0.005), "{thickness:?}");
+    // The force is drawn apart from the friction: its presets fall on
+    // other samples, and it stays within its range.
+    assert_eq!(force.len(), 40);
+    let force_at_preset = force.iter().filter(|&&f| f == preset.grip_force_n).count();
+    assert!(
+        (5..=25).contains(&force_at_preset),
+        "{force_at_preset} of 40 at the preset: {force:?}"
+    );
+    assert!(
+        force.iter().all(|f| GRIP_FORCE_RANGE.contains(f)),
+        "{force:?}"
+    );
+    let both_at_preset = tip
+        .iter()
+        .zip(&force)
+        .filter(|&(&t, &f)| t == preset.mu_tip && f == preset.grip_force_n)
+        .count();
+    assert!(
+        both_at_preset < at_preset.min(force_at_preset),
+        "{tip:?} {force:?}"
+    );
 
     // What plan warns of: the learned ranges' edges, and the weight per
     // area rather than the density alone.
@@ -340,4 +366,10 @@ fn a_set_of_varied_friction_writes_each_samples_own_within_the_ranges() {
         ..preset
     };
     assert!(unlearned_physics(&thin_steel_as_thick_plastic).is_empty());
+    let hard = graspline_proto::PhysicalParams {
+        grip_force_n: 6.0,
+        ..preset
+    };
+    let w = unlearned_physics(&hard);
+    assert!(w.len() == 1 && w[0].contains("grip force 6 N"), "{w:?}");
 }
