@@ -189,6 +189,13 @@ pub fn print_report(r: &Report, json: bool) -> anyhow::Result<()> {
         r.missing,
         r.replayed
     );
+    if r.unreadable > 0 {
+        println!(
+            "{} recorded messages could not be read (a recording of another graspline version?) \
+             and are left out below",
+            r.unreadable
+        );
+    }
     println!();
     println!("{:<10} {:<24} {:>8}", "stage", "outcome", "count");
     println!("{:<10} {:<24} {:>8}", "-", "accepted", r.accepted);

@@ -75,8 +75,15 @@ pub struct PhysicalParams {
     /// The gripper's force limit per tip, N (default
     /// [`DEFAULT_GRIP_FORCE_N`]): the cell's, not the part's, but it
     /// decides how far the tips push the part and whether their grip
-    /// carries it, so it travels with the rest of the physics.
+    /// carries it, so it travels with the rest of the physics. Recorded
+    /// JSON from before the field existed reads as the design gripper's,
+    /// the only one the pipeline had; on the wire the version tells.
+    #[serde(default = "default_grip_force_n")]
     pub grip_force_n: f32,
+}
+
+fn default_grip_force_n() -> f32 {
+    DEFAULT_GRIP_FORCE_N
 }
 
 /// Grip force per tip of the design's gripper, N: a light pneumatic one.
@@ -319,4 +326,21 @@ impl Message for AcceptedGrasp {
 }
 impl Message for DropEvent {
     const KIND: MessageKind = MessageKind::DropEvent;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn physics_recorded_before_the_grip_force_read_as_the_design_grippers() {
+        let mut v = serde_json::to_value(PhysicalParams::preset(Material::Steel)).unwrap();
+        v.as_object_mut().unwrap().remove("grip_force_n");
+        let old: PhysicalParams = serde_json::from_value(v).unwrap();
+        assert_eq!(old, PhysicalParams::preset(Material::Steel));
+        // On the wire the field is not optional: the version says so.
+        let bytes = postcard::to_allocvec(&PhysicalParams::preset(Material::Steel)).unwrap();
+        let short = &bytes[..bytes.len() - 4];
+        assert!(postcard::from_bytes::<PhysicalParams>(short).is_err());
+    }
 }

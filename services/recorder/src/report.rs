@@ -107,6 +107,10 @@ pub struct Report {
     pub latency: BTreeMap<&'static str, Latency>,
     /// From the first sending to the terminal record.
     pub end_to_end: Option<Latency>,
+    /// Messages on the pipeline's channels that could not be read (not
+    /// JSON, or an object or terminal record of another shape: a
+    /// recording of another version): left out of everything above.
+    pub unreadable: u64,
 }
 
 #[derive(Default)]
@@ -250,6 +254,7 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
     let mut points: HashMap<CandidateId, [f32; 2]> = HashMap::new();
     let mut terminals: Vec<(u64, Terminal)> = Vec::new();
     let mut stage_events: HashMap<CandidateId, u64> = HashMap::new();
+    let mut unreadable = 0;
     let suffix = |t: &str| -> Option<&'static str> {
         topics::ALL
             .iter()
@@ -282,12 +287,16 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
         let Some(s) = suffix(&topic) else { continue };
         let t = message.log_time;
         let Ok(v) = serde_json::from_slice::<serde_json::Value>(&message.data) else {
+            unreadable += 1;
             continue;
         };
         match s {
             _ if s == topics::OBJECTS.suffix() || s == topics::REQUESTS.suffix() => {
-                if let Some(o) = object_from_json(&v) {
-                    objects.entry(o.object_id).or_insert(o);
+                match object_from_json(&v) {
+                    Some(o) => {
+                        objects.entry(o.object_id).or_insert(o);
+                    }
+                    None => unreadable += 1,
                 }
             }
             _ if s == topics::LOWERING_IN.suffix()
@@ -316,8 +325,9 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
                 }
             }
             _ if s == topics::TERMINAL.suffix() => {
-                if let Ok(term) = serde_json::from_value::<Terminal>(unbase64(v)) {
-                    terminals.push((t, term));
+                match serde_json::from_value::<Terminal>(unbase64(v)) {
+                    Ok(term) => terminals.push((t, term)),
+                    Err(_) => unreadable += 1,
                 }
             }
             _ if s == topics::OBJECTS_DONE.suffix() => {
@@ -399,6 +409,7 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
             .filter_map(|(s, v)| Some((s, Latency::of(v)?)))
             .collect(),
         end_to_end: Latency::of(e2e),
+        unreadable,
     };
     Ok(Recorded {
         report,
@@ -479,6 +490,58 @@ mod tests {
             detail: String::new(),
             evidence: Vec::new(),
         }
+    }
+
+    #[test]
+    fn a_recordings_unreadable_messages_are_counted_and_older_objects_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.mcap");
+        let mut writer = mcap::WriteOptions::new()
+            .create(std::io::BufWriter::new(
+                std::fs::File::create(&path).unwrap(),
+            ))
+            .unwrap();
+        let objects = writer
+            .add_channel(0, "/objects", "json", &Default::default())
+            .unwrap();
+        let object = |id: u64| ObjectImage {
+            object_id: ObjectId(id),
+            m_per_px: 0.002,
+            mask: graspline_proto::BinaryMask::from_packed(8, 1, vec![0b0011_1100]).unwrap(),
+            physics: graspline_proto::PhysicalParams::preset(graspline_proto::Material::Steel),
+        };
+        // An object recorded before physics carried the grip force, one
+        // of some other shape, and bytes that are not JSON.
+        let mut older = crate::json::message_json(
+            graspline_proto::MessageKind::ObjectImage,
+            &graspline_proto::codec::encode(&object(1)),
+        )
+        .unwrap();
+        older["physics"]
+            .as_object_mut()
+            .unwrap()
+            .remove("grip_force_n");
+        let bodies = [
+            serde_json::to_vec(&older).unwrap(),
+            br#"{"object_id": "seven"}"#.to_vec(),
+            b"\xff not json".to_vec(),
+        ];
+        for (i, data) in bodies.iter().enumerate() {
+            let header = mcap::records::MessageHeader {
+                channel_id: objects,
+                sequence: i as u32,
+                log_time: i as u64,
+                publish_time: i as u64,
+            };
+            writer.write_to_known_channel(&header, data).unwrap();
+        }
+        writer.finish().unwrap();
+        drop(writer);
+
+        let recorded = read(&path).unwrap();
+        assert_eq!(recorded.report.objects, 1);
+        assert_eq!(recorded.objects[&ObjectId(1)], object(1));
+        assert_eq!(recorded.report.unreadable, 2);
     }
 
     #[test]
