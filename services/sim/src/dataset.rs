@@ -137,8 +137,8 @@ pub const PRESET_FRICTION_SHARE: f64 = 1.0 / 3.0;
 pub const GRIP_FORCE_RANGE: std::ops::RangeInclusive<Real> = 1.0..=4.0;
 
 /// What of `physics` lies outside what the Closing and Lifting networks
-/// learned (a `vary_friction` set of the default parts), each said in a
-/// line: their answers there are extrapolated.
+/// learned (a `vary_friction`, `vary_force` set of the default parts),
+/// each said in a line: their answers there are extrapolated.
 pub fn unlearned_physics(physics: &PhysicalParams) -> Vec<String> {
     let (lo, hi) = crate::objects::density_range();
     let thickness = PhysicalParams::preset(Material::Steel).thickness_m;
@@ -260,9 +260,7 @@ impl DatasetSpec {
             vary_force: false,
         }
     }
-}
 
-impl DatasetSpec {
     /// The gripper that simulates a sample of `physics`: this set's, at
     /// the sample's grip force.
     fn gripper_of(&self, physics: &PhysicalParams) -> GripperSpec {
