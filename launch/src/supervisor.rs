@@ -60,8 +60,9 @@ pub struct SupervisorOptions {
     /// this many times in a row, each time within [`STEADY_RUN`] of its
     /// start: for a throwaway run (`plan`, `demo`, `bench`), whose stage
     /// that cannot start (weights missing or of another network) would
-    /// otherwise be restarted until the caller's timeout. `None` restarts
-    /// it for ever (`up`: the line keeps running while someone mends it).
+    /// otherwise be restarted until the caller's timeout, and for `up
+    /// --until-done`. `None` restarts it for ever (`up`: the line keeps
+    /// running while someone mends it).
     pub give_up_after: Option<u32>,
 }
 

@@ -48,7 +48,9 @@ pub fn up(args: &UpArgs) -> anyhow::Result<()> {
             log_dir: log_dir.clone(),
             until_done: args.until_done,
             status: true,
-            give_up_after: None,
+            // A run that ends (a demo, a test) cannot end while a stage
+            // that cannot start is restarted; a line waits for a mend.
+            give_up_after: args.until_done.then_some(3),
         },
     )?;
     eprintln!(

@@ -59,7 +59,12 @@ out = "{out}"
     }
 
     fn up(&self, launch: &Path) -> Up {
+        self.up_with(launch, &[])
+    }
+
+    fn up_with(&self, launch: &Path, env: &[(&str, &Path)]) -> Up {
         let child = Command::new(EXE)
+            .envs(env.iter().copied())
             .arg("up")
             .arg(launch)
             .arg("--until-done")
@@ -125,14 +130,20 @@ impl Up {
         }
     }
 
-    fn wait(mut self, limit: Duration) -> String {
+    fn wait(self, limit: Duration) -> String {
+        let (success, err) = self.exit(limit);
+        assert!(success, "graspline up failed\n{err}");
+        err
+    }
+
+    /// Whether `up` succeeded, and what it said, once it exits.
+    fn exit(mut self, limit: Duration) -> (bool, String) {
         let mut child = self.child.take().unwrap();
         let deadline = Instant::now() + limit;
         loop {
             if let Some(status) = child.try_wait().unwrap() {
                 let err = self.stderr.take().unwrap().join().unwrap();
-                assert!(status.success(), "graspline up failed: {status}\n{err}");
-                return err;
+                return (status.success(), format!("{status}\n{err}"));
             }
             assert!(
                 Instant::now() < deadline,
@@ -480,5 +491,26 @@ fn swapping_a_stage_mid_run_loses_and_doubles_nothing_and_two_instances_share_th
     assert!(
         learned_processed.values().all(|&n| n > 0),
         "{learned_processed:?}"
+    );
+}
+
+#[test]
+fn a_run_until_done_whose_stage_cannot_start_fails_with_the_stages_error() {
+    let run = Run::new("nomodels");
+    let models = run.dir.join("no-models");
+    std::fs::create_dir_all(&models).unwrap();
+    let up = run.up_with(
+        &run.launch_file(5, "learned", 1),
+        &[("GRASPLINE_MODELS", &models)],
+    );
+    // Every learned stage exits as it starts: `up` gives up on the first
+    // to do so three times in a row, instead of restarting it until done
+    // never comes.
+    let (success, err) = up.exit(Duration::from_secs(300));
+    assert!(!success, "{err}");
+    let last = err.lines().last().unwrap_or_default();
+    assert!(
+        last.contains("stage exits as it starts") && last.contains(&models.display().to_string()),
+        "{err}"
     );
 }
