@@ -6,15 +6,18 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use graspline_closing::net::ClosingModel;
 use graspline_geometry::GripperGeometry;
-use graspline_lifting::net::{LiftingModel, confusion};
+use graspline_lifting::net::{LiftingModel, decide};
 use graspline_lowering::bits::TipTable;
 use graspline_lowering::elm::{Elm, default_model_path};
 use graspline_lowering::eval::{EvalPatch, Method, evaluate, truth_grid};
 use graspline_lowering::search::{Optimiser, SearchConfig};
+use graspline_nets::confusion::Confusion;
 use graspline_nets::encoder::Physics;
+use graspline_nets::interval;
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
 use graspline_sim::dataset::lowering_test_patches;
 use indicatif::{ProgressBar, ProgressStyle};
+use std::collections::BTreeMap;
 
 #[derive(clap::Subcommand)]
 pub enum EvalCommand {
@@ -243,6 +246,10 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         "IoU both channels {:.4}, gripper {:.4}, object {:.4} (the simulator's own motion drawn the same way: {:.4})",
         scores.iou, scores.iou_gripper, scores.iou_object, scores.iou_ceiling
     );
+    println!(
+        "mean IoU of the covered and the empty pixels (segmentation's usual mean over classes): {:.4}",
+        scores.iou_mean_with_background
+    );
     if let (Some(both), Some(object)) = (scores.iou_unrefined, scores.iou_object_unrefined) {
         println!("the Closing network without its refiner: IoU {both:.4}, object {object:.4}");
     }
@@ -267,6 +274,14 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
     println!(
         "closed vs pushed out: tp {} fp {} fn {} tn {}, MCC {:.4}",
         scores.tp, scores.fp, scores.fn_, scores.tn, scores.mcc
+    );
+    println!(
+        "over test sets of {} parts redrawn from these (95 %): IoU {:.4}-{:.4}, MCC {:.4}-{:.4}",
+        scores.parts,
+        scores.iou_interval[0],
+        scores.iou_interval[1],
+        scores.mcc_interval[0],
+        scores.mcc_interval[1]
     );
     if let Some(m) = &scores.moved_gripper {
         println!(
@@ -363,11 +378,26 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
     let (before, _) = split.u8s("before")?;
     let (labels, _) = split.u8s("label")?;
     let physics = Physics::of_split(&split, &args.data, "Lifting")?;
-    let on_sim = confusion(&model, after, &physics, labels)?;
+    let parts = split.u64s("object_id")?;
+    let by_part = |said: Vec<bool>| {
+        let mut by_part = BTreeMap::<u64, Confusion>::new();
+        for ((&part, &label), said) in parts.iter().zip(labels).zip(said) {
+            by_part.entry(part).or_default().add(label == 1, said);
+        }
+        let mut all = Confusion::default();
+        by_part.values().for_each(|c| all += *c);
+        let mcc_interval = interval::over_parts(&by_part, |a, b| *a += *b, Confusion::mcc);
+        (all, mcc_interval)
+    };
+    let (on_sim, interval_on_sim) = by_part(decide(&model, after, &physics)?);
     // What the Lifting stage sees when serving: the Closing network's
     // rendering of the image after closing.
     let predicted = closing.predict_after_bytes(before, &physics)?;
-    let on_predicted = confusion(&model, &predicted, &physics, labels)?;
+    let (on_predicted, interval_on_predicted) = by_part(decide(&model, &predicted, &physics)?);
+    let test_parts = parts
+        .iter()
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
     if args.json {
         println!(
             "{}",
@@ -376,6 +406,8 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
                 "tp": on_sim.tp, "fp": on_sim.fp, "fn": on_sim.fn_, "tn": on_sim.tn,
                 "predicted": on_predicted, "samples": split.len, "mirrors": model.views().len(),
                 "closing_mirrors": closing.views().len(), "closing_refined": closing.refined(),
+                "mcc_interval": interval_on_sim, "mcc_on_predicted_interval": interval_on_predicted,
+                "parts": test_parts,
             })
         );
         return Ok(());
@@ -394,15 +426,19 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
         closing.views().len()
     );
     println!(
-        "{:<28} {:>5} {:>5} {:>5} {:>5} {:>7}",
-        "images", "tp", "fp", "fn", "tn", "mcc"
+        "{:<28} {:>5} {:>5} {:>5} {:>5} {:>7} {:>15}",
+        "images", "tp", "fp", "fn", "tn", "mcc", "95 % over parts"
     );
-    for (name, c) in [
-        ("simulator after closing", on_sim),
-        ("Closing network's prediction", on_predicted),
+    for (name, c, [lo, hi]) in [
+        ("simulator after closing", on_sim, interval_on_sim),
+        (
+            "Closing network's prediction",
+            on_predicted,
+            interval_on_predicted,
+        ),
     ] {
         println!(
-            "{name:<28} {:>5} {:>5} {:>5} {:>5} {:>7.4}",
+            "{name:<28} {:>5} {:>5} {:>5} {:>5} {:>7.4} {lo:>7.4}-{hi:.4}",
             c.tp,
             c.fp,
             c.fn_,
@@ -410,5 +446,8 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
             c.mcc()
         );
     }
+    println!(
+        "(the interval: test sets of {test_parts} parts redrawn from these, with replacement)"
+    );
     Ok(())
 }

@@ -70,6 +70,14 @@ pub struct DatasetArgs {
     /// that serve any gripper's force.
     #[arg(long)]
     vary_force: bool,
+    /// How each split is made half positive: `overall` (one quota over
+    /// the split) or, for a set of varied friction or force,
+    /// `per-physics` (pairs that share one draw, one grasp that ends each
+    /// way: no physics teaches its own share of positives as a prior; the
+    /// Lifting network trained on such a set scored no better, RESULTS.md
+    /// "Session 27").
+    #[arg(long, value_enum, default_value_t = BalanceArg::Overall)]
+    balance: BalanceArg,
 }
 
 /// The simulator's physics where it should differ from the presets.
@@ -102,6 +110,12 @@ impl PhysicsArgs {
         gripper.force_n = self.force_n.unwrap_or(gripper.force_n);
         gripper
     }
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum BalanceArg {
+    Overall,
+    PerPhysics,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -286,7 +300,7 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
 
 fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
     use anyhow::Context;
-    use graspline_sim::dataset::{DatasetKind, DatasetSpec, ViewCamera, write_dataset};
+    use graspline_sim::dataset::{Balance, DatasetKind, DatasetSpec, ViewCamera, write_dataset};
 
     let kind = match args.kind {
         KindArg::Lowering => DatasetKind::Lowering,
@@ -308,6 +322,15 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
     spec.mu_table = args.physics.mu_table;
     spec.vary_friction = args.vary_friction;
     spec.vary_force = args.vary_force;
+    spec.balance = match args.balance {
+        BalanceArg::Overall => Balance::Overall,
+        BalanceArg::PerPhysics => Balance::PerPhysics,
+    };
+    if spec.balance == Balance::PerPhysics && kind == DatasetKind::Lowering {
+        bail!(
+            "--balance per-physics is for closing and lifting sets (a lowering set has no physics)"
+        );
+    }
     if spec.closed_share_runs > 0 && kind != DatasetKind::Closing {
         bail!("--closed-share-runs is for closing sets only");
     }
@@ -346,6 +369,14 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
             s.negatives,
             s.drawn,
             s.object_ids.len()
+        );
+    }
+    if spec.balance == Balance::PerPhysics {
+        println!(
+            "balanced within each friction and force draw; physics given up after {} grasps without both outcomes: {} train, {} test",
+            graspline_sim::dataset::PAIR_DRAWS,
+            manifest.train.physics_given_up,
+            manifest.test.physics_given_up
         );
     }
     println!("manifest.json and contact_sheet.png beside the shards");

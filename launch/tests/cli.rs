@@ -544,3 +544,73 @@ fn a_copy_of_the_binary_reads_the_models_folder_beside_it() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("elsewhere"));
 }
+
+#[test]
+fn eval_closing_and_lifting_print_the_issues_json_with_intervals_over_the_test_parts() {
+    let tmp = tempfile::Builder::new()
+        .prefix("graspline-eval-test-")
+        .tempdir()
+        .unwrap();
+    let number = |json: &serde_json::Value, key: &str| -> f64 {
+        json[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key} in {json}"))
+    };
+    for kind in ["closing", "lifting"] {
+        let dir = tmp.path().join(kind);
+        let dir = dir.to_str().unwrap();
+        let made = Command::new(GRASPLINE)
+            .args([
+                "sim", "dataset", "--kind", kind, "--n", "0", "--n-test", "40",
+            ])
+            .args(["--out", dir])
+            .output()
+            .expect("run graspline");
+        assert!(made.status.success(), "{made:?}");
+        let json = json_of(&["eval", kind, "--data", dir, "--json"]);
+        let issue_keys: &[&str] = if kind == "closing" {
+            &[
+                "iou",
+                "iou_gripper",
+                "iou_object",
+                "mcc",
+                "tp",
+                "fp",
+                "fn",
+                "tn",
+            ]
+        } else {
+            &["mcc", "mcc_on_predicted", "tp", "fp", "fn", "tn"]
+        };
+        for key in issue_keys {
+            number(&json, key);
+        }
+        let counts: f64 = ["tp", "fp", "fn", "tn"]
+            .iter()
+            .map(|k| number(&json, k))
+            .sum();
+        assert_eq!(counts, 40.0, "{json}");
+        // The committed networks, far from chance even on 40 grasps.
+        assert!(number(&json, "mcc") > 0.5, "{json}");
+        let intervals: &[(&str, &str)] = if kind == "closing" {
+            &[("mcc_interval", "mcc"), ("iou_interval", "iou")]
+        } else {
+            &[
+                ("mcc_interval", "mcc"),
+                ("mcc_on_predicted_interval", "mcc_on_predicted"),
+            ]
+        };
+        for (interval, score) in intervals {
+            let [lo, hi] = [0, 1].map(|k| json[interval][k].as_f64().expect("two ends"));
+            assert!(lo <= hi && hi <= 1.0, "{interval} in {json}");
+            // A bootstrap's central 95 % need not hold the pooled score,
+            // but nowhere near it would be a mixed-up tally.
+            assert!(
+                lo - 0.2 < number(&json, score) && number(&json, score) < hi + 0.2,
+                "{json}"
+            );
+        }
+        let parts = number(&json, "parts");
+        assert!((2.0..=40.0).contains(&parts), "{json}");
+    }
+}

@@ -46,6 +46,15 @@ impl Confusion {
     }
 }
 
+impl std::ops::AddAssign for Confusion {
+    fn add_assign(&mut self, other: Self) {
+        self.tp += other.tp;
+        self.fp += other.fp;
+        self.fn_ += other.fn_;
+        self.tn += other.tn;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,6 +8,7 @@ pub mod confusion;
 pub mod data;
 pub mod encoder;
 mod im2col;
+pub mod interval;
 pub mod mirror;
 pub mod train;
 pub mod weights;

@@ -9,6 +9,7 @@ use graspline_geometry::GripperGeometry;
 use graspline_nets::NetError;
 use graspline_nets::confusion::Confusion;
 use graspline_nets::data::Split;
+use graspline_nets::interval;
 use serde::Serialize;
 
 use crate::after::{ClosingOutcome, iou, render};
@@ -23,6 +24,13 @@ pub struct ClosingScores {
     pub iou_gripper: f64,
     /// IoU of the object channel.
     pub iou_object: f64,
+    /// The mean of two IoUs over both channels' pixels: of the
+    /// covered pixels (`iou`) and of the empty ones. This is the usual
+    /// semantic-segmentation "mean IoU" over classes (Keras' `MeanIoU`
+    /// with two classes, for one), which the paper may have reported as
+    /// its 0.982; it does not say. Reported beside `iou`, not instead of
+    /// it: the bar is on `iou`.
+    pub iou_mean_with_background: f64,
     /// IoU over both channels of the simulator's own width and motion
     /// rendered the same way (the before image warped): what a perfect
     /// network would score. The rest is pixels: on a set drawn through
@@ -54,6 +62,14 @@ pub struct ClosingScores {
     pub by_density: std::collections::BTreeMap<u32, DensityScores>,
     /// MCC of closed (width > 0) against pushed out.
     pub mcc: f64,
+    /// The central 95 % of `iou` and of `mcc` over test sets of as many
+    /// parts redrawn from this one's ([`graspline_nets::interval`]): how
+    /// much the scores owe to which parts were drawn.
+    pub iou_interval: [f64; 2],
+    /// See `iou_interval`.
+    pub mcc_interval: [f64; 2],
+    /// Test parts the samples are grasps of.
+    pub parts: usize,
     /// Closed, predicted closed.
     pub tp: u32,
     /// Pushed out, predicted closed.
@@ -141,6 +157,7 @@ pub fn evaluate_on(
     let (truth, _) = split.f32s("outcome")?;
     let physics = physics(&split, dir)?;
     let (density, _) = split.f32s("density")?;
+    let parts = split.u64s("object_id")?;
     let closed_share = closed_shares(&split)?;
     let n = split.len.min(limit);
     let set = Truth {
@@ -149,6 +166,7 @@ pub fn evaluate_on(
         outcome: &truth,
         physics: &physics,
         density: &density,
+        parts: &parts,
         closed_share: closed_share.as_deref(),
     };
     let mut scores = score(model, inputs, &set, n)?;
@@ -167,6 +185,8 @@ struct Truth<'a> {
     physics: &'a [graspline_nets::encoder::Physics],
     /// kg/m^3, for the scores per material.
     density: &'a [f32],
+    /// The part each sample grasps, for the intervals over parts.
+    parts: &'a [u64],
     closed_share: Option<&'a [f32]>,
 }
 
@@ -183,6 +203,7 @@ fn score(
         outcome: truth,
         physics,
         density,
+        parts,
         closed_share,
     } = *set;
     let (view, geometry) = (GripperView::default(), GripperGeometry::default());
@@ -201,6 +222,7 @@ fn score(
     let (mut simulator, mut where_sure, mut unsure) =
         (Confusion::default(), Confusion::default(), 0);
     let mut per_density = std::collections::BTreeMap::<u32, (Tally, Confusion)>::new();
+    let mut per_part = std::collections::BTreeMap::<u64, (Tally, Confusion)>::new();
     // The first network's own, where a refiner corrects it: both
     // channels, then the object's.
     let mut unrefined = [Tally::default(), Tally::default()];
@@ -251,9 +273,13 @@ fn score(
                     unsure += 1;
                 }
             }
-            let entry = per_density.entry(density[i].round() as u32).or_default();
-            entry.0.add(&after, target);
-            entry.1.add(closed, o.closed);
+            for entry in [
+                per_density.entry(density[i].round() as u32).or_default(),
+                per_part.entry(parts[i]).or_default(),
+            ] {
+                entry.0.add(&after, target);
+                entry.1.add(closed, o.closed);
+            }
             confusion.add(closed, o.closed);
         }
     }
@@ -261,9 +287,11 @@ fn score(
     let both = Tally {
         intersection: gripper.intersection + object.intersection,
         union: gripper.union + object.union,
+        pixels: gripper.pixels + object.pixels,
     };
     Ok(ClosingScores {
         iou: both.ratio(),
+        iou_mean_with_background: both.mean_with_background(),
         iou_gripper: gripper.ratio(),
         iou_object: object.ratio(),
         iou_ceiling: ceiling.ratio(),
@@ -286,6 +314,9 @@ fn score(
             })
             .collect(),
         mcc: confusion.mcc(),
+        iou_interval: interval::over_parts(&per_part, Tally::merge, |(t, _)| t.ratio()),
+        mcc_interval: interval::over_parts(&per_part, Tally::merge, |(_, c)| c.mcc()),
+        parts: per_part.len(),
         tp,
         fp,
         fn_,
@@ -316,11 +347,13 @@ fn reaches_the_edge(object: &[u8]) -> bool {
     })
 }
 
-/// Pixels in both and in either of two images, summed over samples.
+/// Pixels covered in both and in either of two images, and all pixels,
+/// summed over samples.
 #[derive(Debug, Default)]
 struct Tally {
     intersection: u64,
     union: u64,
+    pixels: u64,
 }
 
 impl Tally {
@@ -328,6 +361,28 @@ impl Tally {
         let (i, u) = iou(a, b);
         self.intersection += u64::from(i);
         self.union += u64::from(u);
+        self.pixels += a.len() as u64;
+    }
+
+    /// Adds one part's tally and decisions to another's (for
+    /// [`interval::over_parts`]).
+    fn merge(into: &mut (Tally, Confusion), part: &(Tally, Confusion)) {
+        into.0.intersection += part.0.intersection;
+        into.0.union += part.0.union;
+        into.0.pixels += part.0.pixels;
+        into.1 += part.1;
+    }
+
+    /// The covered pixels' IoU and the empty pixels' averaged: a pixel
+    /// empty in both is the empty class's intersection, one empty in
+    /// either its union.
+    fn mean_with_background(&self) -> f64 {
+        let empty = Tally {
+            intersection: self.pixels - self.union,
+            union: self.pixels - self.intersection,
+            pixels: self.pixels,
+        };
+        (self.ratio() + empty.ratio()) / 2.0
     }
 
     fn ratio(&self) -> f64 {
@@ -355,5 +410,22 @@ mod tests {
             edge[at] = 100;
             assert!(!reaches_the_edge(&edge), "pixel {at} under half covered");
         }
+    }
+
+    #[test]
+    fn the_mean_with_background_averages_the_covered_and_the_empty_pixels_iou() {
+        // 10 pixels: covered in a at 0..4, in b at 2..6; both covered at
+        // 2..4 (2 of 6 covered in either), both empty at 6..10 (4 of 8).
+        let a: Vec<u8> = (0..10).map(|k| if k < 4 { 255 } else { 0 }).collect();
+        let b: Vec<u8> = (0..10)
+            .map(|k| if (2..6).contains(&k) { 255 } else { 0 })
+            .collect();
+        let mut t = Tally::default();
+        t.add(&a, &b);
+        assert!((t.ratio() - 2.0 / 6.0).abs() < 1e-12);
+        assert!((t.mean_with_background() - (2.0 / 6.0 + 4.0 / 8.0) / 2.0).abs() < 1e-12);
+        let mut same = Tally::default();
+        same.add(&a, &a);
+        assert_eq!(same.mean_with_background(), 1.0);
     }
 }

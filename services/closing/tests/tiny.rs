@@ -94,6 +94,17 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     // Chance is MCC 0 on the balanced test split.
     assert!(scores.mcc > 0.2, "{scores:?}");
     assert!(scores.iou > 0.3, "{scores:?}");
+    // The intervals are over the test split's parts, and the empty pixels
+    // (most of each plane) match better than the covered ones.
+    assert!((2..=scores.samples).contains(&scores.parts), "{scores:?}");
+    for [lo, hi] in [scores.iou_interval, scores.mcc_interval] {
+        assert!(lo <= hi && hi <= 1.0, "{scores:?}");
+    }
+    assert!(scores.iou_interval[1] > 0.3, "{scores:?}");
+    assert!(
+        scores.iou < scores.iou_mean_with_background && scores.iou_mean_with_background < 1.0,
+        "{scores:?}"
+    );
     // The simulator's own motion must explain the image after closing
     // better than no motion at all.
     assert!(scores.iou_ceiling > scores.iou_still + 0.1, "{scores:?}");

@@ -276,8 +276,28 @@ impl LiftingModel {
     }
 }
 
+/// Held or not (probability 0.5 or more) for each of packed images
+/// `bytes` (N x 2 x 64 x 64) of parts of `physics`.
+pub fn decide(
+    model: &LiftingModel,
+    bytes: &[u8],
+    physics: &[Physics],
+) -> Result<Vec<bool>, NetError> {
+    let idx: Vec<usize> = (0..bytes.len() / (2 * SIDE * SIDE)).collect();
+    let mut said = Vec::with_capacity(idx.len());
+    for chunk in idx.chunks(64) {
+        said.extend(
+            model
+                .predict_bytes(bytes, physics, chunk)?
+                .into_iter()
+                .map(|p| p >= 0.5),
+        );
+    }
+    Ok(said)
+}
+
 /// The confusion of held / slipped of `model` on packed images `bytes`
-/// (N x 2 x 64 x 64) of parts of `physics` against `labels`.
+/// of parts of `physics` against `labels`.
 pub fn confusion(
     model: &LiftingModel,
     bytes: &[u8],
@@ -285,14 +305,8 @@ pub fn confusion(
     labels: &[u8],
 ) -> Result<Confusion, NetError> {
     let mut c = Confusion::default();
-    let idx: Vec<usize> = (0..labels.len()).collect();
-    for chunk in idx.chunks(64) {
-        for (&i, p) in chunk
-            .iter()
-            .zip(model.predict_bytes(bytes, physics, chunk)?)
-        {
-            c.add(labels[i] == 1, p >= 0.5);
-        }
+    for (&label, said) in labels.iter().zip(decide(model, bytes, physics)?) {
+        c.add(label == 1, said);
     }
     Ok(c)
 }

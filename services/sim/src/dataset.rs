@@ -6,6 +6,14 @@
 //! Determinism: sample `i` of a split is drawn from a generator seeded by
 //! (seed, split, i) and samples are kept in index order, so the files are
 //! byte-identical for a seed whatever the number of threads.
+//!
+//! Balance: a split is half positive, by one quota over the split
+//! ([`Balance::Overall`]). With one physics (the paper's sets, every test
+//! set at the presets) that balances each physics too; a set whose
+//! friction or force is drawn per sample keeps each physics' own share of
+//! positives (at the presets, 42 % of the session-26 lifting set's grasps
+//! held), which a network learns as a prior. [`Balance::PerPhysics`]
+//! balances every draw instead.
 
 use std::path::{Path, PathBuf};
 
@@ -120,7 +128,40 @@ pub struct DatasetSpec {
     /// ([`sample_physics`]) instead of `gripper.force_n` for all: a set to
     /// learn the force from, so the networks serve another gripper's.
     pub vary_force: bool,
+    /// How positives and negatives are balanced (not written for
+    /// [`Balance::Overall`], so the manifests of sets made before it are
+    /// unchanged).
+    #[serde(skip_serializing_if = "Balance::is_overall")]
+    pub balance: Balance,
 }
+
+/// How a split is made half positive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Balance {
+    /// Half the split, whatever each sample's physics: the first positives
+    /// and negatives drawn fill one quota each.
+    #[default]
+    Overall,
+    /// Samples come in pairs that share one physics draw
+    /// ([`sample_physics`]), grasps drawn under it until one is positive
+    /// and one negative: every friction and force is balanced, as a test
+    /// set made at it is. A physics that gives no pair within
+    /// [`PAIR_DRAWS`] grasps is given up and counted
+    /// ([`SplitSummary::physics_given_up`]).
+    PerPhysics,
+}
+
+impl Balance {
+    fn is_overall(&self) -> bool {
+        *self == Balance::Overall
+    }
+}
+
+/// Grasps a [`Balance::PerPhysics`] pair draws before its physics is given
+/// up as one that (nearly) always ends the same way. The session-26
+/// lifting set drew 3.2 grasps per kept sample.
+pub const PAIR_DRAWS: usize = 256;
 
 /// Tip-part friction a `vary_friction` sample draws from (uniform): from
 /// hard, smooth jaws on oily steel to rubber-faced ones.
@@ -258,6 +299,7 @@ impl DatasetSpec {
             mu_table: None,
             vary_friction: false,
             vary_force: false,
+            balance: Balance::Overall,
         }
     }
 
@@ -285,10 +327,19 @@ pub struct SplitSummary {
     pub negatives: usize,
     /// Candidates drawn to fill the quotas.
     pub drawn: usize,
+    /// [`Balance::PerPhysics`]: physics draws given up after
+    /// [`PAIR_DRAWS`] grasps without both a positive and a negative (not
+    /// written when none were).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub physics_given_up: usize,
     /// Object ids of the parts used.
     pub object_ids: Vec<u64>,
     /// Shard files, relative to the manifest.
     pub shards: Vec<String>,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// The manifest written beside the shards.
@@ -453,7 +504,9 @@ fn patch(mask: &BinaryMask, centre_px: [Real; 2], side: u32) -> Vec<u8> {
         .collect()
 }
 
-fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
+/// Draws sample `i` (its part and grasp) under physics draw `physics_at`
+/// ([`sample_physics`]; `i` itself but for [`Balance::PerPhysics`] pairs).
+fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize, physics_at: usize) -> Option<Sample> {
     let k = i % w.parts.len();
     let placed = &w.parts[k];
     let split = if test { 0xdead_beef } else { 0x00dd_ba11 };
@@ -497,7 +550,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize) -> Option<Sample> {
     }
     let t = rng.random_range(-0.01..0.01);
     let b = smallest_free_b(&placed.part, p, theta, t, &spec.gripper)?;
-    let physics = sample_physics(spec, &placed.part.physics, test, i);
+    let physics = sample_physics(spec, &placed.part.physics, test, physics_at);
     let gripper = spec.gripper_of(&physics);
     let part = Part {
         physics,
@@ -750,7 +803,25 @@ fn make_split(
 ) -> Result<(SplitSummary, Vec<Sample>), DatasetError> {
     let w = world(spec, test);
     let target = if test { spec.n_test } else { spec.n_train };
-    let balanced = true;
+    let (kept, drawn, physics_given_up) = match spec.balance {
+        Balance::Overall => {
+            let (kept, drawn) = fill_quotas(spec, &w, test, target, progress)?;
+            (kept, drawn, 0)
+        }
+        Balance::PerPhysics => fill_pairs(spec, &w, test, target, progress)?,
+    };
+    finish_split(spec, &w, test, out, kept, drawn, physics_given_up)
+}
+
+/// [`Balance::Overall`]: samples in draw order, each kept while its
+/// label's quota has room; with the draws it took.
+fn fill_quotas(
+    spec: &DatasetSpec,
+    w: &World,
+    test: bool,
+    target: usize,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<(Vec<Sample>, usize), DatasetError> {
     let (want_pos, want_neg) = (target / 2, target - target / 2);
     let (mut pos, mut neg) = (Vec::new(), Vec::new());
     let mut kept: Vec<Sample> = Vec::new();
@@ -759,11 +830,7 @@ fn make_split(
     // the thread count.
     let batch = 128;
     let limit = 200 * target.max(1) + 10_000;
-    while if balanced {
-        pos.len() < want_pos || neg.len() < want_neg
-    } else {
-        kept.len() < target
-    } {
+    while pos.len() < want_pos || neg.len() < want_neg {
         if next > limit {
             return Err(DatasetError::Quota(format!(
                 "{} of {want_pos} positives and {} of {want_neg} negatives after {next} draws",
@@ -777,23 +844,17 @@ fn make_split(
                 .chunks_mut(batch.div_ceil(spec.threads.max(1)))
                 .enumerate()
             {
-                let w = &w;
                 let first = next + c * batch.div_ceil(spec.threads.max(1));
                 scope.spawn(move || {
                     for (j, slot) in chunk.iter_mut().enumerate() {
-                        *slot = draw(spec, w, test, first + j);
+                        *slot = draw(spec, w, test, first + j, first + j);
                     }
                 });
             }
         });
         next += batch;
         for s in results.into_iter().flatten() {
-            if !balanced {
-                if kept.len() < target {
-                    kept.push(s);
-                    progress(1);
-                }
-            } else if s.positive && pos.len() < want_pos {
+            if s.positive && pos.len() < want_pos {
                 pos.push(kept.len());
                 kept.push(s);
                 progress(1);
@@ -804,8 +865,93 @@ fn make_split(
             }
         }
     }
+    Ok((kept, next))
+}
+
+/// [`Balance::PerPhysics`]: pairs in physics-draw order, a positive then a
+/// negative; with the grasps drawn and the physics given up.
+fn fill_pairs(
+    spec: &DatasetSpec,
+    w: &World,
+    test: bool,
+    target: usize,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<(Vec<Sample>, usize, usize), DatasetError> {
+    let pairs = target.div_ceil(2);
+    let (mut kept, mut drawn, mut given_up) = (Vec::with_capacity(2 * pairs), 0, 0);
+    // Fixed, not per thread, as in `fill_quotas`.
+    let batch = 64;
+    let mut next = 0usize;
+    while kept.len() < target {
+        if given_up > pairs + 100 {
+            return Err(DatasetError::Quota(format!(
+                "{} of {target} samples after giving up {given_up} physics draws without both outcomes in {PAIR_DRAWS} grasps each",
+                kept.len()
+            )));
+        }
+        let mut results: Vec<(Option<[Sample; 2]>, usize)> = vec![(None, 0); batch];
+        let per = batch.div_ceil(spec.threads.max(1));
+        std::thread::scope(|scope| {
+            for (c, chunk) in results.chunks_mut(per).enumerate() {
+                let first = next + c * per;
+                scope.spawn(move || {
+                    for (j, slot) in chunk.iter_mut().enumerate() {
+                        *slot = draw_pair(spec, w, test, first + j);
+                    }
+                });
+            }
+        });
+        next += batch;
+        for (pair, draws) in results {
+            if kept.len() >= target {
+                break;
+            }
+            drawn += draws;
+            match pair {
+                Some(pair) => {
+                    let room = (target - kept.len()).min(2);
+                    kept.extend(pair.into_iter().take(room));
+                    progress(room);
+                }
+                None => given_up += 1,
+            }
+        }
+    }
+    Ok((kept, drawn, given_up))
+}
+
+/// Physics draw `j`'s positive and negative, and the grasps it took; no
+/// pair if [`PAIR_DRAWS`] grasps do not end both ways. Grasp `a` of it is
+/// sample `j * PAIR_DRAWS + a`, so every grasp has its own stream.
+fn draw_pair(spec: &DatasetSpec, w: &World, test: bool, j: usize) -> (Option<[Sample; 2]>, usize) {
+    let (mut positive, mut negative) = (None, None);
+    for a in 0..PAIR_DRAWS {
+        if let Some(s) = draw(spec, w, test, j * PAIR_DRAWS + a, j) {
+            if s.positive {
+                positive.get_or_insert(s);
+            } else {
+                negative.get_or_insert(s);
+            }
+        }
+        if let (Some(_), Some(_)) = (&positive, &negative) {
+            return (positive.zip(negative).map(|(p, n)| [p, n]), a + 1);
+        }
+    }
+    (None, PAIR_DRAWS)
+}
+
+/// Adds the closed shares, writes the shards and sums the split up.
+fn finish_split(
+    spec: &DatasetSpec,
+    w: &World,
+    test: bool,
+    out: Option<&Path>,
+    mut kept: Vec<Sample>,
+    drawn: usize,
+    physics_given_up: usize,
+) -> Result<(SplitSummary, Vec<Sample>), DatasetError> {
     if spec.kind == DatasetKind::Closing && spec.closed_share_runs > 0 {
-        add_closed_shares(spec, &w, test, &mut kept);
+        add_closed_shares(spec, w, test, &mut kept);
     }
     let split_name = if test { "test" } else { "train" };
     let mut shards = Vec::new();
@@ -822,7 +968,8 @@ fn make_split(
             samples: kept.len(),
             positives,
             negatives: kept.len() - positives,
-            drawn: next,
+            drawn,
+            physics_given_up,
             object_ids: w.ids.clone(),
             shards,
         },

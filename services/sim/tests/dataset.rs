@@ -373,3 +373,60 @@ fn a_set_of_varied_friction_writes_each_samples_own_within_the_ranges() {
     let w = unlearned_physics(&hard);
     assert!(w.len() == 1 && w[0].contains("grip force 6 N"), "{w:?}");
 }
+
+#[test]
+fn a_set_balanced_per_physics_pairs_one_grasp_each_way_under_one_draw() {
+    use graspline_sim::dataset::Balance;
+    let write = |threads: usize| {
+        let dir = temp_dir("pairs");
+        let mut spec = small(DatasetKind::Lifting, threads);
+        (spec.n_train, spec.n_test) = (30, 0);
+        spec.vary_friction = true;
+        spec.vary_force = true;
+        spec.balance = Balance::PerPhysics;
+        let manifest = write_dataset(&spec, dir.path(), &|_| {}).unwrap();
+        assert_eq!(
+            (manifest.train.positives, manifest.train.negatives),
+            (15, 15)
+        );
+        let text = std::fs::read_to_string(dir.path().join("manifest.json")).unwrap();
+        assert!(text.contains("\"balance\": \"per-physics\""), "{text}");
+        files(dir.path())
+    };
+    let written = write(1);
+    let (mut label, mut physics) = (Vec::new(), Vec::new());
+    for (name, bytes) in &written {
+        if !name.starts_with("train-") {
+            continue;
+        }
+        let st = SafeTensors::deserialize(bytes).unwrap();
+        let floats = |name: &str| -> Vec<u32> {
+            let t = st.tensor(name).unwrap();
+            t.data()
+                .chunks_exact(4)
+                .map(|b| u32::from_le_bytes(b.try_into().unwrap()))
+                .collect()
+        };
+        label.extend_from_slice(st.tensor("label").unwrap().data());
+        let (tip, table, force) = (floats("mu_tip"), floats("mu_table"), floats("grip_force"));
+        physics.extend((0..tip.len()).map(|k| (tip[k], table[k], force[k])));
+    }
+    assert_eq!(label.len(), 30);
+    for k in 0..15 {
+        assert_eq!(
+            (label[2 * k], label[2 * k + 1]),
+            (1, 0),
+            "pair {k}: {label:?}"
+        );
+        assert_eq!(physics[2 * k], physics[2 * k + 1], "pair {k}");
+    }
+    let draws: std::collections::BTreeSet<_> = physics.iter().collect();
+    assert!(draws.len() > 5, "{physics:?}");
+    // Pairs are drawn by index, not by thread.
+    let strip = |f: Vec<(String, Vec<u8>)>| -> Vec<(String, Vec<u8>)> {
+        f.into_iter()
+            .filter(|(n, _)| n.ends_with(".safetensors"))
+            .collect()
+    };
+    assert_eq!(strip(written), strip(write(2)));
+}
