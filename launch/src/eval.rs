@@ -379,21 +379,31 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
     let (labels, _) = split.u8s("label")?;
     let physics = Physics::of_split(&split, &args.data, "Lifting")?;
     let parts = split.u64s("object_id")?;
-    let by_part = |said: Vec<bool>| {
+    let (density, _) = split.f32s("density")?;
+    // The confusion, its interval over the test parts, and the confusion
+    // per material (kg/m^3): which material the set holds many grasps of
+    // moves the score.
+    let tally = |said: Vec<bool>| {
         let mut by_part = BTreeMap::<u64, Confusion>::new();
-        for ((&part, &label), said) in parts.iter().zip(labels).zip(said) {
-            by_part.entry(part).or_default().add(label == 1, said);
+        let mut by_density = BTreeMap::<u32, Confusion>::new();
+        for (i, said) in said.into_iter().enumerate() {
+            let held = labels[i] == 1;
+            by_part.entry(parts[i]).or_default().add(held, said);
+            by_density
+                .entry(density[i].round() as u32)
+                .or_default()
+                .add(held, said);
         }
         let mut all = Confusion::default();
         by_part.values().for_each(|c| all += *c);
         let mcc_interval = interval::over_parts(&by_part, |a, b| *a += *b, Confusion::mcc);
-        (all, mcc_interval)
+        (all, mcc_interval, by_density)
     };
-    let (on_sim, interval_on_sim) = by_part(decide(&model, after, &physics)?);
+    let (on_sim, interval_on_sim, by_density) = tally(decide(&model, after, &physics)?);
     // What the Lifting stage sees when serving: the Closing network's
     // rendering of the image after closing.
     let predicted = closing.predict_after_bytes(before, &physics)?;
-    let (on_predicted, interval_on_predicted) = by_part(decide(&model, &predicted, &physics)?);
+    let (on_predicted, interval_on_predicted, _) = tally(decide(&model, &predicted, &physics)?);
     let test_parts = parts
         .iter()
         .collect::<std::collections::BTreeSet<_>>()
@@ -408,6 +418,9 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
                 "closing_mirrors": closing.views().len(), "closing_refined": closing.refined(),
                 "mcc_interval": interval_on_sim, "mcc_on_predicted_interval": interval_on_predicted,
                 "parts": test_parts,
+                "by_density": by_density.iter().map(|(d, c)| {
+                    (d.to_string(), serde_json::json!({"mcc": c.mcc(), "samples": c.total()}))
+                }).collect::<serde_json::Map<_, _>>(),
             })
         );
         return Ok(());
@@ -449,5 +462,12 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
     println!(
         "(the interval: test sets of {test_parts} parts redrawn from these, with replacement)"
     );
+    for (d, c) in &by_density {
+        println!(
+            "parts of {d} kg/m^3, simulator after closing: MCC {:.4} ({} samples)",
+            c.mcc(),
+            c.total()
+        );
+    }
     Ok(())
 }

@@ -34,6 +34,13 @@ pub struct DatasetArgs {
     /// test split.
     #[arg(long)]
     parts: Option<usize>,
+    /// Test parts (default 44). A test split's grasps of one part
+    /// succeed or fail together, so its score owes much to which parts
+    /// were drawn (`eval` gives the interval over them); more parts,
+    /// fewer grasps each, tell the network's score closer. The first 44
+    /// are the default split's parts.
+    #[arg(long)]
+    test_parts: Option<usize>,
     /// Seed; the same seed writes byte-identical files.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -311,6 +318,7 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
     spec.n_train = args.n.unwrap_or(spec.n_train);
     spec.n_test = args.n_test.unwrap_or(spec.n_test);
     spec.parts_train = args.parts.unwrap_or(spec.parts_train);
+    spec.parts_test = args.test_parts.unwrap_or(spec.parts_test);
     spec.camera = match args.camera {
         CameraArg::Gripper => ViewCamera::Gripper,
         CameraArg::Ceiling => ViewCamera::Ceiling,
@@ -334,8 +342,8 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
     if spec.closed_share_runs > 0 && kind != DatasetKind::Closing {
         bail!("--closed-share-runs is for closing sets only");
     }
-    if spec.parts_train == 0 {
-        bail!("--parts must be at least 1");
+    if spec.parts_train == 0 || spec.parts_test == 0 {
+        bail!("--parts and --test-parts must be at least 1");
     }
     if let Some(t) = args.threads {
         spec.threads = t.max(1);

@@ -563,7 +563,7 @@ fn eval_closing_and_lifting_print_the_issues_json_with_intervals_over_the_test_p
             .args([
                 "sim", "dataset", "--kind", kind, "--n", "0", "--n-test", "40",
             ])
-            .args(["--out", dir])
+            .args(["--test-parts", "6", "--out", dir])
             .output()
             .expect("run graspline");
         assert!(made.status.success(), "{made:?}");
@@ -610,7 +610,15 @@ fn eval_closing_and_lifting_print_the_issues_json_with_intervals_over_the_test_p
                 "{json}"
             );
         }
+        // 40 grasps of no more than the 6 test parts asked for.
         let parts = number(&json, "parts");
-        assert!((2.0..=40.0).contains(&parts), "{json}");
+        assert!((2.0..=6.0).contains(&parts), "{json}");
+        let per_material: f64 = json["by_density"]
+            .as_object()
+            .unwrap_or_else(|| panic!("by_density in {json}"))
+            .values()
+            .map(|d| number(d, "samples"))
+            .sum();
+        assert_eq!(per_material, 40.0, "{json}");
     }
 }
