@@ -380,12 +380,20 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
     let physics = Physics::of_split(&split, &args.data, "Lifting")?;
     let parts = split.u64s("object_id")?;
     let (density, _) = split.f32s("density")?;
+    // Whether the view cuts the part after closing: the network cannot
+    // see all of what it lifts.
+    let plane = graspline_nets::encoder::SIDE.pow(2);
+    let cut: Vec<bool> = after
+        .chunks_exact(2 * plane)
+        .map(|image| graspline_nets::encoder::reaches_the_edge(&image[plane..]))
+        .collect();
     // The confusion, its interval over the test parts, and the confusion
-    // per material (kg/m^3): which material the set holds many grasps of
-    // moves the score.
+    // per material (kg/m^3: which material the set holds many grasps of
+    // moves the score) and for parts whole in view and cut by its edge.
     let tally = |said: Vec<bool>| {
         let mut by_part = BTreeMap::<u64, Confusion>::new();
         let mut by_density = BTreeMap::<u32, Confusion>::new();
+        let mut by_extent = [Confusion::default(); 2];
         for (i, said) in said.into_iter().enumerate() {
             let held = labels[i] == 1;
             by_part.entry(parts[i]).or_default().add(held, said);
@@ -393,17 +401,19 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
                 .entry(density[i].round() as u32)
                 .or_default()
                 .add(held, said);
+            by_extent[usize::from(cut[i])].add(held, said);
         }
         let mut all = Confusion::default();
         by_part.values().for_each(|c| all += *c);
         let mcc_interval = interval::over_parts(&by_part, |a, b| *a += *b, Confusion::mcc);
-        (all, mcc_interval, by_density)
+        (all, mcc_interval, by_density, by_extent)
     };
-    let (on_sim, interval_on_sim, by_density) = tally(decide(&model, after, &physics)?);
+    let (on_sim, interval_on_sim, by_density, [whole, past]) =
+        tally(decide(&model, after, &physics)?);
     // What the Lifting stage sees when serving: the Closing network's
     // rendering of the image after closing.
     let predicted = closing.predict_after_bytes(before, &physics)?;
-    let (on_predicted, interval_on_predicted, _) = tally(decide(&model, &predicted, &physics)?);
+    let (on_predicted, interval_on_predicted, ..) = tally(decide(&model, &predicted, &physics)?);
     let test_parts = parts
         .iter()
         .collect::<std::collections::BTreeSet<_>>()
@@ -418,6 +428,8 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
                 "closing_mirrors": closing.views().len(), "closing_refined": closing.refined(),
                 "mcc_interval": interval_on_sim, "mcc_on_predicted_interval": interval_on_predicted,
                 "parts": test_parts,
+                "mcc_whole_in_view": whole.mcc(), "mcc_past_the_edge": past.mcc(),
+                "past_the_edge": past.total(),
                 "by_density": by_density.iter().map(|(d, c)| {
                     (d.to_string(), serde_json::json!({"mcc": c.mcc(), "samples": c.total()}))
                 }).collect::<serde_json::Map<_, _>>(),
@@ -461,6 +473,13 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
     }
     println!(
         "(the interval: test sets of {test_parts} parts redrawn from these, with replacement)"
+    );
+    println!(
+        "simulator after closing, parts wholly in view: MCC {:.4} ({} samples); cut by the view's edge: {:.4} ({})",
+        whole.mcc(),
+        whole.total(),
+        past.mcc(),
+        past.total()
     );
     for (d, c) in &by_density {
         println!(

@@ -620,5 +620,10 @@ fn eval_closing_and_lifting_print_the_issues_json_with_intervals_over_the_test_p
             .map(|d| number(d, "samples"))
             .sum();
         assert_eq!(per_material, 40.0, "{json}");
+        if kind == "lifting" {
+            number(&json, "mcc_whole_in_view");
+            number(&json, "mcc_past_the_edge");
+            assert!(number(&json, "past_the_edge") <= 40.0, "{json}");
+        }
     }
 }

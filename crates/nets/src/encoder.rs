@@ -28,6 +28,18 @@ pub fn scale_problem(m_per_px: f32) -> Option<String> {
     })
 }
 
+/// Whether an object plane (SIDE x SIDE) has a part pixel (half covered
+/// or more) on the image's border: a part the view cuts, whose mass and
+/// outline the networks partly cannot see.
+pub fn reaches_the_edge(object: &[u8]) -> bool {
+    let last = SIDE - 1;
+    (0..SIDE).any(|k| {
+        [(k, 0), (k, last), (0, k), (last, k)]
+            .iter()
+            .any(|&(x, y)| object[y * SIDE + x] >= 128)
+    })
+}
+
 /// Areal density (kg/m^2) the networks read as 1: a 5 mm steel plate.
 pub const AREAL_DENSITY_SCALE: f32 = 7850.0 * 0.005;
 
@@ -491,6 +503,20 @@ mod tests {
     use candle_nn::{Conv2dConfig, VarMap, conv2d};
 
     use super::*;
+
+    #[test]
+    fn a_part_on_any_border_pixel_reaches_past_the_edge() {
+        let mut object = vec![0u8; SIDE * SIDE];
+        object[(SIDE / 2) * SIDE + SIDE / 2] = 255;
+        assert!(!reaches_the_edge(&object));
+        for at in [3, SIDE * (SIDE - 1) + 5, 7 * SIDE, 9 * SIDE + SIDE - 1] {
+            let mut edge = object.clone();
+            edge[at] = 200;
+            assert!(reaches_the_edge(&edge), "pixel {at}");
+            edge[at] = 100;
+            assert!(!reaches_the_edge(&edge), "pixel {at} under half covered");
+        }
+    }
 
     /// candle's own conv2d on the same variables: the function the
     /// gather-and-matmul encoder must compute, and whose weights files it

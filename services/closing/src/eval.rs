@@ -14,6 +14,7 @@ use serde::Serialize;
 
 use crate::after::{ClosingOutcome, iou, render};
 use crate::net::{ClosingModel, SIDE, VIEW_M_PER_PX, closed_shares, physics};
+use graspline_nets::encoder::reaches_the_edge;
 
 /// The scores.
 #[derive(Debug, Clone, Serialize)]
@@ -336,17 +337,6 @@ fn score(
     })
 }
 
-/// Whether an object channel has a part pixel (half covered or more) on
-/// the image's border.
-fn reaches_the_edge(object: &[u8]) -> bool {
-    let last = SIDE - 1;
-    (0..SIDE).any(|k| {
-        [(k, 0), (k, last), (0, k), (last, k)]
-            .iter()
-            .any(|&(x, y)| object[y * SIDE + x] >= 128)
-    })
-}
-
 /// Pixels covered in both and in either of two images, and all pixels,
 /// summed over samples.
 #[derive(Debug, Default)]
@@ -397,20 +387,6 @@ impl Tally {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_part_on_any_border_pixel_reaches_past_the_edge() {
-        let mut object = vec![0u8; SIDE * SIDE];
-        object[(SIDE / 2) * SIDE + SIDE / 2] = 255;
-        assert!(!reaches_the_edge(&object));
-        for at in [3, SIDE * (SIDE - 1) + 5, 7 * SIDE, 9 * SIDE + SIDE - 1] {
-            let mut edge = object.clone();
-            edge[at] = 200;
-            assert!(reaches_the_edge(&edge), "pixel {at}");
-            edge[at] = 100;
-            assert!(!reaches_the_edge(&edge), "pixel {at} under half covered");
-        }
-    }
 
     #[test]
     fn the_mean_with_background_averages_the_covered_and_the_empty_pixels_iou() {
