@@ -6,18 +6,15 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use graspline_closing::net::ClosingModel;
 use graspline_geometry::GripperGeometry;
-use graspline_lifting::net::{LiftingModel, decide};
+use graspline_lifting::net::LiftingModel;
 use graspline_lowering::bits::TipTable;
 use graspline_lowering::elm::{Elm, default_model_path};
 use graspline_lowering::eval::{EvalPatch, Method, evaluate, truth_grid};
 use graspline_lowering::search::{Optimiser, SearchConfig};
 use graspline_nets::confusion::Confusion;
-use graspline_nets::encoder::Physics;
-use graspline_nets::interval;
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
 use graspline_sim::dataset::lowering_test_patches;
 use indicatif::{ProgressBar, ProgressStyle};
-use std::collections::BTreeMap;
 
 #[derive(clap::Subcommand)]
 pub enum EvalCommand {
@@ -373,73 +370,22 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
         .unwrap_or_else(graspline_closing::net::default_model_path);
     let closing = ClosingModel::load(&closing_path, args.width)?
         .with_views(args.mirrors.map_or(&[][..], Mirror::first));
-    let split = graspline_nets::data::Split::open(&args.data, "test")?;
-    let (after, _) = split.u8s("input")?;
-    let (before, _) = split.u8s("before")?;
-    let (labels, _) = split.u8s("label")?;
-    let physics = Physics::of_split(&split, &args.data, "Lifting")?;
-    let parts = split.u64s("object_id")?;
-    let (density, _) = split.f32s("density")?;
-    // Whether the view cuts the part after closing: the network cannot
-    // see all of what it lifts.
-    let plane = graspline_nets::encoder::SIDE.pow(2);
-    let cut: Vec<bool> = after
-        .chunks_exact(2 * plane)
-        .map(|image| graspline_nets::encoder::reaches_the_edge(&image[plane..]))
-        .collect();
-    // The confusion, its interval over the test parts, and the confusion
-    // per material (kg/m^3: which material the set holds many grasps of
-    // moves the score) and for parts whole in view and cut by its edge.
-    let tally = |said: Vec<bool>| {
-        let mut by_part = BTreeMap::<u64, Confusion>::new();
-        let mut by_density = BTreeMap::<u32, Confusion>::new();
-        let mut by_extent = [Confusion::default(); 2];
-        for (i, said) in said.into_iter().enumerate() {
-            let held = labels[i] == 1;
-            by_part.entry(parts[i]).or_default().add(held, said);
-            by_density
-                .entry(density[i].round() as u32)
-                .or_default()
-                .add(held, said);
-            by_extent[usize::from(cut[i])].add(held, said);
-        }
-        let mut all = Confusion::default();
-        by_part.values().for_each(|c| all += *c);
-        let mcc_interval = interval::over_parts(&by_part, |a, b| *a += *b, Confusion::mcc);
-        (all, mcc_interval, by_density, by_extent)
-    };
-    let (on_sim, interval_on_sim, by_density, [whole, past]) =
-        tally(decide(&model, after, &physics)?);
     // What the Lifting stage sees when serving: the Closing network's
     // rendering of the image after closing.
-    let predicted = closing.predict_after_bytes(before, &physics)?;
-    let (on_predicted, interval_on_predicted, ..) = tally(decide(&model, &predicted, &physics)?);
-    let test_parts = parts
-        .iter()
-        .collect::<std::collections::BTreeSet<_>>()
-        .len();
+    let scores = graspline_lifting::eval::evaluate(&model, &args.data, |before, physics| {
+        closing.predict_after_bytes(before, physics)
+    })?;
     if args.json {
-        println!(
-            "{}",
-            serde_json::json!({
-                "mcc": on_sim.mcc(), "mcc_on_predicted": on_predicted.mcc(),
-                "tp": on_sim.tp, "fp": on_sim.fp, "fn": on_sim.fn_, "tn": on_sim.tn,
-                "predicted": on_predicted, "samples": split.len, "mirrors": model.views().len(),
-                "closing_mirrors": closing.views().len(), "closing_refined": closing.refined(),
-                "mcc_interval": interval_on_sim, "mcc_on_predicted_interval": interval_on_predicted,
-                "parts": test_parts,
-                "mcc_whole_in_view": whole.mcc(), "mcc_past_the_edge": past.mcc(),
-                "past_the_edge": past.total(),
-                "by_density": by_density.iter().map(|(d, c)| {
-                    (d.to_string(), serde_json::json!({"mcc": c.mcc(), "samples": c.total()}))
-                }).collect::<serde_json::Map<_, _>>(),
-            })
-        );
+        let mut json = serde_json::to_value(&scores)?;
+        json["mirrors"] = model.views().len().into();
+        json["closing_mirrors"] = closing.views().len().into();
+        json["closing_refined"] = closing.refined().into();
+        println!("{json}");
         return Ok(());
     }
     println!(
         "{} test samples; model {} (the mean over {} mirror images), closing model {} ({}, {} mirror images)",
-        split.len,
+        scores.samples,
         path.display(),
         model.views().len(),
         closing_path.display(),
@@ -454,12 +400,18 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
         "{:<28} {:>5} {:>5} {:>5} {:>5} {:>7} {:>15}",
         "images", "tp", "fp", "fn", "tn", "mcc", "95 % over parts"
     );
+    let on_sim = Confusion {
+        tp: scores.tp,
+        fp: scores.fp,
+        fn_: scores.fn_,
+        tn: scores.tn,
+    };
     for (name, c, [lo, hi]) in [
-        ("simulator after closing", on_sim, interval_on_sim),
+        ("simulator after closing", on_sim, scores.mcc_interval),
         (
             "Closing network's prediction",
-            on_predicted,
-            interval_on_predicted,
+            scores.predicted,
+            scores.mcc_on_predicted_interval,
         ),
     ] {
         println!(
@@ -472,20 +424,20 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
         );
     }
     println!(
-        "(the interval: test sets of {test_parts} parts redrawn from these, with replacement)"
+        "(the interval: test sets of {} parts redrawn from these, with replacement)",
+        scores.parts
     );
     println!(
         "simulator after closing, parts wholly in view: MCC {:.4} ({} samples); cut by the view's edge: {:.4} ({})",
-        whole.mcc(),
-        whole.total(),
-        past.mcc(),
-        past.total()
+        scores.mcc_whole_in_view,
+        scores.samples as u32 - scores.past_the_edge,
+        scores.mcc_past_the_edge,
+        scores.past_the_edge
     );
-    for (d, c) in &by_density {
+    for (d, c) in &scores.by_density {
         println!(
             "parts of {d} kg/m^3, simulator after closing: MCC {:.4} ({} samples)",
-            c.mcc(),
-            c.total()
+            c.mcc, c.samples
         );
     }
     Ok(())

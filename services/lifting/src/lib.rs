@@ -3,6 +3,7 @@
 //! closing (sigmoid output: the probability that the part stays).
 #![warn(missing_docs)]
 
+pub mod eval;
 pub mod net;
 pub mod stage;
 

@@ -1,6 +1,7 @@
 //! A tiny Lifting network trained here on a tiny simulated dataset beats
 //! chance on held-out parts; bad weights files and inputs get clear errors.
 
+use graspline_lifting::eval::evaluate;
 use graspline_lifting::net::{LiftingModel, PredictedMix, confusion, train};
 use graspline_nets::data::Split;
 use graspline_nets::encoder::Physics;
@@ -69,6 +70,23 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
     let c = confusion(&model, images, &physics, labels).unwrap();
     assert_eq!(c.tp + c.fp + c.fn_ + c.tn, 100);
     assert!(c.mcc() > 0.2, "{c:?} mcc {}", c.mcc());
+    // The eval scores the same decisions, and splits them up whole: the
+    // simulator's images after closing standing in for predicted ones
+    // score the same.
+    let after = images.to_vec();
+    let scores = evaluate(&model, data.path(), |_, _| Ok(after.clone())).unwrap();
+    assert_eq!(
+        (scores.tp, scores.fp, scores.fn_, scores.tn),
+        (c.tp, c.fp, c.fn_, c.tn)
+    );
+    assert_eq!(scores.predicted, c);
+    assert_eq!(scores.mcc_interval, scores.mcc_on_predicted_interval);
+    let per_material: u32 = scores.by_density.values().map(|d| d.samples).sum();
+    assert_eq!(per_material, 100, "{scores:?}");
+    assert!(
+        scores.past_the_edge <= 100 && (2..=44).contains(&scores.parts),
+        "{scores:?}"
+    );
     // A batch is served a few samples at a time; each sample's
     // probability is what it would be alone.
     let idx: Vec<usize> = (0..13).collect();
