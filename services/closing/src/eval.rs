@@ -9,12 +9,12 @@ use graspline_geometry::GripperGeometry;
 use graspline_nets::NetError;
 use graspline_nets::confusion::Confusion;
 use graspline_nets::data::Split;
+use graspline_nets::encoder::reaches_the_edge;
 use graspline_nets::interval;
 use serde::Serialize;
 
 use crate::after::{ClosingOutcome, iou, render};
 use crate::net::{ClosingModel, SIDE, VIEW_M_PER_PX, closed_shares, physics};
-use graspline_nets::encoder::reaches_the_edge;
 
 /// The scores.
 #[derive(Debug, Clone, Serialize)]
