@@ -11,7 +11,6 @@ use graspline_lowering::bits::TipTable;
 use graspline_lowering::elm::{Elm, default_model_path};
 use graspline_lowering::eval::{EvalPatch, Method, evaluate, truth_grid};
 use graspline_lowering::search::{Optimiser, SearchConfig};
-use graspline_nets::confusion::Confusion;
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
 use graspline_sim::dataset::lowering_test_patches;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -400,14 +399,12 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
         "{:<28} {:>5} {:>5} {:>5} {:>5} {:>7} {:>15}",
         "images", "tp", "fp", "fn", "tn", "mcc", "95 % over parts"
     );
-    let on_sim = Confusion {
-        tp: scores.tp,
-        fp: scores.fp,
-        fn_: scores.fn_,
-        tn: scores.tn,
-    };
     for (name, c, [lo, hi]) in [
-        ("simulator after closing", on_sim, scores.mcc_interval),
+        (
+            "simulator after closing",
+            scores.on_sim,
+            scores.mcc_interval,
+        ),
         (
             "Closing network's prediction",
             scores.predicted,

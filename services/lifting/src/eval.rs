@@ -15,20 +15,14 @@ use serde::Serialize;
 
 use crate::net::{LiftingModel, decide};
 
-/// The scores. `mcc` .. `tn` are the simulator's images'.
+/// The scores.
 #[derive(Debug, Clone, Serialize)]
 pub struct LiftingScores {
-    /// MCC of held against slipped.
+    /// MCC of held against slipped, on the simulator's images.
     pub mcc: f64,
-    /// Held, said held.
-    pub tp: u32,
-    /// Slipped, said held.
-    pub fp: u32,
-    /// Held, said slipped.
-    #[serde(rename = "fn")]
-    pub fn_: u32,
-    /// Slipped, said slipped.
-    pub tn: u32,
+    /// Their confusion (`tp`, `fp`, `fn`, `tn` beside `mcc` in the JSON).
+    #[serde(flatten)]
+    pub on_sim: Confusion,
     /// On the Closing network's images: what the stage sees when serving.
     pub mcc_on_predicted: f64,
     /// Its confusion.
@@ -101,10 +95,7 @@ pub fn evaluate(
     let [whole, past] = on_sim.by_extent;
     Ok(LiftingScores {
         mcc: all.mcc(),
-        tp: all.tp,
-        fp: all.fp,
-        fn_: all.fn_,
-        tn: all.tn,
+        on_sim: all,
         mcc_on_predicted: on_predicted.all().mcc(),
         predicted: on_predicted.all(),
         mcc_interval: on_sim.interval(),

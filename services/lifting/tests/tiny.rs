@@ -75,10 +75,7 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
     // score the same.
     let after = images.to_vec();
     let scores = evaluate(&model, data.path(), |_, _| Ok(after.clone())).unwrap();
-    assert_eq!(
-        (scores.tp, scores.fp, scores.fn_, scores.tn),
-        (c.tp, c.fp, c.fn_, c.tn)
-    );
+    assert_eq!(scores.on_sim, c);
     assert_eq!(scores.predicted, c);
     assert_eq!(scores.mcc_interval, scores.mcc_on_predicted_interval);
     let per_material: u32 = scores.by_density.values().map(|d| d.samples).sum();
