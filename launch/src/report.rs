@@ -189,6 +189,14 @@ pub fn print_report(r: &Report, json: bool) -> anyhow::Result<()> {
         r.missing,
         r.replayed
     );
+    if r.candidates < r.candidates_made {
+        println!(
+            "{} of the {} candidates the source made were sent unrecorded (the recorder lagged; \
+             their terminal records are all kept)",
+            r.candidates_made - r.candidates,
+            r.candidates_made
+        );
+    }
     if r.unreadable > 0 {
         println!(
             "{} recorded messages could not be read (a recording of another graspline version?) \

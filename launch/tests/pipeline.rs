@@ -235,12 +235,16 @@ fn serving_pid(bus: &Bus, stage: Stage, not: &[u32]) -> u32 {
     }
 }
 
-/// Every candidate sent has exactly one terminal record.
+/// Every candidate the source made has exactly one terminal record. The
+/// recorder keeps every terminal record but may miss a sending while it
+/// lags (the swap test once recorded 1,116 of 1,158 on a loaded CI run),
+/// so the count is the source's, from its done records.
 fn assert_one_terminal_each(report: &graspline_recorder::report::Report, objects: usize) {
     assert_eq!(report.objects_done, objects, "{report:?}");
-    assert!(report.candidates > objects, "{report:?}");
-    assert_eq!(report.terminal, report.candidates, "{report:?}");
-    assert_eq!(report.terminal_unique, report.candidates, "{report:?}");
+    assert!(report.candidates_made > objects, "{report:?}");
+    assert!(report.candidates <= report.candidates_made, "{report:?}");
+    assert_eq!(report.terminal, report.candidates_made, "{report:?}");
+    assert_eq!(report.terminal_unique, report.candidates_made, "{report:?}");
     assert_eq!(report.missing, 0, "{report:?}");
 }
 

@@ -87,8 +87,13 @@ pub struct Report {
     pub objects: usize,
     /// Objects finished (`objects/done`).
     pub objects_done: usize,
-    /// Distinct candidates sent to Lowering.
+    /// Distinct candidates sent to Lowering, as recorded.
     pub candidates: usize,
+    /// Candidates the source made, by its objects' done records. The
+    /// recorder keeps every terminal record (a gap is resent), but it can
+    /// miss others while it lags behind a loaded machine: where this is
+    /// more than `candidates`, the difference was sent unrecorded.
+    pub candidates_made: usize,
     /// Terminal records.
     pub terminal: usize,
     /// Distinct candidates among the terminal records.
@@ -249,7 +254,7 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
     let mut channels: BTreeMap<String, u64> = BTreeMap::new();
     let mut seen = Seen::default();
     let mut objects = BTreeMap::new();
-    let mut done = HashSet::new();
+    let mut done = HashMap::new();
     let mut sent = HashSet::new();
     let mut points: HashMap<CandidateId, [f32; 2]> = HashMap::new();
     let mut terminals: Vec<(u64, Terminal)> = Vec::new();
@@ -332,7 +337,8 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
             }
             _ if s == topics::OBJECTS_DONE.suffix() => {
                 if let Some(o) = v["object_id"].as_u64() {
-                    done.insert(ObjectId(o));
+                    let made = v["candidates"].as_u64().unwrap_or(0) as usize;
+                    done.insert(ObjectId(o), made);
                 }
             }
             _ => {}
@@ -390,6 +396,7 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
         objects: objects.len(),
         objects_done: done.len(),
         candidates: sent.len(),
+        candidates_made: done.values().sum(),
         terminal: terminals.len(),
         terminal_unique: unique.len(),
         missing: sent.difference(&unique).count(),
