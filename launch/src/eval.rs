@@ -371,9 +371,10 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
         .with_views(args.mirrors.map_or(&[][..], Mirror::first));
     // What the Lifting stage sees when serving: the Closing network's
     // rendering of the image after closing.
-    let scores = graspline_lifting::eval::evaluate(&model, &args.data, |before, physics| {
-        closing.predict_after_bytes(before, physics)
-    })?;
+    let scores =
+        graspline_lifting::eval::evaluate(&model, &args.data, &|before, physics, parts| {
+            closing.predict_after_bytes(before, physics, parts)
+        })?;
     if args.json {
         let mut json = serde_json::to_value(&scores)?;
         json["mirrors"] = model.views().len().into();

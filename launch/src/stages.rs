@@ -23,7 +23,7 @@ use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
 use graspline_pipeline::{
     Decider, MemberSpec, ObjectFeed, SourceOptions, StageOptions, StopFlag, run_source, run_stage,
 };
-use graspline_proto::{Candidate, CandidateId, ObjectId, ObjectImage, Stage, Verdict};
+use graspline_proto::{Candidate, CandidateId, ObjectId, ObjectImage, PartExtent, Stage, Verdict};
 use graspline_sim::objects::default_set;
 use graspline_sim::stage::{GroundTruth, PlacedPart};
 
@@ -174,6 +174,8 @@ pub fn make_candidates(object: &ObjectImage, seed: u64) -> Vec<Candidate> {
     let config = CandidateConfig::default();
     let points = pick_candidates(&object.mask, seed, &config);
     let of = points.len() as u16;
+    // Once per object: every candidate carries the whole part's weight.
+    let part = PartExtent::of_mask(&object.mask, object.m_per_px);
     points
         .into_iter()
         .enumerate()
@@ -195,6 +197,7 @@ pub fn make_candidates(object: &ObjectImage, seed: u64) -> Vec<Candidate> {
                 route: Default::default(),
                 attempt: 0,
                 group: 1,
+                part,
             })
         })
         .collect()

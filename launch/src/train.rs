@@ -10,6 +10,7 @@ use graspline_lowering::tip_image::PatchSpec;
 use graspline_nets::encoder::Physics;
 use graspline_nets::mirror::Mirror;
 use graspline_nets::train::{History, Schedule, TrainConfig};
+use graspline_nets::whole::WholePart;
 use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(clap::Subcommand)]
@@ -200,22 +201,24 @@ fn lifting(args: &LiftingArgs, began: Instant) -> anyhow::Result<()> {
         let split = graspline_nets::data::Split::open(&args.net.data, "train")?;
         let (before, _) = split.u8s("before")?;
         let physics = Physics::of_split(&split, &args.net.data, "Lifting")?;
+        let parts = WholePart::of_split(&split, &args.net.data, "part_com_before")?;
         let started = Instant::now();
-        let images = closing.predict_after_bytes(before, &physics)?;
+        let predicted = closing.predict_after_bytes(before, &physics, &parts)?;
         eprintln!(
             "{} training images after closing predicted by {} in {:.0} s",
             split.len,
             path.display(),
             started.elapsed().as_secs_f64()
         );
-        Some(images)
+        Some(predicted)
     } else {
         None
     };
     let mix = predicted
-        .as_deref()
-        .map(|images| graspline_lifting::net::PredictedMix {
+        .as_ref()
+        .map(|(images, parts)| graspline_lifting::net::PredictedMix {
             images,
+            parts,
             share: args.predicted_share,
         });
     network(

@@ -264,6 +264,14 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
                 let b = c["b"].as_f64().unwrap();
                 assert!((0.018..0.08).contains(&b), "{c}");
                 assert!(c["grasp_px"].is_array() && c["grasp_m"].is_array(), "{c}");
+                // Lifting read the whole 20 x 90 mm bar, which the 94 mm
+                // view may cut, as the source measured it.
+                let area = c["evidence"]["lifting.part_area_m2"].as_f64().unwrap();
+                assert!((area - 0.0018).abs() < 0.0002, "{c}");
+                assert!(
+                    c["evidence"]["lifting.part_load"].as_f64().unwrap() > 0.0,
+                    "{c}"
+                );
             }
             "dropped" => {
                 let stage = c["stage"].as_str().unwrap();

@@ -4,7 +4,7 @@
 
 use crate::{
     AcceptedGrasp, BinaryMask, Candidate, CandidateId, DropEvent, Evidence, GripperPose, Material,
-    ObjectId, ObjectImage, PhysicalParams, ReasonCode, Route, Stage, TwoChannelImage,
+    ObjectId, ObjectImage, PartExtent, PhysicalParams, ReasonCode, Route, Stage, TwoChannelImage,
 };
 
 fn id(seq: u64, index: u16) -> CandidateId {
@@ -58,6 +58,10 @@ pub fn candidate_with_image(seq: u64, index: u16, side: u32) -> Candidate {
         route: Route::default(),
         attempt: 0,
         group: 1,
+        part: Some(PartExtent {
+            area_m2: 0.0021,
+            com_px: [66.5, 58.25],
+        }),
     }
 }
 
@@ -65,6 +69,7 @@ pub fn candidate_with_image(seq: u64, index: u16, side: u32) -> Candidate {
 pub fn candidate_with_patch(seq: u64, index: u16) -> Candidate {
     let patch = BinaryMask::from_fn(51, 51, |u, _| u < 20 + (seq % 10) as u32)
         .expect("51 x 51 is a valid size");
+    let part = PartExtent::of_mask(&patch, 0.002);
     Candidate {
         id: id(seq, index),
         of: 30,
@@ -78,6 +83,7 @@ pub fn candidate_with_patch(seq: u64, index: u16) -> Candidate {
         route: Route::default(),
         attempt: 0,
         group: 1,
+        part,
     }
 }
 

@@ -39,7 +39,7 @@ pub use ids::{CandidateId, ObjectId};
 pub use image::{BinaryMask, ImageError, TwoChannelImage};
 pub use messages::{
     AcceptedGrasp, Candidate, DEFAULT_GRIP_FORCE_N, DropEvent, Evidence, GripperPose, Material,
-    ObjectImage, PhysicalParams, Route, Stage, Verdict,
+    ObjectImage, PartExtent, PhysicalParams, Route, Stage, Verdict,
 };
 pub use reason::ReasonCode;
 pub use topic::{Root, RootError, Topic, topics};

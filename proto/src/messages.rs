@@ -215,6 +215,51 @@ pub struct Candidate {
     /// (by the source, or as one batch's passes by the stage before): the
     /// stage decides them as one batch once all have arrived.
     pub group: u16,
+    /// The whole part as the source's mask shows it (set by the source):
+    /// the gripper camera's view may cut the part, and what it cannot see
+    /// still weighs on the grip.
+    pub part: Option<PartExtent>,
+}
+
+/// A part's area and centre of mass as its ceiling mask gives them (a
+/// plate of even thickness and density): its weight and where the weight
+/// acts, which decide whether a grip holds it when lifted.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, schemars::JsonSchema)]
+pub struct PartExtent {
+    /// Area, m^2.
+    pub area_m2: f32,
+    /// Centre of mass in ceiling-camera pixels (u, v), like
+    /// [`Candidate::point_px`].
+    pub com_px: [f32; 2],
+}
+
+impl PartExtent {
+    /// The extent of `mask`'s set pixels at `m_per_px`, or `None` for an
+    /// empty mask.
+    pub fn of_mask(mask: &BinaryMask, m_per_px: f32) -> Option<Self> {
+        let (mut n, mut su, mut sv) = (0u64, 0f64, 0f64);
+        for v in 0..mask.height() {
+            for u in 0..mask.width() {
+                if mask.get(u, v) {
+                    n += 1;
+                    su += f64::from(u);
+                    sv += f64::from(v);
+                }
+            }
+        }
+        (n > 0).then(|| Self {
+            area_m2: (n as f64 * f64::from(m_per_px).powi(2)) as f32,
+            com_px: [(su / n as f64) as f32, (sv / n as f64) as f32],
+        })
+    }
+
+    /// The centre of mass in metres from the image's top-left corner.
+    pub fn com_m(&self, m_per_px: f32) -> [f32; 2] {
+        [
+            (self.com_px[0] + 0.5) * m_per_px,
+            (self.com_px[1] + 0.5) * m_per_px,
+        ]
+    }
 }
 
 /// The instance ("member") of each stage a candidate is addressed to.
@@ -342,5 +387,24 @@ mod tests {
         let bytes = postcard::to_allocvec(&PhysicalParams::preset(Material::Steel)).unwrap();
         let short = &bytes[..bytes.len() - 4];
         assert!(postcard::from_bytes::<PhysicalParams>(short).is_err());
+    }
+
+    #[test]
+    fn a_masks_extent_is_its_area_and_pixel_centroid() {
+        // A 4 x 2 block at u 3..7, v 10..12.
+        let mask = BinaryMask::from_fn(16, 16, |u, v| (3..7).contains(&u) && (10..12).contains(&v))
+            .unwrap();
+        let e = PartExtent::of_mask(&mask, 0.002).unwrap();
+        assert!((e.area_m2 - 8.0 * 4e-6).abs() < 1e-9);
+        assert_eq!(e.com_px, [4.5, 10.5]);
+        let m = e.com_m(0.002);
+        assert!(
+            (m[0] - 0.010).abs() < 1e-7 && (m[1] - 0.022).abs() < 1e-7,
+            "{m:?}"
+        );
+        assert_eq!(
+            PartExtent::of_mask(&BinaryMask::new(8, 8).unwrap(), 0.002),
+            None
+        );
     }
 }

@@ -109,6 +109,10 @@ fn candidate() -> impl Strategy<Value = Candidate> {
                 },
                 attempt: (of % 7) as u8,
                 group: of / 3,
+                part: (of % 2 == 0).then_some(graspline_proto::PartExtent {
+                    area_m2: f32::from(of) * 1e-4,
+                    com_px: [u, v],
+                }),
             },
         )
 }

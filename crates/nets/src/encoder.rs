@@ -368,6 +368,9 @@ pub struct PhysicsNetShape {
     pub layers: usize,
     /// Numbers out.
     pub outputs: usize,
+    /// Numbers beside the picture: [`PHYSICS_INPUTS`], and for the
+    /// Lifting network the whole part's too.
+    pub scalars: usize,
 }
 
 impl PhysicsNet {
@@ -380,7 +383,7 @@ impl PhysicsNet {
         Ok(Self {
             encoder: Encoder::new(vb, width, shape.inputs)?,
             hidden: linear(
-                Encoder::features(width) + PHYSICS_INPUTS,
+                Encoder::features(width) + shape.scalars,
                 shape.hidden,
                 vb.pp("fc"),
             )?,
@@ -402,13 +405,14 @@ impl PhysicsNet {
     /// Multiply-adds of one forward pass for one sample.
     pub fn multiply_adds(width: usize, shape: PhysicsNetShape) -> usize {
         Encoder::multiply_adds(width, shape.inputs)
-            + (Encoder::features(width) + PHYSICS_INPUTS) * shape.hidden
+            + (Encoder::features(width) + shape.scalars) * shape.hidden
             + shape.layers.saturating_sub(1) * shape.hidden * shape.hidden
             + shape.hidden * shape.outputs
     }
 
-    /// Planes [N, inputs, 64, 64] in [0, 1] and [`Physics::inputs`]
-    /// [N, PHYSICS_INPUTS] ([`physics_at`]) to [N, outputs].
+    /// Planes [N, inputs, 64, 64] in [0, 1] and the numbers beside them
+    /// [N, scalars] (the [`Physics::inputs`] first, [`physics_at`]) to
+    /// [N, outputs].
     pub fn forward(&self, x: &Tensor, physics: &Tensor) -> candle_core::Result<Tensor> {
         let h = self.encoder.forward(x)?;
         let h = Tensor::cat(&[&h, physics], 1)?;

@@ -12,6 +12,7 @@ pub mod interval;
 pub mod mirror;
 pub mod train;
 pub mod weights;
+pub mod whole;
 
 pub use candle_core::{DType, Device, Tensor};
 pub use candle_nn::VarMap;

@@ -144,6 +144,13 @@ pub fn batch_mixed(
     crate::encoder::batch(&picked, &local, device)
 }
 
+/// Whether [`mixed`] reads sample `i` at `step` from the other picture:
+/// for inputs beside the picture that must come from the same source.
+pub fn picks_other(share: f64, seed: u64, step: u64, i: usize) -> bool {
+    let u = (sample_hash(!seed, step, i) >> 11) as f64 / (1u64 << 53) as f64;
+    u < share
+}
+
 /// The packed, mirrored samples [`batch_mixed`] reads.
 pub fn mixed(
     bytes: &[u8],
@@ -156,8 +163,11 @@ pub fn mixed(
     let per = 2 * SIDE * SIDE;
     let mut picked = Vec::with_capacity(idx.len() * per);
     for &i in idx {
-        let u = (sample_hash(!seed, step, i) >> 11) as f64 / (1u64 << 53) as f64;
-        let source = if u < share { other } else { bytes };
+        let source = if picks_other(share, seed, step, i) {
+            other
+        } else {
+            bytes
+        };
         picked.extend_from_slice(&source[i * per..(i + 1) * per]);
     }
     let local: Vec<usize> = (0..idx.len()).collect();
@@ -166,7 +176,8 @@ pub fn mixed(
 
 /// The mean over the mirror images `views` of `forward`'s rows for samples
 /// `idx` of packed U8 images, each row first mapped back to the unmirrored
-/// view by `unmirror` (what the mirror did to those outputs). The networks
+/// view by `unmirror` (what the mirror did to those outputs). `forward`
+/// is told the mirror, for inputs beside the picture that it moves. The networks
 /// learned every mirror, and each one's errors differ, so the mean is a
 /// better estimate than any one (measured on the Closing test split: IoU
 /// 0.753 with one view, 0.774 with four).
@@ -175,13 +186,13 @@ pub fn mean_over_mirrors(
     idx: &[usize],
     views: &[Mirror],
     device: &Device,
-    forward: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>,
+    forward: &dyn Fn(&Tensor, Mirror) -> candle_core::Result<Tensor>,
     unmirror: &dyn Fn(Mirror, &mut [f32]),
 ) -> candle_core::Result<Vec<Vec<f32>>> {
     let mut sum: Vec<Vec<f32>> = Vec::new();
     for &m in views {
         let x = batch_mirrored(bytes, idx, &vec![m; idx.len()], device)?;
-        let mut rows: Vec<Vec<f32>> = forward(&x)?.to_vec2()?;
+        let mut rows: Vec<Vec<f32>> = forward(&x, m)?.to_vec2()?;
         rows.iter_mut().for_each(|r| unmirror(m, r));
         if sum.is_empty() {
             sum = rows;
@@ -227,7 +238,7 @@ mod tests {
         let centred = |k: usize| k as f32 - (SIDE as f32 - 1.0) / 2.0;
         // A "network" that reads where the lit pixel is: equivariant
         // under mirrors, as the Closing network's motion should be.
-        let forward = |x: &Tensor| -> candle_core::Result<Tensor> {
+        let forward = |x: &Tensor, _: Mirror| -> candle_core::Result<Tensor> {
             let v: Vec<f32> = x.flatten_all()?.to_vec1()?;
             let k = v[..SIDE * SIDE].iter().position(|&p| p > 0.5).unwrap();
             Tensor::new(&[[centred(k % SIDE), centred(k / SIDE), 1.0]], &Device::Cpu)

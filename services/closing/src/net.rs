@@ -40,10 +40,11 @@ use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{
-    Physics, PhysicsNet, PhysicsNetShape, batch, pack, physics_at, served_pieces,
+    PHYSICS_INPUTS, Physics, PhysicsNet, PhysicsNetShape, batch, pack, physics_at, served_pieces,
 };
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS, mean_over_mirrors, mirrored, mixed};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
+use graspline_nets::whole::WholePart;
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
 
@@ -91,6 +92,7 @@ pub struct ClosingNet(PhysicsNet);
 /// `iou_true_width` 0.829 -> 0.851, for 5 % more multiply-adds; the
 /// decision stayed where it was, RESULTS.md "Session 15").
 const SHAPE: PhysicsNetShape = PhysicsNetShape {
+    scalars: PHYSICS_INPUTS,
     inputs: 2,
     hidden: 256,
     layers: 2,
@@ -748,7 +750,7 @@ impl ClosingModel {
             idx,
             &self.views,
             &self.device,
-            &|x| self.net.forward(x, &d),
+            &|x, _| self.net.forward(x, &d),
             &unmirror_motion,
         )?;
         let refined = match &self.refiner {
@@ -759,24 +761,35 @@ impl ClosingModel {
     }
 
     /// The predicted 2-channel images after closing, packed like `bytes`,
-    /// for all its images and their parts' `physics`: what the Lifting
-    /// stage sees when serving.
+    /// for all its images and their parts' `physics`, and the whole
+    /// `parts` moved by the predicted motions: what the Lifting stage
+    /// sees when serving.
     pub fn predict_after_bytes(
         &self,
         bytes: &[u8],
         physics: &[Physics],
-    ) -> Result<Vec<u8>, NetError> {
+        parts: &[WholePart],
+    ) -> Result<(Vec<u8>, Vec<WholePart>), NetError> {
         let plane = SIDE * SIDE;
         let (view, geometry) = (GripperView::default(), GripperGeometry::default());
         let idx: Vec<usize> = (0..bytes.len() / (2 * plane)).collect();
+        if parts.len() != idx.len() {
+            return Err(NetError::Input(format!(
+                "whole-part extents for {} of the {} images",
+                parts.len(),
+                idx.len()
+            )));
+        }
         let mut after = Vec::with_capacity(idx.len() * 2 * plane);
+        let mut moved = Vec::with_capacity(idx.len());
         for chunk in idx.chunks(64) {
             for (&i, o) in chunk.iter().zip(self.predict_bytes(bytes, physics, chunk)?) {
                 let object = &bytes[i * 2 * plane + plane..(i + 1) * 2 * plane];
                 after.extend(render(object, &o, &view, &geometry, VIEW_M_PER_PX));
+                moved.push(parts[i].moved(o.shift_m, o.turn_rad));
             }
         }
-        Ok(after)
+        Ok((after, moved))
     }
 }
 

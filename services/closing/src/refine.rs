@@ -28,7 +28,7 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use graspline_nets::encoder::{PhysicsNet, PhysicsNetShape, batch};
+use graspline_nets::encoder::{PHYSICS_INPUTS, PhysicsNet, PhysicsNetShape, batch};
 use graspline_nets::mirror::{Mirror, mirrored};
 use graspline_nets::train::{History, TrainConfig, fit};
 use graspline_nets::{NetError, weights};
@@ -51,6 +51,7 @@ pub struct ClosingRefiner(PhysicsNet);
 
 /// Reads before and after; gives the correction of shift x, y and turn.
 const SHAPE: PhysicsNetShape = PhysicsNetShape {
+    scalars: PHYSICS_INPUTS,
     inputs: INPUTS,
     hidden: 128,
     layers: 1,

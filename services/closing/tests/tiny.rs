@@ -399,6 +399,7 @@ fn lowered(density_kg_m3: f32, index: u16) -> graspline_proto::Candidate {
         route: Default::default(),
         attempt: 0,
         group: 1,
+        part: None,
     }
 }
 

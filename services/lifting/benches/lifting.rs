@@ -6,6 +6,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use graspline_lifting::net::{LiftingModel, LiftingNet};
 use graspline_nets::encoder::Physics;
 use graspline_nets::mirror::Mirror;
+use graspline_nets::whole::WholePart;
 use graspline_nets::{DType, Device, VarMap};
 use graspline_proto::{Material, TwoChannelImage};
 
@@ -31,10 +32,18 @@ fn bench(c: &mut Criterion) {
         .collect();
     let batch: Vec<&TwoChannelImage> = images.iter().collect();
     let aluminium = Physics::preset(Material::Aluminium);
+    let part = WholePart {
+        area_m2: 0.0015,
+        com_m: [0.002, 0.01],
+    };
     // As served (the mean over SERVED_VIEWS mirror images), then one view
     // and all four, to read the cost of each view as a ratio in one run.
     c.bench_function("lifting network, batch of 30, as served", |b| {
-        b.iter(|| model.predict(&batch, &[aluminium; 30]).unwrap())
+        b.iter(|| {
+            model
+                .predict(&batch, &[aluminium; 30], &[part; 30])
+                .unwrap()
+        })
     });
     for views in [1, 4] {
         let model = LiftingModel::from_vars(&vars, 16)
@@ -42,7 +51,13 @@ fn bench(c: &mut Criterion) {
             .with_views(Mirror::first(views));
         c.bench_function(
             &format!("lifting network, batch of 30, mean of {views} mirror images"),
-            |b| b.iter(|| model.predict(&batch, &[aluminium; 30]).unwrap()),
+            |b| {
+                b.iter(|| {
+                    model
+                        .predict(&batch, &[aluminium; 30], &[part; 30])
+                        .unwrap()
+                })
+            },
         );
     }
 }

@@ -21,6 +21,7 @@ use graspline_nets::confusion::Confusion;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::Physics;
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
+use graspline_nets::whole::WholePart;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -36,8 +37,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (after, _) = test.u8s("input")?;
     let (labels, _) = test.u8s("label")?;
     let physics = Physics::of_split(&test, &test_dir, "Lifting")?;
+    let parts = WholePart::of_split(&test, &test_dir, "part_com")?;
     let idx: Vec<usize> = (0..labels.len()).collect();
-    let p = model.predict_bytes(after, &physics, &idx)?;
+    let p = model.predict_bytes(after, &physics, &parts, &idx)?;
     if let Some(train_dir) = train_dir {
         let train = Split::open(&train_dir, "train")?;
         let (held, _) = train.u8s("label")?;

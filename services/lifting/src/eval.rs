@@ -11,6 +11,7 @@ use graspline_nets::confusion::Confusion;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{Physics, SIDE, reaches_the_edge};
 use graspline_nets::interval;
+use graspline_nets::whole::WholePart;
 use serde::Serialize;
 
 use crate::net::{LiftingModel, decide};
@@ -56,19 +57,27 @@ pub struct DensityScores {
     pub samples: u32,
 }
 
+/// The Closing network's images and whole parts after closing, from
+/// packed images before, their physics and the whole parts before.
+pub type PredictAfter<'a> =
+    &'a dyn Fn(&[u8], &[Physics], &[WholePart]) -> Result<(Vec<u8>, Vec<WholePart>), NetError>;
+
 /// Scores `model` on `dir`'s test split: on the simulator's images after
-/// closing (`input`), and on `predict_after`'s rendering of its images
-/// before (`before`: the Closing network's, as the stage is served).
+/// closing (`input`, `part_com`), and on `predict_after`'s rendering of
+/// its images and whole parts before (`before`, `part_com_before`: the
+/// Closing network's, as the stage is served).
 pub fn evaluate(
     model: &LiftingModel,
     dir: &Path,
-    predict_after: impl Fn(&[u8], &[Physics]) -> Result<Vec<u8>, NetError>,
+    predict_after: PredictAfter<'_>,
 ) -> Result<LiftingScores, NetError> {
     let split = Split::open(dir, "test")?;
     let (after, _) = split.u8s("input")?;
     let (before, _) = split.u8s("before")?;
     let (labels, _) = split.u8s("label")?;
     let physics = Physics::of_split(&split, dir, "Lifting")?;
+    let whole = WholePart::of_split(&split, dir, "part_com")?;
+    let whole_before = WholePart::of_split(&split, dir, "part_com_before")?;
     let parts = split.u64s("object_id")?;
     let (density, _) = split.f32s("density")?;
     let plane = SIDE * SIDE;
@@ -89,8 +98,9 @@ pub fn evaluate(
         }
         t
     };
-    let on_sim = tally(decide(model, after, &physics)?);
-    let on_predicted = tally(decide(model, &predict_after(before, &physics)?, &physics)?);
+    let on_sim = tally(decide(model, after, &physics, &whole)?);
+    let (predicted, predicted_whole) = predict_after(before, &physics, &whole_before)?;
+    let on_predicted = tally(decide(model, &predicted, &physics, &predicted_whole)?);
     let all = on_sim.all();
     let [whole, past] = on_sim.by_extent;
     Ok(LiftingScores {

@@ -14,12 +14,13 @@ use candle_nn::{VarBuilder, VarMap};
 pub use graspline_nets::confusion::Confusion;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{
-    Physics, PhysicsNet, PhysicsNetShape, pack, physics_at, served_pieces,
+    PHYSICS_INPUTS, Physics, PhysicsNet, PhysicsNetShape, pack, served_pieces,
 };
 use graspline_nets::mirror::{
-    Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors,
+    Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors, picks_other,
 };
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
+use graspline_nets::whole::{WHOLE_PART_INPUTS, WholePart};
 use graspline_nets::{NetError, weights};
 use graspline_proto::TwoChannelImage;
 
@@ -42,9 +43,10 @@ pub fn default_model_path() -> std::path::PathBuf {
         .join("lifting.safetensors")
 }
 
-/// The network: the image's features and the part's physics (which the
+/// The network: the image's features, the part's physics (which the
 /// camera cannot see: the weight the grip must hold and the tip friction
-/// it holds with) into a logit and the predicted margin.
+/// it holds with) and the whole part's extent (which the view may cut:
+/// [`WholePart`]) into a logit and the predicted margin.
 #[derive(Debug)]
 pub struct LiftingNet(PhysicsNet);
 
@@ -55,7 +57,43 @@ const SHAPE: PhysicsNetShape = PhysicsNetShape {
     hidden: 64,
     layers: 1,
     outputs: 2,
+    scalars: SCALARS,
 };
+
+/// Numbers beside the picture: the physics, then the whole part.
+const SCALARS: usize = PHYSICS_INPUTS + WHOLE_PART_INPUTS;
+
+/// The numbers beside samples `idx`'s pictures, each seen in its mirror,
+/// as the network's [N, SCALARS] input.
+fn scalars_at(
+    physics: &[Physics],
+    parts: &[WholePart],
+    idx: &[usize],
+    mirrors: &[Mirror],
+    device: &Device,
+) -> candle_core::Result<Tensor> {
+    let d: Vec<f32> = idx
+        .iter()
+        .zip(mirrors)
+        .flat_map(|(&i, &m)| {
+            let p = &physics[i];
+            p.inputs().into_iter().chain(parts[i].inputs(p, m))
+        })
+        .collect();
+    Tensor::from_vec(d, (idx.len(), SCALARS), device)
+}
+
+/// Refuses physics or parts lists that do not cover all `images`.
+fn check_scalars(physics: &[Physics], parts: &[WholePart], images: usize) -> Result<(), NetError> {
+    if physics.len() != images || parts.len() != images {
+        return Err(NetError::Input(format!(
+            "physics for {} and whole-part extents for {} of the {images} images",
+            physics.len(),
+            parts.len()
+        )));
+    }
+    Ok(())
+}
 
 impl LiftingNet {
     /// Builds (or loads) the network of `width` first-layer channels.
@@ -74,8 +112,9 @@ impl LiftingNet {
         PhysicsNet::multiply_adds(width, SHAPE)
     }
 
-    /// Images [N, 2, 64, 64] in [0, 1] and physics [N, PHYSICS_INPUTS] ([`physics_at`])
-    /// to [N, 2]: the held logit, then the predicted margin.
+    /// Images [N, 2, 64, 64] in [0, 1] and the numbers beside them
+    /// [N, SCALARS] (physics, then the whole part) to [N, 2]: the held
+    /// logit, then the predicted margin.
     pub fn forward(&self, x: &Tensor, physics: &Tensor) -> candle_core::Result<Tensor> {
         self.0.forward(x, physics)
     }
@@ -91,14 +130,17 @@ fn margin_target(utilisation: f32) -> f32 {
 }
 
 /// The Closing network's predicted images after closing for the training
-/// split (packed like its `input`), drawn instead of the simulator's for
-/// `share` of the samples in each training step: when serving, the
-/// Lifting network sees predictions, whose errors it should have met.
-/// Validation keeps the simulator's images.
+/// split (packed like its `input`), and the whole part moved by its
+/// predicted motion, drawn instead of the simulator's for `share` of the
+/// samples in each training step: when serving, the Lifting network sees
+/// predictions, whose errors it should have met. Validation keeps the
+/// simulator's.
 #[derive(Debug, Clone, Copy)]
 pub struct PredictedMix<'a> {
     /// The predicted images, one per training sample.
     pub images: &'a [u8],
+    /// The whole part after the predicted motion, one per training sample.
+    pub parts: &'a [WholePart],
     /// Share of training draws that take the predicted image, in [0, 1].
     pub share: f64,
 }
@@ -124,16 +166,21 @@ pub fn train(
     }
     let (labels, _) = split.u8s("label")?;
     let physics = Physics::of_split(&split, dir, "Lifting")?;
+    let parts = WholePart::of_split(&split, dir, "part_com")?;
     let (utilisation, _) = split.f32s("utilisation")?;
     let groups = split.u64s("object_id")?;
     if let Some(m) = mix
-        && (m.images.len() != inputs.len() || !(0.0..=1.0).contains(&m.share))
+        && (m.images.len() != inputs.len()
+            || m.parts.len() != parts.len()
+            || !(0.0..=1.0).contains(&m.share))
     {
         return Err(NetError::Input(format!(
-            "{}: {} predicted image bytes for {} input bytes, share {} (want equal sizes, share in [0, 1])",
+            "{}: {} predicted image bytes and {} parts for {} input bytes and {} samples, share {} (want equal sizes, share in [0, 1])",
             dir.display(),
             m.images.len(),
+            m.parts.len(),
             inputs.len(),
+            parts.len(),
             m.share
         )));
     }
@@ -145,12 +192,22 @@ pub fn train(
         None => weights::seeded_init(&vars, config.seed)?,
     }
     let loss = |idx: &[usize], step: Option<u64>| -> Result<Tensor, NetError> {
-        let d = physics_at(&physics, idx, physics.len(), &device)?;
         // The label is mirror-invariant; validation sees the samples as drawn.
         let mirrors: Vec<Mirror> = idx
             .iter()
             .map(|&i| step.map_or_else(Mirror::default, |s| Mirror::draw(config.seed, s, i)))
             .collect();
+        // Each sample's whole part from the source its picture came from.
+        let drawn: Vec<WholePart> = idx
+            .iter()
+            .map(|&i| match (mix, step) {
+                (Some(m), Some(s)) if picks_other(m.share, config.seed, s, i) => m.parts[i],
+                _ => parts[i],
+            })
+            .collect();
+        let local: Vec<usize> = (0..idx.len()).collect();
+        let at: Vec<Physics> = idx.iter().map(|&i| physics[i]).collect();
+        let d = scalars_at(&at, &drawn, &local, &mirrors, &device)?;
         let x = match (mix, step) {
             (Some(m), Some(s)) => batch_mixed(
                 inputs,
@@ -227,30 +284,33 @@ impl LiftingModel {
         &self.views
     }
 
-    /// Probability that the part stays, per image and part physics (one
-    /// batch).
+    /// Probability that the part stays, per image, part physics and whole
+    /// part after closing (one batch).
     pub fn predict(
         &self,
         batch: &[&TwoChannelImage],
         physics: &[Physics],
+        parts: &[WholePart],
     ) -> Result<Vec<f32>, NetError> {
         let bytes = pack(batch, "Lifting")?;
         let idx: Vec<usize> = (0..batch.len()).collect();
-        self.predict_bytes(&bytes, physics, &idx)
+        self.predict_bytes(&bytes, physics, parts, &idx)
     }
 
     /// Probabilities for samples `idx` of packed U8 images with per-sample
-    /// `physics` (indexed like the images), computed a few samples at a
-    /// time ([`served_pieces`]).
+    /// `physics` and whole `parts` (indexed like the images), computed a
+    /// few samples at a time ([`served_pieces`]).
     pub fn predict_bytes(
         &self,
         bytes: &[u8],
         physics: &[Physics],
+        parts: &[WholePart],
         idx: &[usize],
     ) -> Result<Vec<f32>, NetError> {
+        check_scalars(physics, parts, bytes.len() / (2 * SIDE * SIDE))?;
         let mut p = Vec::with_capacity(idx.len());
         for piece in served_pieces(idx) {
-            p.extend(self.predict_piece(bytes, physics, piece)?);
+            p.extend(self.predict_piece(bytes, physics, parts, piece)?);
         }
         Ok(p)
     }
@@ -259,17 +319,20 @@ impl LiftingModel {
         &self,
         bytes: &[u8],
         physics: &[Physics],
+        parts: &[WholePart],
         idx: &[usize],
     ) -> Result<Vec<f32>, NetError> {
-        let images = bytes.len() / (2 * SIDE * SIDE);
-        let d = physics_at(physics, idx, images, &self.device)?;
-        // Staying is the same in every mirror: the logit needs no mapping back.
+        // Staying is the same in every mirror: the logit needs no mapping
+        // back, but the centre of mass beside the picture moves with it.
         let out = mean_over_mirrors(
             bytes,
             idx,
             &self.views,
             &self.device,
-            &|x| self.net.forward(x, &d),
+            &|x, m| {
+                let d = scalars_at(physics, parts, idx, &vec![m; idx.len()], &self.device)?;
+                self.net.forward(x, &d)
+            },
             &|_, _| {},
         )?;
         Ok(out.iter().map(|o| 1.0 / (1.0 + (-o[0]).exp())).collect())
@@ -277,18 +340,19 @@ impl LiftingModel {
 }
 
 /// Held or not (probability 0.5 or more) for each of packed images
-/// `bytes` (N x 2 x 64 x 64) of parts of `physics`.
+/// `bytes` (N x 2 x 64 x 64) of parts of `physics` and whole `parts`.
 pub fn decide(
     model: &LiftingModel,
     bytes: &[u8],
     physics: &[Physics],
+    parts: &[WholePart],
 ) -> Result<Vec<bool>, NetError> {
     let idx: Vec<usize> = (0..bytes.len() / (2 * SIDE * SIDE)).collect();
     let mut said = Vec::with_capacity(idx.len());
     for chunk in idx.chunks(64) {
         said.extend(
             model
-                .predict_bytes(bytes, physics, chunk)?
+                .predict_bytes(bytes, physics, parts, chunk)?
                 .into_iter()
                 .map(|p| p >= 0.5),
         );
@@ -297,15 +361,16 @@ pub fn decide(
 }
 
 /// The confusion of held / slipped of `model` on packed images `bytes`
-/// of parts of `physics` against `labels`.
+/// of parts of `physics` and whole `parts` against `labels`.
 pub fn confusion(
     model: &LiftingModel,
     bytes: &[u8],
     physics: &[Physics],
+    parts: &[WholePart],
     labels: &[u8],
 ) -> Result<Confusion, NetError> {
     let mut c = Confusion::default();
-    for (&label, said) in labels.iter().zip(decide(model, bytes, physics)?) {
+    for (&label, said) in labels.iter().zip(decide(model, bytes, physics, parts)?) {
         c.add(label == 1, said);
     }
     Ok(c)

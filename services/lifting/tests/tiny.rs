@@ -6,6 +6,7 @@ use graspline_lifting::net::{LiftingModel, PredictedMix, confusion, train};
 use graspline_nets::data::Split;
 use graspline_nets::encoder::Physics;
 use graspline_nets::train::TrainConfig;
+use graspline_nets::whole::WholePart;
 use graspline_proto::{Material, TwoChannelImage};
 use graspline_sim::dataset::{DatasetKind, DatasetSpec, write_dataset};
 use tempfile::TempDir;
@@ -47,8 +48,10 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
     // Predicted images are refused unless there is one per sample...
     let train_split = Split::open(data.path(), "train").unwrap();
     let (inputs, _) = train_split.u8s("input").unwrap();
+    let parts = WholePart::of_split(&train_split, data.path(), "part_com").unwrap();
     let short = PredictedMix {
         images: &inputs[..inputs.len() / 2],
+        parts: &parts,
         share: 0.5,
     };
     let Err(err) = train(data.path(), 4, &config, Some(short), None, &|_, _, _| {}) else {
@@ -59,6 +62,7 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
     // stand in for a Closing network's, whose weights this test lacks).
     let mix = PredictedMix {
         images: inputs,
+        parts: &parts,
         share: 0.5,
     };
     let (vars, _) = train(data.path(), 4, &config, Some(mix), None, &|_, _, _| {}).unwrap();
@@ -67,14 +71,18 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
     let (images, _) = test.u8s("input").unwrap();
     let (labels, _) = test.u8s("label").unwrap();
     let physics = Physics::of_split(&test, data.path(), "Lifting").unwrap();
-    let c = confusion(&model, images, &physics, labels).unwrap();
+    let whole = WholePart::of_split(&test, data.path(), "part_com").unwrap();
+    let c = confusion(&model, images, &physics, &whole, labels).unwrap();
     assert_eq!(c.tp + c.fp + c.fn_ + c.tn, 100);
     assert!(c.mcc() > 0.2, "{c:?} mcc {}", c.mcc());
     // The eval scores the same decisions, and splits them up whole: the
     // simulator's images after closing standing in for predicted ones
     // score the same.
     let after = images.to_vec();
-    let scores = evaluate(&model, data.path(), |_, _| Ok(after.clone())).unwrap();
+    let scores = evaluate(&model, data.path(), &|_, _, _| {
+        Ok((after.clone(), whole.clone()))
+    })
+    .unwrap();
     assert_eq!(scores.on_sim, c);
     assert_eq!(scores.predicted, c);
     assert_eq!(scores.mcc_interval, scores.mcc_on_predicted_interval);
@@ -87,9 +95,9 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
     // A batch is served a few samples at a time; each sample's
     // probability is what it would be alone.
     let idx: Vec<usize> = (0..13).collect();
-    let together = model.predict_bytes(images, &physics, &idx).unwrap();
+    let together = model.predict_bytes(images, &physics, &whole, &idx).unwrap();
     for (&i, p) in idx.iter().zip(&together) {
-        let alone = model.predict_bytes(images, &physics, &[i]).unwrap()[0];
+        let alone = model.predict_bytes(images, &physics, &whole, &[i]).unwrap()[0];
         assert!(
             (p - alone).abs() < 1e-5,
             "sample {i}: {p} in a batch of 13, {alone} alone"
@@ -113,19 +121,57 @@ fn missing_weights_and_wrong_inputs_are_refused_by_name() {
         "{wrong}"
     );
     let model = LiftingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
+    let part = WholePart {
+        area_m2: 0.002,
+        com_m: [0.0, 0.01],
+    };
     let err = model
         .predict(
             &[&TwoChannelImage::new(48, 64).unwrap()],
             &[Physics::preset(Material::Steel)],
+            &[part],
         )
         .unwrap_err();
     assert!(err.to_string().contains("48 x 64"), "{err}");
     let image = TwoChannelImage::new(64, 64).unwrap();
+    let steel = Physics::preset(Material::Steel);
     let err = model
-        .predict(&[&image, &image], &[Physics::preset(Material::Steel)])
+        .predict(&[&image, &image], &[steel], &[part, part])
         .unwrap_err();
     assert!(
-        err.to_string().contains("physics for 1 of the 2 images"),
+        err.to_string()
+            .contains("physics for 1 and whole-part extents for 2 of the 2 images"),
+        "{err}"
+    );
+    let err = model
+        .predict(&[&image, &image], &[steel, steel], &[part])
+        .unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("whole-part extents for 1 of the 2"),
+        "{err}"
+    );
+    // A set made before the whole part was written says how to remake it.
+    let old = dir("old-set");
+    let mut spec = DatasetSpec::new(DatasetKind::Lifting, 5);
+    (spec.n_train, spec.n_test) = (0, 4);
+    write_dataset(&spec, old.path(), &|_| {}).unwrap();
+    let shard = old.path().join("test-00000.safetensors");
+    let bytes = std::fs::read(&shard).unwrap();
+    let kept = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let views: Vec<_> = kept
+        .tensors()
+        .into_iter()
+        .filter(|(name, _)| name != "part_area")
+        .collect();
+    std::fs::write(&shard, safetensors::serialize(views, None).unwrap()).unwrap();
+    let test = Split::open(old.path(), "test").unwrap();
+    let err = WholePart::of_split(&test, old.path(), "part_com").unwrap_err();
+    assert!(
+        err.to_string().contains("no \"part_area\"")
+            && err
+                .to_string()
+                .contains("graspline sim dataset --kind lifting"),
         "{err}"
     );
 }
@@ -162,6 +208,10 @@ fn a_candidate_whose_density_or_scale_the_network_cannot_read_is_refused_by_name
         route: Default::default(),
         attempt: 0,
         group: 1,
+        part: Some(graspline_proto::PartExtent {
+            area_m2: 0.002,
+            com_px: [60.0, 63.5],
+        }),
     };
     // Seen from 1 mm/px, the view shows half the world the network knows.
     let finer = Candidate {

@@ -30,6 +30,7 @@ fn candidate(patch: Option<BinaryMask>, m_per_px: f32) -> Candidate {
         route: Default::default(),
         attempt: 0,
         group: 1,
+        part: None,
     }
 }
 

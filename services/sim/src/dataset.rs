@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 
 use graspline_camera::{CeilingCamera, GripperView};
 use graspline_geometry::math::{Isometry, Point, Real, Vector, unit};
-use graspline_proto::{BinaryMask, CandidateId, Material, ObjectId, PhysicalParams};
+use graspline_proto::{BinaryMask, CandidateId, Material, ObjectId, PartExtent, PhysicalParams};
 use nalgebra::Rotation2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -532,6 +532,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize, physics_at: usize) 
             route: Default::default(),
             attempt: 0,
             group: 1,
+            part: None,
         };
         let (positive, floats) = match w.truth.lowering(&candidate) {
             Verdict::Pass(c) => {
@@ -638,6 +639,13 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize, physics_at: usize) 
                 return None;
             }
             let l = lifting::lift(&part, &r, &gripper, &spec.sim);
+            // The whole part as serving's source measures it, on the
+            // ceiling mask, in the gripper frame before and after closing.
+            let extent = PartExtent::of_mask(&w.masks[k], m_per_px)?;
+            let com = Point::from(extent.com_m(m_per_px));
+            let to_gripper = grasp.pose().frame().inverse();
+            let com_before = to_gripper * com;
+            let com_after = to_gripper * (r.object_motion(&grasp) * com);
             Some(Sample {
                 positive: l.holds,
                 object_id,
@@ -653,6 +661,13 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize, physics_at: usize) 
                 floats: [l.utilisation]
                     .into_iter()
                     .chain(physics_floats(&physics))
+                    .chain([
+                        extent.area_m2,
+                        com_before.x,
+                        com_before.y,
+                        com_after.x,
+                        com_after.y,
+                    ])
                     .collect(),
                 again: None,
             })
@@ -722,6 +737,12 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
             t("mu_tip", "F32", vec![]),
             t("mu_table", "F32", vec![]),
             t("grip_force", "F32", vec![]),
+            // The whole part, from the ceiling mask (what the view may
+            // cut): area, m^2, and centre of mass in the gripper frame, m,
+            // before and after closing.
+            t("part_area", "F32", vec![]),
+            t("part_com_before", "F32", vec![2]),
+            t("part_com", "F32", vec![2]),
             t("object_id", "U64", vec![]),
         ],
     }

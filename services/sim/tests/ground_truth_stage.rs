@@ -55,6 +55,7 @@ fn candidate_at_centre(id: u64) -> Candidate {
         route: Default::default(),
         attempt: 0,
         group: 1,
+        part: None,
     }
 }
 
