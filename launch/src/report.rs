@@ -191,8 +191,8 @@ pub fn print_report(r: &Report, json: bool) -> anyhow::Result<()> {
     );
     if r.candidates < r.candidates_made {
         println!(
-            "{} of the {} candidates the source made were sent unrecorded (the recorder lagged; \
-             their terminal records are all kept)",
+            "{} of the {} candidates the source made were sent unrecorded (the recorder was not \
+             listening then; their terminal records are all kept)",
             r.candidates_made - r.candidates,
             r.candidates_made
         );

@@ -71,7 +71,7 @@ impl Role {
             Stage::Lowering => Some(Role::Lowering),
             Stage::Closing => Some(Role::Closing),
             Stage::Lifting => Some(Role::Lifting),
-            Stage::Source => None,
+            Stage::Source | Stage::Recorder => None,
         }
     }
 
@@ -111,6 +111,11 @@ pub struct StageArgs {
     /// restarted source then loses nothing in flight).
     #[arg(long)]
     pub journal: Option<PathBuf>,
+    /// Source: send nothing while no recorder beats (a recorded run: the
+    /// bus keeps no history, so what is sent before the recorder
+    /// subscribed is not recorded).
+    #[arg(long)]
+    pub await_recorder: bool,
     /// Recorder: a restart within a run (write the next segment and ask
     /// the source for the records missed meanwhile).
     #[arg(long)]
@@ -381,6 +386,10 @@ pub fn run(args: &StageArgs) -> anyhow::Result<()> {
             let options = SourceOptions {
                 exit_when_done: args.exit_when_done,
                 journal: args.journal.clone(),
+                ledger: graspline_pipeline::ledger::LedgerConfig {
+                    await_recorder: args.await_recorder,
+                    ..Default::default()
+                },
                 ..SourceOptions::default()
             };
             let report = run_source(
@@ -395,8 +404,9 @@ pub fn run(args: &StageArgs) -> anyhow::Result<()> {
         }
         Role::Recorder => {
             let bus = Bus::open(&config, &node).context("joining the bus")?;
-            let report = graspline_recorder::record(&bus, &args.out, &stop, args.resume)
-                .with_context(|| format!("recording to {}", args.out.display()))?;
+            let report =
+                graspline_recorder::record(&bus, &args.out, &stop, args.resume, args.member)
+                    .with_context(|| format!("recording to {}", args.out.display()))?;
             tracing::info!(?report, "recorder done");
             Ok(())
         }

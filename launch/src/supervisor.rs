@@ -224,6 +224,9 @@ impl Supervisor {
                     .args(["--seed", &self.launch.source.seed.to_string()])
                     .arg("--journal")
                     .arg(self.journal());
+                if self.launch.recorder.is_some() {
+                    cmd.arg("--await-recorder");
+                }
             }
             Role::Recorder => {
                 let out = self
@@ -429,7 +432,8 @@ impl Supervisor {
                 stage,
                 implementation,
             } => {
-                let role = Role::of_stage(*stage).context("the source cannot be swapped")?;
+                let role = Role::of_stage(*stage)
+                    .with_context(|| format!("the {} cannot be swapped", stage.as_str()))?;
                 if !role.implementations().contains(&implementation.as_str()) {
                     anyhow::bail!(
                         "{} has no implementation {implementation:?}: use one of {:?}",
@@ -441,7 +445,8 @@ impl Supervisor {
                 (*stage, implementation.clone(), n)
             }
             ControlRequest::Scale { stage, instances } => {
-                let role = Role::of_stage(*stage).context("the source cannot be scaled")?;
+                let role = Role::of_stage(*stage)
+                    .with_context(|| format!("the {} cannot be scaled", stage.as_str()))?;
                 anyhow::ensure!(*instances > 0, "at least one instance");
                 let current = self.members_of(*stage);
                 let implementation = self

@@ -242,7 +242,10 @@ fn serving_pid(bus: &Bus, stage: Stage, not: &[u32]) -> u32 {
 fn assert_one_terminal_each(report: &graspline_recorder::report::Report, objects: usize) {
     assert_eq!(report.objects_done, objects, "{report:?}");
     assert!(report.candidates_made > objects, "{report:?}");
-    assert!(report.candidates <= report.candidates_made, "{report:?}");
+    // The source sends nothing before the recorder beats, so every
+    // object's picture and every sending is recorded too.
+    assert_eq!(report.objects, objects, "{report:?}");
+    assert_eq!(report.candidates, report.candidates_made, "{report:?}");
     assert_eq!(report.terminal, report.candidates_made, "{report:?}");
     assert_eq!(report.terminal_unique, report.candidates_made, "{report:?}");
     assert_eq!(report.missing, 0, "{report:?}");

@@ -18,7 +18,8 @@ use serde::{Serialize, de::DeserializeOwned};
 /// - 1: first version.
 /// - 2: candidates carry their route and attempt; control messages.
 /// - 3: physics carry the grip force.
-/// - 4: candidates carry the whole part's extent.
+/// - 4: candidates carry the whole part's extent; the recorder beats as
+///   a member (`Stage::Recorder`).
 pub const WIRE_VERSION: u8 = 4;
 
 const MAGIC: [u8; 2] = *b"GL";

@@ -31,6 +31,9 @@ pub enum Stage {
     Closing,
     /// Step 3: does the object stay between the tips when lifted?
     Lifting,
+    /// The recorder: decides nothing; beats so that a source that must
+    /// not send before it records can tell it is there.
+    Recorder,
 }
 
 impl Stage {
@@ -38,6 +41,7 @@ impl Stage {
     pub fn as_str(self) -> &'static str {
         match self {
             Stage::Source => "source",
+            Stage::Recorder => "recorder",
             Stage::Lowering => "lowering",
             Stage::Closing => "closing",
             Stage::Lifting => "lifting",
@@ -282,7 +286,7 @@ impl Route {
     /// The member addressed at `stage` (`None` for the source).
     pub fn member(&self, stage: Stage) -> Option<u32> {
         match stage {
-            Stage::Source => None,
+            Stage::Source | Stage::Recorder => None,
             Stage::Lowering => Some(self.lowering),
             Stage::Closing => Some(self.closing),
             Stage::Lifting => Some(self.lifting),

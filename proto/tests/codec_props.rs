@@ -18,7 +18,8 @@ fn stage() -> impl Strategy<Value = Stage> {
         Just(Stage::Source),
         Just(Stage::Lowering),
         Just(Stage::Closing),
-        Just(Stage::Lifting)
+        Just(Stage::Lifting),
+        Just(Stage::Recorder)
     ]
 }
 

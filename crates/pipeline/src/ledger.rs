@@ -36,6 +36,11 @@ pub struct LedgerConfig {
     /// that decided nothing for as long (alive but stuck), is sent again
     /// (default 10 s).
     pub replay_after: Duration,
+    /// Send nothing while no recorder beats (default false): a run that
+    /// records must not send objects before the recorder subscribed, or
+    /// their pictures and sendings reach nobody (the bus keeps no
+    /// history; only the terminal records can be resent).
+    pub await_recorder: bool,
 }
 
 impl Default for LedgerConfig {
@@ -44,6 +49,7 @@ impl Default for LedgerConfig {
             window: 240,
             member_timeout: Duration::from_secs(1),
             replay_after: Duration::from_secs(10),
+            await_recorder: false,
         }
     }
 }
@@ -174,11 +180,17 @@ impl Ledger {
     }
 
     /// Whether an object of `n` candidates may be sent now: a serving
-    /// member for every stage and room in the window (an object larger
-    /// than the window is sent alone).
+    /// member for every stage (and the recorder, when awaited) and room in
+    /// the window (an object larger than the window is sent alone).
     pub fn can_admit(&self, n: usize) -> bool {
         let room = self.tracks.is_empty() || self.tracks.len() + n <= self.config.window;
-        room && STAGES.iter().all(|&s| self.serving(s).next().is_some())
+        room && self.recorded() && STAGES.iter().all(|&s| self.serving(s).next().is_some())
+    }
+
+    /// Whether what is sent now is recorded, as far as the ledger was told
+    /// to care ([`LedgerConfig::await_recorder`]).
+    fn recorded(&self) -> bool {
+        !self.config.await_recorder || self.serving(Stage::Recorder).next().is_some()
     }
 
     fn serving(&self, stage: Stage) -> impl Iterator<Item = u32> + '_ {
@@ -220,8 +232,8 @@ impl Ledger {
 
     /// Takes an object and its candidates into the ledger and addresses
     /// them. `None` (and nothing taken) without a serving member for
-    /// every stage. An object without candidates is done at once: the
-    /// returned summary says so.
+    /// every stage, or without the recorder it awaits. An object without
+    /// candidates is done at once: the returned summary says so.
     pub fn admit(
         &mut self,
         object: ObjectImage,
@@ -230,6 +242,9 @@ impl Ledger {
     ) -> Option<(Send, Option<ObjectDone>)> {
         // One route per object: its candidates travel and are decided
         // together (a batch per stage); objects spread over the members.
+        if !self.recorded() {
+            return None;
+        }
         let mut loads = self.loads();
         let route = self.route(&mut loads)?;
         let group = candidates.len() as u16;
@@ -610,6 +625,37 @@ mod tests {
         assert!(ledger.can_admit(3));
         assert!(ledger.admit(o, cs, now).is_some());
         assert_eq!(ledger.in_flight(), 3);
+    }
+
+    #[test]
+    fn a_recorded_run_sends_nothing_until_the_recorder_beats() {
+        let now = Instant::now();
+        let mut ledger = Ledger::new(LedgerConfig {
+            await_recorder: true,
+            ..LedgerConfig::default()
+        });
+        all_serving(&mut ledger, &[1], now);
+        assert!(
+            !ledger.can_admit(3),
+            "every stage serves, the recorder is not there"
+        );
+        let (o, cs) = object(1, 3);
+        assert!(ledger.admit(o.clone(), cs.clone(), now).is_none());
+        ledger.hear_member(&beat(Stage::Recorder, 9, MemberState::Serving), now);
+        assert!(ledger.can_admit(3));
+        // A recorder that falls silent holds back new objects again; the
+        // recorder is never addressed work.
+        let later = now + Duration::from_secs(5);
+        all_serving(&mut ledger, &[1], later);
+        ledger.tick(later);
+        assert!(!ledger.can_admit(3));
+        ledger.hear_member(&beat(Stage::Recorder, 9, MemberState::Serving), later);
+        let (send, _) = ledger.admit(o, cs, later).unwrap();
+        assert!(
+            send.candidates
+                .iter()
+                .all(|c| c.route.member(Stage::Recorder).is_none())
+        );
     }
 
     #[test]

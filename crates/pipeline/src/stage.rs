@@ -201,7 +201,7 @@ fn decide_and_publish(
 /// The topic a stage reads.
 pub fn input_topic(stage: Stage) -> Option<graspline_proto::Topic<Candidate>> {
     match stage {
-        Stage::Source => None,
+        Stage::Source | Stage::Recorder => None,
         Stage::Lowering => Some(topics::LOWERING_IN),
         Stage::Closing => Some(topics::CLOSING_IN),
         Stage::Lifting => Some(topics::LIFTING_IN),
@@ -212,7 +212,7 @@ fn output_topic(stage: Stage) -> Option<graspline_proto::Topic<Candidate>> {
     match stage {
         Stage::Lowering => Some(topics::CLOSING_IN),
         Stage::Closing => Some(topics::LIFTING_IN),
-        Stage::Source | Stage::Lifting => None,
+        Stage::Source | Stage::Lifting | Stage::Recorder => None,
     }
 }
 

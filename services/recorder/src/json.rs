@@ -116,7 +116,7 @@ pub fn outcome_colour(stage: Option<Stage>) -> [f64; 4] {
         Some(Stage::Lowering) => [0.9, 0.2, 0.2, 1.0],
         Some(Stage::Closing) => [1.0, 0.6, 0.0, 1.0],
         Some(Stage::Lifting) => [0.2, 0.4, 1.0, 1.0],
-        Some(Stage::Source) => [0.5, 0.5, 0.5, 1.0],
+        Some(Stage::Source | Stage::Recorder) => [0.5, 0.5, 0.5, 1.0],
     }
 }
 

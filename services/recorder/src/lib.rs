@@ -20,13 +20,13 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use graspline_bus::{Bus, BusError};
 use graspline_pipeline::StopFlag;
-use graspline_proto::{CandidateId, ObjectImage, Outcome, Stage, topics};
+use graspline_proto::{CandidateId, MemberBeat, MemberState, ObjectImage, Outcome, Stage, topics};
 
 pub use json::{message_json, schema_json};
 
@@ -66,6 +66,16 @@ pub struct RecordReport {
 /// How long after the stop a recorder still takes newly heard messages
 /// (those heard before it are all written).
 const STOP_GRACE: Duration = Duration::from_secs(2);
+
+/// Whether `bytes` are this recorder's own heartbeat.
+fn is_own_beat(bytes: &[u8], member: u32) -> bool {
+    graspline_proto::codec::decode::<MemberBeat>(bytes).is_ok_and(|b| {
+        b.stage == Stage::Recorder && b.member == member && b.pid == std::process::id()
+    })
+}
+
+/// How often the recorder beats (as the stages do).
+const BEAT_EVERY: Duration = Duration::from_millis(100);
 
 /// How often a chunk is closed and flushed.
 const FLUSH_EVERY: Duration = Duration::from_millis(250);
@@ -111,11 +121,15 @@ struct Pending {
 /// run (`resume` false) replaces `path` and its `-N` siblings; a restarted
 /// recorder (`resume`) writes the next free sibling and asks the source to
 /// resend every terminal record after the last one the earlier files hold.
+/// Once subscribed to every topic it beats as `member` of
+/// [`Stage::Recorder`] every 100 ms, so that a source told to await it
+/// sends nothing it would miss.
 pub fn record(
     bus: &Bus,
     path: &Path,
     stop: &StopFlag,
     resume: bool,
+    member: u32,
 ) -> Result<RecordReport, RecordError> {
     let after_seq = if resume {
         report::segments(path)
@@ -195,12 +209,20 @@ pub fn record(
     for (i, (suffix, _)) in topics::ALL.iter().enumerate() {
         let mut sub = bus.raw_subscriber(&format!("{}/{suffix}", bus.config().root))?;
         let (tx, quit) = (tx.clone(), Arc::clone(&quit));
+        let members = *suffix == topics::MEMBERS.suffix();
         pumps.push(std::thread::spawn(move || -> Result<(), BusError> {
             while !quit.load(Ordering::Relaxed) {
                 let deadline = Some(Instant::now() + Duration::from_millis(50));
-                if let Some(bytes) = sub.recv_with(deadline, <[u8]>::to_vec)?
-                    && tx.send((i, now_ns(), bytes)).is_err()
-                {
+                let Some(bytes) = sub.recv_with(deadline, <[u8]>::to_vec)? else {
+                    continue;
+                };
+                // Its own heartbeat is not the run's: neither written nor
+                // heard (heard, it would hold every stop for the grace
+                // period after it).
+                if members && is_own_beat(&bytes, member) {
+                    continue;
+                }
+                if tx.send((i, now_ns(), bytes)).is_err() {
                     break;
                 }
             }
@@ -208,6 +230,29 @@ pub fn record(
         }));
     }
     drop(tx);
+    // Subscribed to every topic: from now on nothing published is missed,
+    // and a source awaiting the recorder may start (`LedgerConfig::
+    // await_recorder`).
+    let written = Arc::new(AtomicU64::new(0));
+    let beats = {
+        let beats = bus.publisher(topics::MEMBERS)?;
+        let (quit, written) = (Arc::clone(&quit), Arc::clone(&written));
+        std::thread::spawn(move || -> Result<(), BusError> {
+            while !quit.load(Ordering::Relaxed) {
+                beats.publish(&MemberBeat {
+                    stage: Stage::Recorder,
+                    member,
+                    implementation: "mcap".into(),
+                    state: MemberState::Serving,
+                    pid: std::process::id(),
+                    processed: written.load(Ordering::Relaxed),
+                    rejected: 0,
+                })?;
+                std::thread::sleep(BEAT_EVERY);
+            }
+            Ok(())
+        })
+    };
     // Kept for the whole recording: an iceoryx2 sample whose publisher is
     // gone before the subscriber reads it is lost.
     let _ask = if resume {
@@ -284,6 +329,7 @@ pub fn record(
                 let data = serde_json::to_vec(&value).expect("JSON values serialise");
                 write(channels.ids[suffix], &data).map_err(mc)?;
                 report.messages += 1;
+                written.store(report.messages, Ordering::Relaxed);
                 // The Foxglove views.
                 if suffix == topics::OBJECTS.suffix() || suffix == topics::REQUESTS.suffix() {
                     if let Ok(o) = graspline_proto::codec::decode::<ObjectImage>(&bytes) {
@@ -350,6 +396,10 @@ pub fn record(
     quit.store(true, Ordering::Relaxed);
     for p in pumps {
         let _ = p.join();
+    }
+    if let Ok(Err(e)) = beats.join() {
+        // The recording is whole; only a source awaiting it would notice.
+        tracing::warn!("the recorder's heartbeat stopped: {e}");
     }
     Ok(report)
 }

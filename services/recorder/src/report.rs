@@ -90,9 +90,9 @@ pub struct Report {
     /// Distinct candidates sent to Lowering, as recorded.
     pub candidates: usize,
     /// Candidates the source made, by its objects' done records. The
-    /// recorder keeps every terminal record (a gap is resent), but it can
-    /// miss others while it lags behind a loaded machine: where this is
-    /// more than `candidates`, the difference was sent unrecorded.
+    /// recorder keeps every terminal record (a gap is resent), but misses
+    /// the other messages sent while it was down: where this is more than
+    /// `candidates`, the difference was sent unrecorded.
     pub candidates_made: usize,
     /// Terminal records.
     pub terminal: usize,

@@ -60,7 +60,7 @@ fn start(
     let (config, path, stop) = (config.clone(), path.to_owned(), stop.clone());
     std::thread::spawn(move || {
         let bus = Bus::open(&config, "recorder").unwrap();
-        record(&bus, &path, &stop, false)
+        record(&bus, &path, &stop, false, 1)
     })
 }
 
