@@ -430,3 +430,75 @@ fn a_set_balanced_per_physics_pairs_one_grasp_each_way_under_one_draw() {
     };
     assert_eq!(strip(written), strip(write(2)));
 }
+
+#[test]
+fn a_lifting_sets_whole_part_lies_where_the_images_show_the_part() {
+    let dir = temp_dir("whole");
+    let mut spec = small(DatasetKind::Lifting, 2);
+    (spec.n_train, spec.n_test, spec.shard_size) = (0, 80, 80);
+    write_dataset(&spec, dir.path(), &|_| {}).unwrap();
+    let bytes = std::fs::read(dir.path().join("test-00000.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let floats = |name: &str| -> Vec<f32> {
+        st.tensor(name)
+            .unwrap()
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+            .collect()
+    };
+    let (area, before, after) = (
+        floats("part_area"),
+        floats("part_com_before"),
+        floats("part_com"),
+    );
+    let side = 64;
+    let fov = graspline_camera::GripperView::default().fov_m(0.002);
+    let step = fov / side as f32;
+    // The object plane's area and centroid in the gripper frame, m (None
+    // for a part the view cuts).
+    let seen = |plane: &[u8]| -> Option<(f32, [f32; 2])> {
+        let edge = (0..side).any(|k| {
+            [(k, 0), (k, side - 1), (0, k), (side - 1, k)]
+                .iter()
+                .any(|&(x, y)| plane[y * side + x] > 0)
+        });
+        let (mut m, mut sx, mut sy) = (0.0f32, 0.0f32, 0.0f32);
+        for (i, &p) in plane.iter().enumerate() {
+            let w = f32::from(p) / 255.0;
+            m += w;
+            sx += w * ((i % side) as f32 + 0.5);
+            sy += w * ((i / side) as f32 + 0.5);
+        }
+        (!edge && m > 0.0).then(|| {
+            let at = |s: f32| s / m * step - fov / 2.0;
+            (m * step * step, [at(sx), at(sy)])
+        })
+    };
+    let mut checked = 0;
+    for (name, com, tolerance) in [("input", &after, 0.001), ("before", &before, 0.0015)] {
+        let images = st.tensor(name).unwrap();
+        for (i, image) in images.data().chunks_exact(2 * side * side).enumerate() {
+            let Some((visible, centroid)) = seen(&image[side * side..]) else {
+                continue;
+            };
+            checked += 1;
+            let (x, y) = (com[2 * i], com[2 * i + 1]);
+            assert!(
+                (centroid[0] - x).abs() < tolerance && (centroid[1] - y).abs() < tolerance,
+                "{name} {i}: the image's centroid {centroid:?} m, the set's {:?}",
+                [x, y]
+            );
+            assert!(
+                (visible / area[i] - 1.0).abs() < 0.15,
+                "{name} {i}: {visible} m^2 seen, {} in the set",
+                area[i]
+            );
+        }
+    }
+    // About a sixth of these grasps' images show the whole part.
+    assert!(
+        checked >= 16,
+        "only {checked} of 160 images show their part whole"
+    );
+}
