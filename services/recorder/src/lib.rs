@@ -20,7 +20,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -233,10 +233,9 @@ pub fn record(
     // Subscribed to every topic: from now on nothing published is missed,
     // and a source awaiting the recorder may start (`LedgerConfig::
     // await_recorder`).
-    let written = Arc::new(AtomicU64::new(0));
     let beats = {
         let beats = bus.publisher(topics::MEMBERS)?;
-        let (quit, written) = (Arc::clone(&quit), Arc::clone(&written));
+        let quit = Arc::clone(&quit);
         std::thread::spawn(move || -> Result<(), BusError> {
             while !quit.load(Ordering::Relaxed) {
                 beats.publish(&MemberBeat {
@@ -245,7 +244,8 @@ pub fn record(
                     implementation: "mcap".into(),
                     state: MemberState::Serving,
                     pid: std::process::id(),
-                    processed: written.load(Ordering::Relaxed),
+                    // It decides no candidates.
+                    processed: 0,
                     rejected: 0,
                 })?;
                 std::thread::sleep(BEAT_EVERY);
@@ -329,7 +329,6 @@ pub fn record(
                 let data = serde_json::to_vec(&value).expect("JSON values serialise");
                 write(channels.ids[suffix], &data).map_err(mc)?;
                 report.messages += 1;
-                written.store(report.messages, Ordering::Relaxed);
                 // The Foxglove views.
                 if suffix == topics::OBJECTS.suffix() || suffix == topics::REQUESTS.suffix() {
                     if let Ok(o) = graspline_proto::codec::decode::<ObjectImage>(&bytes) {
