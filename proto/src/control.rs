@@ -123,10 +123,13 @@ impl Outcome {
 }
 
 /// The one terminal record of a candidate, published by the source after
-/// deduplication: exactly one per candidate sent.
+/// deduplication: exactly one per candidate sent, except that a source
+/// killed between publishing a record and journaling it has its successor
+/// publish that candidate's record again (the recorder writes it once).
 #[derive(Serialize, Deserialize, Debug, Clone, PartialEq, schemars::JsonSchema)]
 pub struct Terminal {
-    /// 0, 1, 2, ... in the order the source recorded them.
+    /// Increasing in the order the source recorded them, unique within a
+    /// run (a source that took over a journal skips one).
     pub seq: u64,
     /// What happened.
     pub outcome: Outcome,

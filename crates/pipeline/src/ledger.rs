@@ -343,6 +343,10 @@ impl Ledger {
                 }
             }
         }
+        // The killed source publishes a record before journaling it, so it
+        // may have published one under the next number: skipping that
+        // number keeps every number a run's records carry unique.
+        self.next_seq += 1;
         for (object, route) in admitted {
             self.objects_admitted += 1;
             let all = make(&object);
@@ -862,7 +866,9 @@ mod tests {
         let Heard::Recorded(t, None) = second.terminal(dropped(&rest[1]), t0) else {
             panic!()
         };
-        assert_eq!(t.seq, 4, "sequence numbers go on");
+        // Four journaled, one number skipped (the predecessor may have
+        // published it unjournaled).
+        assert_eq!(t.seq, 5, "sequence numbers go on, unique");
         // One never answered (its event fell in the gap): sent again.
         let t5 = t0 + Duration::from_secs(5);
         all_serving(&mut second, &[1], t5);

@@ -26,7 +26,9 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use graspline_bus::{Bus, BusError};
 use graspline_pipeline::StopFlag;
-use graspline_proto::{CandidateId, MemberBeat, MemberState, ObjectImage, Outcome, Stage, topics};
+use graspline_proto::{
+    CandidateId, MemberBeat, MemberState, ObjectImage, Outcome, Stage, Terminal, topics,
+};
 
 pub use json::{message_json, schema_json};
 
@@ -266,8 +268,10 @@ pub fn record(
     } else {
         None
     };
-    // Records heard live and again in the resend are written once.
-    let mut terminal_seqs = std::collections::HashSet::new();
+    // A candidate's record is written once: one heard live and again in
+    // the resend, or published by a killed source and again by its
+    // successor (under another number), is the same candidate's.
+    let mut terminal_ids = std::collections::HashSet::new();
 
     let mut report = RecordReport::default();
     let mut pending = Pending::default();
@@ -309,8 +313,8 @@ pub fn record(
                     continue;
                 };
                 if suffix == topics::TERMINAL.suffix()
-                    && let Some(seq) = value["seq"].as_u64()
-                    && !terminal_seqs.insert(seq)
+                    && let Ok(t) = graspline_proto::codec::decode::<Terminal>(&bytes)
+                    && !terminal_ids.insert(t.outcome.id())
                 {
                     continue;
                 }

@@ -1,6 +1,7 @@
-//! The recorder's stop, in-process on iceoryx2: what was heard before the
-//! stop is written and the file is finished; a peer that goes on
-//! publishing after it does not keep the recorder open.
+//! The recorder in-process on iceoryx2: what was heard before the stop is
+//! written and the file is finished; a peer that goes on publishing after
+//! it does not keep the recorder open; a candidate's terminal record is
+//! written once however often it is published.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -11,7 +12,7 @@ use std::time::Duration;
 
 use graspline_bus::{Bus, BusConfig};
 use graspline_pipeline::StopFlag;
-use graspline_proto::{Root, codec, fixtures, topics};
+use graspline_proto::{Outcome, Root, Terminal, codec, fixtures, topics};
 use graspline_recorder::{RecordError, RecordReport, record, report};
 
 /// A root and folder of the test's own, removed with it.
@@ -146,4 +147,34 @@ fn a_peer_that_goes_on_publishing_garbage_does_not_hold_the_stop() {
     assert_eq!(returned.messages, 100, "{returned:?}");
     assert!(returned.undecodable > 0, "{returned:?}");
     assert!(report::read(&scratch.recording()).unwrap().report.complete);
+}
+
+#[test]
+fn a_candidates_terminal_record_is_written_once_whatever_its_number() {
+    let scratch = Scratch::new("once");
+    let stop = StopFlag::new();
+    let recorder = start(&scratch.config, &scratch.recording(), &stop);
+    {
+        let bus = Bus::open(&scratch.config, "peer").unwrap();
+        let terminals = bus.publisher(topics::TERMINAL).unwrap();
+        terminals
+            .wait_for_subscriber(Duration::from_secs(60))
+            .unwrap();
+        let record = |seq: u64, index: u16| Terminal {
+            seq,
+            outcome: Outcome::Dropped(fixtures::drop_event(7, index)),
+            attempts: 1,
+            latency_us: 10,
+        };
+        // Candidate 0 as a killed source published it, candidate 1 under
+        // the same number by its successor (which had not journaled 0),
+        // 0 again replayed by the successor, and 1 again in a resend.
+        for t in [record(4, 0), record(4, 1), record(6, 0), record(4, 1)] {
+            terminals.publish(&t).unwrap();
+        }
+        stop.stop();
+        join(recorder);
+    }
+    let r = report::read(&scratch.recording()).unwrap().report;
+    assert_eq!((r.terminal, r.terminal_unique), (2, 2), "{r:?}");
 }
