@@ -86,8 +86,6 @@ enum BenchCommand {
     BusEcho(bench_bus::EchoArgs),
 }
 
-/// Runs the CLI on `args` and returns the process exit code: 0 on success,
-/// 2 with a one-line error on stderr otherwise.
 /// The weights files' names, as the stages look for them in a models
 /// folder.
 const MODEL_FILES: [&str; 3] = [
@@ -108,6 +106,8 @@ pub fn models_beside(exe: &std::path::Path) -> Option<std::path::PathBuf> {
         .then_some(dir)
 }
 
+/// Runs the CLI on `args` and returns the process exit code: 0 on success,
+/// 2 with a one-line error on stderr otherwise.
 pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
     let cli = match Cli::try_parse_from(args) {
         Ok(cli) => cli,

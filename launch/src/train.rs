@@ -10,6 +10,7 @@ use graspline_lowering::tip_image::PatchSpec;
 use graspline_nets::encoder::Physics;
 use graspline_nets::mirror::Mirror;
 use graspline_nets::train::{History, Schedule, TrainConfig};
+use graspline_nets::weights;
 use graspline_nets::whole::WholePart;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -147,7 +148,10 @@ pub fn run(command: &TrainCommand) -> anyhow::Result<()> {
                     progress,
                 )
             },
-            (&save_vars, "loss.png"),
+            (
+                &|vars, out| Ok(weights::save(vars, out, &graspline_closing::net::terms())?),
+                "loss.png",
+            ),
         ),
         TrainCommand::ClosingRefiner(args) => refiner(args, began),
         TrainCommand::Lifting(args) => lifting(args, began),
@@ -228,7 +232,10 @@ fn lifting(args: &LiftingArgs, began: Instant) -> anyhow::Result<()> {
         &|dir, width, config, progress| {
             graspline_lifting::net::train(dir, width, config, mix, args.from.as_deref(), progress)
         },
-        (&save_vars, "loss.png"),
+        (
+            &|vars, out| Ok(weights::save(vars, out, &graspline_lifting::net::terms())?),
+            "loss.png",
+        ),
     )
 }
 
@@ -389,10 +396,6 @@ type TrainFn<'a> = dyn Fn(
 
 /// Writes trained variables to a weights file.
 type SaveFn<'a> = dyn Fn(&graspline_nets::VarMap, &std::path::Path) -> anyhow::Result<()> + 'a;
-
-fn save_vars(vars: &graspline_nets::VarMap, out: &std::path::Path) -> anyhow::Result<()> {
-    Ok(graspline_nets::weights::save(vars, out)?)
-}
 
 fn network(
     args: &NetArgs,

@@ -477,8 +477,9 @@ fn plan_with_weights_of_another_network_fails_at_once_naming_the_file() {
     for f in ["lowering_elm.safetensors", "lifting.safetensors"] {
         std::fs::copy(committed.join(f), models.join(f)).unwrap();
     }
-    // A Closing file of another shape (the Lifting network's weights):
-    // the stage cannot start, and is not restarted until the timeout.
+    // A Closing file of another network (the Lifting network's weights,
+    // which record the Lifting terms): the stage cannot start, and is not
+    // restarted until the timeout.
     let wrong = models.join("closing.safetensors");
     std::fs::copy(committed.join("lifting.safetensors"), &wrong).unwrap();
     let png = dir.join("bar.png");
@@ -505,7 +506,10 @@ fn plan_with_weights_of_another_network_fails_at_once_naming_the_file() {
     // they go.
     let log = std::path::Path::new(last.rsplit("its log: ").next().unwrap());
     let said = std::fs::read_to_string(log).unwrap();
-    assert!(said.contains("does not fit this network"), "{said}");
+    assert!(
+        said.contains("records no terms for a closing network"),
+        "{said}"
+    );
     std::fs::remove_dir_all(log.parent().unwrap()).unwrap();
     // Nothing of the run is left in shared memory.
     let left: Vec<String> = std::fs::read_dir("/dev/shm")

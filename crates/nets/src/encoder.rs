@@ -16,6 +16,12 @@ pub const SIDE: usize = 64;
 /// motions and widths (in metres) would be read at the wrong size.
 pub const VIEW_M_PER_PX: f32 = 0.002;
 
+/// The picture's term of a network's [`crate::weights::Terms`]: its
+/// planes, side and field of view (`field_m` across).
+pub fn picture_terms(planes: &str, field_m: f32) -> String {
+    format!("picture: {planes}; {SIDE} px square over {field_m:.5} m from {VIEW_M_PER_PX} m/px")
+}
+
 /// Why a candidate seen at `m_per_px` cannot be read by the networks, if
 /// it cannot (1 % either side of [`VIEW_M_PER_PX`] is the same scale).
 pub fn scale_problem(m_per_px: f32) -> Option<String> {
@@ -106,6 +112,15 @@ impl Physics {
         format!(
             "tip friction {:.2}, table friction {:.2}, {:.1} kg/m^2, {:.1} N grip",
             self.mu_tip, self.mu_table, self.areal_density_kg_m2, self.grip_force_n
+        )
+    }
+
+    /// How [`Self::inputs`] reads the physics, for a network's
+    /// [`crate::weights::Terms`].
+    pub fn terms() -> String {
+        format!(
+            "physics: areal density / {AREAL_DENSITY_SCALE} kg/m^2, mu_tip, mu_table, grip force / {} N",
+            graspline_proto::DEFAULT_GRIP_FORCE_N
         )
     }
 

@@ -1,6 +1,7 @@
 //! Seeded initialisation and weights files.
 
-use std::path::Path;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -36,32 +37,139 @@ pub fn seeded_init(vars: &VarMap, seed: u64) -> Result<(), NetError> {
     Ok(())
 }
 
-/// A var builder over a weights file, every tensor checked against the
-/// shape the network asks for; errors name the file.
-pub fn load<'a>(path: &Path, device: &Device) -> Result<VarBuilder<'a>, NetError> {
-    let err = |reason: String| NetError::File {
+/// What a network's numbers mean beyond its tensors' shapes: the scale
+/// of the picture, what each number beside it is divided by, what each
+/// output is in. A file trained on other terms has the same shapes and
+/// would load without complaint, yet misread every candidate. So a file
+/// records the terms of each network it holds, and loading checks them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Terms {
+    /// The network's name in the file, `closing` say.
+    pub network: &'static str,
+    /// Its terms, `; `-separated, each naming one input or output and its
+    /// scale (built from the constants the code reads them with, so
+    /// changing one changes the terms).
+    pub terms: String,
+    /// The command that trains a network on these terms.
+    pub train: &'static str,
+}
+
+impl Terms {
+    fn key(&self) -> String {
+        format!("graspline.{}", self.network)
+    }
+}
+
+/// A weights file: its tensors, shape-checked as a network asks for them,
+/// and the terms it records.
+pub struct WeightsFile<'a> {
+    /// The tensors.
+    pub vars: VarBuilder<'a>,
+    recorded: HashMap<String, String>,
+    path: PathBuf,
+}
+
+impl WeightsFile<'_> {
+    /// Reads `path`; errors name the file.
+    pub fn open(path: &Path, device: &Device) -> Result<Self, NetError> {
+        let err = |reason: String| NetError::File {
+            path: path.display().to_string(),
+            reason,
+        };
+        let bytes =
+            std::fs::read(path).map_err(|e| err(format!("cannot read the weights ({e})")))?;
+        let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+            .map_err(|e| err(format!("not a safetensors file ({e})")))?;
+        let recorded = header.metadata().clone().unwrap_or_default();
+        let vars = VarBuilder::from_buffered_safetensors(bytes, DType::F32, device)
+            .map_err(|e| err(e.to_string()))?;
+        Ok(Self {
+            vars,
+            recorded,
+            path: path.to_owned(),
+        })
+    }
+
+    /// Refuses the file unless it records exactly `want` for its network,
+    /// naming the first term that differs.
+    pub fn check(&self, want: &Terms) -> Result<(), NetError> {
+        let err = |reason: String| NetError::File {
+            path: self.path.display().to_string(),
+            reason,
+        };
+        let Some(have) = self.recorded.get(&want.key()) else {
+            return Err(err(format!(
+                "records no terms for a {} network (made before files recorded them, or by \
+                 another tool); retrain it with `{}`",
+                want.network, want.train
+            )));
+        };
+        if *have == want.terms {
+            return Ok(());
+        }
+        let (mut old, mut new) = (have.split("; "), want.terms.split("; "));
+        let (old, new) = loop {
+            match (old.next(), new.next()) {
+                (Some(a), Some(b)) if a == b => continue,
+                (a, b) => break (a.unwrap_or("(nothing)"), b.unwrap_or("(nothing)")),
+            }
+        };
+        Err(err(format!(
+            "its {} network was trained on \"{old}\" where this build reads \"{new}\"; \
+             retrain it with `{}`",
+            want.network, want.train
+        )))
+    }
+
+    /// The terms the file records, to write them again beside other
+    /// tensors ([`save_tensors`]).
+    pub fn recorded(&self) -> &HashMap<String, String> {
+        &self.recorded
+    }
+}
+
+/// A var builder over a weights file that records `terms`, every tensor
+/// checked against the shape the network asks for; errors name the file.
+pub fn load<'a>(path: &Path, device: &Device, terms: &Terms) -> Result<VarBuilder<'a>, NetError> {
+    let file = WeightsFile::open(path, device)?;
+    file.check(terms)?;
+    Ok(file.vars)
+}
+
+/// Saves every variable with the terms of the network they make.
+pub fn save(vars: &VarMap, path: &Path, terms: &Terms) -> Result<(), NetError> {
+    let tensors = vars
+        .data()
+        .lock()
+        .expect("the var map lock is not poisoned")
+        .iter()
+        .map(|(name, var)| (name.clone(), var.as_tensor().clone()))
+        .collect();
+    let recorded = HashMap::from([(terms.key(), terms.terms.clone())]);
+    save_tensors(tensors, recorded, path)
+}
+
+/// Writes `tensors` (the file sorts them by name, so its bytes depend on
+/// the values only) recording `terms` (key to terms, as
+/// [`WeightsFile::recorded`] gives them).
+pub fn save_tensors(
+    tensors: HashMap<String, Tensor>,
+    terms: HashMap<String, String>,
+    path: &Path,
+) -> Result<(), NetError> {
+    let err = |path: &Path, reason: String| NetError::File {
         path: path.display().to_string(),
         reason,
     };
-    let bytes = std::fs::read(path).map_err(|e| err(format!("cannot read the weights ({e})")))?;
-    safetensors::SafeTensors::deserialize(&bytes)
-        .map_err(|e| err(format!("not a safetensors file ({e})")))?;
-    VarBuilder::from_buffered_safetensors(bytes, DType::F32, device).map_err(|e| err(e.to_string()))
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| err(dir, e.to_string()))?;
+    }
+    safetensors::serialize_to_file(tensors, Some(terms), path).map_err(|e| err(path, e.to_string()))
 }
 
-/// Saves every variable (names sorted, so the bytes depend on the values
-/// only).
-pub fn save(vars: &VarMap, path: &Path) -> Result<(), NetError> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| NetError::File {
-            path: dir.display().to_string(),
-            reason: e.to_string(),
-        })?;
-    }
-    vars.save(path).map_err(|e| NetError::File {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })
+/// `terms` as [`save_tensors`] records it beside others.
+pub fn recorded(terms: &Terms) -> (String, String) {
+    (terms.key(), terms.terms.clone())
 }
 
 /// Wraps a shape or lookup error from building a network on a loaded file
@@ -124,6 +232,62 @@ pub fn warm_start(vars: &VarMap, path: &Path, train: &str) -> Result<(), NetErro
 mod tests {
     use super::*;
 
+    fn terms(terms: &str) -> Terms {
+        Terms {
+            network: "test",
+            terms: terms.into(),
+            train: "train it",
+        }
+    }
+
+    #[test]
+    fn a_file_loads_on_its_own_terms_and_is_refused_by_the_first_that_differs() {
+        let dir = tempfile::Builder::new()
+            .prefix("graspline-terms-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("w.safetensors");
+        let vars = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu);
+        candle_nn::linear(3, 2, vb.pp("fc")).unwrap();
+        save(
+            &vars,
+            &path,
+            &terms("picture: 64 px; area / 0.01 m^2; logit"),
+        )
+        .unwrap();
+
+        let file = WeightsFile::open(&path, &Device::Cpu).unwrap();
+        file.check(&terms("picture: 64 px; area / 0.01 m^2; logit"))
+            .unwrap();
+        let e = file
+            .check(&terms("picture: 64 px; area / 0.001 m^2; logit"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("w.safetensors")
+                && e.contains(
+                    "trained on \"area / 0.01 m^2\" where this build reads \"area / 0.001 m^2\""
+                )
+                && e.contains("`train it`"),
+            "{e}"
+        );
+        let e = file
+            .check(&terms("picture: 64 px; area / 0.01 m^2; logit; margin"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("\"(nothing)\" where this build reads \"margin\""),
+            "{e}"
+        );
+        let other = Terms {
+            network: "refiner",
+            ..terms("picture: 64 px; area / 0.01 m^2; logit")
+        };
+        let e = file.check(&other).unwrap_err().to_string();
+        assert!(e.contains("records no terms for a refiner network"), "{e}");
+    }
+
     #[test]
     fn a_warm_start_keeps_the_files_columns_and_zeroes_the_new_ones() {
         let dir = tempfile::Builder::new()
@@ -136,7 +300,7 @@ mod tests {
         let vb = VarBuilder::from_varmap(&old, DType::F32, &device);
         candle_nn::linear(3, 2, vb.pp("fc")).unwrap();
         seeded_init(&old, 1).unwrap();
-        save(&old, &path).unwrap();
+        save(&old, &path, &terms("a; b")).unwrap();
 
         let new = VarMap::new();
         let vb = VarBuilder::from_varmap(&new, DType::F32, &device);

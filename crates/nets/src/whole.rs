@@ -62,6 +62,15 @@ impl WholePart {
         }
     }
 
+    /// How [`Self::inputs`] reads the part, for a network's
+    /// [`crate::weights::Terms`].
+    pub fn terms() -> String {
+        format!(
+            "whole part: area / {AREA_SCALE} m^2, centre of mass x, y / {COM_SCALE} m in the gripper frame \
+             mirrored with the picture, load W / (2 mu_tip F) up to {LOAD_CAP}"
+        )
+    }
+
     /// The network's input in the view `mirror` shows: area, centre of
     /// mass (mirrored like the picture) and [`Self::load`], each of order
     /// one.

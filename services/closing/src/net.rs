@@ -40,7 +40,8 @@ use graspline_geometry::GripperGeometry;
 use graspline_geometry::math::Real;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{
-    PHYSICS_INPUTS, Physics, PhysicsNet, PhysicsNetShape, batch, pack, physics_at, served_pieces,
+    PHYSICS_INPUTS, Physics, PhysicsNet, PhysicsNetShape, batch, pack, physics_at, picture_terms,
+    served_pieces,
 };
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS, mean_over_mirrors, mirrored, mixed};
 use graspline_nets::train::{History, TrainConfig, bce_with_logits, fit};
@@ -65,6 +66,29 @@ pub(crate) const TURN_SCALE: f32 = 0.5;
 pub const REFINED_VIEWS: u8 = 1;
 /// The command that makes the committed weights.
 pub const TRAIN_COMMAND: &str = "graspline train closing";
+
+/// What the network's numbers mean, recorded in its weights file and
+/// checked on load ([`weights::Terms`]).
+pub fn terms() -> weights::Terms {
+    weights::Terms {
+        network: "closing",
+        terms: [
+            picture_terms("before closing, gripper and object", view_field_m()),
+            Physics::terms(),
+            format!(
+                "outputs: closed logit, width / {WIDTH_SCALE} m, shift x, y / {SHIFT_SCALE} m, \
+                 turn / {TURN_SCALE} rad, then {PATH_OUTPUTS} of the path"
+            ),
+        ]
+        .join("; "),
+        train: TRAIN_COMMAND,
+    }
+}
+
+/// The gripper view's side, m, at the networks' ceiling scale.
+pub(crate) fn view_field_m() -> f32 {
+    GripperView::default().fov_m(VIEW_M_PER_PX)
+}
 
 /// First-layer channels of the shipped weights (the files do not record
 /// it; `graspline train` takes `--width`, 16 by default).
@@ -586,10 +610,13 @@ impl ClosingModel {
     /// Loads weights, refusing a file that does not fit the network.
     pub fn load(path: &Path, width: usize) -> Result<Self, NetError> {
         let device = Device::Cpu;
-        let vb = weights::load(path, &device)?;
+        let file = weights::WeightsFile::open(path, &device)?;
+        file.check(&terms())?;
+        let vb = file.vars.clone();
         let net = ClosingNet::new(vb.clone(), width)
             .map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
         let refiner = if vb.contains_tensor(&format!("{REFINER_PREFIX}.c1.weight")) {
+            file.check(&crate::refine::terms())?;
             Some(
                 ClosingRefiner::new(vb.pp(REFINER_PREFIX), width)
                     .map_err(|e| weights::refused(path, e, REFINER_TRAIN_COMMAND))?,

@@ -28,7 +28,9 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use graspline_nets::encoder::{PHYSICS_INPUTS, PhysicsNet, PhysicsNetShape, batch};
+use graspline_nets::encoder::{
+    PHYSICS_INPUTS, Physics, PhysicsNet, PhysicsNetShape, batch, picture_terms,
+};
 use graspline_nets::mirror::{Mirror, mirrored};
 use graspline_nets::train::{History, TrainConfig, fit};
 use graspline_nets::{NetError, weights};
@@ -44,6 +46,24 @@ pub const REFINER_PREFIX: &str = "refine";
 pub const REFINER_TRAIN_COMMAND: &str = "graspline train closing-refiner";
 /// Planes the refiner reads: before (gripper, object), then after.
 const INPUTS: usize = 4;
+
+/// What the refiner's numbers mean, recorded beside the first
+/// network's in the Closing weights file ([`weights::Terms`]).
+pub fn terms() -> weights::Terms {
+    weights::Terms {
+        network: "closing-refiner",
+        terms: [
+            picture_terms(
+                "before closing, gripper and object, then the first network's after",
+                crate::net::view_field_m(),
+            ),
+            Physics::terms(),
+            format!("outputs: shift x, y / {SHIFT_SCALE} m, turn / {TURN_SCALE} rad corrections"),
+        ]
+        .join("; "),
+        train: REFINER_TRAIN_COMMAND,
+    }
+}
 
 /// The network.
 #[derive(Debug, Clone)]
@@ -226,7 +246,7 @@ pub fn train(
 /// The first network of a Closing weights file, without any refiner it
 /// has: what a new refiner corrects.
 pub fn load_base(path: &Path, width: usize) -> Result<ClosingNet, NetError> {
-    let vb = weights::load(path, &Device::Cpu)?;
+    let vb = weights::load(path, &Device::Cpu, &crate::net::terms())?;
     ClosingNet::new(vb, width).map_err(|e| weights::refused(path, e, crate::net::TRAIN_COMMAND))
 }
 
@@ -238,6 +258,12 @@ pub fn save_with_refiner(base: &Path, refiner: &VarMap, out: &Path) -> Result<()
         path: path.display().to_string(),
         reason: e.to_string(),
     };
+    // Its first network's terms are checked and kept.
+    let file = weights::WeightsFile::open(base, &Device::Cpu)?;
+    file.check(&crate::net::terms())?;
+    let mut recorded = file.recorded().clone();
+    let (key, value) = weights::recorded(&terms());
+    recorded.insert(key, value);
     let mut tensors =
         candle_core::safetensors::load(base, &Device::Cpu).map_err(|e| err(base, e))?;
     tensors.retain(|name, _| !name.starts_with(&format!("{REFINER_PREFIX}.")));
@@ -249,13 +275,7 @@ pub fn save_with_refiner(base: &Path, refiner: &VarMap, out: &Path) -> Result<()
     {
         tensors.insert(name.clone(), var.as_tensor().clone());
     }
-    if let Some(dir) = out.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| NetError::File {
-            path: dir.display().to_string(),
-            reason: e.to_string(),
-        })?;
-    }
-    candle_core::safetensors::save(&tensors, out).map_err(|e| err(out, e))
+    weights::save_tensors(tensors, recorded, out)
 }
 
 #[cfg(test)]

@@ -57,7 +57,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     // Gone on from its own file at no learning rate, it is the kept
     // network: the same validation loss.
     let saved = data.path().join("first.safetensors");
-    graspline_nets::weights::save(&vars, &saved).unwrap();
+    graspline_nets::weights::save(&vars, &saved, &graspline_closing::net::terms()).unwrap();
     let still = TrainConfig {
         epochs: 1,
         learning_rate: 0.0,
@@ -122,7 +122,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     // A refiner for that network, written into its weights file, is
     // served from it.
     let file = data.path().join("closing.safetensors");
-    graspline_nets::weights::save(&vars, &file).unwrap();
+    graspline_nets::weights::save(&vars, &file, &graspline_closing::net::terms()).unwrap();
     let base = refine::load_base(&file, 4).unwrap();
     let (refiner, history) = refine::train(
         data.path(),
@@ -219,7 +219,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     }
     // Retraining the first network writes a file without the refiner
     // (which was trained on the old one's errors).
-    graspline_nets::weights::save(&vars, &file).unwrap();
+    graspline_nets::weights::save(&vars, &file, &graspline_closing::net::terms()).unwrap();
     assert!(!ClosingModel::load(&file, 4).unwrap().refined());
 }
 
@@ -325,7 +325,12 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
     );
     // Weights of a width-4 network read as width 16.
     let vars = untrained(4);
-    graspline_nets::weights::save(&vars, &d.path().join("w4.safetensors")).unwrap();
+    graspline_nets::weights::save(
+        &vars,
+        &d.path().join("w4.safetensors"),
+        &graspline_closing::net::terms(),
+    )
+    .unwrap();
     let wrong = ClosingModel::load(&d.path().join("w4.safetensors"), 16).unwrap_err();
     assert!(
         wrong.to_string().contains("w4.safetensors")
@@ -354,6 +359,63 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
                 .contains("graspline train closing-refiner"),
         "{wrong}"
     );
+    // The same shapes on other terms (a scale changed since), or on none
+    // recorded: refused, naming the term and the command.
+    let mut stale_terms = graspline_closing::net::terms();
+    stale_terms.terms = stale_terms.terms.replace("width / 0.08 m", "width / 0.1 m");
+    let stale = d.path().join("stale.safetensors");
+    graspline_nets::weights::save(&vars, &stale, &stale_terms).unwrap();
+    let e = ClosingModel::load(&stale, 4).unwrap_err().to_string();
+    assert!(
+        e.contains("stale.safetensors")
+            && e.contains("\"outputs: closed logit, width / 0.1 m")
+            && e.contains("\"outputs: closed logit, width / 0.08 m")
+            && e.contains("graspline train closing`"),
+        "{e}"
+    );
+    let bare = d.path().join("bare.safetensors");
+    let tensors =
+        candle_core::safetensors::load(d.path().join("w4.safetensors"), &candle_core::Device::Cpu)
+            .unwrap();
+    candle_core::safetensors::save(&tensors, &bare).unwrap();
+    let e = ClosingModel::load(&bare, 4).unwrap_err().to_string();
+    assert!(
+        e.contains("bare.safetensors") && e.contains("records no terms for a closing network"),
+        "{e}"
+    );
+    // A refiner without its terms beside a first network with them.
+    let refiner = graspline_nets::VarMap::new();
+    refine::ClosingRefiner::new(
+        candle_nn::VarBuilder::from_varmap(
+            &refiner,
+            candle_core::DType::F32,
+            &candle_core::Device::Cpu,
+        )
+        .pp(refine::REFINER_PREFIX),
+        4,
+    )
+    .unwrap();
+    let mut unrecorded = tensors.clone();
+    for (name, var) in refiner.data().lock().unwrap().iter() {
+        unrecorded.insert(name.clone(), var.as_tensor().clone());
+    }
+    let half = d.path().join("half.safetensors");
+    graspline_nets::weights::save_tensors(
+        unrecorded,
+        [graspline_nets::weights::recorded(
+            &graspline_closing::net::terms(),
+        )]
+        .into(),
+        &half,
+    )
+    .unwrap();
+    let e = ClosingModel::load(&half, 4).unwrap_err().to_string();
+    assert!(
+        e.contains("records no terms for a closing-refiner network")
+            && e.contains("graspline train closing-refiner`"),
+        "{e}"
+    );
+
     let model = ClosingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
     let small = TwoChannelImage::new(32, 32).unwrap();
     let err = model

@@ -14,7 +14,8 @@ use candle_nn::{VarBuilder, VarMap};
 pub use graspline_nets::confusion::Confusion;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::{
-    PHYSICS_INPUTS, Physics, PhysicsNet, PhysicsNetShape, pack, served_pieces,
+    PHYSICS_INPUTS, Physics, PhysicsNet, PhysicsNetShape, VIEW_M_PER_PX, pack, picture_terms,
+    served_pieces,
 };
 use graspline_nets::mirror::{
     Mirror, SERVED_VIEWS, batch_mirrored, batch_mixed, mean_over_mirrors, picks_other,
@@ -27,6 +28,25 @@ use graspline_proto::TwoChannelImage;
 pub use graspline_nets::encoder::SIDE;
 /// The command that makes the committed weights.
 pub const TRAIN_COMMAND: &str = "graspline train lifting";
+
+/// What the network's numbers mean, recorded in its weights file and
+/// checked on load ([`weights::Terms`]).
+pub fn terms() -> weights::Terms {
+    weights::Terms {
+        network: "lifting",
+        terms: [
+            picture_terms(
+                "after closing, gripper and object",
+                graspline_camera::GripperView::default().fov_m(VIEW_M_PER_PX),
+            ),
+            Physics::terms(),
+            WholePart::terms(),
+            "outputs: held logit, -ln(limit-surface utilisation) clipped to 2".into(),
+        ]
+        .join("; "),
+        train: TRAIN_COMMAND,
+    }
+}
 
 /// First-layer channels of the shipped weights (the files do not record
 /// it; `graspline train` takes `--width`, 16 by default).
@@ -248,7 +268,7 @@ impl LiftingModel {
     /// Loads weights, refusing a file that does not fit the network.
     pub fn load(path: &Path, width: usize) -> Result<Self, NetError> {
         let device = Device::Cpu;
-        let vb = weights::load(path, &device)?;
+        let vb = weights::load(path, &device, &terms())?;
         let net =
             LiftingNet::new(vb, width).map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
         Self::serving(net, device)

@@ -106,7 +106,7 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
 }
 
 #[test]
-fn missing_weights_and_wrong_inputs_are_refused_by_name() {
+fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
     let d = dir("bad");
     let missing = LiftingModel::load(&d.path().join("none.safetensors"), 16).unwrap_err();
     assert!(
@@ -114,11 +114,31 @@ fn missing_weights_and_wrong_inputs_are_refused_by_name() {
         "{missing}"
     );
     let vars = untrained(4);
-    graspline_nets::weights::save(&vars, &d.path().join("w4.safetensors")).unwrap();
+    graspline_nets::weights::save(
+        &vars,
+        &d.path().join("w4.safetensors"),
+        &graspline_lifting::net::terms(),
+    )
+    .unwrap();
     let wrong = LiftingModel::load(&d.path().join("w4.safetensors"), 8).unwrap_err();
     assert!(
         wrong.to_string().contains("graspline train lifting"),
         "{wrong}"
+    );
+    // The same shapes read at another whole-part scale: refused by the
+    // term that differs.
+    let mut stale_terms = graspline_lifting::net::terms();
+    stale_terms.terms = stale_terms
+        .terms
+        .replace("area / 0.01 m^2", "area / 0.001 m^2");
+    let stale = d.path().join("stale.safetensors");
+    graspline_nets::weights::save(&vars, &stale, &stale_terms).unwrap();
+    let e = LiftingModel::load(&stale, 4).unwrap_err().to_string();
+    assert!(
+        e.contains("stale.safetensors")
+            && e.contains("\"whole part: area / 0.001 m^2")
+            && e.contains("graspline train lifting`"),
+        "{e}"
     );
     let model = LiftingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
     let part = WholePart {
