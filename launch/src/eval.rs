@@ -258,8 +258,13 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         scores.iou_closed, scores.iou_pushed_out
     );
     println!(
-        "IoU where the part lies wholly in view {:.4}, where it reaches past the edge {:.4} ({} of {} samples)",
-        scores.iou_whole_in_view, scores.iou_past_the_edge, scores.past_the_edge, scores.samples
+        "IoU / MCC where the part lies wholly in view {:.4} / {:.4}, where it reaches past the edge {:.4} / {:.4} ({} of {} samples)",
+        scores.iou_whole_in_view,
+        scores.mcc_whole_in_view,
+        scores.iou_past_the_edge,
+        scores.mcc_past_the_edge,
+        scores.past_the_edge,
+        scores.samples
     );
     for (density, d) in &scores.by_density {
         println!(

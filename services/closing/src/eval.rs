@@ -58,6 +58,11 @@ pub struct ClosingScores {
     pub iou_past_the_edge: f64,
     /// Samples whose part reaches past the view's edge.
     pub past_the_edge: usize,
+    /// MCC of closed against pushed out where the part lies wholly inside
+    /// the view before closing.
+    pub mcc_whole_in_view: f64,
+    /// The same where it reaches past the view's edge.
+    pub mcc_past_the_edge: f64,
     /// IoU over both channels and MCC per part density (kg/m^3, the
     /// material; the key rounded to whole kg/m^3).
     pub by_density: std::collections::BTreeMap<u32, DensityScores>,
@@ -214,6 +219,7 @@ fn score(
         (Tally::default(), Tally::default(), Tally::default());
     let mut by_label = [Tally::default(), Tally::default()];
     let mut by_extent = [Tally::default(), Tally::default()];
+    let mut decided_by_extent = [Confusion::default(), Confusion::default()];
     let mut past_the_edge = 0;
     // Closed or not, predicted closed or not; and per density, with the
     // pixel tally.
@@ -247,6 +253,7 @@ fn score(
             let cut = reaches_the_edge(&before[plane..]);
             past_the_edge += usize::from(cut);
             by_extent[usize::from(cut)].add(&after, target);
+            decided_by_extent[usize::from(cut)].add(labels[i] == 1, o.closed);
             let perfect = ClosingOutcome::simulated(labels[i], &truth[i * 4..i * 4 + 4]);
             ceiling.add(&draw(&perfect), target);
             true_width.add(
@@ -303,6 +310,8 @@ fn score(
         iou_whole_in_view: by_extent[0].ratio(),
         iou_past_the_edge: by_extent[1].ratio(),
         past_the_edge,
+        mcc_whole_in_view: decided_by_extent[0].mcc(),
+        mcc_past_the_edge: decided_by_extent[1].mcc(),
         by_density: per_density
             .into_iter()
             .map(|(d, (tally, c))| {
