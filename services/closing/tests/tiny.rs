@@ -32,6 +32,22 @@ fn untrained(width: usize) -> graspline_nets::VarMap {
     vars
 }
 
+/// A refiner of `width` with fresh weights, named as in a weights file.
+fn untrained_refiner(width: usize) -> graspline_nets::VarMap {
+    let vars = graspline_nets::VarMap::new();
+    refine::ClosingRefiner::new(
+        candle_nn::VarBuilder::from_varmap(
+            &vars,
+            candle_core::DType::F32,
+            &candle_core::Device::Cpu,
+        )
+        .pp(refine::REFINER_PREFIX),
+        width,
+    )
+    .unwrap();
+    vars
+}
+
 /// Removed with everything in it when dropped, pass or fail.
 fn dir(name: &str) -> TempDir {
     tempfile::Builder::new()
@@ -338,17 +354,7 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
         "{wrong}"
     );
     // A refiner of another width in the file is refused by its own name.
-    let other = graspline_nets::VarMap::new();
-    refine::ClosingRefiner::new(
-        candle_nn::VarBuilder::from_varmap(
-            &other,
-            candle_core::DType::F32,
-            &candle_core::Device::Cpu,
-        )
-        .pp(refine::REFINER_PREFIX),
-        2,
-    )
-    .unwrap();
+    let other = untrained_refiner(2);
     let mixed = d.path().join("mixed.safetensors");
     refine::save_with_refiner(&d.path().join("w4.safetensors"), &other, &mixed).unwrap();
     let wrong = ClosingModel::load(&mixed, 4).unwrap_err();
@@ -384,17 +390,7 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
         "{e}"
     );
     // A refiner without its terms beside a first network with them.
-    let refiner = graspline_nets::VarMap::new();
-    refine::ClosingRefiner::new(
-        candle_nn::VarBuilder::from_varmap(
-            &refiner,
-            candle_core::DType::F32,
-            &candle_core::Device::Cpu,
-        )
-        .pp(refine::REFINER_PREFIX),
-        4,
-    )
-    .unwrap();
+    let refiner = untrained_refiner(4);
     let mut unrecorded = tensors.clone();
     for (name, var) in refiner.data().lock().unwrap().iter() {
         unrecorded.insert(name.clone(), var.as_tensor().clone());
