@@ -563,9 +563,9 @@ impl Supervisor {
             .iter()
             .map(|d| format!("{} {}", d.reason.as_str(), d.count))
             .collect();
-        let members = s.members.len();
+        let members = members_by_stage(&s.members);
         let line = format!(
-            "{:.1} objects/s | {} done | {} in flight | {} accepted | dropped: {} | {} members | {} replays | up {:.0} s",
+            "{:.1} objects/s | {} done | {} in flight | {} accepted | dropped: {} | serving: {} | {} replays | up {:.0} s",
             rate,
             s.objects_done,
             s.candidates_in_flight,
@@ -700,4 +700,51 @@ pub fn default_log_dir(launch: &LaunchFile) -> PathBuf {
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or_else(|| PathBuf::from("runs"))
         .join("logs")
+}
+
+/// How many members each stage has, in the pipeline's order (`lowering 2,
+/// closing 1, lifting 1, recorder 1`): a plant that scaled a stage reads
+/// its count there, and the recorder, which decides nothing, is named
+/// rather than counted as a stage's.
+fn members_by_stage(members: &[graspline_proto::MemberLoad]) -> String {
+    let mut counts = std::collections::BTreeMap::<Stage, usize>::new();
+    for m in members {
+        *counts.entry(m.stage).or_default() += 1;
+    }
+    if counts.is_empty() {
+        return "none".into();
+    }
+    counts
+        .iter()
+        .map(|(stage, n)| format!("{} {n}", stage.as_str()))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_status_line_counts_members_per_stage_in_pipeline_order() {
+        let member = |stage, member| graspline_proto::MemberLoad {
+            stage,
+            member,
+            state: MemberState::Serving,
+            implementation: "learned".into(),
+            in_flight: 0,
+        };
+        let members = [
+            member(Stage::Recorder, 9),
+            member(Stage::Lifting, 4),
+            member(Stage::Lowering, 1),
+            member(Stage::Closing, 3),
+            member(Stage::Lowering, 2),
+        ];
+        assert_eq!(
+            members_by_stage(&members),
+            "lowering 2, closing 1, lifting 1, recorder 1"
+        );
+        assert_eq!(members_by_stage(&[]), "none");
+    }
 }
