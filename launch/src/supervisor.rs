@@ -348,6 +348,7 @@ impl Supervisor {
         // Crashes and restarts.
         let mut restart = Vec::new();
         let mut reap = false;
+        let mut failed_swaps = Vec::new();
         for (i, p) in self.procs.iter_mut().enumerate() {
             if let Some(child) = &mut p.child
                 && let Some(status) = child.try_wait()?
@@ -360,6 +361,27 @@ impl Supervisor {
                             .log_dir
                             .join(format!("{}-{}.log", p.role.as_str(), p.member));
                     let why = last_words(&log).map_or_else(String::new, |w| format!(": {w}"));
+                    // A swap's new instance that exits before the old ones
+                    // retire (new weights that do not load, say) ends the
+                    // swap: the old ones go on serving, and it is not
+                    // restarted into the same failure.
+                    if let Some(k) = self
+                        .swaps
+                        .iter()
+                        .position(|w| !w.retired && w.new_members.contains(&p.member))
+                    {
+                        p.retiring = true;
+                        failed_swaps.push((
+                            k,
+                            format!(
+                                "the new {} instance exited ({status}{why}); the old ones go on \
+                                 serving; its log: {}",
+                                p.role.as_str(),
+                                log.display()
+                            ),
+                        ));
+                        continue;
+                    }
                     let in_a_row = if p.started.elapsed() > STEADY_RUN {
                         1
                     } else {
@@ -385,6 +407,30 @@ impl Supervisor {
             if p.child.is_none() && p.restart_at.is_some_and(|t| now >= t) {
                 restart.push(i);
             }
+        }
+        // Latest first, so the earlier indices stay valid.
+        failed_swaps.sort_by_key(|&(k, _)| std::cmp::Reverse(k));
+        failed_swaps.dedup_by_key(|(k, _)| *k);
+        for (k, error) in failed_swaps {
+            let swap = self.swaps.remove(k).expect("found above");
+            eprintln!(
+                "graspline up: swap of {} refused: {error}",
+                swap.stage.as_str()
+            );
+            for p in self
+                .procs
+                .iter_mut()
+                .filter(|p| swap.new_members.contains(&p.member))
+            {
+                p.retiring = true;
+                if let Some(c) = &p.child {
+                    signal(c, Signal::SIGTERM);
+                }
+            }
+            self.replies.publish(&ControlReply {
+                request: swap.request,
+                error: Some(error),
+            })?;
         }
         if reap {
             // A killed process leaves its ports in shared memory; removing

@@ -502,6 +502,61 @@ fn swapping_a_stage_mid_run_loses_and_doubles_nothing_and_two_instances_share_th
 }
 
 #[test]
+fn a_swap_to_weights_that_do_not_load_is_refused_and_the_old_instance_finishes_the_run() {
+    let run = Run::new("badswap");
+    let models = run.dir.join("models");
+    std::fs::create_dir_all(&models).unwrap();
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    for f in [
+        "lowering_elm.safetensors",
+        "closing.safetensors",
+        "lifting.safetensors",
+    ] {
+        std::fs::copy(committed.join(f), models.join(f)).unwrap();
+    }
+    // Enough objects that the swap's failure (a process start) comes
+    // mid-run.
+    let objects = 100;
+    let up = run.up_with(
+        &run.launch_file(objects, "learned", 1),
+        &[("GRASPLINE_MODELS", &models)],
+    );
+    let bus = run.bus();
+    ledger_until(&bus, Duration::from_secs(300), |s| s.objects_done >= 5);
+    // "Retrained" Closing weights that are another network's: the
+    // serving instance has its own in memory; a new one cannot start.
+    std::fs::copy(
+        models.join("lifting.safetensors"),
+        models.join("closing.safetensors"),
+    )
+    .unwrap();
+    let swap = Command::new(EXE)
+        .args(["swap", "closing", "learned", "--root", &run.root])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&swap.stderr);
+    assert_eq!(swap.status.code(), Some(2), "{said}");
+    assert!(
+        said.contains("the new closing instance exited")
+            && said.contains("records no terms for a closing network")
+            && said.contains("the old ones go on serving"),
+        "{said}"
+    );
+    let during = ledger_until(&bus, Duration::from_secs(60), |_| true);
+    assert!(
+        during.objects_done < objects,
+        "the swap was refused after the run: {during:?}"
+    );
+    // The failed instance is not restarted into the same failure (under
+    // `--until-done` three such exits would end the run), and the old
+    // one decides every candidate of the run.
+    let err = up.wait(Duration::from_secs(600));
+    assert!(!err.contains("restarting"), "{err}");
+    let recorded = graspline_recorder::report::read(&run.recording()).unwrap();
+    assert_one_terminal_each(&recorded.report, objects as usize);
+}
+
+#[test]
 fn a_run_until_done_whose_stage_cannot_start_fails_with_the_stages_error() {
     let run = Run::new("nomodels");
     let models = run.dir.join("no-models");
