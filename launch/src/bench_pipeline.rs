@@ -172,11 +172,9 @@ fn latency_in_process(
     let lowering = LoweringStage::learned_shared(Arc::new(elm), Arc::new(table), Optimiser::Gde3);
     let closing = ClosingStage::new(ClosingModel::load(
         &graspline_closing::net::default_model_path(),
-        graspline_closing::net::DEFAULT_WIDTH,
     )?);
     let lifting = LiftingStage::new(LiftingModel::load(
         &graspline_lifting::net::default_model_path(),
-        graspline_lifting::net::DEFAULT_WIDTH,
     )?);
     let passed = |vs: Vec<Verdict>| -> Vec<Candidate> {
         vs.into_iter()

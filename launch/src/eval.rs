@@ -35,9 +35,6 @@ pub struct ClosingArgs {
     /// The weights (default: the committed model).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// First-layer channels the weights were trained with.
-    #[arg(long, default_value_t = 16)]
-    width: usize,
     /// Most samples scored.
     #[arg(long, default_value_t = usize::MAX)]
     limit: usize,
@@ -70,9 +67,6 @@ pub struct LiftingArgs {
     /// The Closing weights whose predictions it is also scored on.
     #[arg(long)]
     closing_model: Option<PathBuf>,
-    /// First-layer channels of both networks.
-    #[arg(long, default_value_t = 16)]
-    width: usize,
     /// Mirror images each prediction of both networks averages over (1 to
     /// 4: the first of identity, x, y, both; default: each network's as
     /// the stages serve).
@@ -212,8 +206,7 @@ fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
         .model
         .clone()
         .unwrap_or_else(graspline_closing::net::default_model_path);
-    let model = ClosingModel::load(&path, args.width)?
-        .with_views(args.mirrors.map_or(&[][..], Mirror::first));
+    let model = ClosingModel::load(&path)?.with_views(args.mirrors.map_or(&[][..], Mirror::first));
     let scores = graspline_closing::eval::evaluate_on(&model, &args.data, &args.split, args.limit)?;
     if let Some(png) = &args.png {
         closing_examples(&model, &args.data, png)?;
@@ -366,14 +359,14 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
         .model
         .clone()
         .unwrap_or_else(graspline_lifting::net::default_model_path);
-    let model = LiftingModel::load(&path, args.width)?
-        .with_views(Mirror::first(args.mirrors.unwrap_or(SERVED_VIEWS)));
+    let model =
+        LiftingModel::load(&path)?.with_views(Mirror::first(args.mirrors.unwrap_or(SERVED_VIEWS)));
     let closing_path = args
         .closing_model
         .clone()
         .unwrap_or_else(graspline_closing::net::default_model_path);
-    let closing = ClosingModel::load(&closing_path, args.width)?
-        .with_views(args.mirrors.map_or(&[][..], Mirror::first));
+    let closing =
+        ClosingModel::load(&closing_path)?.with_views(args.mirrors.map_or(&[][..], Mirror::first));
     // What the Lifting stage sees when serving: the Closing network's
     // rendering of the image after closing.
     let scores =

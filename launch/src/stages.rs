@@ -351,8 +351,7 @@ fn decider(args: &StageArgs, stage: Stage) -> anyhow::Result<Box<dyn Decider>> {
                 graspline_closing::net::default_model_path(),
             );
             Box::new(Closing(ClosingStage::new(
-                ClosingModel::load(&path, graspline_closing::net::DEFAULT_WIDTH)?
-                    .with_views(args.mirrors.map_or(&[][..], Mirror::first)),
+                ClosingModel::load(&path)?.with_views(args.mirrors.map_or(&[][..], Mirror::first)),
             )))
         }
         (Stage::Lifting, "learned") => {
@@ -362,7 +361,7 @@ fn decider(args: &StageArgs, stage: Stage) -> anyhow::Result<Box<dyn Decider>> {
                 graspline_lifting::net::default_model_path(),
             );
             Box::new(Lifting(LiftingStage::new(
-                LiftingModel::load(&path, graspline_lifting::net::DEFAULT_WIDTH)?
+                LiftingModel::load(&path)?
                     .with_views(Mirror::first(args.mirrors.unwrap_or(SERVED_VIEWS))),
             )))
         }

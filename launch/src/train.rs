@@ -165,7 +165,7 @@ fn refiner(args: &RefinerArgs, began: Instant) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(graspline_closing::net::default_model_path);
     let net = &args.closing.net;
-    let base = refine::load_base(&base_path, net.width)?;
+    let base = refine::load_base(&base_path)?;
     network(
         net,
         began,
@@ -200,7 +200,7 @@ fn lifting(args: &LiftingArgs, began: Instant) -> anyhow::Result<()> {
             .closing_model
             .clone()
             .unwrap_or_else(graspline_closing::net::default_model_path);
-        let closing = graspline_closing::net::ClosingModel::load(&path, args.net.width)?
+        let closing = graspline_closing::net::ClosingModel::load(&path)?
             .with_views(args.closing_mirrors.map_or(&[][..], Mirror::first));
         let split = graspline_nets::data::Split::open(&args.net.data, "train")?;
         let (before, _) = split.u8s("before")?;

@@ -66,6 +66,7 @@ pub struct WeightsFile<'a> {
     /// The tensors.
     pub vars: VarBuilder<'a>,
     recorded: HashMap<String, String>,
+    shapes: HashMap<String, Vec<usize>>,
     path: PathBuf,
 }
 
@@ -81,13 +82,36 @@ impl WeightsFile<'_> {
         let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
             .map_err(|e| err(format!("not a safetensors file ({e})")))?;
         let recorded = header.metadata().clone().unwrap_or_default();
+        let shapes = header
+            .tensors()
+            .into_iter()
+            .map(|(name, info)| (name, info.shape.clone()))
+            .collect();
         let vars = VarBuilder::from_buffered_safetensors(bytes, DType::F32, device)
             .map_err(|e| err(e.to_string()))?;
         Ok(Self {
             vars,
             recorded,
+            shapes,
             path: path.to_owned(),
         })
+    }
+
+    /// First-layer channels of the network whose variables start with
+    /// `prefix` (`""`, or `"refine."` for the Closing refiner), read from
+    /// its first convolution's weights: a file serves at the width it was
+    /// trained at, whatever `graspline train --width` made it.
+    pub fn width(&self, prefix: &str, train: &str) -> Result<usize, NetError> {
+        let name = format!("{prefix}c1.weight");
+        match self.shapes.get(&name).map(Vec::as_slice) {
+            Some([width, ..]) if *width > 0 => Ok(*width),
+            _ => Err(NetError::File {
+                path: self.path.display().to_string(),
+                reason: format!(
+                    "has no {name:?} to read the network's width from; retrain it with `{train}`"
+                ),
+            }),
+        }
     }
 
     /// Refuses the file unless it records exactly `want` for its network,
@@ -126,14 +150,6 @@ impl WeightsFile<'_> {
     pub fn recorded(&self) -> &HashMap<String, String> {
         &self.recorded
     }
-}
-
-/// A var builder over a weights file that records `terms`, every tensor
-/// checked against the shape the network asks for; errors name the file.
-pub fn load<'a>(path: &Path, device: &Device, terms: &Terms) -> Result<VarBuilder<'a>, NetError> {
-    let file = WeightsFile::open(path, device)?;
-    file.check(terms)?;
-    Ok(file.vars)
 }
 
 /// Saves every variable with the terms of the network they make.

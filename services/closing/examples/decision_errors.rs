@@ -9,7 +9,7 @@
 //! gripper moved is sure of the label and where it is not; and the parts
 //! with the most wrong decisions.
 //!
-//! `cargo run --release -p graspline-closing --example decision_errors -- DATA [MODEL [WIDTH]]`
+//! `cargo run --release -p graspline-closing --example decision_errors -- DATA [MODEL]`
 //! (DATA from `graspline sim dataset --kind closing`; MODEL by default the
 //! committed weights, WIDTH its first-layer channels, 16 by default).
 
@@ -18,7 +18,7 @@ use std::path::PathBuf;
 use graspline_camera::GripperView;
 use graspline_closing::after::{ClosingOutcome, contact_width, render, tip_gap};
 use graspline_closing::net::{
-    ClosingModel, DEFAULT_WIDTH, SIDE, VIEW_M_PER_PX, closed_shares, default_model_path, physics,
+    ClosingModel, SIDE, VIEW_M_PER_PX, closed_shares, default_model_path, physics,
 };
 use graspline_geometry::GripperGeometry;
 use graspline_nets::data::Split;
@@ -49,17 +49,11 @@ impl Row {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let usage = "usage: decision_errors DATA [MODEL [WIDTH]]";
+    let usage = "usage: decision_errors DATA [MODEL]";
     let mut args = std::env::args().skip(1);
     let dir = PathBuf::from(args.next().ok_or(usage)?);
     let model_path = args.next().map_or_else(default_model_path, PathBuf::from);
-    let width = match args.next() {
-        Some(w) => w
-            .parse()
-            .map_err(|_| format!("WIDTH must be a count, got {w:?}"))?,
-        None => DEFAULT_WIDTH,
-    };
-    let model = ClosingModel::load(&model_path, width)?;
+    let model = ClosingModel::load(&model_path)?;
     let split = Split::open(&dir, "test")?;
     let (inputs, _) = split.u8s("input")?;
     let (labels, _) = split.u8s("label")?;

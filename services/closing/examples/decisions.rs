@@ -9,14 +9,14 @@
 
 use std::path::PathBuf;
 
-use graspline_closing::net::{ClosingModel, DEFAULT_WIDTH, default_model_path, physics};
+use graspline_closing::net::{ClosingModel, default_model_path, physics};
 use graspline_nets::data::Split;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let dir = PathBuf::from(args.next().ok_or("usage: decisions DATA [MODEL]")?);
     let model_path = args.next().map_or_else(default_model_path, PathBuf::from);
-    let model = ClosingModel::load(&model_path, DEFAULT_WIDTH)?;
+    let model = ClosingModel::load(&model_path)?;
     let split = Split::open(&dir, "test")?;
     let (inputs, _) = split.u8s("input")?;
     let (labels, _) = split.u8s("label")?;

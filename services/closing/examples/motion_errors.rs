@@ -13,9 +13,7 @@ use std::path::PathBuf;
 
 use graspline_camera::GripperView;
 use graspline_closing::after::{ClosingOutcome, contact_extent, iou, render, tip_gap};
-use graspline_closing::net::{
-    ClosingModel, DEFAULT_WIDTH, SIDE, VIEW_M_PER_PX, default_model_path, physics,
-};
+use graspline_closing::net::{ClosingModel, SIDE, VIEW_M_PER_PX, default_model_path, physics};
 use graspline_geometry::GripperGeometry;
 use graspline_nets::data::Split;
 
@@ -23,7 +21,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let dir = PathBuf::from(args.next().ok_or("usage: motion_errors DATA [MODEL]")?);
     let model_path = args.next().map_or_else(default_model_path, PathBuf::from);
-    let model = ClosingModel::load(&model_path, DEFAULT_WIDTH)?;
+    let model = ClosingModel::load(&model_path)?;
     let split = Split::open(&dir, "test")?;
     let (inputs, _) = split.u8s("input")?;
     let (targets, _) = split.u8s("target")?;

@@ -90,10 +90,6 @@ pub(crate) fn view_field_m() -> f32 {
     GripperView::default().fov_m(VIEW_M_PER_PX)
 }
 
-/// First-layer channels of the shipped weights (the files do not record
-/// it; `graspline train` takes `--width`, 16 by default).
-pub const DEFAULT_WIDTH: usize = 16;
-
 /// `$GRASPLINE_MODELS/closing.safetensors`, else the source tree's
 /// `models/`.
 pub fn default_model_path() -> std::path::PathBuf {
@@ -607,16 +603,18 @@ pub struct ClosingModel {
 }
 
 impl ClosingModel {
-    /// Loads weights, refusing a file that does not fit the network.
-    pub fn load(path: &Path, width: usize) -> Result<Self, NetError> {
+    /// Loads weights at the widths they were trained at, refusing a file
+    /// on other terms or that does not fit the network.
+    pub fn load(path: &Path) -> Result<Self, NetError> {
         let device = Device::Cpu;
         let file = weights::WeightsFile::open(path, &device)?;
         file.check(&terms())?;
         let vb = file.vars.clone();
-        let net = ClosingNet::new(vb.clone(), width)
+        let net = ClosingNet::new(vb.clone(), file.width("", TRAIN_COMMAND)?)
             .map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
         let refiner = if vb.contains_tensor(&format!("{REFINER_PREFIX}.c1.weight")) {
             file.check(&crate::refine::terms())?;
+            let width = file.width(&format!("{REFINER_PREFIX}."), REFINER_TRAIN_COMMAND)?;
             Some(
                 ClosingRefiner::new(vb.pp(REFINER_PREFIX), width)
                     .map_err(|e| weights::refused(path, e, REFINER_TRAIN_COMMAND))?,

@@ -243,11 +243,14 @@ pub fn train(
     Ok((vars, history))
 }
 
-/// The first network of a Closing weights file, without any refiner it
-/// has: what a new refiner corrects.
-pub fn load_base(path: &Path, width: usize) -> Result<ClosingNet, NetError> {
-    let vb = weights::load(path, &Device::Cpu, &crate::net::terms())?;
-    ClosingNet::new(vb, width).map_err(|e| weights::refused(path, e, crate::net::TRAIN_COMMAND))
+/// The first network of a Closing weights file (at the width it was
+/// trained at), without any refiner it has: what a new refiner corrects.
+pub fn load_base(path: &Path) -> Result<ClosingNet, NetError> {
+    let train = crate::net::TRAIN_COMMAND;
+    let file = weights::WeightsFile::open(path, &Device::Cpu)?;
+    file.check(&crate::net::terms())?;
+    ClosingNet::new(file.vars.clone(), file.width("", train)?)
+        .map_err(|e| weights::refused(path, e, train))
 }
 
 /// Writes `base`'s first network with the `refiner` variables to `out`

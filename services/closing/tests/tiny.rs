@@ -139,7 +139,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     // served from it.
     let file = data.path().join("closing.safetensors");
     graspline_nets::weights::save(&vars, &file, &graspline_closing::net::terms()).unwrap();
-    let base = refine::load_base(&file, 4).unwrap();
+    let base = refine::load_base(&file).unwrap();
     let (refiner, history) = refine::train(
         data.path(),
         &base,
@@ -195,7 +195,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
         (again.validation[0] - kept).abs() < 1e-6 * kept.abs().max(1.0),
         "{again:?} {history:?}"
     );
-    let served = ClosingModel::load(&file, 4).unwrap();
+    let served = ClosingModel::load(&file).unwrap();
     assert!(served.refined());
     let refined = evaluate(&served, data.path(), usize::MAX).unwrap();
     assert!(refined.refined && refined.samples == 100);
@@ -236,7 +236,7 @@ fn a_tiny_network_learns_closed_from_pushed_out_and_the_motion() {
     // Retraining the first network writes a file without the refiner
     // (which was trained on the old one's errors).
     graspline_nets::weights::save(&vars, &file, &graspline_closing::net::terms()).unwrap();
-    assert!(!ClosingModel::load(&file, 4).unwrap().refined());
+    assert!(!ClosingModel::load(&file).unwrap().refined());
 }
 
 #[test]
@@ -328,18 +328,19 @@ fn a_closed_share_is_learned_only_from_a_set_that_has_one() {
 #[test]
 fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
     let d = dir("bad");
-    let missing = ClosingModel::load(&d.path().join("none.safetensors"), 16).unwrap_err();
+    let missing = ClosingModel::load(&d.path().join("none.safetensors")).unwrap_err();
     assert!(
         missing.to_string().contains("none.safetensors"),
         "{missing}"
     );
     std::fs::write(d.path().join("junk.safetensors"), b"junk").unwrap();
-    let junk = ClosingModel::load(&d.path().join("junk.safetensors"), 16).unwrap_err();
+    let junk = ClosingModel::load(&d.path().join("junk.safetensors")).unwrap_err();
     assert!(
         junk.to_string().contains("not a safetensors file"),
         "{junk}"
     );
-    // Weights of a width-4 network read as width 16.
+    // A width-4 network serves at width 4, read from the file, and a
+    // refiner of width 2 beside it at 2.
     let vars = untrained(4);
     graspline_nets::weights::save(
         &vars,
@@ -347,22 +348,66 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
         &graspline_closing::net::terms(),
     )
     .unwrap();
-    let wrong = ClosingModel::load(&d.path().join("w4.safetensors"), 16).unwrap_err();
     assert!(
-        wrong.to_string().contains("w4.safetensors")
-            && wrong.to_string().contains("graspline train closing"),
+        !ClosingModel::load(&d.path().join("w4.safetensors"))
+            .unwrap()
+            .refined()
+    );
+    let mixed = d.path().join("mixed.safetensors");
+    refine::save_with_refiner(
+        &d.path().join("w4.safetensors"),
+        &untrained_refiner(2),
+        &mixed,
+    )
+    .unwrap();
+    assert!(ClosingModel::load(&mixed).unwrap().refined());
+    // Tensors of another network under the Closing terms: refused by the
+    // name of the network that does not fit.
+    let refiner_alone = d.path().join("refiner-alone.safetensors");
+    let unprefixed = untrained_refiner(4)
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(name, var)| {
+            let name = name.strip_prefix("refine.").unwrap().to_owned();
+            (name, var.as_tensor().clone())
+        })
+        .collect();
+    graspline_nets::weights::save_tensors(
+        unprefixed,
+        [graspline_nets::weights::recorded(
+            &graspline_closing::net::terms(),
+        )]
+        .into(),
+        &refiner_alone,
+    )
+    .unwrap();
+    let wrong = ClosingModel::load(&refiner_alone).unwrap_err().to_string();
+    assert!(
+        wrong.contains("refiner-alone.safetensors")
+            && wrong.contains("does not fit this network")
+            && wrong.contains("graspline train closing`"),
         "{wrong}"
     );
-    // A refiner of another width in the file is refused by its own name.
-    let other = untrained_refiner(2);
-    let mixed = d.path().join("mixed.safetensors");
-    refine::save_with_refiner(&d.path().join("w4.safetensors"), &other, &mixed).unwrap();
-    let wrong = ClosingModel::load(&mixed, 4).unwrap_err();
+    let first_as_refiner = graspline_nets::VarMap::new();
+    graspline_closing::net::ClosingNet::new(
+        candle_nn::VarBuilder::from_varmap(
+            &first_as_refiner,
+            candle_core::DType::F32,
+            &candle_core::Device::Cpu,
+        )
+        .pp(refine::REFINER_PREFIX),
+        4,
+    )
+    .unwrap();
+    let twice = d.path().join("twice.safetensors");
+    refine::save_with_refiner(&d.path().join("w4.safetensors"), &first_as_refiner, &twice).unwrap();
+    let wrong = ClosingModel::load(&twice).unwrap_err().to_string();
     assert!(
-        wrong.to_string().contains("mixed.safetensors")
-            && wrong
-                .to_string()
-                .contains("graspline train closing-refiner"),
+        wrong.contains("twice.safetensors")
+            && wrong.contains("does not fit this network")
+            && wrong.contains("graspline train closing-refiner`"),
         "{wrong}"
     );
     // The same shapes on other terms (a scale changed since), or on none
@@ -371,7 +416,7 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
     stale_terms.terms = stale_terms.terms.replace("width / 0.08 m", "width / 0.1 m");
     let stale = d.path().join("stale.safetensors");
     graspline_nets::weights::save(&vars, &stale, &stale_terms).unwrap();
-    let e = ClosingModel::load(&stale, 4).unwrap_err().to_string();
+    let e = ClosingModel::load(&stale).unwrap_err().to_string();
     assert!(
         e.contains("stale.safetensors")
             && e.contains("\"outputs: closed logit, width / 0.1 m")
@@ -384,7 +429,7 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
         candle_core::safetensors::load(d.path().join("w4.safetensors"), &candle_core::Device::Cpu)
             .unwrap();
     candle_core::safetensors::save(&tensors, &bare).unwrap();
-    let e = ClosingModel::load(&bare, 4).unwrap_err().to_string();
+    let e = ClosingModel::load(&bare).unwrap_err().to_string();
     assert!(
         e.contains("bare.safetensors") && e.contains("records no terms for a closing network"),
         "{e}"
@@ -405,14 +450,14 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
         &half,
     )
     .unwrap();
-    let e = ClosingModel::load(&half, 4).unwrap_err().to_string();
+    let e = ClosingModel::load(&half).unwrap_err().to_string();
     assert!(
         e.contains("records no terms for a closing-refiner network")
             && e.contains("graspline train closing-refiner`"),
         "{e}"
     );
 
-    let model = ClosingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
+    let model = ClosingModel::load(&d.path().join("w4.safetensors")).unwrap();
     let small = TwoChannelImage::new(32, 32).unwrap();
     let err = model
         .predict(&[&small], &[Physics::preset(Material::Steel)])

@@ -16,7 +16,7 @@
 
 use std::path::PathBuf;
 
-use graspline_lifting::net::{DEFAULT_WIDTH, LiftingModel, default_model_path};
+use graspline_lifting::net::{LiftingModel, default_model_path};
 use graspline_nets::confusion::Confusion;
 use graspline_nets::data::Split;
 use graspline_nets::encoder::Physics;
@@ -31,8 +31,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let train_dir = args.next().map(PathBuf::from);
     let model_path = args.next().map_or_else(default_model_path, PathBuf::from);
-    let model =
-        LiftingModel::load(&model_path, DEFAULT_WIDTH)?.with_views(Mirror::first(SERVED_VIEWS));
+    let model = LiftingModel::load(&model_path)?.with_views(Mirror::first(SERVED_VIEWS));
     let test = Split::open(&test_dir, "test")?;
     let (after, _) = test.u8s("input")?;
     let (labels, _) = test.u8s("label")?;

@@ -48,10 +48,6 @@ pub fn terms() -> weights::Terms {
     }
 }
 
-/// First-layer channels of the shipped weights (the files do not record
-/// it; `graspline train` takes `--width`, 16 by default).
-pub const DEFAULT_WIDTH: usize = 16;
-
 /// `$GRASPLINE_MODELS/lifting.safetensors`, else the source tree's
 /// `models/`.
 pub fn default_model_path() -> std::path::PathBuf {
@@ -265,12 +261,14 @@ pub struct LiftingModel {
 }
 
 impl LiftingModel {
-    /// Loads weights, refusing a file that does not fit the network.
-    pub fn load(path: &Path, width: usize) -> Result<Self, NetError> {
+    /// Loads weights at the width they were trained at, refusing a file
+    /// on other terms or that does not fit the network.
+    pub fn load(path: &Path) -> Result<Self, NetError> {
         let device = Device::Cpu;
-        let vb = weights::load(path, &device, &terms())?;
-        let net =
-            LiftingNet::new(vb, width).map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
+        let file = weights::WeightsFile::open(path, &device)?;
+        file.check(&terms())?;
+        let net = LiftingNet::new(file.vars.clone(), file.width("", TRAIN_COMMAND)?)
+            .map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
         Self::serving(net, device)
     }
 

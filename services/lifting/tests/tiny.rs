@@ -108,7 +108,7 @@ fn a_tiny_network_tells_held_from_slipped_better_than_chance() {
 #[test]
 fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
     let d = dir("bad");
-    let missing = LiftingModel::load(&d.path().join("none.safetensors"), 16).unwrap_err();
+    let missing = LiftingModel::load(&d.path().join("none.safetensors")).unwrap_err();
     assert!(
         missing.to_string().contains("none.safetensors"),
         "{missing}"
@@ -120,9 +120,35 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
         &graspline_lifting::net::terms(),
     )
     .unwrap();
-    let wrong = LiftingModel::load(&d.path().join("w4.safetensors"), 8).unwrap_err();
+    // It serves at the width it was trained at; a head of another shape
+    // does not fit.
+    LiftingModel::load(&d.path().join("w4.safetensors")).unwrap();
+    let mut tensors: std::collections::HashMap<_, _> = vars
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(name, var)| (name.clone(), var.as_tensor().clone()))
+        .collect();
+    let head = &tensors["head.weight"];
+    let (rows, cols) = head.dims2().unwrap();
+    let other = candle_core::Tensor::zeros((rows + 1, cols), head.dtype(), head.device()).unwrap();
+    tensors.insert("head.weight".into(), other);
+    let wrong_head = d.path().join("head.safetensors");
+    graspline_nets::weights::save_tensors(
+        tensors,
+        [graspline_nets::weights::recorded(
+            &graspline_lifting::net::terms(),
+        )]
+        .into(),
+        &wrong_head,
+    )
+    .unwrap();
+    let wrong = LiftingModel::load(&wrong_head).unwrap_err().to_string();
     assert!(
-        wrong.to_string().contains("graspline train lifting"),
+        wrong.contains("head.safetensors")
+            && wrong.contains("does not fit this network")
+            && wrong.contains("graspline train lifting`"),
         "{wrong}"
     );
     // The same shapes read at another whole-part scale: refused by the
@@ -133,14 +159,14 @@ fn missing_or_mismatched_weights_and_wrong_inputs_are_refused_by_name() {
         .replace("area / 0.01 m^2", "area / 0.001 m^2");
     let stale = d.path().join("stale.safetensors");
     graspline_nets::weights::save(&vars, &stale, &stale_terms).unwrap();
-    let e = LiftingModel::load(&stale, 4).unwrap_err().to_string();
+    let e = LiftingModel::load(&stale).unwrap_err().to_string();
     assert!(
         e.contains("stale.safetensors")
             && e.contains("\"whole part: area / 0.001 m^2")
             && e.contains("graspline train lifting`"),
         "{e}"
     );
-    let model = LiftingModel::load(&d.path().join("w4.safetensors"), 4).unwrap();
+    let model = LiftingModel::load(&d.path().join("w4.safetensors")).unwrap();
     let part = WholePart {
         area_m2: 0.002,
         com_m: [0.0, 0.01],
