@@ -133,11 +133,18 @@ pub fn record(
     resume: bool,
     member: u32,
 ) -> Result<RecordReport, RecordError> {
+    // A candidate's record is written once: one heard live and again in
+    // the resend, or published by a killed source and again by its
+    // successor (under another number), is the same candidate's; a
+    // restarted recorder knows those its earlier segments hold.
+    let mut terminal_ids = std::collections::HashSet::new();
     let after_seq = if resume {
-        report::segments(path)
+        let earlier: Vec<(u64, CandidateId)> = report::segments(path)
             .iter()
-            .filter_map(|p| report::last_terminal_seq(p))
-            .max()
+            .flat_map(|p| report::terminals_in(p))
+            .collect();
+        terminal_ids.extend(earlier.iter().map(|&(_, id)| id));
+        earlier.iter().map(|&(seq, _)| seq).max()
     } else {
         for old in report::segments(path) {
             std::fs::remove_file(&old).map_err(|error| RecordError::Io {
@@ -268,10 +275,6 @@ pub fn record(
     } else {
         None
     };
-    // A candidate's record is written once: one heard live and again in
-    // the resend, or published by a killed source and again by its
-    // successor (under another number), is the same candidate's.
-    let mut terminal_ids = std::collections::HashSet::new();
 
     let mut report = RecordReport::default();
     let mut pending = Pending::default();

@@ -207,20 +207,26 @@ pub fn segments(path: &Path) -> Vec<std::path::PathBuf> {
         .collect()
 }
 
-/// The last terminal record's sequence number in one file (a killed
-/// recorder's file reads up to its last whole chunk).
-pub fn last_terminal_seq(path: &Path) -> Option<u64> {
-    let bytes = std::fs::read(path).ok()?;
-    let mut last = None;
-    for m in mcap::MessageStream::new(&bytes).ok()? {
+/// The terminal records one file holds, as (sequence number, candidate)
+/// (a killed recorder's file reads up to its last whole chunk).
+pub fn terminals_in(path: &Path) -> Vec<(u64, CandidateId)> {
+    let Ok(bytes) = std::fs::read(path) else {
+        return Vec::new();
+    };
+    let Ok(stream) = mcap::MessageStream::new(&bytes) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    for m in stream {
         let Ok(m) = m else { break };
         if m.channel.topic.strip_prefix('/') == Some(topics::TERMINAL.suffix())
             && let Ok(v) = serde_json::from_slice::<serde_json::Value>(&m.data)
+            && let Ok(t) = serde_json::from_value::<Terminal>(unbase64(v))
         {
-            last = last.max(v["seq"].as_u64());
+            out.push((t.seq, t.outcome.id()));
         }
     }
-    last
+    out
 }
 
 /// Reads a recording: `path` and the segments after it, as one.

@@ -58,11 +58,31 @@ fn start(
     path: &Path,
     stop: &StopFlag,
 ) -> JoinHandle<Result<RecordReport, RecordError>> {
+    start_as(config, path, stop, false)
+}
+
+/// The same, `resume`d as a restarted recorder is.
+fn start_as(
+    config: &BusConfig,
+    path: &Path,
+    stop: &StopFlag,
+    resume: bool,
+) -> JoinHandle<Result<RecordReport, RecordError>> {
     let (config, path, stop) = (config.clone(), path.to_owned(), stop.clone());
     std::thread::spawn(move || {
         let bus = Bus::open(&config, "recorder").unwrap();
-        record(&bus, &path, &stop, false, 1)
+        record(&bus, &path, &stop, resume, 1)
     })
+}
+
+/// Candidate `index` of object 7 dropped, as record number `seq`.
+fn record_of(seq: u64, index: u16) -> Terminal {
+    Terminal {
+        seq,
+        outcome: Outcome::Dropped(fixtures::drop_event(7, index)),
+        attempts: 1,
+        latency_us: 10,
+    }
 }
 
 /// Joins the recorder, failing rather than hanging if it never returns.
@@ -160,21 +180,62 @@ fn a_candidates_terminal_record_is_written_once_whatever_its_number() {
         terminals
             .wait_for_subscriber(Duration::from_secs(60))
             .unwrap();
-        let record = |seq: u64, index: u16| Terminal {
-            seq,
-            outcome: Outcome::Dropped(fixtures::drop_event(7, index)),
-            attempts: 1,
-            latency_us: 10,
-        };
         // Candidate 0 as a killed source published it, candidate 1 under
         // the same number by its successor (which had not journaled 0),
         // 0 again replayed by the successor, and 1 again in a resend.
-        for t in [record(4, 0), record(4, 1), record(6, 0), record(4, 1)] {
+        for t in [
+            record_of(4, 0),
+            record_of(4, 1),
+            record_of(6, 0),
+            record_of(4, 1),
+        ] {
             terminals.publish(&t).unwrap();
         }
         stop.stop();
         join(recorder);
     }
     let r = report::read(&scratch.recording()).unwrap().report;
+    assert_eq!((r.terminal, r.terminal_unique), (2, 2), "{r:?}");
+}
+
+#[test]
+fn a_restarted_recorder_asks_for_what_follows_its_files_and_writes_none_they_hold() {
+    let scratch = Scratch::new("resume");
+    let first = StopFlag::new();
+    let recorder = start(&scratch.config, &scratch.recording(), &first);
+    {
+        let bus = Bus::open(&scratch.config, "peer").unwrap();
+        let terminals = bus.publisher(topics::TERMINAL).unwrap();
+        terminals
+            .wait_for_subscriber(Duration::from_secs(60))
+            .unwrap();
+        terminals.publish(&record_of(4, 0)).unwrap();
+        first.stop();
+        join(recorder);
+    }
+    let second = StopFlag::new();
+    {
+        let bus = Bus::open(&scratch.config, "peer").unwrap();
+        // Where the source would hear the restarted recorder's ask.
+        let mut asks = bus.subscriber(topics::RESEND).unwrap();
+        let recorder = start_as(&scratch.config, &scratch.recording(), &second, true);
+        let ask = asks
+            .recv_timeout(Duration::from_secs(60))
+            .unwrap()
+            .expect("the restarted recorder asks for the gap");
+        assert_eq!(ask.after_seq, Some(4));
+        let terminals = bus.publisher(topics::TERMINAL).unwrap();
+        terminals
+            .wait_for_subscriber(Duration::from_secs(60))
+            .unwrap();
+        // Candidate 0 again, replayed by a source that took over a killed
+        // one's journal while the recorder was down, and candidate 1.
+        terminals.publish(&record_of(6, 0)).unwrap();
+        terminals.publish(&record_of(7, 1)).unwrap();
+        second.stop();
+        join(recorder);
+    }
+    let r = report::read(&scratch.recording()).unwrap().report;
+    assert_eq!(r.files.len(), 2, "{r:?}");
     assert_eq!((r.terminal, r.terminal_unique), (2, 2), "{r:?}");
 }
