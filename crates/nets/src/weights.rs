@@ -161,8 +161,7 @@ pub fn save(vars: &VarMap, path: &Path, terms: &Terms) -> Result<(), NetError> {
         .iter()
         .map(|(name, var)| (name.clone(), var.as_tensor().clone()))
         .collect();
-    let recorded = HashMap::from([(terms.key(), terms.terms.clone())]);
-    save_tensors(tensors, recorded, path)
+    save_tensors(tensors, HashMap::from([recorded(terms)]), path)
 }
 
 /// Writes `tensors` (the file sorts them by name, so its bytes depend on

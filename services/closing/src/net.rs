@@ -135,6 +135,15 @@ impl ClosingNet {
         PhysicsNet::new(&vb, width, SHAPE).map(Self)
     }
 
+    /// The first network of a Closing weights file (`path`), at the width
+    /// it was trained at, refused where the file's terms or shapes are
+    /// not this network's.
+    pub(crate) fn of_file(file: &weights::WeightsFile<'_>, path: &Path) -> Result<Self, NetError> {
+        file.check(&terms())?;
+        Self::new(file.vars.clone(), file.width("", TRAIN_COMMAND)?)
+            .map_err(|e| weights::refused(path, e, TRAIN_COMMAND))
+    }
+
     /// A copy for serving, its convolutions' weights laid out once
     /// ([`graspline_nets::encoder::Encoder::frozen`]).
     pub(crate) fn frozen(&self) -> candle_core::Result<Self> {
@@ -608,10 +617,8 @@ impl ClosingModel {
     pub fn load(path: &Path) -> Result<Self, NetError> {
         let device = Device::Cpu;
         let file = weights::WeightsFile::open(path, &device)?;
-        file.check(&terms())?;
+        let net = ClosingNet::of_file(&file, path)?;
         let vb = file.vars.clone();
-        let net = ClosingNet::new(vb.clone(), file.width("", TRAIN_COMMAND)?)
-            .map_err(|e| weights::refused(path, e, TRAIN_COMMAND))?;
         let refiner = if vb.contains_tensor(&format!("{REFINER_PREFIX}.c1.weight")) {
             file.check(&crate::refine::terms())?;
             let width = file.width(&format!("{REFINER_PREFIX}."), REFINER_TRAIN_COMMAND)?;

@@ -246,11 +246,7 @@ pub fn train(
 /// The first network of a Closing weights file (at the width it was
 /// trained at), without any refiner it has: what a new refiner corrects.
 pub fn load_base(path: &Path) -> Result<ClosingNet, NetError> {
-    let train = crate::net::TRAIN_COMMAND;
-    let file = weights::WeightsFile::open(path, &Device::Cpu)?;
-    file.check(&crate::net::terms())?;
-    ClosingNet::new(file.vars.clone(), file.width("", train)?)
-        .map_err(|e| weights::refused(path, e, train))
+    ClosingNet::of_file(&weights::WeightsFile::open(path, &Device::Cpu)?, path)
 }
 
 /// Writes `base`'s first network with the `refiner` variables to `out`
