@@ -507,7 +507,9 @@ fn plan_with_weights_of_another_network_fails_at_once_naming_the_file() {
     let log = std::path::Path::new(last.rsplit("its log: ").next().unwrap());
     let said = std::fs::read_to_string(log).unwrap();
     assert!(
-        said.contains("records no terms for a closing network"),
+        said.contains(
+            "records no terms for a closing network (it holds a lifting network's weights)"
+        ),
         "{said}"
     );
     std::fs::remove_dir_all(log.parent().unwrap()).unwrap();

@@ -538,7 +538,7 @@ fn a_swap_to_weights_that_do_not_load_is_refused_and_the_old_instance_finishes_t
     assert_eq!(swap.status.code(), Some(2), "{said}");
     assert!(
         said.contains("the new closing instance exited")
-            && said.contains("records no terms for a closing network")
+            && said.contains("records no terms for a closing network (it holds a lifting")
             && said.contains("the old ones go on serving"),
         "{said}"
     );

@@ -122,9 +122,19 @@ impl WeightsFile<'_> {
             reason,
         };
         let Some(have) = self.recorded.get(&want.key()) else {
+            let mut others: Vec<&str> = self
+                .recorded
+                .keys()
+                .filter_map(|k| k.strip_prefix("graspline."))
+                .collect();
+            others.sort_unstable();
+            let why = if others.is_empty() {
+                "made before files recorded them, or by another tool".to_owned()
+            } else {
+                format!("it holds a {} network's weights", others.join(" and a "))
+            };
             return Err(err(format!(
-                "records no terms for a {} network (made before files recorded them, or by \
-                 another tool); retrain it with `{}`",
+                "records no terms for a {} network ({why}); retrain it with `{}`",
                 want.network, want.train
             )));
         };
@@ -300,7 +310,12 @@ mod tests {
             ..terms("picture: 64 px; area / 0.01 m^2; logit")
         };
         let e = file.check(&other).unwrap_err().to_string();
-        assert!(e.contains("records no terms for a refiner network"), "{e}");
+        assert!(
+            e.contains(
+                "records no terms for a refiner network (it holds a test network's weights)"
+            ),
+            "{e}"
+        );
     }
 
     #[test]
