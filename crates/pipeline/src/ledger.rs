@@ -17,6 +17,7 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 use std::time::{Duration, Instant};
 
 use crate::journal::Entry;
+use crate::recent::RecentIds;
 use graspline_proto::{
     Candidate, CandidateId, LedgerStatus, MemberBeat, MemberLoad, MemberState, ObjectDone,
     ObjectId, ObjectImage, Outcome, ReasonCount, Route, Stage, Terminal,
@@ -41,6 +42,11 @@ pub struct LedgerConfig {
     /// their pictures and sendings reach nobody (the bus keeps no
     /// history; only the terminal records can be resent).
     pub await_recorder: bool,
+    /// How long a recorded candidate is remembered, to count a late
+    /// second terminal event as a duplicate (default
+    /// [`crate::recent::REMEMBER_FOR`]); one later is ignored as unknown,
+    /// the same outcome.
+    pub remember_for: Duration,
 }
 
 impl Default for LedgerConfig {
@@ -50,6 +56,7 @@ impl Default for LedgerConfig {
             member_timeout: Duration::from_secs(1),
             replay_after: Duration::from_secs(10),
             await_recorder: false,
+            remember_for: crate::recent::REMEMBER_FOR,
         }
     }
 }
@@ -122,7 +129,7 @@ pub struct Ledger {
     members: BTreeMap<(Stage, u32), Member>,
     tracks: HashMap<CandidateId, Track>,
     objects: HashMap<ObjectId, ObjectTrack>,
-    recorded: HashSet<CandidateId>,
+    recorded: RecentIds,
     next_seq: u64,
     objects_admitted: u64,
     objects_done: u64,
@@ -136,11 +143,11 @@ impl Ledger {
     /// An empty ledger.
     pub fn new(config: LedgerConfig) -> Self {
         Self {
+            recorded: RecentIds::new(config.remember_for),
             config,
             members: BTreeMap::new(),
             tracks: HashMap::new(),
             objects: HashMap::new(),
-            recorded: HashSet::new(),
             next_seq: 0,
             objects_admitted: 0,
             objects_done: 0,
@@ -330,7 +337,7 @@ impl Ledger {
                     admitted.push((object, route));
                 }
                 Entry::Recorded { id, dropped } => {
-                    if self.recorded.insert(id) {
+                    if self.recorded.insert(id, now) {
                         self.next_seq += 1;
                         match dropped {
                             None => {
@@ -413,7 +420,7 @@ impl Ledger {
                 Heard::Unknown
             };
         };
-        self.recorded.insert(id);
+        self.recorded.insert(id, now);
         let record = Terminal {
             seq: self.next_seq,
             attempts: track.attempts,
@@ -451,6 +458,7 @@ impl Ledger {
         let timeout = self.config.member_timeout;
         self.members
             .retain(|_, m| now.duration_since(m.last_heard) <= timeout);
+        self.recorded.forget_old(now);
         let stuck: Vec<CandidateId> = self
             .tracks
             .iter()
@@ -708,6 +716,32 @@ mod tests {
             (1, 1, 1)
         );
         assert_eq!(status.candidates_in_flight, 0);
+    }
+
+    #[test]
+    fn a_recorded_candidate_is_remembered_for_its_time_then_a_late_event_is_unknown() {
+        let t0 = Instant::now();
+        let mut ledger = Ledger::new(LedgerConfig {
+            member_timeout: Duration::from_secs(100),
+            remember_for: Duration::from_secs(60),
+            ..LedgerConfig::default()
+        });
+        all_serving(&mut ledger, &[1], t0);
+        let (o, cs) = object(7, 1);
+        ledger.admit(o, cs.clone(), t0).unwrap();
+        assert!(matches!(
+            ledger.terminal(dropped(&cs[0]), t0),
+            Heard::Recorded(_, Some(_))
+        ));
+        let t59 = t0 + Duration::from_secs(59);
+        assert!(ledger.tick(t59).is_empty());
+        assert_eq!(ledger.terminal(dropped(&cs[0]), t59), Heard::Duplicate);
+        // Past its time it is forgotten (a plant's ledger does not grow
+        // with every candidate it ever recorded): ignored all the same.
+        let t61 = t0 + Duration::from_secs(61);
+        assert!(ledger.tick(t61).is_empty());
+        assert_eq!(ledger.terminal(dropped(&cs[0]), t61), Heard::Unknown);
+        assert_eq!(ledger.status(0).duplicates, 1);
     }
 
     #[test]

@@ -12,6 +12,7 @@
 pub mod journal;
 pub mod ledger;
 mod pump;
+pub mod recent;
 pub mod source;
 pub mod stage;
 mod stop;

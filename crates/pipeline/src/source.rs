@@ -14,7 +14,14 @@ use graspline_proto::{Candidate, MemberBeat, ObjectImage, Outcome, Stage, topics
 use crate::journal::{self, Entry, Journal};
 use crate::ledger::{Heard, Ledger, LedgerConfig, Send};
 use crate::pump::pump;
+use crate::recent::RecentRecords;
 use crate::stop::StopFlag;
+
+/// How long the source keeps its terminal records for a restarted
+/// recorder (about 1 KB each: at 300 candidates a second, 36 MB). The
+/// supervisor restarts a recorder within seconds (its backoff tops at
+/// 5 s); one down longer misses what is older.
+pub const RESEND_WINDOW: Duration = Duration::from_secs(120);
 
 /// Where the source's own objects come from.
 pub trait ObjectFeed {
@@ -165,9 +172,9 @@ pub fn run_source(
     drop(tx);
 
     let mut ledger = Ledger::new(options.ledger.clone());
-    // Every record of this source, for a restarted recorder to fill its
-    // gap from (a few hundred bytes each: ~10 MB per 10,000 candidates).
-    let mut history: Vec<graspline_proto::Terminal> = Vec::new();
+    // This source's records of the last minutes, for a restarted recorder
+    // to fill its gap from.
+    let mut history = RecentRecords::new(RESEND_WINDOW);
     let mut journal = match &options.journal {
         Some(path) => {
             let entries = journal::read(path).map_err(|e| BusError::Config(e.to_string()))?;
@@ -302,7 +309,7 @@ pub fn run_source(
                     if let Err(e) = terminals.publish(&t) {
                         break Err(e);
                     }
-                    history.push(t.clone());
+                    history.push(t.clone(), now);
                     note(Entry::Recorded {
                         id: t.outcome.id(),
                         dropped: match &t.outcome {
@@ -321,13 +328,23 @@ pub fn run_source(
                 Heard::Unknown => {}
             },
             Event::Resend(after) => {
-                let from = history.partition_point(|t| after.is_some_and(|a| t.seq <= a));
-                tracing::info!(n = history.len() - from, "resending terminal records");
-                for t in &history[from..] {
+                let (records, lost) = history.after(after);
+                if lost {
+                    tracing::warn!(
+                        ?after,
+                        "a restarted recorder asks for records older than the {} s kept: \
+                         those are not in its recording",
+                        RESEND_WINDOW.as_secs()
+                    );
+                }
+                let mut n = 0;
+                for t in records {
                     if let Err(e) = terminals.publish(t) {
                         break 'run Err(e);
                     }
+                    n += 1;
                 }
+                tracing::info!(n, "resent terminal records");
             }
         }
     };

@@ -26,6 +26,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use graspline_bus::{Bus, BusError};
 use graspline_pipeline::StopFlag;
+use graspline_pipeline::recent::{REMEMBER_FOR, RecentIds};
 use graspline_proto::{
     CandidateId, MemberBeat, MemberState, ObjectImage, Outcome, Stage, Terminal, topics,
 };
@@ -136,14 +137,18 @@ pub fn record(
     // A candidate's record is written once: one heard live and again in
     // the resend, or published by a killed source and again by its
     // successor (under another number), is the same candidate's; a
-    // restarted recorder knows those its earlier segments hold.
-    let mut terminal_ids = std::collections::HashSet::new();
+    // restarted recorder knows those its earlier segments hold. Each is
+    // remembered for as long as a duplicate can come.
+    let mut terminal_ids = RecentIds::new(REMEMBER_FOR);
     let after_seq = if resume {
         let earlier: Vec<(u64, CandidateId)> = report::segments(path)
             .iter()
             .flat_map(|p| report::terminals_in(p))
             .collect();
-        terminal_ids.extend(earlier.iter().map(|&(_, id)| id));
+        let now = Instant::now();
+        for &(_, id) in &earlier {
+            terminal_ids.insert(id, now);
+        }
         earlier.iter().map(|&(seq, _)| seq).max()
     } else {
         for old in report::segments(path) {
@@ -301,6 +306,7 @@ pub fn record(
         if last_flush.elapsed() >= FLUSH_EVERY {
             writer.flush().map_err(mc)?;
             last_flush = Instant::now();
+            terminal_ids.forget_old(last_flush);
         }
         let wait = if stopped_at_ns.is_some() {
             Duration::from_millis(200)
@@ -317,7 +323,7 @@ pub fn record(
                 };
                 if suffix == topics::TERMINAL.suffix()
                     && let Ok(t) = graspline_proto::codec::decode::<Terminal>(&bytes)
-                    && !terminal_ids.insert(t.outcome.id())
+                    && !terminal_ids.insert(t.outcome.id(), Instant::now())
                 {
                     continue;
                 }
