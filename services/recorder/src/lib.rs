@@ -141,15 +141,20 @@ pub fn record(
     // remembered for as long as a duplicate can come.
     let mut terminal_ids = RecentIds::new(REMEMBER_FOR);
     let after_seq = if resume {
-        let earlier: Vec<(u64, CandidateId)> = report::segments(path)
-            .iter()
-            .flat_map(|p| report::terminals_in(p))
-            .collect();
-        let now = Instant::now();
-        for &(_, id) in &earlier {
-            terminal_ids.insert(id, now);
+        let (now, recent_from) = (
+            Instant::now(),
+            now_ns().saturating_sub(REMEMBER_FOR.as_nanos() as u64),
+        );
+        let mut last = None;
+        for segment in report::segments(path) {
+            report::each_terminal_in(&segment, |t, logged_ns| {
+                last = last.max(Some(t.seq));
+                if logged_ns >= recent_from {
+                    terminal_ids.insert(t.outcome.id(), now);
+                }
+            });
         }
-        earlier.iter().map(|&(seq, _)| seq).max()
+        last
     } else {
         for old in report::segments(path) {
             std::fs::remove_file(&old).map_err(|error| RecordError::Io {

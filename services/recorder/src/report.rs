@@ -207,26 +207,25 @@ pub fn segments(path: &Path) -> Vec<std::path::PathBuf> {
         .collect()
 }
 
-/// The terminal records one file holds, as (sequence number, candidate)
-/// (a killed recorder's file reads up to its last whole chunk).
-pub fn terminals_in(path: &Path) -> Vec<(u64, CandidateId)> {
+/// Calls `each` with every terminal record one file holds and the time
+/// it was logged (ns since the epoch), in the file's order (a killed
+/// recorder's file reads up to its last whole chunk).
+pub fn each_terminal_in(path: &Path, mut each: impl FnMut(&Terminal, u64)) {
     let Ok(bytes) = std::fs::read(path) else {
-        return Vec::new();
+        return;
     };
     let Ok(stream) = mcap::MessageStream::new(&bytes) else {
-        return Vec::new();
+        return;
     };
-    let mut out = Vec::new();
     for m in stream {
         let Ok(m) = m else { break };
         if m.channel.topic.strip_prefix('/') == Some(topics::TERMINAL.suffix())
             && let Ok(v) = serde_json::from_slice::<serde_json::Value>(&m.data)
             && let Ok(t) = serde_json::from_value::<Terminal>(unbase64(v))
         {
-            out.push((t.seq, t.outcome.id()));
+            each(&t, m.log_time);
         }
     }
-    out
 }
 
 /// Reads a recording: `path` and the segments after it, as one.
