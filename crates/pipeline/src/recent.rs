@@ -11,7 +11,7 @@ use graspline_proto::{CandidateId, Terminal};
 /// How long candidates and records are remembered by default: far past
 /// any replay (10 s after a stall) or restart (seconds), so forgetting
 /// loses nothing a process still meets, while memory stays bounded by
-/// the rate (at 300 candidates a second, 180,000 ids, about 10 MB).
+/// the rate (at 300 candidates a second, 180,000 ids).
 pub const REMEMBER_FOR: Duration = Duration::from_secs(600);
 
 /// Candidate ids, each forgotten [`REMEMBER_FOR`] (or the given time)

@@ -18,7 +18,7 @@ use crate::recent::RecentRecords;
 use crate::stop::StopFlag;
 
 /// How long the source keeps its terminal records for a restarted
-/// recorder (about 1 KB each: at 300 candidates a second, 36 MB). The
+/// recorder (about 1 KB each; at 300 candidates a second, 36,000 of them). The
 /// supervisor restarts a recorder within seconds (its backoff tops at
 /// 5 s); one down longer misses what is older.
 pub const RESEND_WINDOW: Duration = Duration::from_secs(120);

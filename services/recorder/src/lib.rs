@@ -27,9 +27,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use graspline_bus::{Bus, BusError};
 use graspline_pipeline::StopFlag;
 use graspline_pipeline::recent::{REMEMBER_FOR, RecentIds};
-use graspline_proto::{
-    CandidateId, MemberBeat, MemberState, ObjectImage, Outcome, Stage, Terminal, topics,
-};
+use graspline_proto::{CandidateId, MemberBeat, MemberState, ObjectImage, Outcome, Stage, topics};
 
 pub use json::{message_json, schema_json};
 
@@ -326,9 +324,14 @@ pub fn record(
                     report.undecodable += 1;
                     continue;
                 };
+                // The candidate of a terminal record: its outcome's one
+                // variant (`Accepted` or `Dropped`) names it.
                 if suffix == topics::TERMINAL.suffix()
-                    && let Ok(t) = graspline_proto::codec::decode::<Terminal>(&bytes)
-                    && !terminal_ids.insert(t.outcome.id(), Instant::now())
+                    && let Some(id) = value["outcome"]
+                        .as_object()
+                        .and_then(|o| o.values().next())
+                        .and_then(json::candidate_id)
+                    && !terminal_ids.insert(id, Instant::now())
                 {
                     continue;
                 }
