@@ -64,6 +64,10 @@ pub struct SourceSection {
     pub seed: u64,
     /// The host that runs it.
     pub host: String,
+    /// Sum its journal up once this many KiB were appended since it last
+    /// was (absent: `graspline stage source --journal-rewrite-kib`'s
+    /// default).
+    pub journal_rewrite_kib: Option<u64>,
 }
 
 impl Default for SourceSection {
@@ -72,6 +76,7 @@ impl Default for SourceSection {
             objects: 0,
             seed: 1,
             host: "local".into(),
+            journal_rewrite_kib: None,
         }
     }
 }

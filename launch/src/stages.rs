@@ -111,6 +111,11 @@ pub struct StageArgs {
     /// restarted source then loses nothing in flight).
     #[arg(long)]
     pub journal: Option<PathBuf>,
+    /// Source: sum the journal up (the ledger's totals and the objects in
+    /// flight) once this many KiB were appended since it last was, so it
+    /// stays small however long the run.
+    #[arg(long, default_value_t = graspline_pipeline::source::JOURNAL_REWRITE_AFTER >> 10)]
+    pub journal_rewrite_kib: u64,
     /// Source: send nothing while no recorder beats (a recorded run: the
     /// bus keeps no history, so what is sent before the recorder
     /// subscribed is not recorded).
@@ -385,6 +390,7 @@ pub fn run(args: &StageArgs) -> anyhow::Result<()> {
             let options = SourceOptions {
                 exit_when_done: args.exit_when_done,
                 journal: args.journal.clone(),
+                journal_rewrite_after: args.journal_rewrite_kib << 10,
                 ledger: graspline_pipeline::ledger::LedgerConfig {
                     await_recorder: args.await_recorder,
                     ..Default::default()

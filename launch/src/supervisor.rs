@@ -224,6 +224,9 @@ impl Supervisor {
                     .args(["--seed", &self.launch.source.seed.to_string()])
                     .arg("--journal")
                     .arg(self.journal());
+                if let Some(kib) = self.launch.source.journal_rewrite_kib {
+                    cmd.args(["--journal-rewrite-kib", &kib.to_string()]);
+                }
                 if self.launch.recorder.is_some() {
                     cmd.arg("--await-recorder");
                 }

@@ -29,6 +29,17 @@ impl Run {
     }
 
     fn launch_file(&self, objects: u64, lowering: &str, lowering_instances: u16) -> PathBuf {
+        self.launch_file_with(objects, lowering, lowering_instances, "")
+    }
+
+    /// With more lines of `[source]`.
+    fn launch_file_with(
+        &self,
+        objects: u64,
+        lowering: &str,
+        lowering_instances: u16,
+        source: &str,
+    ) -> PathBuf {
         let text = format!(
             r#"
 [bus]
@@ -36,6 +47,7 @@ root = "{root}"
 [source]
 objects = {objects}
 seed = 3
+{source}
 [stages.lowering]
 implementation = "{lowering}"
 instances = {lowering_instances}
@@ -367,7 +379,10 @@ fn any_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
     let run = Run::new("kill");
     // Enough objects that the run is still going after the last kill.
     let objects = 100;
-    let up = run.up(&run.launch_file(objects, "learned", 1));
+    // A journal summed up every few objects (2 KiB each): the killed
+    // source's successor takes over a summary and what followed it.
+    let launch = run.launch_file_with(objects, "learned", 1, "journal_rewrite_kib = 16");
+    let up = run.up(&launch);
     let bus = run.bus();
     let mut killed = Vec::new();
     for (stage, after) in [
@@ -423,6 +438,30 @@ fn any_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
     assert_eq!(r.terminal, expected, "{r:?}");
     assert_eq!(r.terminal_unique, expected, "{r:?}");
     assert!(r.replayed > 0);
+    // The journal the run ends with is a summary and its tail, and holds
+    // the whole run's accounting.
+    let entries = graspline_pipeline::journal::read(&run.dir.join("logs/source.journal")).unwrap();
+    let admitted = entries
+        .iter()
+        .filter(|e| matches!(e, graspline_pipeline::journal::Entry::Admitted { .. }))
+        .count();
+    assert!(
+        matches!(entries[0], graspline_pipeline::journal::Entry::Snapshot(_)) && admitted < 20,
+        "{} records, {admitted} objects",
+        entries.len()
+    );
+    let mut ledger = graspline_pipeline::Ledger::new(Default::default());
+    let from_feed = ledger.restore(
+        entries,
+        &|o| graspline::stages::make_candidates(o, 3),
+        Instant::now(),
+    );
+    let s = ledger.status(0);
+    assert_eq!(from_feed, objects);
+    assert_eq!((s.objects_admitted, s.objects_done), (objects, objects));
+    assert_eq!(s.candidates_in_flight, 0);
+    let recorded = s.accepted + s.dropped.iter().map(|d| d.count).sum::<u64>();
+    assert_eq!(recorded as usize, expected);
 }
 
 #[test]

@@ -5,6 +5,12 @@
 //!
 //! Format: records of a 4-byte little-endian length and a postcard body.
 //! A killed writer can leave a torn last record; reading stops there.
+//!
+//! A run's journal would grow with every object it sent, and a restarted
+//! source would read it all and make every object's candidates again. So
+//! the source rewrites it now and then ([`Journal::rewrite`]) as one
+//! [`Snapshot`]: the ledger's totals and the objects still in flight,
+//! which is all a successor needs.
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Read, Write};
@@ -32,6 +38,43 @@ pub enum Entry {
         /// `None`: accepted; else the stage that dropped it and why.
         dropped: Option<(Stage, ReasonCode)>,
     },
+    /// Everything before, summed up: only ever a rewritten journal's first
+    /// record.
+    Snapshot(Box<Snapshot>),
+}
+
+/// The ledger as a rewritten journal holds it in place of the records
+/// before.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    /// The next terminal record's number.
+    pub next_seq: u64,
+    /// Objects admitted, the ones in flight included.
+    pub objects_admitted: u64,
+    /// Of them, how many came from the source's own feed (the feed goes on
+    /// after them).
+    pub from_feed: u64,
+    /// Objects whose every candidate was recorded.
+    pub objects_done: u64,
+    /// Candidates recorded accepted.
+    pub accepted: u64,
+    /// Candidates recorded dropped, by stage and reason.
+    pub dropped: Vec<(Stage, ReasonCode, u64)>,
+    /// The objects with candidates still in flight.
+    pub in_flight: Vec<InFlight>,
+}
+
+/// An object with candidates still in flight, as a [`Snapshot`] holds it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InFlight {
+    /// The object (its candidates are made from it again on restore).
+    pub object: ObjectImage,
+    /// Where its candidates in flight went.
+    pub route: Route,
+    /// The indices of its candidates without a terminal record.
+    pub pending: Vec<u16>,
+    /// Its candidates recorded accepted so far.
+    pub accepted: u16,
 }
 
 /// Why the journal could not be used.
@@ -46,6 +89,8 @@ pub struct JournalError {
 pub struct Journal {
     path: PathBuf,
     file: BufWriter<File>,
+    /// Bytes appended since it was opened or last rewritten.
+    appended: u64,
 }
 
 impl Journal {
@@ -66,23 +111,68 @@ impl Journal {
         Ok(Self {
             path: path.to_owned(),
             file: BufWriter::new(file),
+            appended: 0,
         })
+    }
+
+    fn error(&self, error: std::io::Error) -> JournalError {
+        JournalError {
+            path: self.path.display().to_string(),
+            error,
+        }
     }
 
     /// Appends one record and hands it to the OS (which keeps it through a
     /// kill of this process).
     pub fn append(&mut self, entry: &Entry) -> Result<(), JournalError> {
-        let body = postcard::to_stdvec(entry).expect("journal entries serialise");
-        let write = |f: &mut BufWriter<File>| -> std::io::Result<()> {
-            f.write_all(&(body.len() as u32).to_le_bytes())?;
-            f.write_all(&body)?;
-            f.flush()
-        };
-        write(&mut self.file).map_err(|error| JournalError {
-            path: self.path.display().to_string(),
-            error,
-        })
+        let n = write_record(&mut self.file, entry).map_err(|e| self.error(e))?;
+        self.appended += n;
+        Ok(())
     }
+
+    /// Bytes appended since the journal was opened or last rewritten.
+    pub fn appended(&self) -> u64 {
+        self.appended
+    }
+
+    /// Replaces everything in the journal by `entry` alone (a
+    /// [`Snapshot`]), and appends after it from then on. The new file is
+    /// written and synced beside the old one, then renamed over it: a kill
+    /// at any point leaves one or the other whole.
+    pub fn rewrite(&mut self, entry: &Entry) -> Result<(), JournalError> {
+        let mut name = self.path.file_name().unwrap_or_default().to_owned();
+        name.push(".new");
+        let new = self.path.with_file_name(name);
+        let written = (|| -> std::io::Result<BufWriter<File>> {
+            let mut file = BufWriter::new(File::create(&new)?);
+            write_record(&mut file, entry)?;
+            file.get_ref().sync_all()?;
+            std::fs::rename(&new, &self.path)?;
+            Ok(file)
+        })();
+        match written {
+            // The same open file, now under the journal's name: its
+            // position is its end, and this process is its only writer.
+            Ok(file) => {
+                self.file = file;
+                self.appended = 0;
+                Ok(())
+            }
+            Err(e) => {
+                let _ = std::fs::remove_file(&new);
+                Err(self.error(e))
+            }
+        }
+    }
+}
+
+/// Writes one record; returns its length on disk.
+fn write_record(f: &mut BufWriter<File>, entry: &Entry) -> std::io::Result<u64> {
+    let body = postcard::to_stdvec(entry).expect("journal entries serialise");
+    f.write_all(&(body.len() as u32).to_le_bytes())?;
+    f.write_all(&body)?;
+    f.flush()?;
+    Ok(4 + body.len() as u64)
 }
 
 /// Reads every whole record of `path` (none if it does not exist).
@@ -154,5 +244,51 @@ mod tests {
         assert_eq!(read(&path).unwrap(), entries);
         std::fs::remove_file(&path).unwrap();
         assert!(read(&path).unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_rewritten_journal_holds_its_snapshot_then_what_follows() {
+        let path =
+            std::env::temp_dir().join(format!("graspline-journal-rw-{}", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        let recorded = |index| Entry::Recorded {
+            id: CandidateId {
+                object: graspline_proto::ObjectId(3),
+                index,
+            },
+            dropped: None,
+        };
+        let mut j = Journal::open(&path).unwrap();
+        for i in 0..100 {
+            j.append(&recorded(i)).unwrap();
+        }
+        assert!(j.appended() > 100 * 4);
+        let snapshot = Entry::Snapshot(Box::new(Snapshot {
+            next_seq: 100,
+            objects_admitted: 1,
+            from_feed: 1,
+            objects_done: 0,
+            accepted: 100,
+            dropped: vec![(Stage::Lifting, ReasonCode::SlipsWhileLifting, 2)],
+            in_flight: vec![InFlight {
+                object: fixtures::object_image(3),
+                route: Route::default(),
+                pending: vec![100, 101],
+                accepted: 100,
+            }],
+        }));
+        j.rewrite(&snapshot).unwrap();
+        assert_eq!(j.appended(), 0);
+        j.append(&recorded(100)).unwrap();
+        drop(j);
+        assert_eq!(read(&path).unwrap(), vec![snapshot, recorded(100)]);
+        let dir = std::fs::read_dir(std::env::temp_dir()).unwrap();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        assert!(
+            dir.flatten()
+                .all(|e| e.file_name().to_string_lossy() != format!("{name}.new")),
+            "the rewrite's file is renamed, not left beside"
+        );
+        std::fs::remove_file(&path).unwrap();
     }
 }

@@ -16,7 +16,7 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::time::{Duration, Instant};
 
-use crate::journal::Entry;
+use crate::journal::{Entry, InFlight, Snapshot};
 use crate::recent::RecentIds;
 use graspline_proto::{
     Candidate, CandidateId, LedgerStatus, MemberBeat, MemberLoad, MemberState, ObjectDone,
@@ -316,25 +316,42 @@ impl Ledger {
     /// Takes over a killed source's journal: the recorded candidates (for
     /// dedup and counts) and the admitted objects, whose candidates (made
     /// again by `make`, deterministic) without a record are in flight
-    /// along their old route. Returns how many objects came from the feed.
+    /// along their old route. A [`Snapshot`] first stands for everything
+    /// before it. Returns how many objects came from the feed.
     pub fn restore(
         &mut self,
         entries: Vec<Entry>,
         make: &dyn Fn(&ObjectImage) -> Vec<Candidate>,
         now: Instant,
     ) -> u64 {
-        let mut admitted = Vec::new();
+        // Each object with its candidates still unrecorded as the journal
+        // knew them when it was admitted or last summed up (`None`: all),
+        // and its accepted ones then.
+        let mut admitted: Vec<(ObjectImage, Route, Option<HashSet<u16>>, u16)> = Vec::new();
         let mut from_feed = 0;
         let mut accepted_ids = HashSet::new();
         for e in entries {
             match e {
+                Entry::Snapshot(s) => {
+                    self.next_seq = s.next_seq;
+                    self.objects_admitted = s.objects_admitted;
+                    self.objects_done = s.objects_done;
+                    self.accepted = s.accepted;
+                    self.dropped = s.dropped.iter().map(|&(st, r, n)| ((st, r), n)).collect();
+                    from_feed = s.from_feed;
+                    for f in s.in_flight {
+                        let pending = f.pending.into_iter().collect();
+                        admitted.push((f.object, f.route, Some(pending), f.accepted));
+                    }
+                }
                 Entry::Admitted {
                     object,
                     route,
                     from_feed: f,
                 } => {
                     from_feed += u64::from(f);
-                    admitted.push((object, route));
+                    self.objects_admitted += 1;
+                    admitted.push((object, route, None, 0));
                 }
                 Entry::Recorded { id, dropped } => {
                     if self.recorded.insert(id, now) {
@@ -354,15 +371,23 @@ impl Ledger {
         // may have published one under the next number: skipping that
         // number keeps every number a run's records carry unique.
         self.next_seq += 1;
-        for (object, route) in admitted {
-            self.objects_admitted += 1;
+        for (object, route, unrecorded, accepted_before) in admitted {
             let all = make(&object);
             let n = all.len() as u16;
-            let accepted = all.iter().filter(|c| accepted_ids.contains(&c.id)).count() as u16;
-            let pending: Vec<Candidate> = all
-                .into_iter()
-                .filter(|c| !self.recorded.contains(&c.id))
-                .collect();
+            let mut accepted = accepted_before;
+            let mut pending = Vec::new();
+            for c in all {
+                let open = unrecorded.as_ref().is_none_or(|u| u.contains(&c.id.index));
+                if !open {
+                    // Recorded before the snapshot: a late event of it is
+                    // a duplicate.
+                    self.recorded.insert(c.id, now);
+                } else if accepted_ids.contains(&c.id) {
+                    accepted += 1;
+                } else if !self.recorded.contains(&c.id) {
+                    pending.push(c);
+                }
+            }
             if pending.is_empty() {
                 self.objects_done += 1;
                 continue;
@@ -396,6 +421,48 @@ impl Ledger {
             );
         }
         from_feed
+    }
+
+    /// The ledger as a rewritten journal holds it ([`Snapshot`]);
+    /// `from_feed`: how many of the objects admitted came from the
+    /// source's feed (the source counts them, the ledger does not).
+    pub fn snapshot(&self, from_feed: u64) -> Snapshot {
+        let mut pending: HashMap<ObjectId, (Vec<u16>, Route)> = HashMap::new();
+        for (id, t) in &self.tracks {
+            pending
+                .entry(id.object)
+                .or_insert_with(|| (Vec::new(), t.route))
+                .0
+                .push(id.index);
+        }
+        let mut in_flight: Vec<InFlight> = self
+            .objects
+            .iter()
+            .map(|(id, o)| {
+                let (mut indices, route) = pending.remove(id).unwrap_or_default();
+                indices.sort_unstable();
+                InFlight {
+                    object: o.image.clone(),
+                    route,
+                    pending: indices,
+                    accepted: o.accepted,
+                }
+            })
+            .collect();
+        in_flight.sort_by_key(|f| f.object.object_id);
+        Snapshot {
+            next_seq: self.next_seq,
+            objects_admitted: self.objects_admitted,
+            from_feed,
+            objects_done: self.objects_done,
+            accepted: self.accepted,
+            dropped: self
+                .dropped
+                .iter()
+                .map(|(&(st, r), &n)| (st, r, n))
+                .collect(),
+            in_flight,
+        }
     }
 
     /// A candidate was seen entering `stage` (on its input topic).
@@ -912,6 +979,122 @@ mod tests {
         let again = second.tick(t11);
         assert_eq!(again.len(), 1);
         assert_eq!(again[0].candidates[0].id, rest[2].id);
+    }
+
+    #[test]
+    fn a_journal_summed_up_mid_run_restores_the_same_ledger_as_the_whole_journal() {
+        let t0 = Instant::now();
+        let make = |o: &ObjectImage| object(o.object_id.0, 4).1;
+        let mut first = Ledger::new(LedgerConfig::default());
+        all_serving(&mut first, &[1, 2], t0);
+        let mut whole = Vec::new();
+        let admit = |ledger: &mut Ledger, id: u64, journal: &mut Vec<Entry>| {
+            let (o, cs) = object(id, 4);
+            let (send, _) = ledger.admit(o.clone(), cs, t0).unwrap();
+            journal.push(Entry::Admitted {
+                object: o,
+                route: send.candidates[0].route,
+                from_feed: id != 2,
+            });
+        };
+        let record = |ledger: &mut Ledger, id: u64, index: usize, journal: &mut Vec<Entry>| {
+            let c = &object(id, 4).1[index];
+            let outcome = if index.is_multiple_of(2) {
+                accepted(c)
+            } else {
+                dropped(c)
+            };
+            let Heard::Recorded(t, _) = ledger.terminal(outcome, t0) else {
+                panic!("{id}/{index} recorded once")
+            };
+            journal.push(Entry::Recorded {
+                id: t.outcome.id(),
+                dropped: match &t.outcome {
+                    Outcome::Accepted(_) => None,
+                    Outcome::Dropped(d) => Some((d.stage, d.reason)),
+                },
+            });
+        };
+        // Objects 1 and 2 done, 3 half, 4 untouched: then summed up.
+        for id in 1..=4 {
+            admit(&mut first, id, &mut whole);
+        }
+        for (id, index) in [
+            (1, 0),
+            (1, 1),
+            (1, 2),
+            (1, 3),
+            (2, 0),
+            (2, 1),
+            (2, 2),
+            (2, 3),
+        ] {
+            record(&mut first, id, index, &mut whole);
+        }
+        record(&mut first, 3, 0, &mut whole);
+        record(&mut first, 3, 1, &mut whole);
+        let snapshot = first.snapshot(3);
+        assert_eq!(snapshot.in_flight.len(), 2, "objects 3 and 4");
+        assert_eq!(snapshot.in_flight[0].pending, vec![2, 3]);
+        // What follows: 3 finishes in part, 4 in part, 5 comes.
+        let mut tail = vec![Entry::Snapshot(Box::new(snapshot))];
+        let mut more = Vec::new();
+        record(&mut first, 3, 2, &mut more);
+        record(&mut first, 4, 1, &mut more);
+        admit(&mut first, 5, &mut more);
+        whole.extend(more.iter().cloned());
+        tail.extend(more);
+
+        let restored = |journal: Vec<Entry>| {
+            let mut l = Ledger::new(LedgerConfig::default());
+            all_serving(&mut l, &[1, 2], t0);
+            let from_feed = l.restore(journal, &make, t0);
+            (l, from_feed)
+        };
+        let (mut a, feed_a) = restored(whole);
+        let (mut b, feed_b) = restored(tail);
+        assert_eq!((feed_a, feed_b), (4, 4), "objects 1, 3, 4, 5 from the feed");
+        let (sa, sb) = (a.status(0), b.status(0));
+        assert_eq!(
+            (
+                sa.objects_admitted,
+                sa.objects_done,
+                sa.candidates_in_flight
+            ),
+            (5, 2, 8)
+        );
+        assert_eq!(sa.accepted, sb.accepted);
+        assert_eq!(sa.dropped, sb.dropped);
+        assert_eq!(
+            (
+                sb.objects_admitted,
+                sb.objects_done,
+                sb.candidates_in_flight
+            ),
+            (5, 2, 8)
+        );
+        let in_flight = |l: &Ledger| {
+            let mut ids: Vec<CandidateId> = l.tracks.keys().copied().collect();
+            ids.sort();
+            ids
+        };
+        assert_eq!(in_flight(&a), in_flight(&b));
+        // Both go on alike: one already recorded is a duplicate, the rest
+        // are recorded under the same numbers and finish their objects.
+        let c = &object(3, 4).1;
+        assert_eq!(a.terminal(accepted(&c[0]), t0), Heard::Duplicate);
+        assert_eq!(b.terminal(accepted(&c[0]), t0), Heard::Duplicate);
+        let (Heard::Recorded(ta, da), Heard::Recorded(tb, db)) = (
+            a.terminal(dropped(&c[3]), t0),
+            b.terminal(dropped(&c[3]), t0),
+        ) else {
+            panic!("3/3 recorded by both")
+        };
+        assert_eq!(ta.seq, tb.seq);
+        assert_eq!(ta.seq, 13, "12 recorded, one number skipped");
+        let (da, db) = (da.unwrap(), db.unwrap());
+        assert_eq!((da.candidates, da.accepted), (4, 2));
+        assert_eq!((db.candidates, db.accepted), (da.candidates, da.accepted));
     }
 
     #[test]

@@ -60,7 +60,17 @@ pub struct SourceOptions {
     /// The journal to take over at start and append to (none: a killed
     /// source forgets what was in flight).
     pub journal: Option<std::path::PathBuf>,
+    /// Rewrite the journal as a [`journal::Snapshot`] once this many bytes
+    /// were appended since its last rewrite (default
+    /// [`JOURNAL_REWRITE_AFTER`]).
+    pub journal_rewrite_after: u64,
 }
+
+/// The journal is summed up after this many bytes (about 8,000 objects of
+/// 128 x 128 pixels): what a restarted source reads and makes again stays
+/// within a few minutes of a busy line's work, and a rewrite (the objects
+/// in flight, at most the ledger's window) happens a few times an hour.
+pub const JOURNAL_REWRITE_AFTER: u64 = 16 << 20;
 
 impl Default for SourceOptions {
     fn default() -> Self {
@@ -70,6 +80,7 @@ impl Default for SourceOptions {
             exit_when_done: false,
             drain_limit: Duration::from_secs(30),
             journal: None,
+            journal_rewrite_after: JOURNAL_REWRITE_AFTER,
         }
     }
 }
@@ -175,26 +186,42 @@ pub fn run_source(
     // This source's records of the last minutes, for a restarted recorder
     // to fill its gap from.
     let mut history = RecentRecords::new(RESEND_WINDOW);
+    // Objects admitted from the feed, for a successor to skip.
+    let mut from_feed_admitted = 0;
     let mut journal = match &options.journal {
         Some(path) => {
             let entries = journal::read(path).map_err(|e| BusError::Config(e.to_string()))?;
+            let mut journal = Journal::open(path).map_err(|e| BusError::Config(e.to_string()))?;
             if !entries.is_empty() {
-                let from_feed = ledger.restore(entries, make, Instant::now());
-                feed.skip(from_feed);
+                let records = entries.len();
+                from_feed_admitted = ledger.restore(entries, make, Instant::now());
+                feed.skip(from_feed_admitted);
                 tracing::warn!(
                     in_flight = ledger.in_flight(),
-                    from_feed,
+                    from_feed = from_feed_admitted,
+                    records,
                     "took over the journal of a previous source"
                 );
+                // Summed up at once, so that a source restarted again and
+                // again does not read the same records each time.
+                let snapshot = Entry::Snapshot(Box::new(ledger.snapshot(from_feed_admitted)));
+                journal
+                    .rewrite(&snapshot)
+                    .map_err(|e| BusError::Config(e.to_string()))?;
             }
-            Some(Journal::open(path).map_err(|e| BusError::Config(e.to_string()))?)
+            Some(journal)
         }
         None => None,
     };
-    let mut note = |entry: Entry| {
-        if let Some(j) = &mut journal
-            && let Err(e) = j.append(&entry)
-        {
+    let mut note = |entry: Entry, ledger: &Ledger, from_feed: u64| {
+        let Some(j) = &mut journal else { return };
+        let written = j.append(&entry).and_then(|()| {
+            if j.appended() < options.journal_rewrite_after {
+                return Ok(());
+            }
+            j.rewrite(&Entry::Snapshot(Box::new(ledger.snapshot(from_feed))))
+        });
+        if let Err(e) = written {
             // Accounting goes on in memory; only a restart would miss it.
             tracing::error!("{e}");
         }
@@ -238,11 +265,16 @@ pub fn run_source(
                 let Some((s, done)) = ledger.admit(o, cs, now) else {
                     break;
                 };
-                note(Entry::Admitted {
-                    object: s.object.clone(),
-                    route: s.candidates.first().map(|c| c.route).unwrap_or_default(),
-                    from_feed,
-                });
+                from_feed_admitted += u64::from(from_feed);
+                note(
+                    Entry::Admitted {
+                        object: s.object.clone(),
+                        route: s.candidates.first().map(|c| c.route).unwrap_or_default(),
+                        from_feed,
+                    },
+                    &ledger,
+                    from_feed_admitted,
+                );
                 report.objects += 1;
                 if let Err(e) = send(&s) {
                     break 'run Err(e);
@@ -310,13 +342,17 @@ pub fn run_source(
                         break Err(e);
                     }
                     history.push(t.clone(), now);
-                    note(Entry::Recorded {
-                        id: t.outcome.id(),
-                        dropped: match &t.outcome {
-                            Outcome::Accepted(_) => None,
-                            Outcome::Dropped(d) => Some((d.stage, d.reason)),
+                    note(
+                        Entry::Recorded {
+                            id: t.outcome.id(),
+                            dropped: match &t.outcome {
+                                Outcome::Accepted(_) => None,
+                                Outcome::Dropped(d) => Some((d.stage, d.reason)),
+                            },
                         },
-                    });
+                        &ledger,
+                        from_feed_admitted,
+                    );
                     if let Some(d) = done {
                         report.objects_done += 1;
                         if let Err(e) = done_objects.publish(&d) {
