@@ -12,6 +12,7 @@
 #![warn(missing_docs)]
 
 mod json;
+mod messages;
 pub mod overlay;
 pub mod report;
 

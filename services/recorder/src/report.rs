@@ -12,6 +12,7 @@ use graspline_proto::{
 };
 use serde::Serialize;
 
+use crate::messages::Messages;
 use crate::overlay::{Mark, draw};
 
 /// Why a recording could not be read.
@@ -211,15 +212,12 @@ pub fn segments(path: &Path) -> Vec<std::path::PathBuf> {
 /// it was logged (ns since the epoch), in the file's order (a killed
 /// recorder's file reads up to its last whole chunk).
 pub fn each_terminal_in(path: &Path, mut each: impl FnMut(&Terminal, u64)) {
-    let Ok(bytes) = std::fs::read(path) else {
+    let Ok(messages) = Messages::open(path) else {
         return;
     };
-    let Ok(stream) = mcap::MessageStream::new(&bytes) else {
-        return;
-    };
-    for m in stream {
+    for m in messages {
         let Ok(m) = m else { break };
-        if m.channel.topic.strip_prefix('/') == Some(topics::TERMINAL.suffix())
+        if m.topic.strip_prefix('/') == Some(topics::TERMINAL.suffix())
             && let Ok(v) = serde_json::from_slice::<serde_json::Value>(&m.data)
             && let Ok(t) = serde_json::from_value::<Terminal>(unbase64(v))
         {
@@ -238,21 +236,13 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
             error: std::io::Error::new(std::io::ErrorKind::NotFound, "no such recording"),
         });
     }
-    let mut contents = Vec::new();
-    for f in &files {
-        contents.push(std::fs::read(f).map_err(|error| ReportError::Io {
-            path: f.display().to_string(),
-            error,
-        })?);
-    }
     let mut streams = Vec::new();
-    for (f, bytes) in files.iter().zip(&contents) {
-        streams.push(
-            mcap::MessageStream::new(bytes).map_err(|error| ReportError::Mcap {
-                path: f.display().to_string(),
-                error,
-            })?,
-        );
+    for f in &files {
+        let path = f.display().to_string();
+        streams.push(Messages::open(f).map_err(|error| match error {
+            mcap::McapError::Io(error) => ReportError::Io { path, error },
+            error => ReportError::Mcap { path, error },
+        })?);
     }
     let last = streams.len() - 1;
     let mut complete = true;
@@ -292,9 +282,14 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
                 continue;
             }
         };
-        let topic = message.channel.topic.clone();
-        *channels.entry(topic.clone()).or_insert(0) += 1;
-        let Some(s) = suffix(&topic) else { continue };
+        let topic = &*message.topic;
+        match channels.get_mut(topic) {
+            Some(n) => *n += 1,
+            None => {
+                channels.insert(topic.to_owned(), 1);
+            }
+        }
+        let Some(s) = suffix(topic) else { continue };
         let t = message.log_time;
         let Ok(v) = serde_json::from_slice::<serde_json::Value>(&message.data) else {
             unreadable += 1;
