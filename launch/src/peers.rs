@@ -20,6 +20,10 @@ pub fn run(args: &PeersArgs) -> anyhow::Result<()> {
         .into_iter()
         .filter(|p| p.name != bus.node_name())
         .collect();
+    // With no peer left, this node was the root's last: nothing of the
+    // root stays behind (its node counter included).
+    drop(bus);
+    Bus::remove_root_leftovers(&config);
     if args.json {
         println!(
             "{}",

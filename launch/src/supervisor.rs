@@ -652,14 +652,22 @@ impl Supervisor {
     }
 
     /// Runs until `stop` (or, with `until_done`, until every object is
-    /// done), then shuts down.
+    /// done), then shuts down; on an error too, before returning it.
     pub fn run(&mut self, stop: &StopFlag) -> anyhow::Result<()> {
         loop {
             let finished = self.options.until_done && self.done();
             if stop.is_set() || finished {
                 break;
             }
-            self.step()?;
+            if let Err(e) = self.step() {
+                // Stopped as a finished run is, not killed: the recorder
+                // closes its file, and a stage killed as it stops can leave
+                // its iceoryx2 node behind (ARCHITECTURE.md, the bus).
+                if let Err(stop) = self.shutdown() {
+                    tracing::warn!("stopping after the error: {stop:#}");
+                }
+                return Err(e);
+            }
             std::thread::sleep(Duration::from_millis(50));
         }
         self.shutdown()

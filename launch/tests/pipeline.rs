@@ -192,9 +192,9 @@ impl Drop for Run {
             ..BusConfig::default()
         };
         Bus::remove_root_leftovers(&config);
-        let left = Bus::shared_memory_files(&config);
+        let left = Bus::root_files(&config);
         if !std::thread::panicking() {
-            assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+            assert!(left.is_empty(), "left behind by the root: {left:?}");
             let _ = std::fs::remove_dir_all(&self.dir);
         }
     }

@@ -33,29 +33,126 @@ fn file_prefix(config: &BusConfig) -> String {
     format!("gl_{}_", config.root.as_str().replace('/', "."))
 }
 
-/// A root's files in /dev/shm but its node counter.
+/// A root's files but its node counter: in /dev/shm, and in iceoryx2's
+/// node and service directories (a node's monitor, its directory of tags).
 pub(crate) fn root_files(config: &BusConfig) -> Vec<String> {
     let prefix = file_prefix(config);
-    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
-        return Vec::new();
+    let names = |dir: &std::path::Path| -> Vec<(String, std::path::PathBuf)> {
+        std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| (e.file_name().to_string_lossy().into_owned(), e.path()))
+            .collect()
     };
-    entries
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|f| f.starts_with(&prefix) && !f.ends_with(".global_mgmt"))
-        .collect()
+    let mut files: Vec<String> = names("/dev/shm".as_ref())
+        .into_iter()
+        .filter(|(f, _)| f.starts_with(&prefix) && !f.ends_with(".global_mgmt"))
+        .map(|(_, path)| path.display().to_string())
+        .collect();
+    let Ok(iox) = root_config(config) else {
+        return files;
+    };
+    for dir in [iox.global.node_dir(), iox.global.service_dir()] {
+        for (name, path) in names(dir.as_str().as_ref()) {
+            if name.starts_with(&prefix) {
+                files.push(path.display().to_string());
+            } else if path.is_dir() {
+                // A node's own directory is named by its id alone.
+                files.extend(
+                    names(&path)
+                        .into_iter()
+                        .filter(|(f, _)| f.starts_with(&prefix))
+                        .map(|(_, p)| p.display().to_string()),
+                );
+            }
+        }
+    }
+    files
+}
+
+/// iceoryx2's configuration for a root: its own resource prefix.
+fn root_config(config: &BusConfig) -> Result<Config, BusError> {
+    let mut iox_config = Config::global_config().clone();
+    let prefix = file_prefix(config);
+    iox_config.global.prefix = FileName::new(prefix.as_bytes())
+        .map_err(|e| BusError::Config(format!("iceoryx2 prefix {prefix:?}: {e:?}")))?;
+    Ok(iox_config)
+}
+
+/// How many dead nodes `config`'s root lists.
+fn dead_nodes(config: &Config) -> u64 {
+    let mut dead = 0;
+    let _ = Node::<Svc>::list(config, |state| {
+        if let NodeState::Dead(_) = state {
+            dead += 1;
+        }
+        CallbackProgression::Continue
+    });
+    dead
+}
+
+/// Removes the dead nodes that iceoryx2 (0.10) cannot: when a dead node's
+/// directory holds a file its cleanup does not remove (a port tag left by
+/// a process killed as it stopped; eclipse-iceoryx/iceoryx2#1967), the
+/// cleanup deletes the node's ports and details, leaves the directory and
+/// the node's monitor, and reports the node cleaned. Every later cleanup
+/// looks for the node under the default prefix, since only the details
+/// said which, and fails: the node stays dead, with its root's node
+/// counter, for good. What is left of it, the monitor files and the
+/// directory, goes here.
+fn remove_undead_nodes(config: &Config) {
+    let mut undead = Vec::new();
+    let _ = Node::<Svc>::list(config, |state| {
+        // Dead: no process holds the monitor's lock, so nothing can be
+        // writing these files.
+        if let NodeState::Dead(view) = &state
+            && view.details().is_none()
+        {
+            undead.push(view.id().value());
+        }
+        CallbackProgression::Continue
+    });
+    let nodes = std::path::PathBuf::from(config.global.node_dir().as_str());
+    let prefix = config.global.prefix.as_str();
+    let mut removed = 0;
+    for id in undead {
+        let own = nodes.join(id.to_string());
+        for entry in std::fs::read_dir(&own).into_iter().flatten().flatten() {
+            if entry.file_name().to_string_lossy().starts_with(prefix) {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+        let _ = std::fs::remove_dir(&own);
+        // The monitor token and its lock and context files.
+        let monitor = format!("{prefix}{id}{}", config.global.node.monitor_suffix.as_str());
+        for entry in std::fs::read_dir(&nodes).into_iter().flatten().flatten() {
+            if entry.file_name().to_string_lossy().starts_with(&monitor) {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+        if !own.exists() {
+            removed += 1;
+        }
+    }
+    if removed > 0 {
+        tracing::info!(
+            removed,
+            "removed dead iceoryx2 nodes that iceoryx2 could not"
+        );
+    }
 }
 
 /// Removes iceoryx2's per-prefix node counter of a root (16 bytes in
 /// /dev/shm that outlive the last node by design) once no node of the
-/// root is left, alive or dead. Returns whether it removed it.
+/// root is left, alive or dead (the dead ones iceoryx2 cannot remove are
+/// removed first). Returns whether it removed it.
 pub(crate) fn remove_root_counter(config: &BusConfig) -> bool {
-    let mut iox_config = Config::global_config().clone();
-    let prefix = file_prefix(config);
-    let Ok(name) = FileName::new(prefix.as_bytes()) else {
+    let Ok(iox_config) = root_config(config) else {
         return false;
     };
-    iox_config.global.prefix = name;
+    let prefix = file_prefix(config);
+    remove_undead_nodes(&iox_config);
     let mut nodes = 0;
     let _ = Node::<Svc>::list(&iox_config, |_| {
         nodes += 1;
@@ -82,10 +179,7 @@ impl IoxBus {
         // iceoryx2 logs to stdout at warning level by default, which would
         // mix with our tables; IOX2_LOG_LEVEL still overrides.
         set_log_level_from_env_or(LogLevel::Error);
-        let mut iox_config = Config::global_config().clone();
-        let prefix = file_prefix(config);
-        iox_config.global.prefix = FileName::new(prefix.as_bytes())
-            .map_err(|e| BusError::Config(format!("iceoryx2 prefix {prefix:?}: {e:?}")))?;
+        let iox_config = root_config(config)?;
         let name = NodeName::new(node_name).map_err(|_| BusError::BadNodeName(node_name.into()))?;
         // Signals keep their default meaning (terminate): a stage that is
         // killed leaves resources that the next node's creation reaps
@@ -229,14 +323,17 @@ impl IoxBus {
     }
 
     pub(crate) fn reap_dead_nodes(&self) -> u64 {
-        let state = self.node.try_cleanup_dead_nodes();
-        if state.failed_cleanups > 0 {
-            tracing::warn!(
-                failed = state.failed_cleanups,
-                "could not clean up some dead iceoryx2 nodes"
-            );
+        let config = self.node.config();
+        let before = dead_nodes(config);
+        // iceoryx2 counts a node it cleaned but could not remove (see
+        // `remove_undead_nodes`) as cleaned: the count is of nodes gone.
+        self.node.try_cleanup_dead_nodes();
+        remove_undead_nodes(config);
+        let after = dead_nodes(config);
+        if after > 0 {
+            tracing::warn!(left = after, "could not clean up some dead iceoryx2 nodes");
         }
-        state.cleanups
+        before.saturating_sub(after)
     }
 }
 

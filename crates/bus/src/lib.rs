@@ -154,10 +154,11 @@ impl Bus {
         config.transport == Transport::Iceoryx2 && iox::remove_root_counter(config)
     }
 
-    /// The files `config`'s root holds in shared memory now, the node
-    /// counter left out (zenoh: none): what a run whose processes have
-    /// all ended must not leave behind.
-    pub fn shared_memory_files(config: &BusConfig) -> Vec<String> {
+    /// The files `config`'s root holds now, in shared memory and in
+    /// iceoryx2's node and service directories, the node counter left out
+    /// (zenoh: none): what a run whose processes have all ended must not
+    /// leave behind.
+    pub fn root_files(config: &BusConfig) -> Vec<String> {
         if config.transport == Transport::Iceoryx2 {
             iox::root_files(config)
         } else {

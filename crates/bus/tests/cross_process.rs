@@ -152,8 +152,11 @@ fn exchange(
 fn assert_shm_clean(root: &str) {
     let config = config(Transport::Iceoryx2, root);
     Bus::remove_root_leftovers(&config);
-    let leftovers = Bus::shared_memory_files(&config);
-    assert!(leftovers.is_empty(), "left in /dev/shm: {leftovers:?}");
+    let leftovers = Bus::root_files(&config);
+    assert!(
+        leftovers.is_empty(),
+        "left behind by the root: {leftovers:?}"
+    );
 }
 
 fn round_trip_every_message_type(transport: Transport) {
@@ -243,6 +246,27 @@ fn corrupt_payloads_on_iceoryx2_are_counted_and_skipped() {
     corrupt_payloads_are_skipped(Transport::Iceoryx2);
 }
 
+/// An iceoryx2 receiver probe of `root`, subscribed.
+fn ready_receiver(root: &str) -> Probe {
+    let (mut args, _) = sides(Transport::Iceoryx2, root);
+    args.extend(strings(&["--kind", "drop", "recv", "--n", "1"]));
+    let mut receiver = Probe::spawn(&args);
+    assert_eq!(receiver.line(), "ready");
+    receiver
+}
+
+fn alive_names(bus: &Bus) -> Vec<String> {
+    bus.alive_peers()
+        .unwrap()
+        .into_iter()
+        .map(|p| p.name)
+        .collect()
+}
+
+/// iceoryx2 cleans up one dead node at a time per process: a test that
+/// counts what it reaps holds this meanwhile.
+static REAPING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn config(transport: Transport, root: &str) -> BusConfig {
     BusConfig {
         transport,
@@ -254,31 +278,48 @@ fn config(transport: Transport, root: &str) -> BusConfig {
 #[test]
 fn a_killed_node_is_reaped_and_leaves_no_shared_memory() {
     let root = unique_root("kill");
-    let (recv_bus, _) = sides(Transport::Iceoryx2, &root);
-    let mut args = recv_bus;
-    args.extend(strings(&["--kind", "drop", "recv", "--n", "1"]));
-    let mut receiver = Probe::spawn(&args);
-    assert_eq!(receiver.line(), "ready");
+    let mut receiver = ready_receiver(&root);
     let pid = receiver.child.id();
     {
         let bus = Bus::open(&config(Transport::Iceoryx2, &root), "watcher").unwrap();
-        let alive: Vec<_> = bus
-            .alive_peers()
-            .unwrap()
-            .into_iter()
-            .map(|p| p.name)
-            .collect();
+        let alive = alive_names(&bus);
         assert!(alive.contains(&format!("probe-recv-{pid}")), "{alive:?}");
         receiver.child.kill().unwrap(); // SIGKILL: no chance to clean up
         receiver.child.wait().unwrap();
+        let _one_reaper = REAPING.lock().unwrap_or_else(|e| e.into_inner());
         assert_eq!(bus.reap_dead_nodes(), 1, "the killed probe is reaped");
-        let alive: Vec<_> = bus
-            .alive_peers()
-            .unwrap()
-            .into_iter()
-            .map(|p| p.name)
-            .collect();
+        let alive = alive_names(&bus);
         assert_eq!(alive, ["watcher"]);
+    }
+    assert_shm_clean(&root);
+}
+
+#[test]
+fn a_killed_node_whose_tags_iceoryx2_cannot_clean_is_still_reaped() {
+    let root = unique_root("undead");
+    let config = config(Transport::Iceoryx2, &root);
+    let mut receiver = ready_receiver(&root);
+    // The probe's node directory: where its ports' tags are.
+    let tag = Bus::root_files(&config)
+        .into_iter()
+        .find(|f| f.ends_with(".port_tag"))
+        .expect("the probe's subscriber has a port tag");
+    let node_dir = std::path::Path::new(&tag).parent().unwrap().to_owned();
+    receiver.child.kill().unwrap();
+    receiver.child.wait().unwrap();
+    // A file of the root that iceoryx2's cleanup does not know keeps the
+    // node's directory from going, as a port tag it failed to remove does
+    // (iceoryx2#1967; seen after processes were killed as they stopped):
+    // the cleanup removes the ports and the details, reports the node
+    // cleaned, and leaves its directory and monitor.
+    let prefix = format!("gl_{root}_");
+    std::fs::write(node_dir.join(format!("{prefix}7.tag")), b"").unwrap();
+    let _one_reaper = REAPING.lock().unwrap_or_else(|e| e.into_inner());
+    {
+        let bus = Bus::open(&config, "watcher").unwrap();
+        assert_eq!(bus.reap_dead_nodes(), 1, "the killed probe is reaped");
+        assert!(!node_dir.exists(), "{node_dir:?} is left");
+        assert_eq!(alive_names(&bus), ["watcher"]);
     }
     assert_shm_clean(&root);
 }
@@ -305,13 +346,7 @@ fn zenoh_peers_see_each_other_by_liveliness() {
         .unwrap();
     publisher.publish(&fixtures::drop_event(1, 1)).unwrap();
     assert!(sub.recv_timeout(Duration::from_secs(30)).unwrap().is_some());
-    let names: Vec<_> = bus_a
-        .alive_peers()
-        .unwrap()
-        .into_iter()
-        .map(|p| p.name)
-        .collect();
-    assert_eq!(names, ["stage-a", "stage-b"]);
+    assert_eq!(alive_names(&bus_a), ["stage-a", "stage-b"]);
     drop(bus_b);
 }
 
@@ -321,10 +356,10 @@ fn a_root_lists_its_shared_memory_while_in_use_and_none_after() {
     {
         let bus = Bus::open(&config, "solo").unwrap();
         let _publisher = bus.publisher(topics::DROPPED).unwrap();
-        assert!(!Bus::shared_memory_files(&config).is_empty());
+        assert!(!Bus::root_files(&config).is_empty());
     }
     Bus::remove_root_leftovers(&config);
-    assert_eq!(Bus::shared_memory_files(&config), Vec::<String>::new());
+    assert_eq!(Bus::root_files(&config), Vec::<String>::new());
 }
 
 #[test]

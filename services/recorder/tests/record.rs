@@ -45,8 +45,8 @@ impl Drop for Scratch {
         // shared memory (the per-root node counter is removed first).
         Bus::remove_root_leftovers(&self.config);
         if !std::thread::panicking() {
-            let left = Bus::shared_memory_files(&self.config);
-            assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+            let left = Bus::root_files(&self.config);
+            assert!(left.is_empty(), "left behind by the root: {left:?}");
             let _ = std::fs::remove_dir_all(&self.dir);
         }
     }
