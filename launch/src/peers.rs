@@ -20,8 +20,8 @@ pub fn run(args: &PeersArgs) -> anyhow::Result<()> {
         .into_iter()
         .filter(|p| p.name != bus.node_name())
         .collect();
-    // With no peer left, this node was the root's last: nothing of the
-    // root stays behind (its node counter included).
+    // If this node was the root's last, nothing of the root stays behind
+    // (its node counter included).
     drop(bus);
     Bus::remove_root_leftovers(&config);
     if args.json {

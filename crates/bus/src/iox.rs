@@ -104,8 +104,8 @@ fn dead_nodes(config: &Config) -> u64 {
 fn remove_undead_nodes(config: &Config) {
     let mut undead = Vec::new();
     let _ = Node::<Svc>::list(config, |state| {
-        // Dead: no process holds the monitor's lock, so nothing can be
-        // writing these files.
+        // Dead: its process is gone (or another one is cleaning it up
+        // and will find its files gone), so nothing else writes them.
         if let NodeState::Dead(view) = &state
             && view.details().is_none()
         {
