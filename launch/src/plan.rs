@@ -29,7 +29,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use graspline_bus::{Bus, BusArgs, BusConfig, Publisher, Subscriber};
+use graspline_bus::{Bus, BusArgs, BusConfig, Publisher, Subscriber, Transport};
 use graspline_camera::CeilingCamera;
 use graspline_geometry::ShapeError;
 use graspline_geometry::math::{Isometry, Real, Vector};
@@ -526,9 +526,18 @@ fn bounds(polygon: &Polygon) -> (Vector, Vector) {
     )
 }
 
-fn pipeline_running(bus: &Bus) -> anyhow::Result<bool> {
+fn pipeline_running(bus: &Bus, config: &BusConfig) -> anyhow::Result<bool> {
     let mut ledger = bus.subscriber(topics::LEDGER)?;
-    Ok(ledger.recv_timeout(Duration::from_millis(600))?.is_some())
+    // The ledger comes every 250 ms; a pipeline on another host may take
+    // a few link set-ups longer to be heard.
+    let wait = if remote(config) { 3000 } else { 600 };
+    Ok(ledger.recv_timeout(Duration::from_millis(wait))?.is_some())
+}
+
+/// Whether the user pointed `plan` at a pipeline elsewhere: a local one
+/// would not be on the peers it connects to, so none is started for it.
+fn remote(config: &BusConfig) -> bool {
+    config.transport == Transport::Zenoh && !config.zenoh.connect.is_empty()
 }
 
 /// A plan's object id: unlike the source's own (0, 1, ...), high and
@@ -638,12 +647,19 @@ fn plan_all(
     parts: &[(&PathBuf, Prepared)],
     timeout: Duration,
 ) -> anyhow::Result<Vec<Vec<Row>>> {
-    if pipeline_running(bus)? {
+    if pipeline_running(bus, config)? {
         let mut client = PlanClient::new(bus)?;
         parts
             .iter()
             .map(|(_, p)| client.run(&p.object, timeout, &mut || Ok(())))
             .collect()
+    } else if remote(config) {
+        bail!(
+            "no pipeline answers on root {:?} over zenoh (connecting to {}): start it \
+             there (`graspline up`), or leave out --zenoh-connect to plan with a local one",
+            config.root.as_str(),
+            config.zenoh.connect.join(", ")
+        )
     } else {
         eprintln!(
             "graspline plan: no pipeline on root {:?}; starting a local one",

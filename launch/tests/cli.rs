@@ -466,6 +466,39 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
 }
 
 #[test]
+fn plan_pointed_at_an_unreachable_zenoh_peer_fails_naming_it() {
+    let tmp = tempfile::Builder::new()
+        .prefix("graspline-plan-remote-")
+        .tempdir()
+        .unwrap();
+    let png = tmp.path().join("bar.png");
+    bar_png(&png, 20.0, 90.0, 1.0);
+    // A port nothing listens on: bound, then let go.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .unwrap()
+        .port();
+    let peer = format!("tcp/127.0.0.1:{port}");
+    let root = format!("plan-remote-{}", std::process::id());
+    let out = Command::new(GRASPLINE)
+        .arg("plan")
+        .arg(&png)
+        .args(["--mm-per-px", "1", "--root", &root])
+        .args(["--transport", "zenoh", "--zenoh-connect", &peer])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    let last = err.lines().last().unwrap_or_default();
+    assert!(
+        last.contains("no pipeline answers") && last.contains(&peer),
+        "{err}"
+    );
+    // No local pipeline was started in its place.
+    assert!(!err.contains("starting a local one"), "{err}");
+}
+
+#[test]
 fn plan_with_weights_of_another_network_fails_at_once_naming_the_file() {
     let tmp = tempfile::Builder::new()
         .prefix("graspline-plan-weights-")
