@@ -187,6 +187,11 @@ fn fails_naming(args: &[&str], path: &str) {
     assert!(err.contains(path) && err.lines().count() == 1, "{err}");
 }
 
+/// A folder of the test's own, removed with it.
+fn scratch(prefix: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(prefix).tempdir().unwrap()
+}
+
 /// A part mask PNG: a `w_mm` x `h_mm` bar at `mm_per_px`, with margin.
 fn bar_png(path: &std::path::Path, w_mm: f32, h_mm: f32, mm_per_px: f32) {
     let (w, h) = ((w_mm / mm_per_px) as u32, (h_mm / mm_per_px) as u32);
@@ -200,10 +205,7 @@ fn bar_png(path: &std::path::Path, w_mm: f32, h_mm: f32, mm_per_px: f32) {
 
 #[test]
 fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
-    let tmp = tempfile::Builder::new()
-        .prefix("graspline-plan-test-")
-        .tempdir()
-        .unwrap();
+    let tmp = scratch("graspline-plan-test-");
     let dir = tmp.path();
     // 1 mm per pixel: the loader redraws it at the pipeline's 2 mm.
     let png = dir.join("bar.png");
@@ -467,10 +469,7 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
 
 #[test]
 fn plan_pointed_at_an_unreachable_zenoh_peer_fails_naming_it() {
-    let tmp = tempfile::Builder::new()
-        .prefix("graspline-plan-remote-")
-        .tempdir()
-        .unwrap();
+    let tmp = scratch("graspline-plan-remote-");
     let png = tmp.path().join("bar.png");
     bar_png(&png, 20.0, 90.0, 1.0);
     // A port nothing listens on: bound, then let go.
@@ -500,10 +499,7 @@ fn plan_pointed_at_an_unreachable_zenoh_peer_fails_naming_it() {
 
 #[test]
 fn plan_with_weights_of_another_network_fails_at_once_naming_the_file() {
-    let tmp = tempfile::Builder::new()
-        .prefix("graspline-plan-weights-")
-        .tempdir()
-        .unwrap();
+    let tmp = scratch("graspline-plan-weights-");
     let (dir, models) = (tmp.path(), tmp.path().join("models"));
     std::fs::create_dir_all(&models).unwrap();
     let committed = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
@@ -560,10 +556,7 @@ fn plan_with_weights_of_another_network_fails_at_once_naming_the_file() {
 
 #[test]
 fn a_copy_of_the_binary_reads_the_models_folder_beside_it() {
-    let tmp = tempfile::Builder::new()
-        .prefix("graspline-installed-")
-        .tempdir()
-        .unwrap();
+    let tmp = scratch("graspline-installed-");
     let bin = tmp.path().join("bin");
     std::fs::create_dir_all(bin.join("models")).unwrap();
     let exe = bin.join("graspline");
@@ -594,10 +587,7 @@ fn a_copy_of_the_binary_reads_the_models_folder_beside_it() {
 
 #[test]
 fn eval_closing_and_lifting_print_the_issues_json_with_intervals_over_the_test_parts() {
-    let tmp = tempfile::Builder::new()
-        .prefix("graspline-eval-test-")
-        .tempdir()
-        .unwrap();
+    let tmp = scratch("graspline-eval-test-");
     let number = |json: &serde_json::Value, key: &str| -> f64 {
         json[key]
             .as_f64()
