@@ -568,7 +568,16 @@ impl PlanArgs {
 }
 
 pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
-    let config = args.bus.to_config()?;
+    let mut config = args.bus.to_config()?;
+    if config.transport == Transport::Zenoh && config.zenoh.listen.is_empty() {
+        // A port the local pipeline, if one is started, can dial: over
+        // zenoh it meets this client only there.
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .context("finding a free loopback port for zenoh")?
+            .port();
+        config.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
+    }
     if args.images.len() > 1 && (args.json.is_some() || args.png.is_some()) {
         bail!("--json and --png name one file each; for several images give --out DIR");
     }
@@ -738,6 +747,14 @@ pub fn local_pipeline(config: &BusConfig) -> anyhow::Result<Supervisor> {
     let mut launch = LaunchFile::default();
     launch.bus.root = config.root.as_str().to_owned();
     launch.bus.transport = config.transport;
+    // Over zenoh its processes dial this client (and meet each other
+    // through it).
+    launch.bus.zenoh_connect = config
+        .zenoh
+        .listen
+        .iter()
+        .map(|e| e.replace("0.0.0.0", "127.0.0.1"))
+        .collect();
     Supervisor::start(
         launch,
         SupervisorOptions {

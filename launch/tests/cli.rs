@@ -467,25 +467,40 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     assert!(read > 0, "{plan}");
 }
 
-#[test]
-fn plan_pointed_at_an_unreachable_zenoh_peer_fails_naming_it() {
-    let tmp = scratch("graspline-plan-remote-");
+/// `graspline plan` of a bar over zenoh, with `extra` arguments.
+fn plan_bar_over_zenoh(tag: &str, extra: &[&str]) -> std::process::Output {
+    let tmp = scratch(&format!("graspline-plan-{tag}-"));
     let png = tmp.path().join("bar.png");
     bar_png(&png, 20.0, 90.0, 1.0);
+    let root = format!("plan-{tag}-{}", std::process::id());
+    Command::new(GRASPLINE)
+        .arg("plan")
+        .arg(&png)
+        .args(["--mm-per-px", "1", "--root", &root, "--transport", "zenoh"])
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn plan_over_zenoh_starts_a_local_pipeline_it_can_reach() {
+    let out = plan_bar_over_zenoh("zenoh", &[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("starting a local one"), "{err}");
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("candidates accepted"), "{table}");
+}
+
+#[test]
+fn plan_pointed_at_an_unreachable_zenoh_peer_fails_naming_it() {
     // A port nothing listens on: bound, then let go.
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .unwrap()
         .port();
     let peer = format!("tcp/127.0.0.1:{port}");
-    let root = format!("plan-remote-{}", std::process::id());
-    let out = Command::new(GRASPLINE)
-        .arg("plan")
-        .arg(&png)
-        .args(["--mm-per-px", "1", "--root", &root])
-        .args(["--transport", "zenoh", "--zenoh-connect", &peer])
-        .output()
-        .unwrap();
+    let out = plan_bar_over_zenoh("remote", &["--zenoh-connect", &peer]);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     let last = err.lines().last().unwrap_or_default();
