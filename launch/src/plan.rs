@@ -572,11 +572,7 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     if config.transport == Transport::Zenoh && config.zenoh.listen.is_empty() {
         // A port the local pipeline, if one is started, can dial: over
         // zenoh it meets this client only there.
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .and_then(|l| l.local_addr())
-            .context("finding a free loopback port for zenoh")?
-            .port();
-        config.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
+        config.zenoh.listen = vec![crate::supervisor::free_loopback_endpoint()?];
     }
     if args.images.len() > 1 && (args.json.is_some() || args.png.is_some()) {
         bail!("--json and --png name one file each; for several images give --out DIR");

@@ -116,6 +116,15 @@ impl Drop for RootLeftovers {
     }
 }
 
+/// A zenoh endpoint on a loopback port free now.
+pub fn free_loopback_endpoint() -> anyhow::Result<String> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .context("finding a free loopback port for zenoh")?
+        .port();
+    Ok(format!("tcp/127.0.0.1:{port}"))
+}
+
 fn backoff(restarts: u32) -> Duration {
     Duration::from_millis(100u64.saturating_mul(1 << restarts.min(6))).min(Duration::from_secs(5))
 }
@@ -128,7 +137,12 @@ fn signal(child: &Child, sig: Signal) {
 impl Supervisor {
     /// Starts every process `launch` puts on this host.
     pub fn start(launch: LaunchFile, options: SupervisorOptions) -> anyhow::Result<Self> {
-        let config = launch.bus_config()?;
+        let mut config = launch.bus_config()?;
+        if config.transport == graspline_bus::Transport::Zenoh && config.zenoh.listen.is_empty() {
+            // Its children meet at its listener (`child_bus`): with none
+            // named they would dial nothing and never hear each other.
+            config.zenoh.listen = vec![free_loopback_endpoint()?];
+        }
         // Dialling its own listener is an error zenoh logs loudly.
         let mut own = config.clone();
         own.zenoh.connect.retain(|e| !own.zenoh.listen.contains(e));
@@ -719,6 +733,12 @@ impl Supervisor {
                             let _ = c.kill();
                             let _ = c.wait();
                             break;
+                        }
+                        // Read on while waiting: a stopping source
+                        // publishes its ledger, and a full queue would hold
+                        // it for the bus's stall timeout (30 s).
+                        while let Ok(Some(s)) = self.ledger.recv_timeout(Duration::ZERO) {
+                            self.last = Some((Instant::now(), s));
                         }
                         std::thread::sleep(Duration::from_millis(20));
                     }

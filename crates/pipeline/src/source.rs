@@ -306,8 +306,14 @@ pub fn run_source(
                 break Err(e);
             }
             next_tick = now + options.tick;
-            let idle = ledger.in_flight() == 0 && pending.is_none() && requests.is_empty();
-            if idle && (stopping.is_some() || (options.exit_when_done && feed.left() == 0)) {
+            // A stopping source admits nothing more: only what is in flight
+            // can still finish (an object made but never admitted is made
+            // again by the source that takes the journal over).
+            let drained = ledger.in_flight() == 0;
+            let idle = drained && pending.is_none() && requests.is_empty();
+            if (stopping.is_some() && drained)
+                || (idle && options.exit_when_done && feed.left() == 0)
+            {
                 break Ok(());
             }
             if stopping.is_some_and(|t| now.duration_since(t) > options.drain_limit) {
