@@ -98,6 +98,8 @@ pub struct Supervisor {
     replies: graspline_bus::Publisher<ControlReply>,
     last: Option<(Instant, LedgerStatus)>,
     swaps: VecDeque<Swap>,
+    /// The latest answers given, for askers that ask again.
+    answered: VecDeque<ControlReply>,
     rate: VecDeque<(Instant, u64)>,
     started: Instant,
     status_bar: indicatif::ProgressBar,
@@ -114,6 +116,70 @@ impl Drop for RootLeftovers {
     fn drop(&mut self) {
         Bus::remove_root_leftovers(&self.0);
     }
+}
+
+/// The bus of the processes a supervisor on `config` starts. Over zenoh
+/// the supervisor is its host's meeting point: its children dial its
+/// listeners (and the file's peers), and zenoh's gossip then links every
+/// process to every other directly, by the addresses each listens on. So
+/// a child listens on the supervisor's addresses, on any free port: on
+/// loopback, as a child with no listener would, another host's processes
+/// are told of an address they cannot reach, and no data crosses.
+fn child_bus(config: &BusConfig) -> BusConfig {
+    let mut c = config.clone();
+    if c.transport == graspline_bus::Transport::Zenoh {
+        let hub = c
+            .zenoh
+            .listen
+            .iter()
+            .map(|e| e.replace("0.0.0.0", "127.0.0.1"));
+        let mut connect: Vec<String> = Vec::new();
+        for e in hub.chain(c.zenoh.connect.iter().cloned()) {
+            // The file's peers name this host's listener too.
+            if !connect.contains(&e) {
+                connect.push(e);
+            }
+        }
+        let mut listen: Vec<String> = Vec::new();
+        for e in c.zenoh.listen.iter().filter_map(|e| any_port(e)) {
+            if !listen.contains(&e) {
+                listen.push(e);
+            }
+        }
+        c.zenoh.connect = connect;
+        c.zenoh.listen = listen;
+    }
+    c
+}
+
+/// Whether dialling `endpoint` reaches one of `listen`: the same
+/// endpoint, or this host's own address on the port of a listener on every
+/// interface (`tcp/0.0.0.0:7447`, as one launch file for every host has
+/// each dial all hosts).
+fn dials_itself(endpoint: &str, listen: &[String]) -> bool {
+    let split = |e: &str| -> Option<(std::net::IpAddr, u16)> {
+        let (_, address) = e.split_once('/')?;
+        let address = &address[..address.find(['?', '#']).unwrap_or(address.len())];
+        let a: std::net::SocketAddr = address.parse().ok()?;
+        Some((a.ip(), a.port()))
+    };
+    listen.iter().any(|l| {
+        l == endpoint
+            || matches!((split(l), split(endpoint)), (Some((any, port)), Some((ip, p)))
+                if any.is_unspecified() && port == p
+                    // Only an address of this host can be bound.
+                    && std::net::UdpSocket::bind((ip, 0)).is_ok())
+    })
+}
+
+/// `endpoint` on the same address and any free port (`tcp/10.0.0.1:7447`
+/// -> `tcp/10.0.0.1:0`); `None` for one without a port.
+fn any_port(endpoint: &str) -> Option<String> {
+    let end = endpoint.find(['?', '#']).unwrap_or(endpoint.len());
+    let (address, rest) = endpoint.split_at(end);
+    let (host, port) = address.rsplit_once(':')?;
+    port.parse::<u16>().ok()?;
+    Some(format!("{host}:0{rest}"))
 }
 
 /// A zenoh endpoint on a loopback port free now.
@@ -145,7 +211,8 @@ impl Supervisor {
         }
         // Dialling its own listener is an error zenoh logs loudly.
         let mut own = config.clone();
-        own.zenoh.connect.retain(|e| !own.zenoh.listen.contains(e));
+        let listen = own.zenoh.listen.clone();
+        own.zenoh.connect.retain(|e| !dials_itself(e, &listen));
         let exe = std::env::current_exe().context("finding the graspline executable")?;
         std::fs::create_dir_all(&options.log_dir)
             .with_context(|| format!("creating {}", options.log_dir.display()))?;
@@ -169,6 +236,7 @@ impl Supervisor {
             next_member: 1,
             last: None,
             swaps: VecDeque::new(),
+            answered: VecDeque::new(),
             rate: VecDeque::new(),
             started: Instant::now(),
             status_bar,
@@ -282,22 +350,9 @@ impl Supervisor {
         Ok(cmd)
     }
 
-    /// The bus of the processes it starts. Over zenoh the supervisor is
-    /// this host's meeting point: it listens on the launch file's
-    /// endpoints, its children listen on any free port and dial it (and
-    /// the file's peers); zenoh's gossip then connects them directly.
+    /// The bus of the processes it starts: [`child_bus`].
     fn child_bus(&self) -> BusConfig {
-        let mut c = self.config.clone();
-        if c.transport == graspline_bus::Transport::Zenoh {
-            let hub = c
-                .zenoh
-                .listen
-                .iter()
-                .map(|e| e.replace("0.0.0.0", "127.0.0.1"));
-            c.zenoh.connect = hub.chain(c.zenoh.connect.iter().cloned()).collect();
-            c.zenoh.listen = Vec::new();
-        }
-        c
+        child_bus(&self.config)
     }
 
     /// The source's journal: a restarted source takes it over; a new run
@@ -324,6 +379,13 @@ impl Supervisor {
             retiring: false,
         });
         Ok(member)
+    }
+
+    /// The latest ledger heard, however old: after a stop, the run's
+    /// last totals (the source has gone, and the stages took a while to
+    /// drain).
+    pub fn last_ledger(&self) -> Option<&LedgerStatus> {
+        self.last.as_ref().map(|(_, s)| s)
     }
 
     /// The latest ledger heard, if fresh.
@@ -444,7 +506,7 @@ impl Supervisor {
                     signal(c, Signal::SIGTERM);
                 }
             }
-            self.replies.publish(&ControlReply {
+            self.answer(ControlReply {
                 request: swap.request,
                 error: Some(error),
             })?;
@@ -475,10 +537,25 @@ impl Supervisor {
         }
         self.procs
             .retain(|p| p.child.is_some() || p.restart_at.is_some());
-        // Requests.
+        // Requests. Every host's supervisor hears each one; the one whose
+        // host the launch file puts the stage on carries it out and answers
+        // (another would start the stage where it does not belong).
         while let Some(request) = self.control.recv_timeout(Duration::ZERO)? {
+            if !self.runs_here(request.stage()) {
+                continue;
+            }
+            // An asker sends again until answered: once under way, a
+            // request is not begun again; once answered, it is answered
+            // again (the answer may not have reached the asker).
+            if self.swaps.iter().any(|s| s.request == request) {
+                continue;
+            }
+            if let Some(reply) = self.answered.iter().find(|r| r.request == request) {
+                self.replies.publish(reply)?;
+                continue;
+            }
             if let Err(e) = self.begin(request.clone()) {
-                self.replies.publish(&ControlReply {
+                self.answer(ControlReply {
                     request,
                     error: Some(format!("{e:#}")),
                 })?;
@@ -494,6 +571,7 @@ impl Supervisor {
             ControlRequest::Swap {
                 stage,
                 implementation,
+                ..
             } => {
                 let role = Role::of_stage(*stage)
                     .with_context(|| format!("the {} cannot be swapped", stage.as_str()))?;
@@ -507,7 +585,9 @@ impl Supervisor {
                 let n = self.members_of(*stage).len().max(1);
                 (*stage, implementation.clone(), n)
             }
-            ControlRequest::Scale { stage, instances } => {
+            ControlRequest::Scale {
+                stage, instances, ..
+            } => {
                 let role = Role::of_stage(*stage)
                     .with_context(|| format!("the {} cannot be scaled", stage.as_str()))?;
                 anyhow::ensure!(*instances > 0, "at least one instance");
@@ -556,6 +636,24 @@ impl Supervisor {
         Ok(())
     }
 
+    /// Publishes `reply`, and keeps it for an asker that asks again.
+    fn answer(&mut self, reply: ControlReply) -> anyhow::Result<()> {
+        self.replies.publish(&reply)?;
+        if self.answered.len() == 64 {
+            self.answered.pop_front();
+        }
+        self.answered.push_back(reply);
+        Ok(())
+    }
+
+    /// Whether the launch file puts `stage` on this host.
+    fn runs_here(&self, stage: Stage) -> bool {
+        self.launch
+            .stages
+            .get(stage.as_str())
+            .is_some_and(|s| s.host == self.options.host)
+    }
+
     fn members_of(&self, stage: Stage) -> Vec<u32> {
         let role = Role::of_stage(stage);
         self.procs
@@ -600,7 +698,7 @@ impl Supervisor {
         let timed_out = now > swap.deadline;
         if old_gone || timed_out {
             let swap = self.swaps.pop_front().expect("front exists");
-            self.replies.publish(&ControlReply {
+            self.answer(ControlReply {
                 request: swap.request,
                 error: timed_out.then(|| "timed out waiting for the new instances to serve".into()),
             })?;
@@ -801,6 +899,42 @@ fn members_by_stage(members: &[graspline_proto::MemberLoad]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn over_zenoh_children_dial_the_supervisor_and_listen_where_other_hosts_reach_them() {
+        let mut config = BusConfig {
+            transport: graspline_bus::Transport::Zenoh,
+            ..BusConfig::default()
+        };
+        config.zenoh.listen = vec!["tcp/10.77.0.1:7447".into(), "tcp/0.0.0.0:7448".into()];
+        config.zenoh.connect = vec!["tcp/10.77.0.1:7447".into(), "tcp/10.77.0.2:7447".into()];
+        let child = child_bus(&config);
+        assert_eq!(
+            child.zenoh.connect,
+            [
+                "tcp/10.77.0.1:7447",
+                "tcp/127.0.0.1:7448",
+                "tcp/10.77.0.2:7447"
+            ]
+        );
+        assert_eq!(child.zenoh.listen, ["tcp/10.77.0.1:0", "tcp/0.0.0.0:0"]);
+        assert_eq!(
+            any_port("tcp/[::1]:7447#iface=eth0").as_deref(),
+            Some("tcp/[::1]:0#iface=eth0")
+        );
+        assert_eq!(any_port("unixsock-stream/run/graspline.sock"), None);
+        let every = ["tcp/0.0.0.0:7447".to_owned()];
+        assert!(dials_itself("tcp/127.0.0.1:7447", &every));
+        assert!(!dials_itself("tcp/127.0.0.1:7448", &every));
+        assert!(!dials_itself("tcp/192.0.2.1:7447", &every));
+        assert!(dials_itself(
+            "tcp/10.77.0.1:7447",
+            &["tcp/10.77.0.1:7447".to_owned()]
+        ));
+        // iceoryx2 has no endpoints to mend.
+        let local = BusConfig::default();
+        assert_eq!(child_bus(&local), local);
+    }
 
     #[test]
     fn the_status_line_counts_members_per_stage_in_pipeline_order() {

@@ -60,7 +60,7 @@ pub fn up(args: &UpArgs) -> anyhow::Result<()> {
         log_dir.display()
     );
     supervisor.run(&stop)?;
-    if let Some(s) = supervisor.ledger() {
+    if let Some(s) = supervisor.last_ledger() {
         eprintln!(
             "graspline up: stopped; {} objects done, {} accepted, {} replays",
             s.objects_done, s.accepted, s.replays
@@ -118,9 +118,18 @@ pub fn request(
                 config.root.as_str()
             )
         })?;
-    requests.publish(&request)?;
+    // Sent again each second until answered: the supervisor that runs the
+    // stage may be on another host and not yet linked to this process
+    // (zenoh's gossip links it a moment after the first subscriber is
+    // seen), and a request sent before then never reaches it. The id makes
+    // each supervisor carry it out once.
     let deadline = Instant::now() + timeout;
+    let mut next_send = Instant::now();
     while Instant::now() < deadline {
+        if Instant::now() >= next_send {
+            requests.publish(&request)?;
+            next_send = Instant::now() + Duration::from_secs(1);
+        }
         if let Some(reply) = replies.recv_timeout(Duration::from_millis(200))?
             && reply.request == request
         {
@@ -131,9 +140,16 @@ pub fn request(
         }
     }
     bail!(
-        "no answer from the supervisor within {} s",
-        timeout.as_secs()
+        "no answer within {} s from the supervisor that runs {} (`graspline up` on the host its launch file puts it on)",
+        timeout.as_secs(),
+        request.stage().as_str()
     )
+}
+
+/// An id no other asker's request has: a random draw (`rand`'s thread
+/// generator, seeded by the OS).
+fn request_id() -> u64 {
+    rand::random()
 }
 
 pub fn swap(args: &SwapArgs) -> anyhow::Result<()> {
@@ -144,6 +160,7 @@ pub fn swap(args: &SwapArgs) -> anyhow::Result<()> {
         ControlRequest::Swap {
             stage,
             implementation: args.implementation.clone(),
+            id: request_id(),
         },
         Duration::from_secs(args.timeout),
     )?;
@@ -163,6 +180,7 @@ pub fn scale(args: &ScaleArgs) -> anyhow::Result<()> {
         ControlRequest::Scale {
             stage,
             instances: args.instances,
+            id: request_id(),
         },
         Duration::from_secs(args.timeout),
     )?;

@@ -75,8 +75,8 @@ out = "{out}"
     }
 
     fn up_with(&self, launch: &Path, env: &[(&str, &Path)]) -> Up {
-        let child = Command::new(EXE)
-            .envs(env.iter().copied())
+        let mut up = Command::new(EXE);
+        up.envs(env.iter().copied())
             .arg("up")
             .arg(launch)
             .arg("--until-done")
@@ -84,13 +84,8 @@ out = "{out}"
             .arg(self.dir.join("logs"))
             // The recorder says in its log when it heard the stop and when
             // its file was finished: what an unfinished recording needs.
-            .env("RUST_LOG", "warn,graspline_recorder=info")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        Up::new(child)
+            .env("RUST_LOG", "warn,graspline_recorder=info");
+        Up::start(up)
     }
 
     /// What the recorder processes wrote to their logs.
@@ -128,6 +123,17 @@ struct Up {
 }
 
 impl Up {
+    /// Starts `up`, its stderr read as it comes.
+    fn start(mut command: Command) -> Self {
+        let child = command
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        Self::new(child)
+    }
+
     fn new(mut child: Child) -> Self {
         let mut pipe = child.stderr.take().unwrap();
         let stderr = std::thread::spawn(move || {
@@ -202,20 +208,10 @@ impl Drop for Run {
 
 /// The pid of the `role` process of the pipeline on `root`.
 fn pid_of(role: &str, root: &str) -> u32 {
-    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
-        let has = |a: &str| args.contains(&a.as_bytes());
-        if has("stage") && has(role) && has(root) {
-            return pid;
-        }
+    match stage_processes(role, root).first() {
+        Some(&(pid, ..)) => pid,
+        None => panic!("no {role} process on {root}"),
     }
-    panic!("no {role} process on {root}");
 }
 
 /// Waits until the ledger satisfies `pred`; returns that status.
@@ -611,4 +607,176 @@ fn a_run_until_done_whose_stage_cannot_start_fails_with_the_stages_error() {
         last.contains("stage exits as it starts") && last.contains(&models.display().to_string()),
         "{err}"
     );
+}
+
+/// The `role` stage processes of the pipeline on `root`: (pid, parent
+/// pid, arguments).
+fn stage_processes(role: &str, root: &str) -> Vec<(u32, u32, Vec<String>)> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let (Ok(cmdline), Ok(status)) = (
+            std::fs::read(entry.path().join("cmdline")),
+            std::fs::read_to_string(entry.path().join("status")),
+        ) else {
+            continue;
+        };
+        let args: Vec<String> = cmdline
+            .split(|&b| b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        let has = |a: &str| args.iter().any(|x| x == a);
+        let parent = status
+            .lines()
+            .find_map(|l| l.strip_prefix("PPid:"))
+            .and_then(|p| p.trim().parse().ok());
+        if has("stage")
+            && has(role)
+            && has(root)
+            && let Some(parent) = parent
+        {
+            found.push((pid, parent, args));
+        }
+    }
+    found
+}
+
+/// A loopback zenoh endpoint on a port nothing listens on now.
+fn free_endpoint() -> String {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .unwrap()
+        .port();
+    format!("tcp/127.0.0.1:{port}")
+}
+
+#[test]
+fn on_two_hosts_over_zenoh_a_swap_or_scale_changes_the_stage_only_where_it_runs() {
+    // `launch/zenoh-two-hosts.toml`'s split, both hosts on loopback, each
+    // supervisor on its own port: the line PC runs the source and
+    // Lowering, the box the networks.
+    let run = Run::new("twohosts");
+    let (line, net_box) = (free_endpoint(), free_endpoint());
+    let launch = run.dir.join("two-hosts.toml");
+    std::fs::write(
+        &launch,
+        format!(
+            r#"
+[bus]
+transport = "zenoh"
+root = "{root}"
+zenoh_connect = ["{line}", "{net_box}"]
+[source]
+objects = 0
+host = "line-pc"
+[stages.lowering]
+host = "line-pc"
+[stages.closing]
+host = "net-box"
+[stages.lifting]
+host = "net-box"
+"#,
+            root = run.root
+        ),
+    )
+    .unwrap();
+    let up = |host: &str, listen: &str| {
+        let mut up = Command::new(EXE);
+        up.arg("up")
+            .arg(&launch)
+            .args(["--host", host, "--zenoh-listen", listen, "--logs"])
+            .arg(run.dir.join(format!("logs-{host}")))
+            .env("RUST_LOG", "warn");
+        Up::start(up)
+    };
+    let line_pc = up("line-pc", &line);
+    let box_up = up("net-box", &net_box);
+    let box_pid = box_up.child.as_ref().unwrap().id();
+    let bus = Bus::open(
+        &BusConfig {
+            transport: graspline_bus::Transport::Zenoh,
+            root: Root::new(&run.root).unwrap(),
+            zenoh: graspline_bus::ZenohEndpoints {
+                listen: Vec::new(),
+                connect: vec![line.clone()],
+            },
+            ..BusConfig::default()
+        },
+        &format!("test-{}", std::process::id()),
+    )
+    .unwrap();
+    let serving = |s: &LedgerStatus, stage: Stage| {
+        s.members
+            .iter()
+            .filter(|m| m.stage == stage && m.state == graspline_proto::MemberState::Serving)
+            .count()
+    };
+    ledger_until(&bus, Duration::from_secs(300), |s| {
+        [Stage::Lowering, Stage::Closing, Stage::Lifting]
+            .iter()
+            .all(|&st| serving(s, st) == 1)
+    });
+    let control = |args: &[&str]| {
+        let out = Command::new(EXE)
+            .args(args)
+            .args(["--root", &run.root, "--transport", "zenoh"])
+            .args(["--zenoh-connect", &line])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    // Both supervisors hear the request; the box's alone acts on it (the
+    // line PC's used to start two Closing instances of its own as well).
+    control(&["scale", "closing", "2"]);
+    let closing = stage_processes("closing", &run.root);
+    assert_eq!(closing.len(), 2, "{closing:?}");
+    assert!(closing.iter().all(|p| p.1 == box_pid), "{closing:?}");
+    control(&["swap", "lifting", "sim"]);
+    let lifting = stage_processes("lifting", &run.root);
+    assert_eq!(lifting.len(), 1, "{lifting:?}");
+    assert_eq!(lifting[0].1, box_pid, "{lifting:?}");
+    assert!(lifting[0].2.iter().any(|a| a == "sim"), "{lifting:?}");
+    let lowering = stage_processes("lowering", &run.root);
+    assert_eq!(lowering.len(), 1, "{lowering:?}");
+    assert_ne!(lowering[0].1, box_pid, "{lowering:?}");
+    // A part planned on the line PC goes through the box's stages and back.
+    let png = run.dir.join("bar.png");
+    image::GrayImage::from_fn(40, 110, |x, y| {
+        image::Luma([if (10..30).contains(&x) && (10..100).contains(&y) {
+            255
+        } else {
+            0
+        }])
+    })
+    .save(&png)
+    .unwrap();
+    let plan = Command::new(EXE)
+        .arg("plan")
+        .arg(&png)
+        .args([
+            "--mm-per-px",
+            "1",
+            "--root",
+            &run.root,
+            "--transport",
+            "zenoh",
+        ])
+        .args(["--zenoh-connect", &line])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&plan.stderr);
+    assert!(plan.status.success(), "{said}");
+    assert!(!said.contains("starting a local one"), "{said}");
+    let table = String::from_utf8_lossy(&plan.stdout);
+    assert!(table.contains("candidates accepted"), "{table}");
+    // The source's host first, as a plant would stop the line.
+    drop(line_pc);
+    drop(box_up);
+    assert!(stage_processes("closing", &run.root).is_empty());
 }

@@ -20,7 +20,8 @@ use serde::{Serialize, de::DeserializeOwned};
 /// - 3: physics carry the grip force.
 /// - 4: candidates carry the whole part's extent; the recorder beats as
 ///   a member (`Stage::Recorder`).
-pub const WIRE_VERSION: u8 = 4;
+/// - 5: control requests carry the asker's id (sent again until answered).
+pub const WIRE_VERSION: u8 = 5;
 
 const MAGIC: [u8; 2] = *b"GL";
 

@@ -149,6 +149,10 @@ pub enum ControlRequest {
         stage: Stage,
         /// Its new implementation.
         implementation: String,
+        /// The asker's id for this request: it is sent again until answered
+        /// (a supervisor on another host may not have linked to the asker
+        /// yet), and carried out once.
+        id: u64,
     },
     /// Run `instances` instances of `stage`.
     Scale {
@@ -156,7 +160,25 @@ pub enum ControlRequest {
         stage: Stage,
         /// How many.
         instances: u16,
+        /// As [`ControlRequest::Swap`]'s.
+        id: u64,
     },
+}
+
+impl ControlRequest {
+    /// The stage it changes.
+    pub fn stage(&self) -> Stage {
+        match self {
+            ControlRequest::Swap { stage, .. } | ControlRequest::Scale { stage, .. } => *stage,
+        }
+    }
+
+    /// The asker's id for it.
+    pub fn id(&self) -> u64 {
+        match self {
+            ControlRequest::Swap { id, .. } | ControlRequest::Scale { id, .. } => *id,
+        }
+    }
 }
 
 /// The supervisor's answer to a [`ControlRequest`].

@@ -32,7 +32,8 @@ impl Transport {
 #[serde(deny_unknown_fields, default)]
 pub struct ZenohEndpoints {
     /// Endpoints to listen on. Empty means `tcp/127.0.0.1:0` (loopback, any
-    /// free port): nothing is exposed unless asked for.
+    /// free port), and the same on the interface that reaches each peer in
+    /// `connect` on another host: nothing else is exposed unless asked for.
     pub listen: Vec<String>,
     /// Endpoints of peers to connect to (retried in the background until
     /// they come up).

@@ -1,5 +1,6 @@
 //! zenoh backend: one peer session per process. Defaults are closed: listen
-//! on loopback only, no multicast scouting; peers are named explicitly.
+//! on loopback (and where named peers on other hosts reach back), no
+//! multicast scouting; peers are named explicitly.
 
 use std::time::{Duration, Instant};
 
@@ -27,9 +28,48 @@ pub(crate) struct ZenohBus {
     _token: LivelinessToken,
 }
 
+/// The address of this host's interface that reaches the peer at
+/// `endpoint` (`tcp/HOST:PORT`), unless that is loopback. Found by the
+/// routing table (a UDP socket's connect sends nothing).
+fn local_address_towards(endpoint: &str) -> Option<std::net::IpAddr> {
+    use std::net::ToSocketAddrs;
+    let (_, address) = endpoint.split_once('/')?;
+    let address = &address[..address.find(['?', '#']).unwrap_or(address.len())];
+    let peer = address.to_socket_addrs().ok()?.next()?;
+    let any: std::net::SocketAddr = if peer.is_ipv4() {
+        ([0, 0, 0, 0], 0).into()
+    } else {
+        (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+    };
+    let socket = std::net::UdpSocket::bind(any).ok()?;
+    socket.connect(peer).ok()?;
+    let ip = socket.local_addr().ok()?.ip();
+    (!ip.is_loopback()).then_some(ip)
+}
+
+/// Where a process listens that names no endpoint: loopback, and for each
+/// peer on another host the interface that reaches it. Peers tell each
+/// other where they listen (gossip) and dial each other directly; a
+/// client on loopback alone reaches the peer it dials, but the processes
+/// it learns of on that host cannot reach back, and none of their data
+/// crosses (a supervisor is a peer, not a router).
+fn default_listen(connect: &[String]) -> Vec<String> {
+    let mut listen = vec!["tcp/127.0.0.1:0".to_owned()];
+    for ip in connect.iter().filter_map(|e| local_address_towards(e)) {
+        let endpoint = match ip {
+            std::net::IpAddr::V4(ip) => format!("tcp/{ip}:0"),
+            std::net::IpAddr::V6(ip) => format!("tcp/[{ip}]:0"),
+        };
+        if !listen.contains(&endpoint) {
+            listen.push(endpoint);
+        }
+    }
+    listen
+}
+
 fn session_config(config: &BusConfig) -> Result<Config, BusError> {
     let listen = if config.zenoh.listen.is_empty() {
-        vec!["tcp/127.0.0.1:0".to_owned()]
+        default_listen(&config.zenoh.connect)
     } else {
         config.zenoh.listen.clone()
     };
@@ -223,5 +263,34 @@ impl ZenohSubscriber {
             Some(d) => self.subscriber.recv_deadline(d).map_err(err)?,
         };
         Ok(sample.map(|s| read(&s.payload().to_bytes())))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_process_naming_no_listener_listens_on_loopback_and_towards_other_hosts_only() {
+        let loopback = [
+            "tcp/127.0.0.1:7447".to_owned(),
+            "tcp/localhost:7448".to_owned(),
+        ];
+        assert_eq!(default_listen(&loopback), ["tcp/127.0.0.1:0"]);
+        assert_eq!(default_listen(&[]), ["tcp/127.0.0.1:0"]);
+        // Nothing to reach: no listener for it, and no error.
+        for bad in ["tcp/no-such-host.invalid:7447", "tcp/10.0.0.1", "nonsense"] {
+            assert_eq!(local_address_towards(bad), None, "{bad}");
+        }
+        // A peer elsewhere is reached from a non-loopback interface, where
+        // one routes there; this machine may have none.
+        if let Some(ip) = local_address_towards("tcp/192.0.2.1:7447") {
+            assert!(!ip.is_loopback());
+            let listen = default_listen(&["tcp/192.0.2.1:7447".to_owned()]);
+            assert_eq!(
+                listen,
+                ["tcp/127.0.0.1:0".to_owned(), format!("tcp/{ip}:0")]
+            );
+        }
     }
 }

@@ -73,6 +73,16 @@ struct Member {
     /// When its decided count last grew (a busy member is not stalled,
     /// however long its queue).
     last_progress: Instant,
+    /// The process answering to this member id.
+    pid: u32,
+    /// When that process took the id over from another one: a supervisor
+    /// restarted on its host numbers its members from 1 again, and the
+    /// new process never received what was handed to the old one.
+    replaced_at: Option<Instant>,
+    /// The process it replaced.
+    previous_pid: Option<u32>,
+    /// Two live processes were heard under the id (said once).
+    shared: bool,
 }
 
 #[derive(Debug)]
@@ -165,8 +175,27 @@ impl Ledger {
         let old = self.members.get(&key);
         let changed = old.is_none_or(|m| m.state != beat.state);
         let last_progress = match old {
-            Some(m) if m.processed == beat.processed => m.last_progress,
+            Some(m) if m.pid == beat.pid && m.processed == beat.processed => m.last_progress,
             _ => now,
+        };
+        let (replaced_at, previous_pid, shared) = match old {
+            None => (None, None, false),
+            Some(m) if m.pid == beat.pid => (m.replaced_at, m.previous_pid, m.shared),
+            // The process it replaced beats again: two processes share
+            // the id (one host's `up` started twice); no rebirth.
+            Some(m) if m.previous_pid == Some(beat.pid) => {
+                if !m.shared {
+                    tracing::warn!(
+                        "two processes ({} and {}) beat as {} member {}: is one host's `graspline up` running twice?",
+                        m.pid,
+                        beat.pid,
+                        beat.stage.as_str(),
+                        beat.member
+                    );
+                }
+                (m.replaced_at, Some(m.pid), true)
+            }
+            Some(m) => (Some(now), Some(m.pid), m.shared),
         };
         self.members.insert(
             key,
@@ -176,6 +205,10 @@ impl Ledger {
                 last_heard: now,
                 processed: beat.processed,
                 last_progress,
+                pid: beat.pid,
+                replaced_at,
+                previous_pid,
+                shared,
             },
         );
         changed
@@ -538,7 +571,9 @@ impl Ledger {
                 let stalled = |m: &Member| {
                     quiet && now.duration_since(m.last_progress) > self.config.replay_after
                 };
-                holder.is_none_or(stalled) || (t.restored && quiet)
+                // The id's process came after the candidate reached it.
+                let reborn = |m: &Member| m.replaced_at.is_some_and(|r| r > t.progressed);
+                holder.is_none_or(|m| stalled(m) || reborn(m)) || (t.restored && quiet)
             })
             .map(|(id, _)| *id)
             .collect();
@@ -880,6 +915,48 @@ mod tests {
             .find(|m| m.stage == Stage::Closing)
             .unwrap();
         assert_eq!(closing.in_flight, 1);
+    }
+
+    #[test]
+    fn work_of_a_member_whose_id_a_new_process_took_is_sent_again() {
+        let t0 = Instant::now();
+        let mut ledger = Ledger::new(LedgerConfig::default());
+        all_serving(&mut ledger, &[1], t0);
+        let (o, cs) = object(7, 2);
+        ledger.admit(o, cs.clone(), t0).unwrap();
+        let t1 = t0 + Duration::from_millis(100);
+        ledger.progress(cs[0].id, Stage::Closing, 0, t1);
+        // Its host's supervisor restarted at once: a new process beats as
+        // Closing member 10, busy with new work, well within the timeout.
+        let t2 = t1 + Duration::from_millis(300);
+        let mut reborn = beat(Stage::Closing, 10, MemberState::Serving);
+        reborn.pid = 2;
+        ledger.hear_member(&reborn, t2);
+        reborn.processed = 5;
+        ledger.hear_member(&reborn, t2 + Duration::from_millis(100));
+        ledger.hear_member(&beat(Stage::Lowering, 1, MemberState::Serving), t2);
+        ledger.hear_member(&beat(Stage::Lifting, 20, MemberState::Serving), t2);
+        let replays = ledger.tick(t2 + Duration::from_millis(200));
+        let again: Vec<_> = replays
+            .iter()
+            .flat_map(|s| s.candidates.iter().map(|c| c.id))
+            .collect();
+        // The one at Closing; the other is still at Lowering, whose
+        // member is the same process.
+        assert_eq!(again, vec![cs[0].id]);
+        // Work handed to the new process stays with it.
+        let t3 = t2 + Duration::from_millis(300);
+        ledger.progress(cs[1].id, Stage::Closing, 0, t3);
+        assert!(ledger.tick(t3).is_empty());
+        // Two live processes under one id (a host's `up` started twice)
+        // beat in turn: that is no rebirth, and nothing is sent again.
+        for (i, pid) in [1, 2, 1, 2].into_iter().enumerate() {
+            let at = t3 + Duration::from_millis(50 * (i as u64 + 1));
+            let mut b = beat(Stage::Closing, 10, MemberState::Serving);
+            b.pid = pid;
+            ledger.hear_member(&b, at);
+            assert!(ledger.tick(at).is_empty(), "beat {i}");
+        }
     }
 
     #[test]
