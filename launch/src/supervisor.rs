@@ -158,9 +158,7 @@ fn child_bus(config: &BusConfig) -> BusConfig {
 /// each dial all hosts).
 fn dials_itself(endpoint: &str, listen: &[String]) -> bool {
     let split = |e: &str| -> Option<(std::net::IpAddr, u16)> {
-        let (_, address) = e.split_once('/')?;
-        let address = &address[..address.find(['?', '#']).unwrap_or(address.len())];
-        let a: std::net::SocketAddr = address.parse().ok()?;
+        let a: std::net::SocketAddr = graspline_bus::endpoint_parts(e)?.1.parse().ok()?;
         Some((a.ip(), a.port()))
     };
     listen.iter().any(|l| {
@@ -175,11 +173,10 @@ fn dials_itself(endpoint: &str, listen: &[String]) -> bool {
 /// `endpoint` on the same address and any free port (`tcp/10.0.0.1:7447`
 /// -> `tcp/10.0.0.1:0`); `None` for one without a port.
 fn any_port(endpoint: &str) -> Option<String> {
-    let end = endpoint.find(['?', '#']).unwrap_or(endpoint.len());
-    let (address, rest) = endpoint.split_at(end);
+    let (protocol, address, suffix) = graspline_bus::endpoint_parts(endpoint)?;
     let (host, port) = address.rsplit_once(':')?;
     port.parse::<u16>().ok()?;
-    Some(format!("{host}:0{rest}"))
+    Some(format!("{protocol}/{host}:0{suffix}"))
 }
 
 /// A zenoh endpoint on a loopback port free now.

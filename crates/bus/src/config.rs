@@ -26,6 +26,14 @@ impl Transport {
     }
 }
 
+/// A zenoh endpoint's parts: `tcp/10.0.0.1:7447?a=b#c` is
+/// `("tcp", "10.0.0.1:7447", "?a=b#c")`; `None` without a `/`.
+pub fn endpoint_parts(endpoint: &str) -> Option<(&str, &str, &str)> {
+    let (protocol, rest) = endpoint.split_once('/')?;
+    let (address, suffix) = rest.split_at(rest.find(['?', '#']).unwrap_or(rest.len()));
+    Some((protocol, address, suffix))
+}
+
 /// Where a zenoh peer listens and which peers it dials. Endpoints are zenoh
 /// locators such as `tcp/127.0.0.1:7447`.
 #[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]

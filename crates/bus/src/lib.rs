@@ -39,7 +39,7 @@ mod presence;
 mod pubsub;
 mod zen;
 
-pub use config::{BusArgs, BusConfig, Transport, ZenohEndpoints};
+pub use config::{BusArgs, BusConfig, Transport, ZenohEndpoints, endpoint_parts};
 pub use error::BusError;
 pub use presence::Peer;
 pub use pubsub::{Publisher, RawPublisher, RawSubscriber, Subscriber, SubscriberStats};

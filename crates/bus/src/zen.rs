@@ -33,8 +33,7 @@ pub(crate) struct ZenohBus {
 /// routing table (a UDP socket's connect sends nothing).
 fn local_address_towards(endpoint: &str) -> Option<std::net::IpAddr> {
     use std::net::ToSocketAddrs;
-    let (_, address) = endpoint.split_once('/')?;
-    let address = &address[..address.find(['?', '#']).unwrap_or(address.len())];
+    let (_, address, _) = crate::endpoint_parts(endpoint)?;
     let peer = address.to_socket_addrs().ok()?.next()?;
     let any: std::net::SocketAddr = if peer.is_ipv4() {
         ([0, 0, 0, 0], 0).into()
