@@ -172,13 +172,6 @@ impl ControlRequest {
             ControlRequest::Swap { stage, .. } | ControlRequest::Scale { stage, .. } => *stage,
         }
     }
-
-    /// The asker's id for it.
-    pub fn id(&self) -> u64 {
-        match self {
-            ControlRequest::Swap { id, .. } | ControlRequest::Scale { id, .. } => *id,
-        }
-    }
 }
 
 /// The supervisor's answer to a [`ControlRequest`].
