@@ -15,11 +15,13 @@ pub fn run(args: &PeersArgs) -> anyhow::Result<()> {
     let bus = Bus::open(&config, &format!("peers-{}", std::process::id()))
         .with_context(|| format!("joining the bus at root {:?}", config.root.as_str()))?;
     let reaped = bus.reap_dead_nodes();
-    let peers: Vec<_> = bus
-        .alive_peers()?
+    let presence = bus.presence()?;
+    let peers: Vec<_> = presence
+        .peers
         .into_iter()
         .filter(|p| p.name != bus.node_name())
         .collect();
+    let unreached = presence.unreached;
     // If this node was the root's last, nothing of the root stays behind
     // (its node counter included).
     drop(bus);
@@ -27,17 +29,25 @@ pub fn run(args: &PeersArgs) -> anyhow::Result<()> {
     if args.json {
         println!(
             "{}",
-            serde_json::json!({ "peers": peers, "reaped_dead": reaped })
+            serde_json::json!({ "peers": peers, "unreached": unreached, "reaped_dead": reaped })
         );
-        return Ok(());
+    } else {
+        println!("{:<32} {:>8}", "node", "pid");
+        for p in &peers {
+            let pid = p.process_id.map_or("-".to_owned(), |p| p.to_string());
+            println!("{:<32} {:>8}", p.name, pid);
+        }
+        if reaped > 0 {
+            println!("(cleaned up after {reaped} dead node(s))");
+        }
     }
-    println!("{:<32} {:>8}", "node", "pid");
-    for p in &peers {
-        let pid = p.process_id.map_or("-".to_owned(), |p| p.to_string());
-        println!("{:<32} {:>8}", p.name, pid);
-    }
-    if reaped > 0 {
-        println!("(cleaned up after {reaped} dead node(s))");
-    }
+    // Their nodes are missing above and their data does not arrive here:
+    // a pipeline's processes here would not reach them either.
+    anyhow::ensure!(
+        unreached.is_empty(),
+        "{} zenoh session(s) that the nodes above are linked to could not be reached from here: {} (a listen address of theirs does not route to this host; zenoh's warnings above name the addresses tried)",
+        unreached.len(),
+        unreached.join(", ")
+    );
     Ok(())
 }

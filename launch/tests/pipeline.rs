@@ -745,6 +745,47 @@ host = "net-box"
     let lowering = stage_processes("lowering", &run.root);
     assert_eq!(lowering.len(), 1, "{lowering:?}");
     assert_ne!(lowering[0].1, box_pid, "{lowering:?}");
+    // Asked on the line PC, `peers` lists both hosts' nodes, not only the
+    // supervisor it dials (as it often did before it waited for gossip).
+    let out = Command::new(EXE)
+        .args([
+            "peers",
+            "--json",
+            "--root",
+            &run.root,
+            "--transport",
+            "zenoh",
+        ])
+        .args(["--zenoh-connect", &line])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let listed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let mut kinds: Vec<&str> = listed["peers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap().split('-').next().unwrap())
+        .collect();
+    kinds.sort_unstable();
+    assert_eq!(
+        kinds,
+        [
+            "closing",
+            "closing",
+            "lifting",
+            "lowering",
+            "source",
+            "supervisor",
+            "supervisor",
+            "test"
+        ],
+        "{listed}"
+    );
     // A part planned on the line PC goes through the box's stages and back.
     let png = run.dir.join("bar.png");
     image::GrayImage::from_fn(40, 110, |x, y| {

@@ -41,7 +41,7 @@ mod zen;
 
 pub use config::{BusArgs, BusConfig, Transport, ZenohEndpoints, endpoint_parts};
 pub use error::BusError;
-pub use presence::Peer;
+pub use presence::{Peer, Presence};
 pub use pubsub::{Publisher, RawPublisher, RawSubscriber, Subscriber, SubscriberStats};
 
 use graspline_proto::{Message, Root, Topic};
@@ -138,11 +138,15 @@ impl Bus {
 
     /// The nodes on this bus (same root) that are alive now, this one
     /// included: iceoryx2 node monitoring locally, zenoh liveliness tokens
-    /// remotely.
-    pub fn alive_peers(&self) -> Result<Vec<Peer>, BusError> {
+    /// remotely (once this session is linked to every one its peers know
+    /// of, or a few seconds have shown which it cannot reach).
+    pub fn presence(&self) -> Result<Presence, BusError> {
         match &self.backend {
-            Backend::Iceoryx2(b) => b.alive_peers(),
-            Backend::Zenoh(b) => b.alive_peers(self.config.reply_timeout),
+            Backend::Iceoryx2(b) => Ok(Presence {
+                peers: b.alive_peers()?,
+                unreached: Vec::new(),
+            }),
+            Backend::Zenoh(b) => b.presence(self.config.reply_timeout),
         }
     }
 

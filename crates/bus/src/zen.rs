@@ -2,6 +2,7 @@
 //! on loopback (and where named peers on other hosts reach back), no
 //! multicast scouting; peers are named explicitly.
 
+use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
 use zenoh::Wait;
@@ -9,10 +10,11 @@ use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
+use zenoh::query::Queryable;
 use zenoh::sample::Sample;
 use zenoh::{Config, Session};
 
-use crate::presence::Peer;
+use crate::presence::{Peer, Presence};
 use crate::{BusConfig, BusError};
 
 /// How long zenoh keeps a link whose queues stay full before closing it
@@ -21,11 +23,16 @@ use crate::{BusConfig, BusError};
 /// minute: longer than `BusConfig::stall_timeout`'s default.
 const BLOCK_WAIT_BEFORE_CLOSE_US: u64 = 60_000_000;
 
+/// How long `presence` waits to be linked to every session gossip names
+/// (on reachable addresses this takes milliseconds).
+const GOSSIP_WAIT: Duration = Duration::from_secs(5);
+
 pub(crate) struct ZenohBus {
     session: Session,
     root: String,
     config: BusConfig,
     _token: LivelinessToken,
+    _links: Queryable<()>,
 }
 
 /// The address of this host's interface that reaches the peer at
@@ -111,11 +118,27 @@ impl ZenohBus {
             .declare_token(token_key.clone())
             .wait()
             .map_err(|e| BusError::zenoh(&token_key, e))?;
+        // Which sessions this one is linked to, for a `presence` asked from
+        // elsewhere (`SessionInfo` holds the session weakly: no cycle).
+        let links_key = format!("{root}/links/{}", session.zid());
+        let info = session.info();
+        let reply_key = links_key.clone();
+        let links = session
+            .declare_queryable(links_key.clone())
+            .callback(move |query| {
+                let linked: Vec<String> = info.peers_zid().wait().map(|z| z.to_string()).collect();
+                // The asker gives up after its timeout: nothing to do if the
+                // reply finds it gone.
+                let _ = query.reply(reply_key.clone(), linked.join(" ")).wait();
+            })
+            .wait()
+            .map_err(|e| BusError::zenoh(&links_key, e))?;
         Ok(Self {
             session,
             root,
             config: config.clone(),
             _token: token,
+            _links: links,
         })
     }
 
@@ -150,7 +173,16 @@ impl ZenohBus {
         })
     }
 
-    pub(crate) fn alive_peers(&self, timeout: Duration) -> Result<Vec<Peer>, BusError> {
+    /// The nodes alive on this root, and the zenoh sessions that linked
+    /// nodes are linked to but this one could not reach (by zenoh id).
+    pub(crate) fn presence(&self, timeout: Duration) -> Result<Presence, BusError> {
+        // A liveliness query is answered by the sessions this one is linked
+        // to, each for its own token, and completes once they all have: in
+        // a few ms. A fresh session has dialled only the named peers and
+        // links to the rest as their gossip arrives, so a query sent at
+        // once lists a varying part of the pipeline (from one host, often
+        // only the supervisor dialled).
+        let unreached = self.link_to_all_known(GOSSIP_WAIT)?;
         let prefix = format!("{}/presence/", self.root);
         let key = format!("{prefix}*");
         let replies = self
@@ -174,7 +206,45 @@ impl ZenohBus {
         }
         peers.sort_by(|a, b| a.name.cmp(&b.name));
         peers.dedup_by(|a, b| a.name == b.name);
-        Ok(peers)
+        Ok(Presence { peers, unreached })
+    }
+
+    /// Waits until this session is linked to every session its linked
+    /// nodes are (each answers `links/<zid>` with its own links), so that
+    /// a query reaches the whole mesh gossip builds. Returns those still
+    /// not linked at `wait`: their addresses do not reach from here.
+    fn link_to_all_known(&self, wait: Duration) -> Result<Vec<String>, BusError> {
+        let me = self.session.zid().to_string();
+        let key = format!("{}/links/*", self.root);
+        let deadline = Instant::now() + wait;
+        loop {
+            let linked: BTreeSet<String> = self
+                .session
+                .info()
+                .peers_zid()
+                .wait()
+                .map(|z| z.to_string())
+                .collect();
+            let replies = self
+                .session
+                .get(key.clone())
+                .timeout(self.config.reply_timeout)
+                .wait()
+                .map_err(|e| BusError::zenoh(&key, e))?;
+            let mut known = BTreeSet::new();
+            while let Ok(reply) = replies.recv() {
+                if let Ok(sample) = reply.result() {
+                    let links = sample.payload().try_to_string().unwrap_or_default();
+                    known.extend(links.split_whitespace().map(str::to_owned));
+                }
+            }
+            known.remove(&me);
+            let unreached: Vec<String> = known.difference(&linked).cloned().collect();
+            if unreached.is_empty() || Instant::now() >= deadline {
+                return Ok(unreached);
+            }
+            std::thread::sleep(Duration::from_millis(25));
+        }
     }
 }
 

@@ -256,8 +256,9 @@ fn ready_receiver(root: &str) -> Probe {
 }
 
 fn alive_names(bus: &Bus) -> Vec<String> {
-    bus.alive_peers()
+    bus.presence()
         .unwrap()
+        .peers
         .into_iter()
         .map(|p| p.name)
         .collect()
@@ -348,6 +349,40 @@ fn zenoh_peers_see_each_other_by_liveliness() {
     assert!(sub.recv_timeout(Duration::from_secs(30)).unwrap().is_some());
     assert_eq!(alive_names(&bus_a), ["stage-a", "stage-b"]);
     drop(bus_b);
+}
+
+/// A node that dials one peer lists the whole mesh, not only the sessions
+/// gossip has linked it to by the time it asks (before, a node asking at
+/// once often saw only the peer it dialled).
+#[test]
+fn a_zenoh_node_dialling_one_peer_lists_every_node_that_peer_is_linked_to() {
+    let root = unique_root("mesh");
+    let hub = format!("tcp/127.0.0.1:{}", free_port());
+    let mut a = config(Transport::Zenoh, &root);
+    a.zenoh.listen = vec![hub.clone()];
+    let bus_a = Bus::open(&a, "hub").unwrap();
+    let mut sub = bus_a.subscriber(topics::DROPPED).unwrap();
+    let mut spokes = Vec::new();
+    for (i, name) in (1..).zip(["spoke-b", "spoke-c", "spoke-e"]) {
+        let mut c = config(Transport::Zenoh, &root);
+        c.zenoh.connect = vec![hub.clone()];
+        let bus = Bus::open(&c, name).unwrap();
+        // Linked to the hub for certain: a message went through.
+        let publisher = bus.publisher(topics::DROPPED).unwrap();
+        publisher
+            .wait_for_subscriber(Duration::from_secs(30))
+            .unwrap();
+        publisher.publish(&fixtures::drop_event(1, i)).unwrap();
+        assert!(sub.recv_timeout(Duration::from_secs(30)).unwrap().is_some());
+        spokes.push(bus);
+    }
+    let mut d = config(Transport::Zenoh, &root);
+    d.zenoh.connect = vec![hub];
+    let asker = Bus::open(&d, "asker").unwrap();
+    let presence = asker.presence().unwrap();
+    let names: Vec<&str> = presence.peers.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["asker", "hub", "spoke-b", "spoke-c", "spoke-e"]);
+    assert_eq!(presence.unreached, Vec::<String>::new());
 }
 
 #[test]
