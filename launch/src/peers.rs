@@ -1,5 +1,5 @@
 use anyhow::Context;
-use graspline_bus::{Bus, BusArgs};
+use graspline_bus::{Bus, BusArgs, Transport};
 
 #[derive(clap::Args)]
 pub struct PeersArgs {
@@ -39,6 +39,18 @@ pub fn run(args: &PeersArgs) -> anyhow::Result<()> {
         }
         if reaped > 0 {
             println!("(cleaned up after {reaped} dead node(s))");
+        }
+        if peers.is_empty() {
+            println!(
+                "(no node alive on root {:?} over {}{})",
+                config.root.as_str(),
+                config.transport.as_str(),
+                if config.zenoh.connect.is_empty() && config.transport == Transport::Zenoh {
+                    ", and none dialled: name a peer with --zenoh-connect"
+                } else {
+                    ""
+                }
+            );
         }
     }
     // Their nodes are missing above and their data does not arrive here:
