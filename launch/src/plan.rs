@@ -91,7 +91,7 @@ impl From<PartColourArg> for PartColour {
 
 #[derive(clap::Args)]
 pub struct PlanArgs {
-    /// Top-view mask of the part (PNG, any size; part white on black, it
+    /// Top-view mask of the part (PNG, TIFF, BMP or PNM, any size; part white on black, it
     /// may touch the edge; black on white with white all round; or opaque
     /// on transparent; --part black for a dark part that reaches the edge
     /// of a light sheet; a soft, anti-aliased edge is read at mid-grey;
@@ -214,18 +214,22 @@ pub fn prepare(
         anyhow::bail!("{}: part physics: {why}", path.display());
     }
     let (mut part, part_pixels, holes_filled) = if reading.fill_holes {
-        load::part_from_png_filling_holes(path, mm_per_px, physics.material, reading.colour)?
+        load::part_from_image_filling_holes(path, mm_per_px, physics.material, reading.colour)?
     } else {
-        let (part, pixels) = load::part_from_png(path, mm_per_px, physics.material, reading.colour)
-            .map_err(|e| match e {
-                LoadError::Shape {
-                    error: ShapeError::Holed(_),
-                    ..
-                } => {
-                    anyhow::anyhow!("{e} (`--fill-holes` plans it as a solid plate of its outline)")
-                }
-                e => e.into(),
-            })?;
+        let (part, pixels) =
+            load::part_from_image(path, mm_per_px, physics.material, reading.colour).map_err(
+                |e| match e {
+                    LoadError::Shape {
+                        error: ShapeError::Holed(_),
+                        ..
+                    } => {
+                        anyhow::anyhow!(
+                            "{e} (`--fill-holes` plans it as a solid plate of its outline)"
+                        )
+                    }
+                    e => e.into(),
+                },
+            )?;
         (part, pixels, 0)
     };
     part.physics = physics;

@@ -228,7 +228,7 @@ impl PartPixels {
     }
 }
 
-/// Loads a part from a top-view mask of any size at `mm_per_px`
+/// Loads a part from a top-view mask (PNG, TIFF, BMP or PNM) of any size at `mm_per_px`
 /// millimetres per pixel: black and white (within 16 grey levels), the
 /// part white on black (it may touch the image's edge: a tight crop), or
 /// black on white where white runs all round the border, or the opaque
@@ -242,31 +242,31 @@ impl PartPixels {
 /// gripper opening). The mask is therefore traced at `k` times its size
 /// (k = 4 while that stays under 16 M pixels), which leaves 1/(2k) px,
 /// and the outline is simplified to within half an original pixel.
-pub fn part_from_png(
+pub fn part_from_image(
     path: &Path,
     mm_per_px: Real,
     material: Material,
     colour: PartColour,
 ) -> Result<(Part, PartPixels), LoadError> {
-    let (part, pixels, _) = read_png(path, mm_per_px, material, colour, false)?;
+    let (part, pixels, _) = read_mask(path, mm_per_px, material, colour, false)?;
     Ok((part, pixels))
 }
 
-/// [`part_from_png`] for a part with holes: it is read as its outline,
+/// [`part_from_image`] for a part with holes: it is read as its outline,
 /// the holes filled, and the count of holes filled comes back. The plate
 /// planned is then heavier than the part and its holes are material: no
 /// tip is put into one (the plans are plates without holes, as every
 /// model here was trained on).
-pub fn part_from_png_filling_holes(
+pub fn part_from_image_filling_holes(
     path: &Path,
     mm_per_px: Real,
     material: Material,
     colour: PartColour,
 ) -> Result<(Part, PartPixels, usize), LoadError> {
-    read_png(path, mm_per_px, material, colour, true)
+    read_mask(path, mm_per_px, material, colour, true)
 }
 
-fn read_png(
+fn read_mask(
     path: &Path,
     mm_per_px: Real,
     material: Material,
@@ -286,9 +286,13 @@ fn read_png(
     })?;
     let image = image::load_from_memory(&bytes).map_err(|e| LoadError::Decode {
         path: name.clone(),
-        // A JPEG decodes to no binary mask anyway (its edges are grey).
+        // JPEG is not read: its compression greys a mask's edges and
+        // speckles the flat areas near them, so it decodes to no binary
+        // mask, and the part's outline would be the codec's guess.
         reason: match e {
-            image::ImageError::Unsupported(_) => format!("{e}; give the mask as a PNG"),
+            image::ImageError::Unsupported(_) => {
+                format!("{e}; give the mask in a lossless format: PNG, TIFF, BMP or PNM")
+            }
             _ => e.to_string(),
         },
     })?;

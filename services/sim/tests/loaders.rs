@@ -4,7 +4,8 @@ use std::path::{Path, PathBuf};
 
 use graspline_proto::Material;
 use graspline_sim::load::{
-    LoadError, PartColour, PartPixels, part_from_json, part_from_png, part_from_png_filling_holes,
+    LoadError, PartColour, PartPixels, part_from_image, part_from_image_filling_holes,
+    part_from_json,
 };
 use image::{GrayImage, Luma};
 use tempfile::TempDir;
@@ -69,7 +70,7 @@ fn a_15_x_30_px_rectangle_at_2_mm_per_px_is_a_3_x_6_cm_part() {
     let path = png(64, 64, |x, y| {
         (10..25).contains(&x) && (20..50).contains(&y)
     });
-    let (part, _) = part_from_png(&path, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    let (part, _) = part_from_image(&path, 2.0, Material::Steel, PartColour::Auto).unwrap();
     let (lo, hi) = part.polygon.bounds();
     let size = hi - lo;
     // Traced at 4x, the outline sits 1/8 px (0.25 mm) inside each edge.
@@ -92,9 +93,9 @@ fn a_15_x_30_px_rectangle_at_2_mm_per_px_is_a_3_x_6_cm_part() {
 fn a_black_part_on_white_and_a_part_on_a_transparent_background_load_alike() {
     let inside = |x: u32, y: u32| (10..25).contains(&x) && (20..50).contains(&y);
     let (white_on_black, pixels) =
-        part_from_png(&png(64, 64, inside), 2.0, Material::Steel, PartColour::Auto).unwrap();
+        part_from_image(&png(64, 64, inside), 2.0, Material::Steel, PartColour::Auto).unwrap();
     assert_eq!(pixels, PartPixels::White);
-    let (black_on_white, pixels) = part_from_png(
+    let (black_on_white, pixels) = part_from_image(
         &png(64, 64, |x, y| !inside(x, y)),
         2.0,
         Material::Steel,
@@ -108,14 +109,49 @@ fn a_black_part_on_white_and_a_part_on_a_transparent_background_load_alike() {
     );
     assert_eq!(white_on_black.polygon, black_on_white.polygon);
     let alpha = rgba_png(64, 64, inside);
-    let (alpha, pixels) = part_from_png(&alpha, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    let (alpha, pixels) = part_from_image(&alpha, 2.0, Material::Steel, PartColour::Auto).unwrap();
     assert_eq!(pixels, PartPixels::Opaque);
     assert_eq!(alpha.polygon, white_on_black.polygon);
     // A hole cut in an opaque sheet.
     let cut = rgba_png(64, 64, |x, y| !inside(x, y));
-    let (hole, pixels) = part_from_png(&cut, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    let (hole, pixels) = part_from_image(&cut, 2.0, Material::Steel, PartColour::Auto).unwrap();
     assert_eq!(pixels, PartPixels::Transparent);
     assert_eq!(hole.polygon, white_on_black.polygon);
+}
+
+#[test]
+fn a_mask_saved_as_tiff_bmp_or_pnm_loads_as_its_png_does() {
+    let l_shape = |x: u32, y: u32| {
+        (10..60).contains(&x) && (8..20).contains(&y)
+            || (10..22).contains(&x) && (8..50).contains(&y)
+    };
+    let grey = GrayImage::from_fn(70, 60, |x, y| Luma([if l_shape(x, y) { 255 } else { 0 }]));
+    let (from_png, _) = part_from_image(
+        &png(70, 60, l_shape),
+        1.5,
+        Material::Steel,
+        PartColour::Auto,
+    )
+    .unwrap();
+    // Machine-vision tools export masks 16 bits deep or as colour, too.
+    let deep = image::ImageBuffer::<Luma<u16>, _>::from_fn(70, 60, |x, y| {
+        Luma([u16::from(grey.get_pixel(x, y).0[0]) * 257])
+    });
+    let colour = image::DynamicImage::ImageLuma8(grey.clone()).to_rgb8();
+    let saved: [(&str, &dyn Fn(&Path)); 4] = [
+        ("mask.tif", &|p| deep.save(p).unwrap()),
+        ("mask.bmp", &|p| colour.save(p).unwrap()),
+        ("mask.pgm", &|p| grey.save(p).unwrap()),
+        ("mask8.tiff", &|p| grey.save(p).unwrap()),
+    ];
+    for (name, save) in saved {
+        let path = temp_path(name);
+        save(path.as_ref());
+        let (part, pixels) = part_from_image(&path, 1.5, Material::Steel, PartColour::Auto)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(pixels, PartPixels::White, "{name}");
+        assert_eq!(part.polygon, from_png.polygon, "{name}");
+    }
 }
 
 #[test]
@@ -127,25 +163,26 @@ fn a_black_part_reaching_the_edge_of_a_white_sheet_loads_when_its_colour_is_give
     let bar = |x: u32, y: u32| (15..45).contains(&y) && x < 80;
     let bar_png = png(80, 60, |x, y| !bar(x, y));
     assert!(matches!(
-        part_from_png(&bar_png, 1.0, Material::Steel, PartColour::Auto),
+        part_from_image(&bar_png, 1.0, Material::Steel, PartColour::Auto),
         Err(LoadError::SeveralParts { count: 2, .. })
     ));
-    let (part, pixels) = part_from_png(&bar_png, 1.0, Material::Steel, PartColour::Black).unwrap();
+    let (part, pixels) =
+        part_from_image(&bar_png, 1.0, Material::Steel, PartColour::Black).unwrap();
     assert_eq!(pixels, PartPixels::Black);
-    let white_bar = part_from_png(&png(80, 60, bar), 1.0, Material::Steel, PartColour::White);
+    let white_bar = part_from_image(&png(80, 60, bar), 1.0, Material::Steel, PartColour::White);
     assert_eq!(part.polygon, white_bar.unwrap().0.polygon);
     assert_area_within(part.polygon.area(), 0.08 * 0.03, 0.02);
 
     let l = |x: u32, y: u32| x <= 20 || y >= 40;
     let l_png = png(60, 60, |x, y| !l(x, y));
-    let (sheet, pixels) = part_from_png(&l_png, 1.0, Material::Steel, PartColour::Auto).unwrap();
+    let (sheet, pixels) = part_from_image(&l_png, 1.0, Material::Steel, PartColour::Auto).unwrap();
     assert_eq!(
         pixels,
         PartPixels::White,
         "auto takes white where both touch the border"
     );
     assert_area_within(sheet.polygon.area(), 0.039 * 0.040, 0.02);
-    let (part, _) = part_from_png(&l_png, 1.0, Material::Steel, PartColour::Black).unwrap();
+    let (part, _) = part_from_image(&l_png, 1.0, Material::Steel, PartColour::Black).unwrap();
     assert_area_within(part.polygon.area(), 0.06 * 0.06 - 0.039 * 0.040, 0.02);
 }
 
@@ -153,7 +190,7 @@ fn a_black_part_reaching_the_edge_of_a_white_sheet_loads_when_its_colour_is_give
 fn a_part_cropped_to_the_image_edge_loads_whole() {
     // Cropped to its bounding box: a rectangle is the whole image, a disc
     // touches all four edges. Neither reads inside out or as nothing.
-    let (rectangle, pixels) = part_from_png(
+    let (rectangle, pixels) = part_from_image(
         &png(15, 30, |_, _| true),
         2.0,
         Material::Steel,
@@ -172,7 +209,7 @@ fn a_part_cropped_to_the_image_edge_loads_whole() {
         let (dx, dy) = (x as f32 - 49.5, y as f32 - 49.5);
         dx * dx + dy * dy <= 50.0 * 50.0
     });
-    let area = part_from_png(&disc, 0.5, Material::Steel, PartColour::Auto)
+    let area = part_from_image(&disc, 0.5, Material::Steel, PartColour::Auto)
         .unwrap()
         .0
         .polygon
@@ -187,7 +224,7 @@ fn a_pixel_hanging_on_by_a_corner_and_specks_are_not_part_of_the_outline() {
     // a corner; traced with it the outline would pass twice through that
     // corner. A stray pixel elsewhere and a one-pixel hole are specks.
     let rectangle = |x: u32, y: u32| (10..30).contains(&x) && (10..20).contains(&y);
-    let (plain, _) = part_from_png(
+    let (plain, _) = part_from_image(
         &png(40, 30, rectangle),
         2.0,
         Material::Steel,
@@ -197,7 +234,7 @@ fn a_pixel_hanging_on_by_a_corner_and_specks_are_not_part_of_the_outline() {
     let specked = png(40, 30, |x, y| {
         (rectangle(x, y) && (x, y) != (20, 15)) || (x, y) == (30, 20) || (x, y) == (2, 27)
     });
-    let (part, _) = part_from_png(&specked, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    let (part, _) = part_from_image(&specked, 2.0, Material::Steel, PartColour::Auto).unwrap();
     // Parting the corner notches it by a quarter of a pixel, which the
     // simplification (to within half a pixel) may carry along an edge.
     let (area, plain_area) = (part.polygon.area(), plain.polygon.area());
@@ -217,7 +254,7 @@ fn a_pixel_hanging_on_by_a_corner_and_specks_are_not_part_of_the_outline() {
         let (x, y) = (x as f32, y as f32);
         side(a, b, x, y) >= 0.0 && side(b, c, x, y) >= 0.0 && side(c, a, x, y) >= 0.0
     });
-    let (part, _) = part_from_png(&triangle, 0.3, Material::Steel, PartColour::Auto).unwrap();
+    let (part, _) = part_from_image(&triangle, 0.3, Material::Steel, PartColour::Auto).unwrap();
     let expected = 0.5 * (side(a, b, c.0, c.1)) * 0.0003 * 0.0003;
     let area = part.polygon.area();
     assert_area_within(area, expected, 0.02);
@@ -230,7 +267,7 @@ fn any_image_size_and_scale_works() {
         let (dx, dy) = (x as f32 - 500.0, y as f32 - 350.0);
         dx * dx + dy * dy <= 200.0 * 200.0
     });
-    let (part, _) = part_from_png(&path, 0.1, Material::Plastic, PartColour::Auto).unwrap();
+    let (part, _) = part_from_image(&path, 0.1, Material::Plastic, PartColour::Auto).unwrap();
     let area = part.polygon.area();
     let expected = std::f32::consts::PI * 0.02 * 0.02;
     assert_area_within(area, expected, 0.01);
@@ -262,7 +299,7 @@ fn a_soft_edge_is_read_at_mid_grey_and_a_grey_picture_is_not() {
     assert!(greys > 300, "the edge is soft: {greys} grey pixels");
     let path = temp_path("soft.png");
     soft.save(&path).unwrap();
-    let (part, pixels) = part_from_png(&path, 0.2, Material::Steel, PartColour::Auto).unwrap();
+    let (part, pixels) = part_from_image(&path, 0.2, Material::Steel, PartColour::Auto).unwrap();
     assert_eq!(pixels, PartPixels::White);
     assert_area_within(
         part.polygon.area(),
@@ -276,7 +313,7 @@ fn a_soft_edge_is_read_at_mid_grey_and_a_grey_picture_is_not() {
     let path = temp_path("blurred.png");
     blurred.save(&path).unwrap();
     assert!(matches!(
-        part_from_png(&path, 0.2, Material::Steel, PartColour::Auto),
+        part_from_image(&path, 0.2, Material::Steel, PartColour::Auto),
         Err(LoadError::NotBinary { .. })
     ));
 
@@ -291,7 +328,7 @@ fn a_soft_edge_is_read_at_mid_grey_and_a_grey_picture_is_not() {
     })
     .save(&path)
     .unwrap();
-    let err = part_from_png(&path, 1.0, Material::Steel, PartColour::Auto).unwrap_err();
+    let err = part_from_image(&path, 1.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(
         matches!(
             err,
@@ -313,7 +350,7 @@ fn bad_masks_are_refused_with_what_is_wrong() {
     GrayImage::from_fn(20, 20, |x, _| Luma([if x < 10 { 0 } else { 128 }]))
         .save(&grey)
         .unwrap();
-    let err = part_from_png(&grey, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
+    let err = part_from_image(&grey, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(
         matches!(
             err,
@@ -331,7 +368,7 @@ fn bad_masks_are_refused_with_what_is_wrong() {
 
     let empty = png(20, 20, |_, _| false);
     assert!(matches!(
-        part_from_png(&empty, 2.0, Material::Steel, PartColour::Auto),
+        part_from_image(&empty, 2.0, Material::Steel, PartColour::Auto),
         Err(LoadError::Empty { .. })
     ));
 
@@ -339,7 +376,7 @@ fn bad_masks_are_refused_with_what_is_wrong() {
         (5..20).contains(&y) && ((5..20).contains(&x) || (35..50).contains(&x))
     });
     assert!(matches!(
-        part_from_png(&two, 2.0, Material::Steel, PartColour::Auto),
+        part_from_image(&two, 2.0, Material::Steel, PartColour::Auto),
         Err(LoadError::SeveralParts { count: 2, .. })
     ));
 
@@ -348,20 +385,20 @@ fn bad_masks_are_refused_with_what_is_wrong() {
             && (5..35).contains(&y)
             && !((15..25).contains(&x) && (15..25).contains(&y))
     });
-    let err = part_from_png(&ring, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
+    let err = part_from_image(&ring, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(err.to_string().contains("has a hole"), "{err}");
     // Asked to, the loader fills it: the 6 cm square's outline, solid
     // (traced an eighth of a pixel inside the edge, as every outline).
     let (filled, pixels, holes) =
-        part_from_png_filling_holes(&ring, 2.0, Material::Steel, PartColour::Auto).unwrap();
+        part_from_image_filling_holes(&ring, 2.0, Material::Steel, PartColour::Auto).unwrap();
     assert_eq!((pixels, holes), (PartPixels::White, 1));
     assert_area_within(filled.polygon.area(), 0.06 * 0.06, 0.02);
     let solid = png(40, 40, |x, y| (5..35).contains(&x) && (5..35).contains(&y));
-    let (square, _) = part_from_png(&solid, 2.0, Material::Steel, PartColour::Auto).unwrap();
+    let (square, _) = part_from_image(&solid, 2.0, Material::Steel, PartColour::Auto).unwrap();
     assert_eq!(filled.polygon, square.polygon);
 
     let big = png(80, 80, |x, y| (5..75).contains(&x) && (5..75).contains(&y));
-    let err = part_from_png(&big, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
+    let err = part_from_image(&big, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(
         err.to_string().contains("must fit a 100 mm square"),
         "{err}"
@@ -370,11 +407,11 @@ fn bad_masks_are_refused_with_what_is_wrong() {
     let junk = temp_path("junk.png");
     std::fs::write(&junk, b"not a png at all").unwrap();
     assert!(matches!(
-        part_from_png(&junk, 2.0, Material::Steel, PartColour::Auto),
+        part_from_image(&junk, 2.0, Material::Steel, PartColour::Auto),
         Err(LoadError::Decode { .. })
     ));
     assert!(matches!(
-        part_from_png(&junk, 0.0, Material::Steel, PartColour::Auto),
+        part_from_image(&junk, 0.0, Material::Steel, PartColour::Auto),
         Err(LoadError::BadScale { .. })
     ));
     // A JPEG's first bytes: a format the loader does not read.
@@ -384,13 +421,14 @@ fn bad_masks_are_refused_with_what_is_wrong() {
         [0xFF, 0xD8, 0xFF, 0xE0, 0, 16, b'J', b'F', b'I', b'F', 0],
     )
     .unwrap();
-    let err = part_from_png(&jpeg, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
+    let err = part_from_image(&jpeg, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(
-        err.to_string().ends_with("give the mask as a PNG)"),
+        err.to_string()
+            .ends_with("give the mask in a lossless format: PNG, TIFF, BMP or PNM)"),
         "{err}"
     );
     let missing = temp_path("missing.png");
-    let err = part_from_png(&missing, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
+    let err = part_from_image(&missing, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(
         err.to_string().starts_with(&missing.display().to_string()),
         "{err}"
