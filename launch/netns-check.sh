@@ -17,6 +17,10 @@
 #   restart     the box's supervisor is killed (SIGKILL, with its
 #               processes) and started again at once (its members
 #               come back under the same ids)
+#   desk        `graspline plan` of one part from a third host, a desk
+#               wired to the line PC alone (10.78.0.2; it reaches the
+#               line PC's 10.77.0.1 through it, never the box), then
+#               `graspline peers` from there (it names what it cannot reach)
 # Then it prints the line PC's last words and the recording's report, and
 # removes the namespaces. LISTEN_ON=0.0.0.0 has each supervisor listen on
 # every interface (as launch/zenoh-two-hosts.toml suggests) instead of its
@@ -54,7 +58,7 @@ host = "line-pc"
 EOF
 
 cleanup() {
-    for ns in gl-line gl-box; do
+    for ns in gl-line gl-box gl-desk; do
         ip netns pids "$ns" 2>/dev/null | xargs -r kill -9 2>/dev/null || true
         ip netns del "$ns" 2>/dev/null || true
     done
@@ -63,6 +67,7 @@ trap cleanup EXIT
 cleanup
 ip netns add gl-line
 ip netns add gl-box
+ip netns add gl-desk
 ip link add gl-veth-line type veth peer name gl-veth-box
 ip link set gl-veth-line netns gl-line
 ip link set gl-veth-box netns gl-box
@@ -72,6 +77,16 @@ for side in line:1 box:2; do
     ip -n "$ns" link set lo up
     ip -n "$ns" link set "gl-veth-${side%%:*}" up
 done
+ip link add gl-veth-desk type veth peer name gl-veth-ld
+ip link set gl-veth-desk netns gl-desk
+ip link set gl-veth-ld netns gl-line
+ip -n gl-line addr add 10.78.0.1/24 dev gl-veth-ld
+ip -n gl-line link set gl-veth-ld up
+ip -n gl-desk addr add 10.78.0.2/24 dev gl-veth-desk
+ip -n gl-desk link set lo up
+ip -n gl-desk link set gl-veth-desk up
+# The line PC does not forward: the desk reaches its 10.77.0.1, not the box.
+ip -n gl-desk route add 10.77.0.0/24 via 10.78.0.1
 
 # `ip netns exec` runs in a mount namespace of its own: the tmpfs mounts
 # stay inside it.
@@ -106,6 +121,27 @@ for event in "$@"; do
     peers)
         say "peers seen from the line PC:"
         on gl-line "$exe" peers --root netns --transport zenoh --zenoh-connect tcp/10.77.0.1:7447 2>&1
+        ;;
+    desk)
+        python3 -c "
+from PIL import Image, ImageDraw
+im = Image.new('L', (60, 130), 0)
+ImageDraw.Draw(im).rectangle([15, 10, 44, 119], fill=255)
+im.save('$out/bar.png')"
+        desk_rc=0
+        desk_t0=$(date +%s.%N)
+        on gl-desk "$exe" plan "$out/bar.png" --mm-per-px 0.5 --root netns --transport zenoh \
+            --zenoh-connect tcp/10.77.0.1:7447 --json "$out/desk-plan.json" >"$out/desk.out" 2>"$out/desk.err" ||
+            desk_rc=$?
+        say "plan from the desk: exit $desk_rc in $(awk -v a="$desk_t0" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }') s: \
+$(grep accepted "$out/desk.out" | tail -n 1)$(grep -v WARN "$out/desk.err" | tail -n 1); \
+$(grep -c WARN "$out/desk.err") zenoh warnings"
+        # The box's nodes are out of the desk's reach: `peers` names them.
+        desk_rc=0
+        on gl-desk "$exe" peers --root netns --transport zenoh --zenoh-connect tcp/10.77.0.1:7447 \
+            >"$out/desk-peers.out" 2>"$out/desk-peers.err" || desk_rc=$?
+        say "peers from the desk: exit $desk_rc, $(($(wc -l <"$out/desk-peers.out") - 1)) nodes listed; \
+$(grep -v WARN "$out/desk-peers.err" | tail -n 1 | cut -c1-160)"
         ;;
     cut=*)
         say "wire down for ${event#cut=} s"

@@ -24,7 +24,7 @@ pub fn run(args: &PeersArgs) -> anyhow::Result<()> {
     let unreached = presence.unreached;
     // If this node was the root's last, nothing of the root stays behind
     // (its node counter included).
-    drop(bus);
+    bus.close_now();
     Bus::remove_root_leftovers(&config);
     if args.json {
         println!(
@@ -57,7 +57,7 @@ pub fn run(args: &PeersArgs) -> anyhow::Result<()> {
     // a pipeline's processes here would not reach them either.
     anyhow::ensure!(
         unreached.is_empty(),
-        "{} zenoh session(s) that the nodes above are linked to could not be reached from here: {} (a listen address of theirs does not route to this host; zenoh's warnings above name the addresses tried)",
+        "{} zenoh session(s) that the nodes above are linked to could not be reached from here: {} (their listen addresses do not route to this host: their nodes are missing above, and their data does not arrive here)",
         unreached.len(),
         unreached.join(", ")
     );

@@ -616,7 +616,7 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     let timeout = Duration::from_secs(args.timeout);
     let plans = plan_all(&bus, &config, &parts, timeout);
     // On an error too: this process's node is the root's last.
-    drop(bus);
+    bus.close_now();
     Bus::remove_root_leftovers(&config);
     let plans = plans?;
     if let Some(dir) = &args.out {

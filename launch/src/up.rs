@@ -108,6 +108,17 @@ pub fn request(
     let config = bus_args.to_config()?;
     let bus = Bus::open(&config, &format!("control-{}", std::process::id()))
         .context("joining the bus")?;
+    let answer = exchange(&bus, &config, &request, timeout);
+    bus.close_now();
+    answer
+}
+
+fn exchange(
+    bus: &Bus,
+    config: &graspline_bus::BusConfig,
+    request: &ControlRequest,
+    timeout: Duration,
+) -> anyhow::Result<()> {
     let mut replies = bus.subscriber(topics::CONTROL_REPLIES)?;
     let requests = bus.publisher(topics::CONTROL)?;
     requests
@@ -127,11 +138,11 @@ pub fn request(
     let mut next_send = Instant::now();
     while Instant::now() < deadline {
         if Instant::now() >= next_send {
-            requests.publish(&request)?;
+            requests.publish(request)?;
             next_send = Instant::now() + Duration::from_secs(1);
         }
         if let Some(reply) = replies.recv_timeout(Duration::from_millis(200))?
-            && reply.request == request
+            && reply.request == *request
         {
             return match reply.error {
                 None => Ok(()),

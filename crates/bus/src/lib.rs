@@ -47,6 +47,10 @@ pub use pubsub::{Publisher, RawPublisher, RawSubscriber, Subscriber, SubscriberS
 use graspline_proto::{Message, Root, Topic};
 use pubsub::{RawPub, RawSub};
 
+/// How long [`Bus::close_now`] gives zenoh to close: links that open
+/// close in milliseconds.
+const CLIENT_CLOSE_WAIT: std::time::Duration = std::time::Duration::from_millis(300);
+
 enum Backend {
     Iceoryx2(iox::IoxBus),
     Zenoh(zen::ZenohBus),
@@ -77,6 +81,18 @@ impl Bus {
             config: config.clone(),
             node_name: node_name.to_owned(),
         })
+    }
+
+    /// Leaves the bus without lingering, for a client whose exchange is
+    /// over (its requests answered, nothing of its own in flight).
+    /// Dropping a zenoh bus waits for zenoh's attempts to link to each
+    /// peer gossip named, up to 10 s for one this host cannot reach (a
+    /// desk that reaches the line PC but not the box); a pipeline stage
+    /// must wait so (it flushes what it sent), a client need not.
+    pub fn close_now(self) {
+        if let Backend::Zenoh(b) = &self.backend {
+            b.close_within(CLIENT_CLOSE_WAIT);
+        }
     }
 
     /// The configuration this bus was opened with.

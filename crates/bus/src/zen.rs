@@ -142,6 +142,22 @@ impl ZenohBus {
         })
     }
 
+    /// Closes the session, waiting at most `wait` (see `Bus::close_now`):
+    /// the rest of the close goes on in a thread of its own until the
+    /// process exits (zenoh's close timeout is not public API).
+    pub(crate) fn close_within(&self, wait: Duration) {
+        let session = self.session.clone();
+        let (closed, on_closed) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let _ = closed.send(session.close().wait());
+        });
+        match on_closed.recv_timeout(wait) {
+            Ok(Err(e)) => tracing::debug!("closing the zenoh session: {e}"),
+            Ok(Ok(())) => {}
+            Err(_) => tracing::debug!("zenoh still closing after {wait:?}; left to the exit"),
+        }
+    }
+
     pub(crate) fn publisher(&self, topic: &str) -> Result<ZenohPublisher, BusError> {
         let publisher = self
             .session
