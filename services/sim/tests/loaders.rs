@@ -134,19 +134,22 @@ fn a_mask_saved_as_tiff_bmp_or_pnm_loads_as_its_png_does() {
     )
     .unwrap();
     // Machine-vision tools export masks 16 bits deep or as colour, too.
-    let deep = image::ImageBuffer::<Luma<u16>, _>::from_fn(70, 60, |x, y| {
+    let deep = image::DynamicImage::ImageLuma16(image::ImageBuffer::from_fn(70, 60, |x, y| {
         Luma([u16::from(grey.get_pixel(x, y).0[0]) * 257])
-    });
-    let colour = image::DynamicImage::ImageLuma8(grey.clone()).to_rgb8();
-    let saved: [(&str, &dyn Fn(&Path)); 4] = [
-        ("mask.tif", &|p| deep.save(p).unwrap()),
-        ("mask.bmp", &|p| colour.save(p).unwrap()),
-        ("mask.pgm", &|p| grey.save(p).unwrap()),
-        ("mask8.tiff", &|p| grey.save(p).unwrap()),
+    }));
+    let colour: image::DynamicImage = image::DynamicImage::ImageLuma8(grey.clone())
+        .to_rgb8()
+        .into();
+    let grey = image::DynamicImage::ImageLuma8(grey);
+    let saved = [
+        ("mask.tif", &deep),
+        ("mask.bmp", &colour),
+        ("mask.pgm", &grey),
+        ("mask8.tiff", &grey),
     ];
-    for (name, save) in saved {
+    for (name, image) in saved {
         let path = temp_path(name);
-        save(path.as_ref());
+        image.save(&path).unwrap();
         let (part, pixels) = part_from_image(&path, 1.5, Material::Steel, PartColour::Auto)
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(pixels, PartPixels::White, "{name}");
