@@ -213,23 +213,22 @@ pub fn prepare(
     if let Some(why) = physics.problem() {
         anyhow::bail!("{}: part physics: {why}", path.display());
     }
+    // What the CLI can add to the loader's words: the flag that answers.
+    let hint = |e: LoadError| match e {
+        LoadError::Shape {
+            error: ShapeError::Holed(_),
+            ..
+        } => anyhow::anyhow!("{e} (`--fill-holes` plans it as a solid plate of its outline)"),
+        LoadError::OutOfScale { .. } => anyhow::anyhow!("{e} (give it with --mm-per-px)"),
+        e => e.into(),
+    };
     let (mut part, part_pixels, holes_filled) = if reading.fill_holes {
-        load::part_from_image_filling_holes(path, mm_per_px, physics.material, reading.colour)?
+        load::part_from_image_filling_holes(path, mm_per_px, physics.material, reading.colour)
+            .map_err(hint)?
     } else {
         let (part, pixels) =
-            load::part_from_image(path, mm_per_px, physics.material, reading.colour).map_err(
-                |e| match e {
-                    LoadError::Shape {
-                        error: ShapeError::Holed(_),
-                        ..
-                    } => {
-                        anyhow::anyhow!(
-                            "{e} (`--fill-holes` plans it as a solid plate of its outline)"
-                        )
-                    }
-                    e => e.into(),
-                },
-            )?;
+            load::part_from_image(path, mm_per_px, physics.material, reading.colour)
+                .map_err(hint)?;
         (part, pixels, 0)
     };
     part.physics = physics;

@@ -78,6 +78,23 @@ pub enum LoadError {
         /// Which rule.
         error: ShapeError,
     },
+    /// An image's part is too large or too thin at the scale given: often
+    /// the scale, not the part, is wrong.
+    #[error(
+        "{path}: {error}, read at {mm_per_px} mm per pixel ({width_px} x {height_px} px): is that the image's scale?"
+    )]
+    OutOfScale {
+        /// The file.
+        path: String,
+        /// Which size rule.
+        error: ShapeError,
+        /// The scale it was read at.
+        mm_per_px: Real,
+        /// The part's bounding box in the image, pixels.
+        width_px: u32,
+        /// The part's bounding box in the image, pixels.
+        height_px: u32,
+    },
     /// The JSON does not parse or lacks fields.
     #[error("{path}: {reason}")]
     Json {
@@ -468,8 +485,33 @@ fn part_from_grey(
         .into_iter()
         .map(|p| Point::new((p.x - 0.5) * scale, (p.y - 0.5) * scale))
         .collect();
-    let polygon = Polygon::new(outline, &ShapeLimits::default())
-        .map_err(|error| LoadError::Shape { path: name, error })?;
+    let polygon = Polygon::new(outline, &ShapeLimits::default()).map_err(|error| match error {
+        ShapeError::TooLarge { .. } | ShapeError::TooSmall { .. } => {
+            let (lo, hi) = traced.iter().fold(
+                (
+                    (Real::INFINITY, Real::INFINITY),
+                    (Real::NEG_INFINITY, Real::NEG_INFINITY),
+                ),
+                |(lo, hi), p| {
+                    (
+                        (lo.0.min(p.x), lo.1.min(p.y)),
+                        (hi.0.max(p.x), hi.1.max(p.y)),
+                    )
+                },
+            );
+            // The traced outline runs through boundary pixel centres, at
+            // k times the image's size.
+            let px = |from: Real, to: Real| ((to - from + 1.0) / k as Real).round() as u32;
+            LoadError::OutOfScale {
+                path: name,
+                error,
+                mm_per_px,
+                width_px: px(lo.0, hi.0),
+                height_px: px(lo.1, hi.1),
+            }
+        }
+        error => LoadError::Shape { path: name, error },
+    })?;
     Ok((
         Part {
             family: None,

@@ -403,7 +403,17 @@ fn bad_masks_are_refused_with_what_is_wrong() {
     let big = png(80, 80, |x, y| (5..75).contains(&x) && (5..75).contains(&y));
     let err = part_from_image(&big, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
     assert!(
-        err.to_string().contains("must fit a 100 mm square"),
+        err.to_string().ends_with(
+            "must fit a 100 mm square, read at 2 mm per pixel (70 x 70 px): is that the image's scale?"
+        ),
+        "{err}"
+    );
+    let thin = png(40, 40, |x, y| (5..35).contains(&x) && (10..14).contains(&y));
+    let err = part_from_image(&thin, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
+    assert!(
+        err.to_string().ends_with(
+            "at least 10 mm is needed, read at 2 mm per pixel (30 x 4 px): is that the image's scale?"
+        ),
         "{err}"
     );
 
