@@ -185,6 +185,16 @@ impl LaunchFile {
         Ok(())
     }
 
+    /// The hosts that run something of this file.
+    pub fn hosts(&self) -> std::collections::BTreeSet<&str> {
+        let stages = self.stages.values().map(|s| s.host.as_str());
+        let recorder = self.recorder.iter().map(|r| r.host.as_str());
+        stages
+            .chain(recorder)
+            .chain([self.source.host.as_str()])
+            .collect()
+    }
+
     /// The bus configuration every process of this file uses.
     pub fn bus_config(&self) -> anyhow::Result<BusConfig> {
         Ok(BusConfig {

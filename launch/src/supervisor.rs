@@ -200,6 +200,16 @@ fn signal(child: &Child, sig: Signal) {
 impl Supervisor {
     /// Starts every process `launch` puts on this host.
     pub fn start(launch: LaunchFile, options: SupervisorOptions) -> anyhow::Result<Self> {
+        let hosts = launch.hosts();
+        if !hosts.contains(options.host.as_str()) {
+            // A misspelt or forgotten --host would run a supervisor with
+            // nothing to supervise, silently.
+            bail!(
+                "the launch file puts nothing on host {:?}; its hosts: {} (give one with --host)",
+                options.host,
+                hosts.into_iter().collect::<Vec<_>>().join(", ")
+            );
+        }
         let mut config = launch.bus_config()?;
         if config.transport == graspline_bus::Transport::Zenoh && config.zenoh.listen.is_empty() {
             // Its children meet at its listener (`child_bus`): with none

@@ -74,6 +74,19 @@ fn bad_arguments_exit_non_zero_with_one_line() {
         "graspline: --samples and --burst must be at least 1"
     );
 
+    // A host the launch file does not name (a typo, or --host left out).
+    let two_hosts = concat!(env!("CARGO_MANIFEST_DIR"), "/zenoh-two-hosts.toml");
+    let out = Command::new(GRASPLINE)
+        .args(["up", two_hosts, "--host", "line_pc"])
+        .output()
+        .expect("run graspline");
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        stderr.trim(),
+        "graspline: the launch file puts nothing on host \"line_pc\"; its hosts: line-pc, net-box (give one with --host)"
+    );
+
     let out = Command::new(GRASPLINE)
         .args(["peers", "--root", "Not Valid"])
         .output()
