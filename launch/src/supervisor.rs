@@ -499,8 +499,12 @@ impl Supervisor {
         failed_swaps.dedup_by_key(|(k, _)| *k);
         for (k, error) in failed_swaps {
             let swap = self.swaps.remove(k).expect("found above");
+            let what = match swap.request {
+                ControlRequest::Swap { .. } => "swap",
+                ControlRequest::Scale { .. } => "scale",
+            };
             eprintln!(
-                "graspline up: swap of {} refused: {error}",
+                "graspline up: {what} of {} refused: {error}",
                 swap.stage.as_str()
             );
             for p in self

@@ -7,8 +7,8 @@ use std::time::{Duration, Instant};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
@@ -268,7 +268,16 @@ impl IoxBus {
                 }
             })
             .create()
-            .map_err(|e| BusError::iox(topic, e))?;
+            .map_err(|e| match e {
+                PublisherCreateError::ExceedsMaxSupportedPublishers => BusError::iox(
+                    topic,
+                    format_args!(
+                        "{e:?}: the topic has its {} publishers on this host already (every stage instance publishes, twice as many while a swap drains the old ones)",
+                        self.config.max_publishers
+                    ),
+                ),
+                e => BusError::iox(topic, e),
+            })?;
         let notifier = self
             .event(topic)?
             .notifier_builder()
@@ -290,7 +299,16 @@ impl IoxBus {
             .subscriber_builder()
             .buffer_size(self.config.queue_depth)
             .create()
-            .map_err(|e| BusError::iox(topic, e))?;
+            .map_err(|e| match e {
+                SubscriberCreateError::ExceedsMaxSupportedSubscribers => BusError::iox(
+                    topic,
+                    format_args!(
+                        "{e:?}: the topic has its {} subscribers on this host already (every stage instance subscribes, twice as many while a swap drains the old ones)",
+                        self.config.max_subscribers
+                    ),
+                ),
+                e => BusError::iox(topic, e),
+            })?;
         let listener = self
             .event(topic)?
             .listener_builder()

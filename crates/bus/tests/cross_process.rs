@@ -441,6 +441,38 @@ fn in_process_iceoryx2_times_out_refuses_oversize_and_counts() {
 }
 
 #[test]
+fn an_iceoryx2_topic_past_its_publishers_or_subscribers_says_how_many_it_holds() {
+    let root = unique_root("full");
+    {
+        let mut cfg = config(Transport::Iceoryx2, &root);
+        cfg.max_publishers = 2;
+        cfg.max_subscribers = 2;
+        let bus = Bus::open(&cfg, "crowd").unwrap();
+        let _publishers = [
+            bus.publisher(topics::DROPPED).unwrap(),
+            bus.publisher(topics::DROPPED).unwrap(),
+        ];
+        let err = bus.publisher(topics::DROPPED).err().unwrap().to_string();
+        assert!(
+            err.contains(
+                "ExceedsMaxSupportedPublishers: the topic has its 2 publishers on this host already"
+            ),
+            "{err}"
+        );
+        let _subscribers = [
+            bus.subscriber(topics::DROPPED).unwrap(),
+            bus.subscriber(topics::DROPPED).unwrap(),
+        ];
+        let err = bus.subscriber(topics::DROPPED).err().unwrap().to_string();
+        assert!(
+            err.contains("ExceedsMaxSupportedSubscribers: the topic has its 2 subscribers on this host already"),
+            "{err}"
+        );
+    }
+    assert_shm_clean(&root);
+}
+
+#[test]
 fn bad_node_names_and_roots_are_refused_with_a_reason() {
     let err = Bus::open(&BusConfig::default(), "Has Space").err().unwrap();
     assert_eq!(
