@@ -61,56 +61,42 @@ fn bench_bus_json_has_one_row_per_transport_and_message() {
     assert_eq!(seen, expected);
 }
 
+/// Runs graspline with `args`, which must fail with exit code 2; gives
+/// what it said, which must be one line.
+fn one_line_failure(args: &[&str]) -> String {
+    let out = Command::new(GRASPLINE)
+        .args(args)
+        .output()
+        .expect("run graspline");
+    let stderr = String::from_utf8_lossy(&out.stderr).trim().to_owned();
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{args:?}: {stderr}");
+    stderr
+}
+
 #[test]
 fn bad_arguments_exit_non_zero_with_one_line() {
-    let out = Command::new(GRASPLINE)
-        .args(["bench", "bus", "--samples", "0"])
-        .output()
-        .expect("run graspline");
-    assert_eq!(out.status.code(), Some(2));
-    let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(
-        stderr.trim(),
+        one_line_failure(&["bench", "bus", "--samples", "0"]),
         "graspline: --samples and --burst must be at least 1"
     );
-
     // A host the launch file does not name (a typo, or --host left out).
     let two_hosts = concat!(env!("CARGO_MANIFEST_DIR"), "/zenoh-two-hosts.toml");
-    let out = Command::new(GRASPLINE)
-        .args(["up", two_hosts, "--host", "line_pc"])
-        .output()
-        .expect("run graspline");
-    assert_eq!(out.status.code(), Some(2));
-    let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(
-        stderr.trim(),
+        one_line_failure(&["up", two_hosts, "--host", "line_pc"]),
         "graspline: the launch file puts nothing on host \"line_pc\"; its hosts: line-pc, net-box (give one with --host)"
     );
-
-    let out = Command::new(GRASPLINE)
-        .args(["peers", "--root", "Not Valid"])
-        .output()
-        .expect("run graspline");
-    assert_eq!(out.status.code(), Some(2));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    let stderr = one_line_failure(&["peers", "--root", "Not Valid"]);
     assert!(stderr.contains("--root"), "{stderr}");
-
-    let out = Command::new(GRASPLINE)
-        .args([
+    assert_eq!(
+        one_line_failure(&[
             "train",
             "closing",
             "--data",
             "nowhere",
             "--max-minutes",
             "0",
-        ])
-        .output()
-        .expect("run graspline");
-    assert_eq!(out.status.code(), Some(2));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(
-        stderr.trim(),
+        ]),
         "graspline: --max-minutes must be a positive number, got 0"
     );
 }

@@ -718,6 +718,7 @@ host = "net-box"
             .iter()
             .all(|&st| serving(s, st) == 1)
     });
+    // A command run on the line PC's side, which must succeed.
     let control = |args: &[&str]| {
         let out = Command::new(EXE)
             .args(args)
@@ -730,6 +731,7 @@ host = "net-box"
             "{args:?}: {}",
             String::from_utf8_lossy(&out.stderr)
         );
+        out
     };
     // Both supervisors hear the request; the box's alone acts on it (the
     // line PC's used to start two Closing instances of its own as well).
@@ -747,23 +749,7 @@ host = "net-box"
     assert_ne!(lowering[0].1, box_pid, "{lowering:?}");
     // Asked on the line PC, `peers` lists both hosts' nodes, not only the
     // supervisor it dials (as it often did before it waited for gossip).
-    let out = Command::new(EXE)
-        .args([
-            "peers",
-            "--json",
-            "--root",
-            &run.root,
-            "--transport",
-            "zenoh",
-        ])
-        .args(["--zenoh-connect", &line])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = control(&["peers", "--json"]);
     let listed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let mut kinds: Vec<&str> = listed["peers"]
         .as_array()
@@ -797,22 +783,8 @@ host = "net-box"
     })
     .save(&png)
     .unwrap();
-    let plan = Command::new(EXE)
-        .arg("plan")
-        .arg(&png)
-        .args([
-            "--mm-per-px",
-            "1",
-            "--root",
-            &run.root,
-            "--transport",
-            "zenoh",
-        ])
-        .args(["--zenoh-connect", &line])
-        .output()
-        .unwrap();
+    let plan = control(&["plan", png.to_str().unwrap(), "--mm-per-px", "1"]);
     let said = String::from_utf8_lossy(&plan.stderr);
-    assert!(plan.status.success(), "{said}");
     assert!(!said.contains("starting a local one"), "{said}");
     let table = String::from_utf8_lossy(&plan.stdout);
     assert!(table.contains("candidates accepted"), "{table}");

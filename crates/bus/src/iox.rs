@@ -22,6 +22,17 @@ type Svc = ipc_threadsafe::Service;
 /// publisher) is created. Data notifications use the default id 0.
 const PUBLISHER_APPEARED: EventId = EventId::new(1);
 
+/// A port refused because its topic holds its maximum: how many, and what
+/// counts (`BusConfig::max_publishers`, `max_subscribers`).
+fn full(topic: &str, e: impl std::fmt::Debug, max: usize, ports: &str) -> BusError {
+    BusError::iox(
+        topic,
+        format_args!(
+            "{e:?}: the topic has its {max} {ports} on this host already (every stage instance has one, twice as many while a swap drains the old ones)"
+        ),
+    )
+}
+
 pub(crate) struct IoxBus {
     node: Node<Svc>,
     config: BusConfig,
@@ -269,13 +280,9 @@ impl IoxBus {
             })
             .create()
             .map_err(|e| match e {
-                PublisherCreateError::ExceedsMaxSupportedPublishers => BusError::iox(
-                    topic,
-                    format_args!(
-                        "{e:?}: the topic has its {} publishers on this host already (every stage instance publishes, twice as many while a swap drains the old ones)",
-                        self.config.max_publishers
-                    ),
-                ),
+                PublisherCreateError::ExceedsMaxSupportedPublishers => {
+                    full(topic, e, self.config.max_publishers, "publishers")
+                }
                 e => BusError::iox(topic, e),
             })?;
         let notifier = self
@@ -300,13 +307,9 @@ impl IoxBus {
             .buffer_size(self.config.queue_depth)
             .create()
             .map_err(|e| match e {
-                SubscriberCreateError::ExceedsMaxSupportedSubscribers => BusError::iox(
-                    topic,
-                    format_args!(
-                        "{e:?}: the topic has its {} subscribers on this host already (every stage instance subscribes, twice as many while a swap drains the old ones)",
-                        self.config.max_subscribers
-                    ),
-                ),
+                SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
+                    full(topic, e, self.config.max_subscribers, "subscribers")
+                }
                 e => BusError::iox(topic, e),
             })?;
         let listener = self
