@@ -176,7 +176,7 @@ pub fn print_report(r: &Report, json: bool) -> anyhow::Result<()> {
         if r.complete {
             ""
         } else {
-            " (ended without its summary: the recorder was killed)"
+            " (ended without its summary: the recorder was killed, or could not write: its log says which)"
         }
     );
     println!(

@@ -16,9 +16,10 @@ mod messages;
 pub mod overlay;
 pub mod report;
 
+use std::cell::Cell;
 use std::collections::HashMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -54,6 +55,40 @@ pub enum RecordError {
         /// Why.
         error: mcap::McapError,
     },
+}
+
+/// mcap's writer finishes its file when dropped, so a recording cut short
+/// by an error (the bus gone, say) is still a whole file. After a write
+/// that failed part-way (the disk full) finishing panics instead (mcap
+/// 0.24 has lost its chunk writer), so that file is left unfinished, as
+/// a killed recorder leaves one (`report` reads those).
+struct McapFile<'a, W: Write + Seek> {
+    writer: Option<mcap::Writer<W>>,
+    write_failed: &'a Cell<bool>,
+}
+
+impl<W: Write + Seek> std::ops::Deref for McapFile<'_, W> {
+    type Target = mcap::Writer<W>;
+
+    fn deref(&self) -> &Self::Target {
+        self.writer.as_ref().expect("taken only on drop")
+    }
+}
+
+impl<W: Write + Seek> std::ops::DerefMut for McapFile<'_, W> {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        self.writer.as_mut().expect("taken only on drop")
+    }
+}
+
+impl<W: Write + Seek> Drop for McapFile<'_, W> {
+    fn drop(&mut self) {
+        if let Some(writer) = self.writer.take()
+            && self.write_failed.get()
+        {
+            std::mem::forget(writer);
+        }
+    }
 }
 
 /// What the recorder wrote.
@@ -169,19 +204,36 @@ pub fn record(
         path: name.clone(),
         error,
     };
-    let mc = |error| RecordError::Mcap {
-        path: name.clone(),
-        error,
+    let write_failed = Cell::new(false);
+    let mc = |error| {
+        write_failed.set(true);
+        match error {
+            // Its own words say only "I/O error from writing": the
+            // system's say which ("No space left on device").
+            mcap::McapError::Io(error) => RecordError::Io {
+                path: name.clone(),
+                error,
+            },
+            error => RecordError::Mcap {
+                path: name.clone(),
+                error,
+            },
+        }
     };
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(io)?;
     }
     let file = File::create(&path).map_err(io)?;
-    let mut writer = mcap::WriteOptions::new()
-        .profile("graspline")
-        .compression(Some(mcap::Compression::Zstd))
-        .create(BufWriter::new(file))
-        .map_err(mc)?;
+    let mut writer = McapFile {
+        writer: Some(
+            mcap::WriteOptions::new()
+                .profile("graspline")
+                .compression(Some(mcap::Compression::Zstd))
+                .create(BufWriter::new(file))
+                .map_err(mc)?,
+        ),
+        write_failed: &write_failed,
+    };
     let mut channels = Channels {
         ids: HashMap::new(),
         image: 0,
@@ -423,4 +475,95 @@ pub fn record(
         tracing::warn!("the recorder's heartbeat stopped: {e}");
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A disk that fills after `room` bytes.
+    struct SmallDisk {
+        file: std::io::Cursor<Vec<u8>>,
+        room: usize,
+    }
+
+    impl Write for SmallDisk {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if self.file.get_ref().len() + buf.len() > self.room {
+                return Err(std::io::Error::from(std::io::ErrorKind::StorageFull));
+            }
+            self.file.write(buf)
+        }
+
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl Seek for SmallDisk {
+        fn seek(&mut self, to: std::io::SeekFrom) -> std::io::Result<u64> {
+            self.file.seek(to)
+        }
+    }
+
+    /// Writes messages until the disk is full; gives the writer (none
+    /// when the disk cannot hold the file's start).
+    fn fill(room: usize) -> Option<mcap::Writer<SmallDisk>> {
+        let disk = SmallDisk {
+            file: Default::default(),
+            room,
+        };
+        let mut writer = mcap::WriteOptions::new()
+            .compression(None)
+            .chunk_size(Some(200))
+            .create(disk)
+            .ok()?;
+        let Ok(channel) = writer.add_channel(0, "/t", "json", &Default::default()) else {
+            return Some(writer);
+        };
+        for sequence in 0.. {
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence,
+                log_time: 0,
+                publish_time: 0,
+            };
+            if writer.write_to_known_channel(&header, &[7; 50]).is_err() {
+                break;
+            }
+        }
+        Some(writer)
+    }
+
+    #[test]
+    fn a_recording_whose_disk_filled_is_dropped_without_a_panic() {
+        let quiet = std::panic::take_hook();
+        std::panic::set_hook(Box::new(|_| {}));
+        let dropped = |guarded: bool| {
+            (0..1500)
+                .filter_map(fill)
+                .map(|writer| {
+                    let failed = Cell::new(true);
+                    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        if guarded {
+                            drop(McapFile {
+                                writer: Some(writer),
+                                write_failed: &failed,
+                            })
+                        } else {
+                            drop(writer)
+                        }
+                    }))
+                    .is_err()
+                })
+                .filter(|&panicked| panicked)
+                .count()
+        };
+        let (bare, guarded) = (dropped(false), dropped(true));
+        std::panic::set_hook(quiet);
+        // What the guard is for: where the disk fills as a chunk starts,
+        // mcap's own drop panics.
+        assert!(bare > 0, "mcap's drop no longer panics: the guard may go");
+        assert_eq!(guarded, 0);
+    }
 }
