@@ -349,7 +349,7 @@ fn closing_examples(
             }
         }
     }
-    img.save(out)
+    img.save_with_format(out, image::ImageFormat::Png)
         .with_context(|| format!("writing {}", out.display()))?;
     Ok(())
 }

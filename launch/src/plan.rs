@@ -730,7 +730,7 @@ fn write_plan(
     }
     if let Some(path) = png {
         plan_overlay(prepared, rows, &geometry)?
-            .save(path)
+            .save_with_format(path, image::ImageFormat::Png)
             .with_context(|| format!("writing {}", path.display()))?;
         println!(
             "overlay: {} (green accepted; red lowering, orange closing, blue lifting; labels: the id column)",

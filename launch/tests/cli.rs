@@ -209,7 +209,8 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     // 1 mm per pixel: the loader redraws it at the pipeline's 2 mm.
     let png = dir.join("bar.png");
     bar_png(&png, 20.0, 90.0, 1.0);
-    let (json_path, overlay) = (dir.join("plan.json"), dir.join("plan.png"));
+    // --png writes a PNG whatever the name ends in.
+    let (json_path, overlay) = (dir.join("plan.json"), dir.join("plan-overlay"));
     let root = format!("plan-{}", std::process::id());
     let part_args = [
         "--mm-per-px",
@@ -288,7 +289,12 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     }
     assert!(accepted > 0, "a 2 cm aluminium bar has grasps");
     // Drawn finer than the pipeline's 2 mm (a 128 px picture here).
-    assert_eq!(image::image_dimensions(&overlay).unwrap(), (800, 800));
+    let overlay = image::ImageReader::open(&overlay)
+        .unwrap()
+        .with_guessed_format()
+        .unwrap();
+    assert_eq!(overlay.format(), Some(image::ImageFormat::Png));
+    assert_eq!(overlay.into_dimensions().unwrap(), (800, 800));
 
     // Planned again, twice in one run beside a picture that is no mask:
     // the same candidates, fates and poses each time (the random choices

@@ -400,10 +400,11 @@ pub fn loss_curve(history: &History, path: &Path) -> Result<(), NetError> {
             draw_line_segment_mut(&mut img, (x(e), y(pair[0])), (x(e + 1), y(pair[1])), colour);
         }
     }
-    img.save(path).map_err(|e| NetError::File {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })
+    img.save_with_format(path, image::ImageFormat::Png)
+        .map_err(|e| NetError::File {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })
 }
 
 #[cfg(test)]

@@ -468,8 +468,11 @@ pub fn write_overlays(recorded: &Recorded, dir: &Path, limit: usize) -> std::io:
             continue;
         };
         let img = draw(&o.mask, o.m_per_px, marks, tip);
-        img.save(dir.join(format!("object-{}.png", id.0)))
-            .map_err(std::io::Error::other)?;
+        img.save_with_format(
+            dir.join(format!("object-{}.png", id.0)),
+            image::ImageFormat::Png,
+        )
+        .map_err(std::io::Error::other)?;
         n += 1;
     }
     Ok(n)

@@ -1100,10 +1100,11 @@ fn contact_sheet(path: &Path, spec: &DatasetSpec, samples: &[Sample]) -> Result<
             }
         }
     }
-    img.save(path).map_err(|e| DatasetError::Io {
-        path: path.display().to_string(),
-        error: std::io::Error::other(e.to_string()),
-    })
+    img.save_with_format(path, image::ImageFormat::Png)
+        .map_err(|e| DatasetError::Io {
+            path: path.display().to_string(),
+            error: std::io::Error::other(e.to_string()),
+        })
 }
 
 /// Writes the train and test splits of `spec` under `out`, with
