@@ -17,6 +17,7 @@ mod train;
 mod up;
 
 use std::ffi::OsString;
+use std::io::Write;
 
 use clap::{Parser, Subcommand};
 
@@ -120,6 +121,9 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
     };
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
+        // A stage's log on a full disk: its default reports the failed
+        // write with `eprintln!`, which panics on that same stderr.
+        .log_internal_errors(false)
         // A stage's stderr is its log file: colour codes only on a terminal.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_env_filter(
@@ -155,7 +159,9 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
     match result {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("graspline: {e:#}");
+            // Not `eprintln!`: it panics where stderr cannot be written (a
+            // stage's log on a full disk), and the exit code would be 101.
+            let _ = writeln!(std::io::stderr(), "graspline: {e:#}");
             2
         }
     }

@@ -75,6 +75,22 @@ fn one_line_failure(args: &[&str]) -> String {
 }
 
 #[test]
+fn an_error_where_stderr_cannot_be_written_still_exits_2() {
+    // A stage's stderr is its log file, on a disk that may fill: the error
+    // is lost, but the exit code must not become a panic's 101.
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .expect("/dev/full");
+    let status = Command::new(GRASPLINE)
+        .args(["plan", "/nonexistent/part.png"])
+        .stderr(full)
+        .status()
+        .expect("run graspline");
+    assert_eq!(status.code(), Some(2));
+}
+
+#[test]
 fn bad_arguments_exit_non_zero_with_one_line() {
     assert_eq!(
         one_line_failure(&["bench", "bus", "--samples", "0"]),

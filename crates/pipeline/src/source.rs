@@ -213,17 +213,42 @@ pub fn run_source(
         }
         None => None,
     };
+    // Entries not journaled since the last that was (said once, not per
+    // entry: a full disk would otherwise fill the log with the same line).
+    let mut unjournaled = 0u64;
     let mut note = |entry: Entry, ledger: &Ledger, from_feed: u64| {
         let Some(j) = &mut journal else { return };
-        let written = j.append(&entry).and_then(|()| {
-            if j.appended() < options.journal_rewrite_after {
-                return Ok(());
-            }
-            j.rewrite(&Entry::Snapshot(Box::new(ledger.snapshot(from_feed))))
-        });
-        if let Err(e) = written {
+        let snapshot = || Entry::Snapshot(Box::new(ledger.snapshot(from_feed)));
+        let written = if unjournaled > 0 {
+            // A failed append may have left part of a record, which would
+            // end the journal for its reader there: start it afresh from
+            // the ledger, which holds this entry already.
+            j.rewrite(&snapshot())
+        } else {
+            j.append(&entry).and_then(|()| {
+                if j.appended() < options.journal_rewrite_after {
+                    return Ok(());
+                }
+                j.rewrite(&snapshot())
+            })
+        };
+        match written {
             // Accounting goes on in memory; only a restart would miss it.
-            tracing::error!("{e}");
+            Err(e) if unjournaled == 0 => {
+                unjournaled = 1;
+                tracing::error!(
+                    "{e}; going on without it (a source restarted now would not know this run's work)"
+                );
+            }
+            Err(_) => unjournaled += 1,
+            Ok(()) if unjournaled > 0 => {
+                tracing::warn!(
+                    unjournaled,
+                    "the journal is written again (summed up afresh)"
+                );
+                unjournaled = 0;
+            }
+            Ok(()) => {}
         }
     };
     let mut report = SourceReport::default();
