@@ -94,7 +94,8 @@ pub struct PlanArgs {
     /// Top-view mask of the part (PNG, TIFF, BMP or PNM, any size; part white on black, it
     /// may touch the edge; black on white with white all round; or opaque
     /// on transparent; --part black for a dark part that reaches the edge
-    /// of a light sheet; a soft, anti-aliased edge is read at mid-grey;
+    /// of a light sheet; a label image of 0 and 1 reads its 1s; a soft,
+    /// anti-aliased edge is read at mid-grey;
     /// specks under 1 % of the part are ignored). Several are planned one
     /// after another through one pipeline.
     #[arg(required = true, value_name = "IMAGE")]

@@ -323,7 +323,7 @@ fn read_mask(
             image::Luma([rgba.get_pixel(x, y).0[3]])
         })
     } else {
-        image.to_luma8()
+        label_image_as_mask(&name, &image).unwrap_or_else(|| image.to_luma8())
     };
     let (part, black, holes) =
         part_from_grey(name, &grey, mm_per_px, material, colour, fill_holes)?;
@@ -334,6 +334,36 @@ fn read_mask(
         (true, true) => PartPixels::Transparent,
     };
     Ok((part, pixels, holes))
+}
+
+/// A segmentation tool's label image: 0 and one small value (1, say),
+/// 8 or 16 bits deep, which reads as all black ("the mask is empty"). Its
+/// labelled pixels are the part. Two mid-grey levels are still refused as
+/// not binary: grey may mean something the loader cannot know.
+fn label_image_as_mask(name: &str, image: &image::DynamicImage) -> Option<image::GrayImage> {
+    // Grey images only (a colour one is no tool's labels), read in place:
+    // a 24-megapixel mask costs a pass or two, no copy.
+    fn mask<T: Copy + Ord + Into<u32>>(raw: &[T], black: u32) -> Option<(u32, Vec<u8>)> {
+        let label = *raw.iter().max()?;
+        let is_label = |v: T| v == label;
+        let labelled = (1..=black).contains(&label.into())
+            && raw.iter().all(|&v| is_label(v) || v.into() == 0);
+        labelled.then(|| {
+            let pixels = raw
+                .iter()
+                .map(|&v| if is_label(v) { 255 } else { 0 })
+                .collect();
+            (label.into(), pixels)
+        })
+    }
+    let black = u32::from(BINARY_TOLERANCE);
+    let (label, pixels) = match image {
+        image::DynamicImage::ImageLuma8(g) => mask(g.as_raw(), black)?,
+        image::DynamicImage::ImageLuma16(g) => mask(g.as_raw(), black * 257)?,
+        _ => return None,
+    };
+    tracing::warn!("{name}: pixels of 0 and {label} only: read as a label image, {label} the part");
+    image::GrayImage::from_raw(image.width(), image.height(), pixels)
 }
 
 /// A part from an object mask as it travels on the bus: what the

@@ -158,6 +158,33 @@ fn a_mask_saved_as_tiff_bmp_or_pnm_loads_as_its_png_does() {
 }
 
 #[test]
+fn a_label_image_of_0_and_1_loads_as_its_black_and_white_mask_does() {
+    let inside = |x: u32, y: u32| (10..25).contains(&x) && (20..50).contains(&y);
+    let (mask, _) =
+        part_from_image(&png(64, 64, inside), 2.0, Material::Steel, PartColour::Auto).unwrap();
+    // A segmentation tool's labels, all black to the eye: 8 and 16 bits.
+    let deep = |label: u16| {
+        image::DynamicImage::ImageLuma16(image::ImageBuffer::from_fn(64, 64, |x, y| {
+            Luma([if inside(x, y) { label } else { 0 }])
+        }))
+    };
+    let shallow = GrayImage::from_fn(64, 64, |x, y| Luma([u8::from(inside(x, y))]));
+    let saved = [
+        ("labels8.png", image::DynamicImage::ImageLuma8(shallow)),
+        ("labels16.png", deep(1)),
+        ("labels16-3.tif", deep(3)),
+    ];
+    for (name, image) in saved {
+        let path = temp_path(name);
+        image.save(&path).unwrap();
+        let (part, pixels) = part_from_image(&path, 2.0, Material::Steel, PartColour::Auto)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(pixels, PartPixels::White, "{name}");
+        assert_eq!(part.polygon, mask.polygon, "{name}");
+    }
+}
+
+#[test]
 fn a_black_part_reaching_the_edge_of_a_white_sheet_loads_when_its_colour_is_given() {
     // A black bar across a white image and a black L cropped to its
     // bounding box: both colours touch the border, so only the user knows
