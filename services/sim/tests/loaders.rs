@@ -1,8 +1,9 @@
-//! Parts from PNG masks and polygon files, and the refusals a user sees.
+//! Parts from image masks and polygon files, and the refusals a user sees.
 
 use std::path::{Path, PathBuf};
 
 use graspline_proto::Material;
+use graspline_sim::Part;
 use graspline_sim::load::{
     LoadError, PartColour, PartPixels, part_from_image, part_from_image_filling_holes,
     part_from_json,
@@ -119,6 +120,17 @@ fn a_black_part_on_white_and_a_part_on_a_transparent_background_load_alike() {
     assert_eq!(hole.polygon, white_on_black.polygon);
 }
 
+/// Saves `image` as `name` (its format by the name) and asserts it loads
+/// as the white pixels of `expected`'s outline.
+fn assert_loads_as(name: &str, image: &image::DynamicImage, mm_per_px: f32, expected: &Part) {
+    let path = temp_path(name);
+    image.save(&path).unwrap();
+    let (part, pixels) = part_from_image(&path, mm_per_px, Material::Steel, PartColour::Auto)
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
+    assert_eq!(pixels, PartPixels::White, "{name}");
+    assert_eq!(part.polygon, expected.polygon, "{name}");
+}
+
 #[test]
 fn a_mask_saved_as_tiff_bmp_or_pnm_loads_as_its_png_does() {
     let l_shape = |x: u32, y: u32| {
@@ -148,12 +160,7 @@ fn a_mask_saved_as_tiff_bmp_or_pnm_loads_as_its_png_does() {
         ("mask8.tiff", &grey),
     ];
     for (name, image) in saved {
-        let path = temp_path(name);
-        image.save(&path).unwrap();
-        let (part, pixels) = part_from_image(&path, 1.5, Material::Steel, PartColour::Auto)
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
-        assert_eq!(pixels, PartPixels::White, "{name}");
-        assert_eq!(part.polygon, from_png.polygon, "{name}");
+        assert_loads_as(name, image, 1.5, &from_png);
     }
 }
 
@@ -175,12 +182,7 @@ fn a_label_image_of_0_and_1_loads_as_its_black_and_white_mask_does() {
         ("labels16-3.tif", deep(3)),
     ];
     for (name, image) in saved {
-        let path = temp_path(name);
-        image.save(&path).unwrap();
-        let (part, pixels) = part_from_image(&path, 2.0, Material::Steel, PartColour::Auto)
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
-        assert_eq!(pixels, PartPixels::White, "{name}");
-        assert_eq!(part.polygon, mask.polygon, "{name}");
+        assert_loads_as(name, &image, 2.0, &mask);
     }
 }
 
