@@ -235,7 +235,7 @@ pub fn prepare(
     part.physics = physics;
     let (w, h) = image::image_dimensions(path)
         .with_context(|| format!("{}: reading the image size", path.display()))?;
-    let (lo, hi) = bounds(&part.polygon);
+    let (lo, hi) = part.polygon.bounds();
     // A 51 px patch and the open gripper around any point of the part.
     let margin_px = 40.0;
     let extent = (hi - lo).max() / PIPELINE_M_PER_PX + 2.0 * margin_px;
@@ -244,7 +244,7 @@ pub fn prepare(
         size_px: side,
         m_per_px: PIPELINE_M_PER_PX,
     };
-    let centre = (lo + hi) / 2.0;
+    let centre = (lo.coords + hi.coords) / 2.0;
     let offset = Vector::repeat(side as Real * PIPELINE_M_PER_PX / 2.0) - centre;
     let mask = camera
         .render(&part.polygon, &Isometry::translation(offset.x, offset.y))
@@ -479,7 +479,8 @@ pub fn plan_overlay(
     geometry: &GripperGeometry,
 ) -> anyhow::Result<image::RgbImage> {
     // The part and every accepted grasp's tips, with a tenth to spare.
-    let (mut lo, mut hi) = bounds(&p.outline);
+    let (lo, hi) = p.outline.bounds();
+    let (mut lo, mut hi) = (lo.coords, hi.coords);
     for r in rows {
         if let Outcome::Accepted(a) = &r.outcome {
             let c = Vector::from(p.to_input_m(a.grasp_px));
@@ -517,17 +518,6 @@ pub fn plan_overlay(
         &marks,
         (geometry.tip_depth_m, geometry.tip_width_m),
     ))
-}
-
-/// The smallest box around a polygon's corners.
-fn bounds(polygon: &Polygon) -> (Vector, Vector) {
-    polygon.points().iter().fold(
-        (
-            Vector::repeat(Real::INFINITY),
-            Vector::repeat(Real::NEG_INFINITY),
-        ),
-        |(lo, hi), p| (lo.inf(&p.coords), hi.sup(&p.coords)),
-    )
 }
 
 fn pipeline_running(bus: &Bus, config: &BusConfig) -> anyhow::Result<bool> {

@@ -25,3 +25,12 @@ pub fn signed_area(points: &[Point]) -> Real {
         .sum::<Real>()
         / 2.0
 }
+
+/// The smallest axis-aligned box around `points` (min, max corners);
+/// inside out (infinite) for none.
+pub fn bounds(points: &[Point]) -> (Point, Point) {
+    let far = Point::new(Real::INFINITY, Real::INFINITY);
+    points
+        .iter()
+        .fold((far, -far), |(lo, hi), p| (lo.inf(p), hi.sup(p)))
+}

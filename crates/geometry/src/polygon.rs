@@ -183,13 +183,7 @@ impl Polygon {
 
     /// Axis-aligned bounds (min, max).
     pub fn bounds(&self) -> (Point, Point) {
-        let mut lo = self.points[0];
-        let mut hi = self.points[0];
-        for p in &self.points {
-            lo = lo.inf(p);
-            hi = hi.sup(p);
-        }
-        (lo, hi)
+        crate::math::bounds(&self.points)
     }
 
     /// Smallest width of the convex hull over all directions, m (rotating

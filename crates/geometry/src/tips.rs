@@ -1,6 +1,6 @@
 use parry2d::shape::{Cuboid, SharedShape};
 
-use crate::math::{Isometry, Point, Real, Vector, unit};
+use crate::math::{Isometry, Point, Real, Vector, bounds, unit};
 
 /// The parallel-jaw gripper's tips (design defaults: two 1 x 2 cm tips,
 /// opening 0-8 cm).
@@ -203,12 +203,6 @@ fn clip_convex(subject: &[Point], clip: &[Point]) -> Vec<Point> {
         }
     }
     out
-}
-
-fn bounds(points: &[Point]) -> (Point, Point) {
-    points
-        .iter()
-        .fold((points[0], points[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)))
 }
 
 fn polygon_area(points: &[Point]) -> Real {

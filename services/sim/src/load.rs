@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use graspline_geometry::math::{Point, Real};
+use graspline_geometry::math::{Point, Real, bounds};
 use graspline_geometry::{Polygon, ShapeError, ShapeLimits};
 use graspline_proto::{Material, PhysicalParams};
 use imageproc::contours::{BorderType, find_contours};
@@ -517,18 +517,7 @@ fn part_from_grey(
         .collect();
     let polygon = Polygon::new(outline, &ShapeLimits::default()).map_err(|error| match error {
         ShapeError::TooLarge { .. } | ShapeError::TooSmall { .. } => {
-            let (lo, hi) = traced.iter().fold(
-                (
-                    (Real::INFINITY, Real::INFINITY),
-                    (Real::NEG_INFINITY, Real::NEG_INFINITY),
-                ),
-                |(lo, hi), p| {
-                    (
-                        (lo.0.min(p.x), lo.1.min(p.y)),
-                        (hi.0.max(p.x), hi.1.max(p.y)),
-                    )
-                },
-            );
+            let (lo, hi) = bounds(&traced);
             // The traced outline runs through boundary pixel centres, at
             // k times the image's size.
             let px = |from: Real, to: Real| ((to - from + 1.0) / k as Real).round() as u32;
@@ -536,8 +525,8 @@ fn part_from_grey(
                 path: name,
                 error,
                 mm_per_px,
-                width_px: px(lo.0, hi.0),
-                height_px: px(lo.1, hi.1),
+                width_px: px(lo.x, hi.x),
+                height_px: px(lo.y, hi.y),
             }
         }
         error => LoadError::Shape { path: name, error },
