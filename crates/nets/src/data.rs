@@ -29,30 +29,59 @@ pub struct Column {
 }
 
 impl Split {
-    /// Reads `dir/{split}-*.safetensors` (split = "train" or "test").
+    /// Reads the shards of `split` ("train" or "test") under `dir`: those
+    /// its `manifest.json` lists where there is one (so shards left by an
+    /// earlier, larger run in the same folder are not mixed in), else every
+    /// `{split}-*.safetensors`.
     pub fn open(dir: &Path, split: &str) -> Result<Self, NetError> {
         let err = |path: &Path, reason: String| NetError::File {
             path: path.display().to_string(),
             reason,
         };
-        let mut files: Vec<_> = std::fs::read_dir(dir)
-            .map_err(|e| {
+        let manifest = dir.join("manifest.json");
+        let files = if manifest.is_file() {
+            let text =
+                std::fs::read_to_string(&manifest).map_err(|e| err(&manifest, e.to_string()))?;
+            let value: serde_json::Value =
+                serde_json::from_str(&text).map_err(|e| err(&manifest, e.to_string()))?;
+            let names = value[split]["shards"].as_array().ok_or_else(|| {
                 err(
-                    dir,
-                    format!(
-                        "{e}; make it with `graspline sim dataset --out {}`",
-                        dir.display()
-                    ),
+                    &manifest,
+                    format!("has no list of {split} shards ({split}.shards)"),
                 )
-            })?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
-                    n.starts_with(&format!("{split}-")) && n.ends_with(".safetensors")
+            })?;
+            names
+                .iter()
+                .map(|n| {
+                    n.as_str().map(|n| dir.join(n)).ok_or_else(|| {
+                        err(
+                            &manifest,
+                            format!("{split}.shards holds {n}, not a file name"),
+                        )
+                    })
                 })
-            })
-            .collect();
-        files.sort();
+                .collect::<Result<Vec<_>, _>>()?
+        } else {
+            let mut files: Vec<_> = std::fs::read_dir(dir)
+                .map_err(|e| {
+                    err(
+                        dir,
+                        format!(
+                            "{e}; make it with `graspline sim dataset --out {}`",
+                            dir.display()
+                        ),
+                    )
+                })?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                        n.starts_with(&format!("{split}-")) && n.ends_with(".safetensors")
+                    })
+                })
+                .collect();
+            files.sort();
+            files
+        };
         if files.is_empty() {
             return Err(err(dir, format!("no {split}-*.safetensors shards")));
         }
@@ -63,6 +92,15 @@ impl Split {
             let mut n = None;
             let mut names: Vec<String> = st.names().into_iter().map(str::to_owned).collect();
             names.sort();
+            // Every shard must hold the same tensors, or a column would
+            // come out shorter than `len`.
+            if !out.tensors.is_empty() && out.tensors.iter().map(|c| &c.name).ne(names.iter()) {
+                let earlier: Vec<&str> = out.tensors.iter().map(|c| c.name.as_str()).collect();
+                return Err(err(
+                    file,
+                    format!("holds tensors {names:?}, earlier shards {earlier:?}"),
+                ));
+            }
             for name in names {
                 let view = st.tensor(&name).map_err(|e| err(file, e.to_string()))?;
                 let shape = view.shape().to_vec();
@@ -195,5 +233,63 @@ mod tests {
         assert_eq!(split.f32s("label").unwrap().0, [0.0, 0.0]);
         assert_eq!(split.u64s("object_id").unwrap().len(), 2);
         assert!(split.u8s("input").is_err());
+    }
+
+    /// A shard of `n` samples with a U8 `label` and, if asked, an F32 `floats`.
+    fn shard(path: &Path, n: usize, floats: bool) {
+        let (labels, values) = (vec![1u8; n], vec![0u8; 4 * n]);
+        let mut views = vec![(
+            "label",
+            TensorView::new(Dtype::U8, vec![n], &labels).unwrap(),
+        )];
+        if floats {
+            views.push((
+                "floats",
+                TensorView::new(Dtype::F32, vec![n], &values).unwrap(),
+            ));
+        }
+        std::fs::write(path, safetensors::serialize(views, None).unwrap()).unwrap();
+    }
+
+    fn tempdir() -> tempfile::TempDir {
+        tempfile::Builder::new()
+            .prefix("graspline-split-")
+            .tempdir()
+            .unwrap()
+    }
+
+    #[test]
+    fn the_manifest_names_the_shards_and_a_stale_one_is_left_out() {
+        let dir = tempdir();
+        shard(&dir.path().join("train-00000.safetensors"), 3, false);
+        // Left by an earlier, larger run in the same folder.
+        shard(&dir.path().join("train-00001.safetensors"), 5, false);
+        assert_eq!(Split::open(dir.path(), "train").unwrap().len, 8);
+        std::fs::write(
+            dir.path().join("manifest.json"),
+            r#"{"train": {"shards": ["train-00000.safetensors"]}, "test": {"shards": []}}"#,
+        )
+        .unwrap();
+        assert_eq!(Split::open(dir.path(), "train").unwrap().len, 3);
+        let err = Split::open(dir.path(), "test").unwrap_err().to_string();
+        assert!(err.contains("no test-*.safetensors shards"), "{err}");
+        std::fs::write(dir.path().join("manifest.json"), r#"{"train": {}}"#).unwrap();
+        let err = Split::open(dir.path(), "train").unwrap_err().to_string();
+        assert!(
+            err.contains("manifest.json") && err.contains("train.shards"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn shards_holding_other_tensors_are_refused() {
+        let dir = tempdir();
+        shard(&dir.path().join("test-00000.safetensors"), 2, true);
+        shard(&dir.path().join("test-00001.safetensors"), 2, false);
+        let err = Split::open(dir.path(), "test").unwrap_err().to_string();
+        assert!(
+            err.contains("test-00001.safetensors") && err.contains("earlier shards"),
+            "{err}"
+        );
     }
 }

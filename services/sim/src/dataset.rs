@@ -1120,6 +1120,7 @@ pub fn write_dataset(
         move |error| DatasetError::Io { path, error }
     };
     std::fs::create_dir_all(out).map_err(io(&out.to_path_buf()))?;
+    remove_old_shards(out)?;
     let (train, train_samples) = make_split(spec, false, Some(out), progress)?;
     let (test, test_samples) = make_split(spec, true, Some(out), progress)?;
     let sheet_from = if train_samples.is_empty() {
@@ -1139,6 +1140,34 @@ pub fn write_dataset(
     let text = serde_json::to_string_pretty(&manifest).expect("the manifest serialises");
     std::fs::write(&path, text).map_err(io(&path))?;
     Ok(manifest)
+}
+
+/// Removes the shards an earlier run left in `out`: one that made more
+/// shards than this one would leave some that the manifest no longer
+/// names, and a folder read without its manifest would mix them in.
+fn remove_old_shards(out: &Path) -> Result<(), DatasetError> {
+    let io = |path: &Path| {
+        let path = path.display().to_string();
+        move |error| DatasetError::Io { path, error }
+    };
+    let mut removed = 0usize;
+    for entry in std::fs::read_dir(out).map_err(io(out))? {
+        let path = entry.map_err(io(out))?.path();
+        let is_shard = path.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+            (n.starts_with("train-") || n.starts_with("test-")) && n.ends_with(".safetensors")
+        });
+        if is_shard {
+            std::fs::remove_file(&path).map_err(io(&path))?;
+            removed += 1;
+        }
+    }
+    if removed > 0 {
+        tracing::info!(
+            "{}: removed {removed} shards of an earlier run",
+            out.display()
+        );
+    }
+    Ok(())
 }
 
 /// One lowering test patch, as `write_dataset` stores it.

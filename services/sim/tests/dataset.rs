@@ -83,6 +83,32 @@ fn the_same_seed_writes_byte_identical_files_on_one_or_two_threads() {
 }
 
 #[test]
+fn a_smaller_run_into_the_same_folder_leaves_none_of_the_earlier_shards() {
+    let dir = temp_dir("again");
+    let big = small(DatasetKind::Lifting, 2);
+    let before = write_dataset(&big, dir.path(), &|_| {}).unwrap();
+    assert_eq!(before.train.shards.len(), 3, "24 samples, 10 a shard");
+    let mut less = big.clone();
+    less.n_train = 8;
+    let after = write_dataset(&less, dir.path(), &|_| {}).unwrap();
+    let shards: Vec<String> = files(dir.path())
+        .into_iter()
+        .map(|f| f.0)
+        .filter(|n| n.ends_with(".safetensors"))
+        .collect();
+    let mut named: Vec<String> = after
+        .train
+        .shards
+        .iter()
+        .chain(&after.test.shards)
+        .cloned()
+        .collect();
+    named.sort();
+    assert_eq!(shards, named);
+    assert_eq!(after.train.shards.len(), 1);
+}
+
+#[test]
 fn closing_sets_are_balanced_split_by_part_and_hold_what_the_manifest_says() {
     let dir = temp_dir("closing");
     let manifest = write_dataset(&small(DatasetKind::Closing, 2), dir.path(), &|_| {}).unwrap();
