@@ -64,6 +64,7 @@ fn launch(root: &str, objects: u64, seed: u64, lowering: u16, implementation: &s
 
 fn options(root: &str) -> SupervisorOptions {
     SupervisorOptions {
+        command: "bench",
         host: "local".into(),
         log_dir: std::env::temp_dir().join(format!("graspline-{root}")),
         until_done: true,

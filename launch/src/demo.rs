@@ -62,6 +62,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let mut supervisor = Supervisor::start(
         launch,
         SupervisorOptions {
+            command: "demo",
             host: "local".into(),
             log_dir: args.out.join("logs"),
             until_done: true,

@@ -748,6 +748,7 @@ pub fn local_pipeline(config: &BusConfig) -> anyhow::Result<Supervisor> {
     Supervisor::start(
         launch,
         SupervisorOptions {
+            command: "plan",
             host: "local".into(),
             log_dir: std::env::temp_dir().join(format!("graspline-plan-{}", std::process::id())),
             until_done: false,

@@ -48,6 +48,10 @@ struct Swap {
 /// Options beside the launch file.
 #[derive(Debug, Clone)]
 pub struct SupervisorOptions {
+    /// The subcommand running it (`up`, `plan`, `demo`, `bench`): what its
+    /// lines on stderr begin with, so a user of `plan` is not told about
+    /// an `up` they never ran.
+    pub command: &'static str,
     /// This host's name in the launch file (default "local").
     pub host: String,
     /// Where each process's stderr goes.
@@ -482,7 +486,8 @@ impl Supervisor {
                     }
                     let delay = backoff(p.restarts);
                     eprintln!(
-                        "graspline up: {} {} exited ({status}{why}); restarting in {} ms",
+                        "graspline {}: {} {} exited ({status}{why}); restarting in {} ms",
+                        self.options.command,
                         p.role.as_str(),
                         p.member,
                         delay.as_millis()
@@ -504,7 +509,8 @@ impl Supervisor {
                 ControlRequest::Scale { .. } => "scale",
             };
             eprintln!(
-                "graspline up: {what} of {} refused: {error}",
+                "graspline {}: {what} of {} refused: {error}",
+                self.options.command,
                 swap.stage.as_str()
             );
             for p in self
@@ -754,7 +760,7 @@ impl Supervisor {
         if self.status_bar.is_hidden() {
             // No terminal (a service's log): a plain line every 10 s.
             if self.options.status && self.last_line.get().elapsed() >= Duration::from_secs(10) {
-                eprintln!("graspline up: {line}");
+                eprintln!("graspline {}: {line}", self.options.command);
                 self.last_line.set(Instant::now());
             }
         } else {
@@ -834,7 +840,8 @@ impl Supervisor {
                         }
                         if Instant::now() > deadline {
                             eprintln!(
-                                "graspline up: {} {} did not stop in {} s; killed",
+                                "graspline {}: {} {} did not stop in {} s; killed",
+                                self.options.command,
                                 p.role.as_str(),
                                 p.member,
                                 limit.as_secs()

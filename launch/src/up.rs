@@ -44,6 +44,7 @@ pub fn up(args: &UpArgs) -> anyhow::Result<()> {
     let mut supervisor = Supervisor::start(
         launch,
         SupervisorOptions {
+            command: "up",
             host: args.host.clone(),
             log_dir: log_dir.clone(),
             until_done: args.until_done,

@@ -567,6 +567,11 @@ fn plan_with_weights_of_another_network_fails_at_once_naming_the_file() {
             && last.contains("graspline train closing"),
         "{err}"
     );
+    // Its restarts are said as plan's, not as an `up` never run.
+    assert!(
+        err.contains("graspline plan: closing") && !err.contains("graspline up"),
+        "{err}"
+    );
     // The failed run keeps its logs to read, where the error says; read,
     // they go.
     let log = std::path::Path::new(last.rsplit("its log: ").next().unwrap());
