@@ -15,7 +15,7 @@
 //! held), which a network learns as a prior. [`Balance::PerPhysics`]
 //! balances every draw instead.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use graspline_camera::{CeilingCamera, GripperView};
 use graspline_geometry::math::{Isometry, Point, Real, Vector, unit};
@@ -1115,11 +1115,7 @@ pub fn write_dataset(
     out: &Path,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Manifest, DatasetError> {
-    let io = |path: &PathBuf| {
-        let path = path.display().to_string();
-        move |error| DatasetError::Io { path, error }
-    };
-    std::fs::create_dir_all(out).map_err(io(&out.to_path_buf()))?;
+    std::fs::create_dir_all(out).map_err(io_at(out))?;
     remove_old_shards(out)?;
     let (train, train_samples) = make_split(spec, false, Some(out), progress)?;
     let (test, test_samples) = make_split(spec, true, Some(out), progress)?;
@@ -1138,26 +1134,28 @@ pub fn write_dataset(
     };
     let path = out.join("manifest.json");
     let text = serde_json::to_string_pretty(&manifest).expect("the manifest serialises");
-    std::fs::write(&path, text).map_err(io(&path))?;
+    std::fs::write(&path, text).map_err(io_at(&path))?;
     Ok(manifest)
+}
+
+/// A file system error at `path`, for `map_err`.
+fn io_at(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError {
+    let path = path.display().to_string();
+    move |error| DatasetError::Io { path, error }
 }
 
 /// Removes the shards an earlier run left in `out`: one that made more
 /// shards than this one would leave some that the manifest no longer
 /// names, and a folder read without its manifest would mix them in.
 fn remove_old_shards(out: &Path) -> Result<(), DatasetError> {
-    let io = |path: &Path| {
-        let path = path.display().to_string();
-        move |error| DatasetError::Io { path, error }
-    };
     let mut removed = 0usize;
-    for entry in std::fs::read_dir(out).map_err(io(out))? {
-        let path = entry.map_err(io(out))?.path();
+    for entry in std::fs::read_dir(out).map_err(io_at(out))? {
+        let path = entry.map_err(io_at(out))?.path();
         let is_shard = path.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
             (n.starts_with("train-") || n.starts_with("test-")) && n.ends_with(".safetensors")
         });
         if is_shard {
-            std::fs::remove_file(&path).map_err(io(&path))?;
+            std::fs::remove_file(&path).map_err(io_at(&path))?;
             removed += 1;
         }
     }
