@@ -9,6 +9,7 @@
 //! record and sends again what a silent member held.
 #![warn(missing_docs)]
 
+mod error;
 pub mod journal;
 pub mod ledger;
 mod pump;
@@ -17,6 +18,7 @@ pub mod source;
 pub mod stage;
 mod stop;
 
+pub use error::PipelineError;
 pub use ledger::{Ledger, LedgerConfig};
 pub use source::{ObjectFeed, SourceOptions, SourceReport, run_source};
 pub use stage::{Decider, MemberSpec, StageOptions, StageReport, run_stage};

@@ -11,9 +11,10 @@ use std::time::{Duration, Instant};
 use graspline_bus::{Bus, BusError};
 use graspline_proto::{Candidate, MemberBeat, ObjectImage, Outcome, Stage, topics};
 
+use crate::error::PipelineError;
 use crate::journal::{self, Entry, Journal};
 use crate::ledger::{Heard, Ledger, LedgerConfig, Send};
-use crate::pump::pump;
+use crate::pump::{Helpers, pump};
 use crate::recent::RecentRecords;
 use crate::stop::StopFlag;
 
@@ -118,7 +119,7 @@ pub fn run_source(
     make: &CandidateMaker<'_>,
     stop: &StopFlag,
     options: &SourceOptions,
-) -> Result<SourceReport, BusError> {
+) -> Result<SourceReport, PipelineError> {
     let objects = bus.publisher(topics::OBJECTS)?;
     let lowering = bus.publisher(topics::LOWERING_IN)?;
     let terminals = bus.publisher(topics::TERMINAL)?;
@@ -129,7 +130,7 @@ pub fn run_source(
     let rejected = Arc::new(AtomicU64::new(0));
     let q = || Arc::clone(&quit);
     let r = || Arc::clone(&rejected);
-    let pumps = vec![
+    let pumps = [
         pump(
             bus.subscriber(topics::MEMBERS)?,
             tx.clone(),
@@ -180,6 +181,10 @@ pub fn run_source(
             r(),
         ),
     ];
+    let mut helpers = Helpers::default();
+    for p in pumps {
+        helpers.add("subscriber", p);
+    }
     drop(tx);
 
     let mut ledger = Ledger::new(options.ledger.clone());
@@ -190,8 +195,8 @@ pub fn run_source(
     let mut from_feed_admitted = 0;
     let mut journal = match &options.journal {
         Some(path) => {
-            let entries = journal::read(path).map_err(|e| BusError::Config(e.to_string()))?;
-            let mut journal = Journal::open(path).map_err(|e| BusError::Config(e.to_string()))?;
+            let entries = journal::read(path)?;
+            let mut journal = Journal::open(path)?;
             if !entries.is_empty() {
                 let records = entries.len();
                 from_feed_admitted = ledger.restore(entries, make, Instant::now());
@@ -205,9 +210,7 @@ pub fn run_source(
                 // Summed up at once, so that a source restarted again and
                 // again does not read the same records each time.
                 let snapshot = Entry::Snapshot(Box::new(ledger.snapshot(from_feed_admitted)));
-                journal
-                    .rewrite(&snapshot)
-                    .map_err(|e| BusError::Config(e.to_string()))?;
+                journal.rewrite(&snapshot)?;
             }
             Some(journal)
         }
@@ -264,7 +267,10 @@ pub fn run_source(
         }
         Ok(())
     };
-    let result = 'run: loop {
+    let result: Result<(), PipelineError> = 'run: loop {
+        if let Err(e) = helpers.check() {
+            break Err(e);
+        }
         let now = Instant::now();
         if stopping.is_none() && stop.is_set() {
             stopping = Some(now);
@@ -302,7 +308,7 @@ pub fn run_source(
                 );
                 report.objects += 1;
                 if let Err(e) = send(&s) {
-                    break 'run Err(e);
+                    break 'run Err(e.into());
                 }
                 if let Some(d) = done {
                     report.objects_done += 1;
@@ -328,7 +334,7 @@ pub fn run_source(
                 .left()
                 .saturating_add(requests.len() as u64 + pending.is_some() as u64);
             if let Err(e) = ledger_pub.publish(&ledger.status(left)) {
-                break Err(e);
+                break Err(e.into());
             }
             next_tick = now + options.tick;
             // A stopping source admits nothing more: only what is in flight
@@ -352,7 +358,7 @@ pub fn run_source(
         let event = match rx.recv_timeout(next_tick.saturating_duration_since(Instant::now())) {
             Ok(e) => e,
             Err(mpsc::RecvTimeoutError::Timeout) => continue,
-            Err(mpsc::RecvTimeoutError::Disconnected) => break Ok(()),
+            Err(mpsc::RecvTimeoutError::Disconnected) => break helpers.check(),
         };
         let now = Instant::now();
         match event {
@@ -370,7 +376,7 @@ pub fn run_source(
                     // between replays the candidate rather than leave a
                     // journaled record nobody received.
                     if let Err(e) = terminals.publish(&t) {
-                        break Err(e);
+                        break Err(e.into());
                     }
                     history.push(t.clone(), now);
                     note(
@@ -387,7 +393,7 @@ pub fn run_source(
                     if let Some(d) = done {
                         report.objects_done += 1;
                         if let Err(e) = done_objects.publish(&d) {
-                            break Err(e);
+                            break Err(e.into());
                         }
                     }
                 }
@@ -407,7 +413,7 @@ pub fn run_source(
                 let mut n = 0;
                 for t in records {
                     if let Err(e) = terminals.publish(t) {
-                        break 'run Err(e);
+                        break 'run Err(e.into());
                     }
                     n += 1;
                 }
@@ -416,9 +422,63 @@ pub fn run_source(
         }
     };
     quit.store(true, Ordering::Relaxed);
-    for p in pumps {
-        let _ = p.join();
-    }
+    let joined = helpers.join();
     report.rejected = rejected.load(Ordering::Relaxed);
-    result.map(|()| report)
+    result.and(joined).map(|()| report)
+}
+
+#[cfg(test)]
+mod tests {
+    use graspline_bus::BusConfig;
+
+    use super::*;
+
+    struct NoObjects;
+
+    impl ObjectFeed for NoObjects {
+        fn next_object(&mut self) -> Option<ObjectImage> {
+            None
+        }
+
+        fn left(&self) -> u64 {
+            0
+        }
+    }
+
+    /// A journal that cannot be opened is named as the journal, with its
+    /// path and the OS's reason (it used to read "bus configuration: ...").
+    #[test]
+    fn an_unusable_journal_is_named_as_the_journal() {
+        let root = format!("t{}-journal-dir", std::process::id());
+        let config = BusConfig {
+            root: graspline_proto::Root::new(&root).unwrap(),
+            ..BusConfig::default()
+        };
+        let dir = std::env::temp_dir().join(format!("graspline-{root}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let result = {
+            let bus = Bus::open(&config, "source").unwrap();
+            let options = SourceOptions {
+                journal: Some(dir.clone()),
+                exit_when_done: true,
+                ..SourceOptions::default()
+            };
+            run_source(
+                &bus,
+                &mut NoObjects,
+                &|_| Vec::new(),
+                &StopFlag::new(),
+                &options,
+            )
+        };
+        std::fs::remove_dir_all(&dir).unwrap();
+        Bus::remove_root_leftovers(&config);
+        let e = result.unwrap_err();
+        assert!(matches!(e, PipelineError::Journal(_)), "{e:?}");
+        let message = e.to_string();
+        assert!(
+            message.starts_with(&format!("journal {}: ", dir.display())),
+            "{message}"
+        );
+    }
 }

@@ -17,7 +17,8 @@ use graspline_proto::{
     ObjectImage, ReasonCode, Stage, Verdict, topics,
 };
 
-use crate::pump::pump;
+use crate::error::PipelineError;
+use crate::pump::{Helpers, pump};
 use crate::stop::StopFlag;
 
 /// What a stage decides with. Implementations are deterministic per
@@ -274,10 +275,8 @@ pub fn run_stage(
     decider: &mut dyn Decider,
     stop: &StopFlag,
     options: &StageOptions,
-) -> Result<StageReport, BusError> {
-    let input = input_topic(spec.stage).ok_or(BusError::BadNodeName(
-        "the source is not a stage with an input topic".into(),
-    ))?;
+) -> Result<StageReport, PipelineError> {
+    let input = input_topic(spec.stage).ok_or(PipelineError::NotAStage(spec.stage))?;
     let outputs = Outputs {
         next: output_topic(spec.stage)
             .map(|t| bus.publisher(t))
@@ -295,36 +294,46 @@ pub fn run_stage(
     let stage = spec.stage;
     // Subscribe to everything before the first beat: the source sends
     // nothing to a member it has not heard from, so nothing is missed.
-    let mut pumps = vec![pump(
-        bus.subscriber(input)?,
-        tx.clone(),
-        move |c: Candidate| {
-            (c.route.member(stage) == Some(member)).then(|| Event::Candidate(Box::new(c)))
-        },
-        Arc::clone(&quit),
-        Arc::clone(&undecodable),
-    )];
-    pumps.push(pump(
-        bus.subscriber(topics::LEDGER)?,
-        tx.clone(),
-        |s| Some(Event::Ledger(s)),
-        Arc::clone(&quit),
-        Arc::clone(&undecodable),
-    ));
-    if decider.wants_objects() {
-        pumps.push(pump(
-            bus.subscriber(topics::OBJECTS)?,
+    let mut helpers = Helpers::default();
+    helpers.add(
+        "subscriber",
+        pump(
+            bus.subscriber(input)?,
             tx.clone(),
-            |o| Some(Event::Object(Box::new(o))),
+            move |c: Candidate| {
+                (c.route.member(stage) == Some(member)).then(|| Event::Candidate(Box::new(c)))
+            },
             Arc::clone(&quit),
             Arc::clone(&undecodable),
-        ));
+        ),
+    );
+    helpers.add(
+        "subscriber",
+        pump(
+            bus.subscriber(topics::LEDGER)?,
+            tx.clone(),
+            |s| Some(Event::Ledger(s)),
+            Arc::clone(&quit),
+            Arc::clone(&undecodable),
+        ),
+    );
+    if decider.wants_objects() {
+        helpers.add(
+            "subscriber",
+            pump(
+                bus.subscriber(topics::OBJECTS)?,
+                tx.clone(),
+                |o| Some(Event::Object(Box::new(o))),
+                Arc::clone(&quit),
+                Arc::clone(&undecodable),
+            ),
+        );
     }
     drop(tx);
     // Beats come from their own thread: a long batch must not make a
     // live member look dead (that would cost a needless replay).
     let shared = Arc::new(Shared::default());
-    let beat_thread = {
+    helpers.add("heartbeat", {
         let (shared, quit) = (Arc::clone(&shared), Arc::clone(&quit));
         let undecodable = Arc::clone(&undecodable);
         let (implementation, period) = (spec.implementation.clone(), options.beat);
@@ -355,7 +364,7 @@ pub fn run_stage(
             }
             Ok(())
         })
-    };
+    });
 
     let mut report = StageReport::default();
     let mut state = MemberState::Serving;
@@ -376,8 +385,8 @@ pub fn run_stage(
             drain_started = Some(now);
             tracing::info!(stage = stage.as_str(), member, "draining");
         }
-        if beat_thread.is_finished() {
-            break Err(BusError::Config("the heartbeat thread stopped".into()));
+        if let Err(e) = helpers.check() {
+            break Err(e);
         }
         if now >= next_check {
             next_check = now + options.beat;
@@ -449,7 +458,7 @@ pub fn run_stage(
         match rx.recv_timeout(wake.saturating_duration_since(Instant::now())) {
             Ok(e) => handle(e, &mut groups, decider, &mut drained),
             Err(mpsc::RecvTimeoutError::Timeout) => {}
-            Err(mpsc::RecvTimeoutError::Disconnected) => break Ok(()),
+            Err(mpsc::RecvTimeoutError::Disconnected) => break helpers.check(),
         }
         while let Ok(e) = rx.try_recv() {
             handle(e, &mut groups, decider, &mut drained);
@@ -484,24 +493,17 @@ pub fn run_stage(
             }
         }
         if let Some(e) = failed {
-            break Err(e);
+            break Err(e.into());
         }
         if drained && waiting.is_empty() && groups.is_empty() {
             break Ok(());
         }
     };
     quit.store(true, Ordering::Relaxed);
-    for p in pumps {
-        // A pump's own bus error is secondary to the loop's result.
-        let _ = p.join();
-    }
-    let beat_result = beat_thread.join();
+    let joined = helpers.join();
     report.rejected += undecodable.load(Ordering::Relaxed);
-    // A failed beat publish is the loop's error when the loop had none.
-    match (result, beat_result) {
-        (Ok(()), Ok(Err(e))) => Err(e),
-        (result, _) => result.map(|()| report),
-    }
+    // A helper's error is the loop's when the loop had none.
+    result.and(joined).map(|()| report)
 }
 
 #[cfg(test)]
