@@ -32,10 +32,15 @@ pub fn run(args: &PeersArgs) -> anyhow::Result<()> {
             serde_json::json!({ "peers": peers, "unreached": unreached, "reaped_dead": reaped })
         );
     } else {
-        println!("{:<32} {:>8}", "node", "pid");
+        println!("{:<32} {:<24} {:>8}", "node", "host", "pid");
         for p in &peers {
             let pid = p.process_id.map_or("-".to_owned(), |p| p.to_string());
-            println!("{:<32} {:>8}", p.name, pid);
+            println!(
+                "{:<32} {:<24} {:>8}",
+                p.name,
+                p.host.as_deref().unwrap_or("-"),
+                pid
+            );
         }
         if reaped > 0 {
             println!("(cleaned up after {reaped} dead node(s))");

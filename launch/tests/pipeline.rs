@@ -772,6 +772,21 @@ host = "net-box"
         ],
         "{listed}"
     );
+    // Over zenoh too, each node says where it runs: the Closing nodes
+    // listed are the Closing processes found, on this host.
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap();
+    let mut listed_closing: Vec<u64> = listed["peers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| p["name"].as_str().unwrap().starts_with("closing"))
+        .inspect(|p| assert_eq!(p["host"].as_str(), Some(host.trim()), "{listed}"))
+        .map(|p| p["process_id"].as_u64().unwrap())
+        .collect();
+    listed_closing.sort_unstable();
+    let mut found_closing: Vec<u64> = closing.iter().map(|p| u64::from(p.0)).collect();
+    found_closing.sort_unstable();
+    assert_eq!(listed_closing, found_closing, "{listed}");
     // A part planned on the line PC goes through the box's stages and back.
     let png = run.dir.join("bar.png");
     image::GrayImage::from_fn(40, 110, |x, y| {

@@ -327,12 +327,15 @@ impl IoxBus {
 
     pub(crate) fn alive_peers(&self) -> Result<Vec<Peer>, BusError> {
         let mut peers = Vec::new();
+        // iceoryx2 reaches only this host's processes.
+        let host = crate::presence::host_name();
         Node::<Svc>::list(self.node.config(), |state| {
             if let NodeState::Alive(view) = state
                 && let Some(details) = view.details()
             {
                 peers.push(Peer {
                     name: details.name().as_str().to_owned(),
+                    host: host.clone(),
                     process_id: Some(details.process_id().value() as u32),
                 });
             }

@@ -3,8 +3,30 @@
 pub struct Peer {
     /// Its node name (`lowering-0`).
     pub name: String,
-    /// Its process id, where the transport knows it (iceoryx2 does).
+    /// The host it runs on (the kernel's host name), where known.
+    pub host: Option<String>,
+    /// Its process id on that host.
     pub process_id: Option<u32>,
+}
+
+/// This host's name as the kernel has it, in the characters a zenoh key
+/// chunk and a table column can hold; `None` where the OS does not say.
+pub(crate) fn host_name() -> Option<String> {
+    let raw = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())?;
+    let name: String = raw
+        .trim()
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    (!name.is_empty()).then_some(name)
 }
 
 /// Who is on the bus, as one node sees it.

@@ -112,7 +112,13 @@ impl ZenohBus {
             .wait()
             .map_err(|e| BusError::zenoh(&where_, e))?;
         let root = config.root.as_str().to_owned();
-        let token_key = format!("{root}/presence/{node_name}");
+        // Where the node runs travels in its token's key: a liveliness
+        // reply carries nothing else.
+        let token_key = format!(
+            "{root}/presence/{node_name}/{}/{}",
+            crate::presence::host_name().unwrap_or_else(|| "-".into()),
+            std::process::id()
+        );
         let token = session
             .liveliness()
             .declare_token(token_key.clone())
@@ -200,7 +206,7 @@ impl ZenohBus {
         // only the supervisor dialled).
         let unreached = self.link_to_all_known(GOSSIP_WAIT)?;
         let prefix = format!("{}/presence/", self.root);
-        let key = format!("{prefix}*");
+        let key = format!("{prefix}*/*/*");
         let replies = self
             .session
             .liveliness()
@@ -212,11 +218,13 @@ impl ZenohBus {
         // The channel closes when the query completes or times out.
         while let Ok(reply) = replies.recv() {
             if let Ok(sample) = reply.result()
-                && let Some(name) = sample.key_expr().as_str().strip_prefix(&prefix)
+                && let Some(rest) = sample.key_expr().as_str().strip_prefix(&prefix)
+                && let [name, host, pid] = rest.split('/').collect::<Vec<_>>()[..]
             {
                 peers.push(Peer {
                     name: name.to_owned(),
-                    process_id: None,
+                    host: (host != "-").then(|| host.to_owned()),
+                    process_id: pid.parse().ok(),
                 });
             }
         }
