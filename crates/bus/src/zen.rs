@@ -206,7 +206,9 @@ impl ZenohBus {
         // only the supervisor dialled).
         let unreached = self.link_to_all_known(GOSSIP_WAIT)?;
         let prefix = format!("{}/presence/", self.root);
-        let key = format!("{prefix}*/*/*");
+        // `**`: a node of a build before hosts and pids were in the key
+        // (`presence/{node}`) is listed too, without them.
+        let key = format!("{prefix}**");
         let replies = self
             .session
             .liveliness()
@@ -219,12 +221,15 @@ impl ZenohBus {
         while let Ok(reply) = replies.recv() {
             if let Ok(sample) = reply.result()
                 && let Some(rest) = sample.key_expr().as_str().strip_prefix(&prefix)
-                && let [name, host, pid] = rest.split('/').collect::<Vec<_>>()[..]
             {
+                let mut parts = rest.split('/');
+                let name = parts.next().unwrap_or_default().to_owned();
+                let host = parts.next().filter(|h| *h != "-").map(str::to_owned);
+                let process_id = parts.next().and_then(|p| p.parse().ok());
                 peers.push(Peer {
-                    name: name.to_owned(),
-                    host: (host != "-").then(|| host.to_owned()),
-                    process_id: pid.parse().ok(),
+                    name,
+                    host,
+                    process_id,
                 });
             }
         }

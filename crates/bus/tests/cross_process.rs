@@ -383,6 +383,12 @@ fn a_zenoh_node_dialling_one_peer_lists_every_node_that_peer_is_linked_to() {
     let names: Vec<&str> = presence.peers.iter().map(|p| p.name.as_str()).collect();
     assert_eq!(names, ["asker", "hub", "spoke-b", "spoke-c", "spoke-e"]);
     assert_eq!(presence.unreached, Vec::<String>::new());
+    // Each says where it runs: here, all in this process.
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap();
+    for p in &presence.peers {
+        assert_eq!(p.process_id, Some(std::process::id()), "{p:?}");
+        assert_eq!(p.host.as_deref(), Some(host.trim()), "{p:?}");
+    }
 }
 
 #[test]
