@@ -11,6 +11,8 @@
 //!   background; what `--part auto` decided);
 //! - `holes_filled`: how many holes `--fill-holes` filled (0 otherwise:
 //!   a part with holes is refused without it);
+//! - `threshold`: the grey level `--threshold` split the image at (null
+//!   without it);
 //! - `frame`: pixel (u, v) has u right and v down, pixel centres at
 //!   integers; metres are `((u + 0.5) * m_per_px, (v + 0.5) * m_per_px)`
 //!   from the image's top-left corner; angles are radians from +u towards
@@ -40,7 +42,7 @@ use graspline_proto::{
     Outcome, PhysicalParams, Stage, Terminal, topics,
 };
 use graspline_recorder::overlay::{Mark, Window, background, draw_marks};
-use graspline_sim::load::{self, LoadError, PartColour, PartPixels};
+use graspline_sim::load::{self, LoadError, MaskReading, PartColour, PartPixels, Threshold};
 use serde_json::json;
 
 use crate::launchfile::LaunchFile;
@@ -136,6 +138,12 @@ pub struct PlanArgs {
     /// without holes only). Without it such a part is refused.
     #[arg(long)]
     pub fill_holes: bool,
+    /// Split a grey or colour picture into part and background at this
+    /// grey level first (0-254: brighter pixels are white), or at the
+    /// level its histogram suggests (`otsu`); without it an image that is
+    /// not black and white is refused.
+    #[arg(long, value_name = "LEVEL|otsu")]
+    pub threshold: Option<Threshold>,
     /// Write the JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -154,15 +162,6 @@ pub struct PlanArgs {
     pub bus: BusArgs,
 }
 
-/// How to read the input image.
-#[derive(Debug, Clone, Copy)]
-pub struct Reading {
-    /// Which pixels are the part.
-    pub colour: PartColour,
-    /// Fill holes instead of refusing the part.
-    pub fill_holes: bool,
-}
-
 /// The object as the pipeline sees it, and how to map back to the input.
 pub struct Prepared {
     /// The object image at the pipeline's scale.
@@ -176,6 +175,8 @@ pub struct Prepared {
     /// Holes filled (`--fill-holes`): the part was planned as a solid
     /// plate of its outline.
     pub holes_filled: usize,
+    /// The grey level `--threshold` split the image at.
+    pub threshold: Option<u8>,
     /// The part's outline as read, in the input's metres.
     pub outline: Polygon,
     /// Pipeline metres minus input metres.
@@ -207,7 +208,7 @@ impl Prepared {
 pub fn prepare(
     path: &Path,
     mm_per_px: f32,
-    reading: Reading,
+    reading: MaskReading,
     physics: PhysicalParams,
     id: ObjectId,
 ) -> anyhow::Result<Prepared> {
@@ -221,20 +222,14 @@ pub fn prepare(
             ..
         } => anyhow::anyhow!("{e} (`--fill-holes` plans it as a solid plate of its outline)"),
         LoadError::OutOfScale { .. } => anyhow::anyhow!("{e} (give it with --mm-per-px)"),
+        LoadError::NotBinary { .. } => anyhow::anyhow!(
+            "{e} (`--threshold otsu`, or a grey level 0-254, splits it into black and white)"
+        ),
         e => e.into(),
     };
-    let (mut part, part_pixels, holes_filled) = if reading.fill_holes {
-        load::part_from_image_filling_holes(path, mm_per_px, physics.material, reading.colour)
-            .map_err(hint)?
-    } else {
-        let (part, pixels) =
-            load::part_from_image(path, mm_per_px, physics.material, reading.colour)
-                .map_err(hint)?;
-        (part, pixels, 0)
-    };
+    let read = load::read_part(path, mm_per_px, physics.material, reading).map_err(hint)?;
+    let mut part = read.part;
     part.physics = physics;
-    let (w, h) = image::image_dimensions(path)
-        .with_context(|| format!("{}: reading the image size", path.display()))?;
     let (lo, hi) = part.polygon.bounds();
     // A 51 px patch and the open gripper around any point of the part.
     let margin_px = 40.0;
@@ -257,10 +252,11 @@ pub fn prepare(
     };
     Ok(Prepared {
         object,
-        input_size: (w, h),
+        input_size: read.size_px,
         input_m_per_px: mm_per_px / 1000.0,
-        part_pixels,
-        holes_filled,
+        part_pixels: read.pixels,
+        holes_filled: read.holes_filled,
+        threshold: read.threshold,
         outline: part.polygon,
         offset_m: offset,
     })
@@ -448,6 +444,7 @@ pub fn plan_json(p: &Prepared, rows: &[Row], geometry: &GripperGeometry) -> serd
         "m_per_px": p.input_m_per_px,
         "part_pixels": p.part_pixels.as_str(),
         "holes_filled": p.holes_filled,
+        "threshold": p.threshold,
         "frame": "pixel (u, v): u right, v down, centres at integers; metres ((u + 0.5) * m_per_px, (v + 0.5) * m_per_px) from the top-left corner; theta in rad from +u towards +v",
         "physics": {
             "material": format!("{:?}", physics.material).to_lowercase(),
@@ -577,9 +574,10 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     if let Some(why) = args.physics().problem() {
         bail!("part physics: {why}");
     }
-    let reading = Reading {
+    let reading = MaskReading {
         colour: args.part.into(),
         fill_holes: args.fill_holes,
+        threshold: args.threshold,
     };
     // Every image is read before the pipeline starts: one that cannot be
     // planned is said at once, and the rest are planned all the same.
@@ -795,7 +793,10 @@ fn print_table(p: &Prepared, rows: &[Row]) {
         "{accepted} of {} candidates accepted (the part: the image's {} pixels{})",
         rows.len(),
         p.part_pixels.as_str(),
-        match p.holes_filled {
+        match p.threshold {
+            Some(level) => format!(", split at grey level {level}"),
+            None => String::new(),
+        } + &match p.holes_filled {
             0 => String::new(),
             n => format!("; {n} hole(s) filled: planned as a solid plate"),
         }

@@ -390,7 +390,21 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
         .save(&grey)
         .unwrap();
     let err = refused(&grey, &[]);
-    assert!(err.contains("not a binary mask"), "{err}");
+    assert!(
+        err.contains("not a binary mask") && err.contains("--threshold otsu"),
+        "{err}"
+    );
+    // clap's own words for a bad value: the reason on its first line.
+    let out = Command::new(GRASPLINE)
+        .args(["plan", "x.png", "--threshold", "255"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.lines().next().unwrap().contains("grey level 0-254"),
+        "{err}"
+    );
     // A part with a hole, naming the way to plan it anyway.
     let ring = dir.join("ring.png");
     image::GrayImage::from_fn(40, 40, |x, y| {
@@ -432,6 +446,8 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
             "3",
             "--grip-force-n",
             "3.2",
+            "--threshold",
+            "128",
         ])
         .arg("--json")
         .arg(&grippy)
@@ -448,6 +464,7 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
         serde_json::from_str(&std::fs::read_to_string(&grippy).unwrap()).unwrap();
     let near = |v: &serde_json::Value, x: f64| (v.as_f64().unwrap() - x).abs() < 1e-6;
     assert!(near(&plan["physics"]["mu_tip"], 0.9), "{}", plan["physics"]);
+    assert_eq!(plan["threshold"], 128);
     assert!(
         near(&plan["physics"]["mu_table"], 0.5),
         "{}",

@@ -245,51 +245,80 @@ impl PartPixels {
     }
 }
 
+/// How to read a mask image.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MaskReading {
+    /// Which pixels are the part.
+    pub colour: PartColour,
+    /// Read a part with holes as its outline, the holes filled (else such
+    /// a part is refused).
+    pub fill_holes: bool,
+    /// Split a grey or colour image into black and white at this level
+    /// first (else an image that is not black and white is refused).
+    pub threshold: Option<Threshold>,
+}
+
+/// Where a grey or colour image splits into black and white.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Threshold {
+    /// Pixels brighter than this grey level (0-254) are white.
+    Level(u8),
+    /// The level that best separates the image's two brightest groups
+    /// of pixels (Otsu's), chosen from its histogram.
+    Otsu,
+}
+
+impl std::str::FromStr for Threshold {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s.eq_ignore_ascii_case("otsu") {
+            return Ok(Self::Otsu);
+        }
+        match s.parse::<u8>() {
+            Ok(level) if level < 255 => Ok(Self::Level(level)),
+            _ => Err(format!(
+                "{s:?}: give a grey level 0-254 (pixels brighter are white) or \"otsu\""
+            )),
+        }
+    }
+}
+
+/// A part read from a mask image.
+#[derive(Debug, Clone)]
+pub struct ReadPart {
+    /// The part.
+    pub part: Part,
+    /// Which pixels were read as the part.
+    pub pixels: PartPixels,
+    /// Holes filled ([`MaskReading::fill_holes`]).
+    pub holes_filled: usize,
+    /// The image's width and height, px.
+    pub size_px: (u32, u32),
+    /// The grey level the image was split at ([`MaskReading::threshold`]).
+    pub threshold: Option<u8>,
+}
+
 /// Loads a part from a top-view mask (PNG, TIFF, BMP or PNM) of any size at `mm_per_px`
-/// millimetres per pixel: black and white (within 16 grey levels), the
+/// millimetres per pixel: black and white (within 16 grey levels, or
+/// split at `reading.threshold`), the
 /// part white on black (it may touch the image's edge: a tight crop), or
 /// black on white where white runs all round the border, or the opaque
-/// pixels of an image with a transparent background; `colour` says which
-/// where the image does not. Specks (pieces and holes under 1 % of the
-/// part's area) are ignored with a warning. Gives the part and which
-/// pixels were read as it.
+/// pixels of an image with a transparent background; `reading.colour`
+/// says which where the image does not. Specks (pieces and holes under
+/// 1 % of the part's area) are ignored with a warning.
 ///
 /// A traced contour runs through the centres of the boundary pixels, half
 /// a pixel inside the true edge (1 mm a side at 2 mm/px: too much for a
 /// gripper opening). The mask is therefore traced at `k` times its size
 /// (k = 4 while that stays under 16 M pixels), which leaves 1/(2k) px,
 /// and the outline is simplified to within half an original pixel.
-pub fn part_from_image(
+pub fn read_part(
     path: &Path,
     mm_per_px: Real,
     material: Material,
-    colour: PartColour,
-) -> Result<(Part, PartPixels), LoadError> {
-    let (part, pixels, _) = read_mask(path, mm_per_px, material, colour, false)?;
-    Ok((part, pixels))
-}
-
-/// [`part_from_image`] for a part with holes: it is read as its outline,
-/// the holes filled, and the count of holes filled comes back. The plate
-/// planned is then heavier than the part and its holes are material: no
-/// tip is put into one (the plans are plates without holes, as every
-/// model here was trained on).
-pub fn part_from_image_filling_holes(
-    path: &Path,
-    mm_per_px: Real,
-    material: Material,
-    colour: PartColour,
-) -> Result<(Part, PartPixels, usize), LoadError> {
-    read_mask(path, mm_per_px, material, colour, true)
-}
-
-fn read_mask(
-    path: &Path,
-    mm_per_px: Real,
-    material: Material,
-    colour: PartColour,
-    fill_holes: bool,
-) -> Result<(Part, PartPixels, usize), LoadError> {
+    reading: MaskReading,
+) -> Result<ReadPart, LoadError> {
     let name = path.display().to_string();
     if !(mm_per_px.is_finite() && mm_per_px > 0.0) {
         return Err(LoadError::BadScale {
@@ -318,22 +347,63 @@ fn read_mask(
     // white.
     let rgba = image.to_rgba8();
     let alpha = image.color().has_alpha() && rgba.pixels().any(|p| p.0[3] < 255);
-    let grey = if alpha {
+    let mut grey = if alpha {
         image::GrayImage::from_fn(rgba.width(), rgba.height(), |x, y| {
             image::Luma([rgba.get_pixel(x, y).0[3]])
         })
     } else {
         label_image_as_mask(&name, &image).unwrap_or_else(|| image.to_luma8())
     };
-    let (part, black, holes) =
-        part_from_grey(name, &grey, mm_per_px, material, colour, fill_holes)?;
+    let threshold = reading.threshold.map(|t| {
+        let level = match t {
+            Threshold::Level(level) => level,
+            Threshold::Otsu => imageproc::contrast::otsu_level(&grey),
+        };
+        imageproc::contrast::threshold_mut(
+            &mut grey,
+            level,
+            imageproc::contrast::ThresholdType::Binary,
+        );
+        tracing::info!("{name}: split into black and white at grey level {level}");
+        level
+    });
+    let (part, black, holes_filled) = part_from_grey(
+        name,
+        &grey,
+        mm_per_px,
+        material,
+        reading.colour,
+        reading.fill_holes,
+    )?;
     let pixels = match (alpha, black) {
         (false, false) => PartPixels::White,
         (false, true) => PartPixels::Black,
         (true, false) => PartPixels::Opaque,
         (true, true) => PartPixels::Transparent,
     };
-    Ok((part, pixels, holes))
+    Ok(ReadPart {
+        part,
+        pixels,
+        holes_filled,
+        size_px: grey.dimensions(),
+        threshold,
+    })
+}
+
+/// [`read_part`] of a black and white mask without holes: the part and
+/// which pixels were read as it.
+pub fn part_from_image(
+    path: &Path,
+    mm_per_px: Real,
+    material: Material,
+    colour: PartColour,
+) -> Result<(Part, PartPixels), LoadError> {
+    let reading = MaskReading {
+        colour,
+        ..MaskReading::default()
+    };
+    let read = read_part(path, mm_per_px, material, reading)?;
+    Ok((read.part, read.pixels))
 }
 
 /// A segmentation tool's label image: 0 and one small value (1, say),

@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use graspline_proto::Material;
 use graspline_sim::Part;
 use graspline_sim::load::{
-    LoadError, PartColour, PartPixels, part_from_image, part_from_image_filling_holes,
-    part_from_json,
+    LoadError, MaskReading, PartColour, PartPixels, Threshold, part_from_image, part_from_json,
+    read_part,
 };
 use image::{GrayImage, Luma};
 use tempfile::TempDir;
@@ -421,9 +421,13 @@ fn bad_masks_are_refused_with_what_is_wrong() {
     assert!(err.to_string().contains("has a hole"), "{err}");
     // Asked to, the loader fills it: the 6 cm square's outline, solid
     // (traced an eighth of a pixel inside the edge, as every outline).
-    let (filled, pixels, holes) =
-        part_from_image_filling_holes(&ring, 2.0, Material::Steel, PartColour::Auto).unwrap();
-    assert_eq!((pixels, holes), (PartPixels::White, 1));
+    let filling = MaskReading {
+        fill_holes: true,
+        ..MaskReading::default()
+    };
+    let read = read_part(&ring, 2.0, Material::Steel, filling).unwrap();
+    assert_eq!((read.pixels, read.holes_filled), (PartPixels::White, 1));
+    let filled = read.part;
     assert_area_within(filled.polygon.area(), 0.06 * 0.06, 0.02);
     let solid = png(40, 40, |x, y| (5..35).contains(&x) && (5..35).contains(&y));
     let (square, _) = part_from_image(&solid, 2.0, Material::Steel, PartColour::Auto).unwrap();
@@ -501,4 +505,45 @@ fn polygon_files_load_and_bad_ones_say_why() {
     std::fs::write(&typo, r#"{"points": [[0, 0], [40, 0], [40, 20]]}"#).unwrap();
     let err = part_from_json(&typo, Material::Aluminium).unwrap_err();
     assert!(err.to_string().contains("points"), "{err}");
+}
+
+/// A grey picture (a light part on a mid-grey table, with noise) is
+/// refused as it is, and read once a threshold splits it: at a level
+/// given, or at Otsu's, which lands between the two greys.
+#[test]
+fn a_grey_picture_is_read_once_a_threshold_splits_it() {
+    let path = temp_path("photo.png");
+    let inside = |x: u32, y: u32| (20..60).contains(&x) && (15..45).contains(&y);
+    GrayImage::from_fn(80, 60, |x, y| {
+        let noise = ((x * 7 + y * 13) % 11) as u8;
+        Luma([if inside(x, y) {
+            190 + noise
+        } else {
+            70 + noise
+        }])
+    })
+    .save(&path)
+    .unwrap();
+    let err = part_from_image(&path, 1.0, Material::Steel, PartColour::Auto).unwrap_err();
+    assert!(matches!(err, LoadError::NotBinary { .. }), "{err}");
+    let solid = png(80, 60, inside);
+    let (truth, _) = part_from_image(&solid, 1.0, Material::Steel, PartColour::Auto).unwrap();
+    for (threshold, level) in [(Threshold::Level(128), 128), (Threshold::Otsu, 0)] {
+        let reading = MaskReading {
+            threshold: Some(threshold),
+            ..MaskReading::default()
+        };
+        let read = read_part(&path, 1.0, Material::Steel, reading).unwrap();
+        assert_eq!(read.part.polygon, truth.polygon, "{threshold:?}");
+        assert_eq!(read.size_px, (80, 60));
+        let used = read.threshold.unwrap();
+        match threshold {
+            Threshold::Level(_) => assert_eq!(used, level),
+            Threshold::Otsu => assert!((80..190).contains(&used), "Otsu's level {used}"),
+        }
+    }
+    assert_eq!("otsu".parse(), Ok(Threshold::Otsu));
+    assert_eq!("100".parse(), Ok(Threshold::Level(100)));
+    assert!("255".parse::<Threshold>().is_err());
+    assert!("half".parse::<Threshold>().is_err());
 }
