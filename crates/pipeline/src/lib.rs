@@ -20,6 +20,7 @@ mod stop;
 
 pub use error::PipelineError;
 pub use ledger::{Ledger, LedgerConfig};
+pub use pump::Helpers;
 pub use source::{ObjectFeed, SourceOptions, SourceReport, run_source};
 pub use stage::{Decider, MemberSpec, StageOptions, StageReport, run_stage};
 pub use stop::{SUPERVISED_ENV, StopFlag};

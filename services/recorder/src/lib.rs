@@ -47,6 +47,12 @@ pub enum RecordError {
         /// Why.
         error: std::io::Error,
     },
+    /// A subscriber or the heartbeat of the recorder failed mid-run: the
+    /// file is finished, and the recorder exits for its supervisor to
+    /// start one that resumes (a recorder deaf to a topic, or silent to a
+    /// source that awaits it, must not run on looking healthy).
+    #[error(transparent)]
+    Helper(#[from] graspline_pipeline::PipelineError),
     /// The MCAP writer failed.
     #[error("{path}: MCAP: {error}")]
     Mcap {
@@ -275,12 +281,12 @@ pub fn record(
     // after the stall limit fail) the stages' publishing.
     let (tx, rx) = mpsc::channel::<(usize, u64, Vec<u8>)>();
     let quit = Arc::new(AtomicBool::new(false));
-    let mut pumps = Vec::new();
+    let mut helpers = graspline_pipeline::Helpers::default();
     for (i, (suffix, _)) in topics::ALL.iter().enumerate() {
         let mut sub = bus.raw_subscriber(&format!("{}/{suffix}", bus.config().root))?;
         let (tx, quit) = (tx.clone(), Arc::clone(&quit));
         let members = *suffix == topics::MEMBERS.suffix();
-        pumps.push(std::thread::spawn(move || -> Result<(), BusError> {
+        let pump = std::thread::spawn(move || -> Result<(), BusError> {
             while !quit.load(Ordering::Relaxed) {
                 let deadline = Some(Instant::now() + Duration::from_millis(50));
                 let Some(bytes) = sub.recv_with(deadline, <[u8]>::to_vec)? else {
@@ -297,16 +303,17 @@ pub fn record(
                 }
             }
             Ok(())
-        }));
+        });
+        helpers.add("subscriber", pump);
     }
     drop(tx);
     // Subscribed to every topic: from now on nothing published is missed,
     // and a source awaiting the recorder may start (`LedgerConfig::
     // await_recorder`).
-    let beats = {
+    {
         let beats = bus.publisher(topics::MEMBERS)?;
         let quit = Arc::clone(&quit);
-        std::thread::spawn(move || -> Result<(), BusError> {
+        let beat = std::thread::spawn(move || -> Result<(), BusError> {
             while !quit.load(Ordering::Relaxed) {
                 beats.publish(&MemberBeat {
                     stage: Stage::Recorder,
@@ -321,8 +328,9 @@ pub fn record(
                 std::thread::sleep(BEAT_EVERY);
             }
             Ok(())
-        })
-    };
+        });
+        helpers.add("heartbeat", beat);
+    }
     // Kept for the whole recording: an iceoryx2 sample whose publisher is
     // gone before the subscriber reads it is lost.
     let _ask = if resume {
@@ -344,7 +352,12 @@ pub fn record(
     // When the stop was seen, on the clock the pumps stamp messages with.
     let mut stopped_at_ns: Option<u64> = None;
     let mut last_heard_ns = 0;
+    let mut failed = None;
     loop {
+        if let Err(e) = helpers.check() {
+            failed = Some(e);
+            break;
+        }
         if stopped_at_ns.is_none() && stop.is_set() {
             tracing::info!(
                 messages = report.messages,
@@ -453,7 +466,10 @@ pub fn record(
                     break;
                 }
             }
-            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            Err(mpsc::RecvTimeoutError::Disconnected) => {
+                failed = helpers.check().err();
+                break;
+            }
         }
     }
     // The file is finished before the pumps are waited for: nothing they
@@ -467,12 +483,12 @@ pub fn record(
     writer.finish().map_err(mc)?;
     tracing::info!("file finished");
     quit.store(true, Ordering::Relaxed);
-    for p in pumps {
-        let _ = p.join();
+    if let Some(e) = failed {
+        return Err(e.into());
     }
-    if let Ok(Err(e)) = beats.join() {
+    if let Err(e) = helpers.join() {
         // The recording is whole; only a source awaiting it would notice.
-        tracing::warn!("the recorder's heartbeat stopped: {e}");
+        tracing::warn!("after the recording: {e}");
     }
     Ok(report)
 }
