@@ -111,7 +111,9 @@ impl Default for StageSection {
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RecorderSection {
-    /// The MCAP file (a restarted recorder writes `<stem>-1.mcap`, ...).
+    /// The MCAP file (a restarted recorder writes `<stem>-1.mcap`, ...;
+    /// a new run first moves an earlier run's files aside as
+    /// `<stem>.<began UTC>.mcap`, ...).
     pub out: PathBuf,
     /// The host that runs it.
     #[serde(default = "local")]

@@ -141,12 +141,7 @@ pub fn fresh_path(path: &Path) -> PathBuf {
     if !path.exists() {
         return path.to_owned();
     }
-    let stem = path
-        .file_stem()
-        .map_or("run".into(), |s| s.to_string_lossy().into_owned());
-    let ext = path
-        .extension()
-        .map_or("mcap".into(), |s| s.to_string_lossy().into_owned());
+    let (stem, ext) = report::stem_and_extension(path);
     (1..)
         .map(|i| path.with_file_name(format!("{stem}-{i}.{ext}")))
         .find(|p| !p.exists())
@@ -160,8 +155,54 @@ struct Pending {
     outcomes: HashMap<CandidateId, Option<Stage>>,
 }
 
+/// Moves an earlier run's files out of `path`'s way, so that a new run
+/// never overwrites them: `run.mcap`, `run-1.mcap`, ... become
+/// `run.<T>.mcap`, `run.<T>-1.mcap`, ..., `T` the UTC time the earlier run
+/// began (its first file's birth time, or where the file system keeps
+/// none its last write), `2026-12-24T06-00-12Z`. `graspline report` reads
+/// the kept run under its new name, segments and all. Gives its new name.
+pub fn keep_earlier_run(path: &Path) -> Result<Option<PathBuf>, RecordError> {
+    let files = report::segments(path);
+    let Some(first) = files.first() else {
+        return Ok(None);
+    };
+    let io = |p: &Path| {
+        let path = p.display().to_string();
+        move |error| RecordError::Io { path, error }
+    };
+    let meta = std::fs::metadata(first).map_err(io(first))?;
+    let began = meta
+        .created()
+        .or_else(|_| meta.modified())
+        .map_err(io(first))?;
+    let stamp = humantime::format_rfc3339_seconds(began)
+        .to_string()
+        .replace(':', "-");
+    let (stem, ext) = report::stem_and_extension(path);
+    // Two runs begun within one second: the second kept gets a number.
+    let kept_stem = std::iter::once(format!("{stem}.{stamp}"))
+        .chain((1..).map(|i| format!("{stem}.{stamp}.{i}")))
+        .find(|s| !path.with_file_name(format!("{s}.{ext}")).exists())
+        .expect("some name is free");
+    for (i, file) in files.iter().enumerate() {
+        let name = match i {
+            0 => format!("{kept_stem}.{ext}"),
+            i => format!("{kept_stem}-{i}.{ext}"),
+        };
+        std::fs::rename(file, file.with_file_name(name)).map_err(io(file))?;
+    }
+    let kept = path.with_file_name(format!("{kept_stem}.{ext}"));
+    tracing::info!(
+        "kept the earlier run's recording ({} file(s)) as {}",
+        files.len(),
+        kept.display()
+    );
+    Ok(Some(kept))
+}
+
 /// Records every topic of `bus` into `path` until `stop` is set. A new
-/// run (`resume` false) replaces `path` and its `-N` siblings; a restarted
+/// run (`resume` false) first moves an earlier run's files at `path` aside
+/// ([`keep_earlier_run`]); a restarted
 /// recorder (`resume`) writes the next free sibling and asks the source to
 /// resend every terminal record after the last one the earlier files hold.
 /// Once subscribed to every topic it beats as `member` of
@@ -196,12 +237,7 @@ pub fn record(
         }
         last
     } else {
-        for old in report::segments(path) {
-            std::fs::remove_file(&old).map_err(|error| RecordError::Io {
-                path: old.display().to_string(),
-                error,
-            })?;
-        }
+        keep_earlier_run(path)?;
         None
     };
     let path = fresh_path(path);

@@ -196,16 +196,23 @@ fn id_of(v: &serde_json::Value) -> Option<CandidateId> {
 /// A recording's files: `run.mcap`, then the `run-1.mcap`, `run-2.mcap`,
 /// ... a restarted recorder wrote beside it, those that exist.
 pub fn segments(path: &Path) -> Vec<std::path::PathBuf> {
+    let (stem, ext) = stem_and_extension(path);
+    std::iter::once(path.to_owned())
+        .chain((1..).map(|i| path.with_file_name(format!("{stem}-{i}.{ext}"))))
+        .take_while(|p| p.exists())
+        .collect()
+}
+
+/// A recording path's file stem and extension (`run`, `mcap` where it
+/// has none).
+pub(crate) fn stem_and_extension(path: &Path) -> (String, String) {
     let stem = path
         .file_stem()
         .map_or("run".into(), |s| s.to_string_lossy().into_owned());
     let ext = path
         .extension()
         .map_or("mcap".into(), |s| s.to_string_lossy().into_owned());
-    std::iter::once(path.to_owned())
-        .chain((1..).map(|i| path.with_file_name(format!("{stem}-{i}.{ext}"))))
-        .take_while(|p| p.exists())
-        .collect()
+    (stem, ext)
 }
 
 /// Calls `each` with every terminal record one file holds and the time

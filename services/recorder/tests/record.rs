@@ -238,4 +238,43 @@ fn a_restarted_recorder_asks_for_what_follows_its_files_and_writes_none_they_hol
     let r = report::read(&scratch.recording()).unwrap().report;
     assert_eq!(r.files.len(), 2, "{r:?}");
     assert_eq!((r.terminal, r.terminal_unique), (2, 2), "{r:?}");
+
+    // A new run (the line started again next morning) keeps this one's
+    // two files under the time it began, and reports on them as before.
+    let third = StopFlag::new();
+    let recorder = start(&scratch.config, &scratch.recording(), &third);
+    third.stop();
+    join(recorder);
+    let mut names: Vec<String> = std::fs::read_dir(&scratch.dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names.len(), 3, "{names:?}");
+    assert!(names.contains(&"run.mcap".to_owned()), "{names:?}");
+    let first = names
+        .iter()
+        .find(|n| n.starts_with("run.20") && !n.ends_with("-1.mcap"))
+        .unwrap();
+    let kept = scratch.dir.join(first);
+    let stamp = first
+        .strip_prefix("run.")
+        .and_then(|n| n.strip_suffix(".mcap"))
+        .unwrap();
+    assert!(names.contains(&format!("run.{stamp}-1.mcap")), "{names:?}");
+    assert!(
+        humantime::parse_rfc3339(&format!(
+            "{}:{}:{}",
+            &stamp[..13],
+            &stamp[14..16],
+            &stamp[17..]
+        ))
+        .is_ok(),
+        "{stamp}"
+    );
+    let r = report::read(&kept).unwrap().report;
+    assert_eq!(r.files.len(), 2, "{r:?}");
+    assert_eq!((r.terminal, r.terminal_unique), (2, 2), "{r:?}");
+    let fresh = report::read(&scratch.recording()).unwrap().report;
+    assert_eq!((fresh.files.len(), fresh.terminal), (1, 0), "{fresh:?}");
 }
