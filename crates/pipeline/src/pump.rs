@@ -48,41 +48,84 @@ where
     })
 }
 
-/// A loop's helper threads: its pumps and (in a stage) its heartbeat.
-/// While the loop runs, its receiver lives and `stop` is unset, so one
-/// that has ended is one that failed: the loop must end with that error,
-/// not run on deaf to a topic or silent to the source.
-#[derive(Default)]
-pub struct Helpers(Vec<(&'static str, JoinHandle<Result<(), BusError>>)>);
+/// A loop's helper threads: its pumps and (in a stage) its heartbeat,
+/// all stopped by one `quit` flag. While the loop runs, its receiver
+/// lives and `quit` is unset, so one that has ended is one that failed:
+/// the loop must end with that error, not run on deaf to a topic or
+/// silent to the source. Dropped (an early return too), it stops and
+/// waits for them, so that no thread goes on holding a subscriber.
+pub struct Helpers {
+    quit: Arc<AtomicBool>,
+    threads: Vec<(&'static str, JoinHandle<Result<(), BusError>>)>,
+}
 
 impl Helpers {
+    /// Helpers that stop when `quit` is set.
+    pub fn new(quit: Arc<AtomicBool>) -> Self {
+        Self {
+            quit,
+            threads: Vec::new(),
+        }
+    }
+
+    /// Starts a [`pump`] of `subscriber` into `tx`, stopped with the rest.
+    pub fn pump<M, E>(
+        &mut self,
+        subscriber: Subscriber<M>,
+        tx: &Sender<E>,
+        wrap: impl Fn(M) -> Option<E> + std::marker::Send + 'static,
+        rejected: &Arc<AtomicU64>,
+    ) where
+        M: Message + std::marker::Send + 'static,
+        E: std::marker::Send + 'static,
+    {
+        let thread = pump(
+            subscriber,
+            tx.clone(),
+            wrap,
+            Arc::clone(&self.quit),
+            Arc::clone(rejected),
+        );
+        self.add("subscriber", thread);
+    }
+
     /// Adds a started helper; `what` names it where it panics.
     pub fn add(&mut self, what: &'static str, thread: JoinHandle<Result<(), BusError>>) {
-        self.0.push((what, thread));
+        self.threads.push((what, thread));
     }
 
     /// The error of a helper that has ended, if one has.
     pub fn check(&mut self) -> Result<(), PipelineError> {
-        match self.0.iter().position(|(_, t)| t.is_finished()) {
+        match self.threads.iter().position(|(_, t)| t.is_finished()) {
             Some(i) => {
-                let (what, thread) = self.0.swap_remove(i);
+                let (what, thread) = self.threads.swap_remove(i);
                 Err(PipelineError::from_join(what, thread.join()))
             }
             None => Ok(()),
         }
     }
 
-    /// Waits for the helpers to end (after `stop` is set): the first error
-    /// one of them met.
-    pub fn join(self) -> Result<(), PipelineError> {
+    /// Stops the helpers and waits for them: the first error one of them
+    /// met.
+    pub fn join(mut self) -> Result<(), PipelineError> {
+        self.quit.store(true, Ordering::Relaxed);
         let mut first = Ok(());
-        for (what, thread) in self.0 {
+        for (what, thread) in self.threads.drain(..) {
             match thread.join() {
                 Ok(Ok(())) => {}
                 joined => first = first.and(Err(PipelineError::from_join(what, joined))),
             }
         }
         first
+    }
+}
+
+impl Drop for Helpers {
+    fn drop(&mut self) {
+        self.quit.store(true, Ordering::Relaxed);
+        for (_, thread) in self.threads.drain(..) {
+            let _ = thread.join();
+        }
     }
 }
 
@@ -95,7 +138,7 @@ mod tests {
     #[test]
     fn a_helper_still_running_is_no_error_and_one_that_failed_gives_its_own() {
         let (release_tx, release_rx) = mpsc::channel::<()>();
-        let mut helpers = Helpers::default();
+        let mut helpers = Helpers::new(Arc::default());
         helpers.add(
             "subscriber",
             std::thread::spawn(move || {
@@ -120,7 +163,7 @@ mod tests {
 
     #[test]
     fn a_helper_that_panicked_is_named_with_its_message() {
-        let mut helpers = Helpers::default();
+        let mut helpers = Helpers::new(Arc::default());
         helpers.add(
             "heartbeat",
             std::thread::spawn(|| panic!("beat publisher gone")),
@@ -130,5 +173,33 @@ mod tests {
             e.to_string(),
             "the heartbeat thread stopped: beat publisher gone"
         );
+    }
+}
+
+#[cfg(test)]
+mod drop_tests {
+    use super::*;
+
+    /// An early return drops the helpers: they are told to quit and
+    /// waited for, not left running with their subscribers.
+    #[test]
+    fn dropped_helpers_are_stopped_and_waited_for() {
+        let quit = Arc::new(AtomicBool::new(false));
+        let ended = Arc::new(AtomicBool::new(false));
+        {
+            let mut helpers = Helpers::new(Arc::clone(&quit));
+            let (quit, ended) = (Arc::clone(&quit), Arc::clone(&ended));
+            helpers.add(
+                "subscriber",
+                std::thread::spawn(move || {
+                    while !quit.load(Ordering::Relaxed) {
+                        std::thread::yield_now();
+                    }
+                    ended.store(true, Ordering::Relaxed);
+                    Ok(())
+                }),
+            );
+        }
+        assert!(quit.load(Ordering::Relaxed) && ended.load(Ordering::Relaxed));
     }
 }

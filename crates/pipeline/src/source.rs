@@ -14,7 +14,7 @@ use graspline_proto::{Candidate, MemberBeat, ObjectImage, Outcome, Stage, topics
 use crate::error::PipelineError;
 use crate::journal::{self, Entry, Journal};
 use crate::ledger::{Heard, Ledger, LedgerConfig, Send};
-use crate::pump::{Helpers, pump};
+use crate::pump::Helpers;
 use crate::recent::RecentRecords;
 use crate::stop::StopFlag;
 
@@ -120,73 +120,8 @@ pub fn run_source(
     stop: &StopFlag,
     options: &SourceOptions,
 ) -> Result<SourceReport, PipelineError> {
-    let objects = bus.publisher(topics::OBJECTS)?;
-    let lowering = bus.publisher(topics::LOWERING_IN)?;
-    let terminals = bus.publisher(topics::TERMINAL)?;
-    let done_objects = bus.publisher(topics::OBJECTS_DONE)?;
-    let ledger_pub = bus.publisher(topics::LEDGER)?;
-    let (tx, rx) = mpsc::channel();
-    let quit = Arc::new(AtomicBool::new(false));
-    let rejected = Arc::new(AtomicU64::new(0));
-    let q = || Arc::clone(&quit);
-    let r = || Arc::clone(&rejected);
-    let pumps = [
-        pump(
-            bus.subscriber(topics::MEMBERS)?,
-            tx.clone(),
-            |b| Some(Event::Member(b)),
-            q(),
-            r(),
-        ),
-        pump(
-            bus.subscriber(topics::REQUESTS)?,
-            tx.clone(),
-            |o| Some(Event::Request(Box::new(o))),
-            q(),
-            r(),
-        ),
-        pump(
-            bus.subscriber(topics::CLOSING_IN)?,
-            tx.clone(),
-            |c: Candidate| Some(Event::Progress(c.id, Stage::Closing, c.attempt)),
-            q(),
-            r(),
-        ),
-        pump(
-            bus.subscriber(topics::LIFTING_IN)?,
-            tx.clone(),
-            |c: Candidate| Some(Event::Progress(c.id, Stage::Lifting, c.attempt)),
-            q(),
-            r(),
-        ),
-        pump(
-            bus.subscriber(topics::ACCEPTED)?,
-            tx.clone(),
-            |a| Some(Event::Terminal(Box::new(Outcome::Accepted(a)))),
-            q(),
-            r(),
-        ),
-        pump(
-            bus.subscriber(topics::DROPPED)?,
-            tx.clone(),
-            |d| Some(Event::Terminal(Box::new(Outcome::Dropped(d)))),
-            q(),
-            r(),
-        ),
-        pump(
-            bus.subscriber(topics::RESEND)?,
-            tx.clone(),
-            |r: graspline_proto::ResendTerminals| Some(Event::Resend(r.after_seq)),
-            q(),
-            r(),
-        ),
-    ];
-    let mut helpers = Helpers::default();
-    for p in pumps {
-        helpers.add("subscriber", p);
-    }
-    drop(tx);
-
+    // The journal first: one that cannot be used fails before the bus
+    // is touched.
     let mut ledger = Ledger::new(options.ledger.clone());
     // This source's records of the last minutes, for a restarted recorder
     // to fill its gap from.
@@ -216,6 +151,60 @@ pub fn run_source(
         }
         None => None,
     };
+    let objects = bus.publisher(topics::OBJECTS)?;
+    let lowering = bus.publisher(topics::LOWERING_IN)?;
+    let terminals = bus.publisher(topics::TERMINAL)?;
+    let done_objects = bus.publisher(topics::OBJECTS_DONE)?;
+    let ledger_pub = bus.publisher(topics::LEDGER)?;
+    let (tx, rx) = mpsc::channel();
+    let quit = Arc::new(AtomicBool::new(false));
+    let rejected = Arc::new(AtomicU64::new(0));
+    // Each pump is held as it starts: an early return stops those begun.
+    let mut helpers = Helpers::new(Arc::clone(&quit));
+    helpers.pump(
+        bus.subscriber(topics::MEMBERS)?,
+        &tx,
+        |b| Some(Event::Member(b)),
+        &rejected,
+    );
+    helpers.pump(
+        bus.subscriber(topics::REQUESTS)?,
+        &tx,
+        |o| Some(Event::Request(Box::new(o))),
+        &rejected,
+    );
+    helpers.pump(
+        bus.subscriber(topics::CLOSING_IN)?,
+        &tx,
+        |c: Candidate| Some(Event::Progress(c.id, Stage::Closing, c.attempt)),
+        &rejected,
+    );
+    helpers.pump(
+        bus.subscriber(topics::LIFTING_IN)?,
+        &tx,
+        |c: Candidate| Some(Event::Progress(c.id, Stage::Lifting, c.attempt)),
+        &rejected,
+    );
+    helpers.pump(
+        bus.subscriber(topics::ACCEPTED)?,
+        &tx,
+        |a| Some(Event::Terminal(Box::new(Outcome::Accepted(a)))),
+        &rejected,
+    );
+    helpers.pump(
+        bus.subscriber(topics::DROPPED)?,
+        &tx,
+        |d| Some(Event::Terminal(Box::new(Outcome::Dropped(d)))),
+        &rejected,
+    );
+    helpers.pump(
+        bus.subscriber(topics::RESEND)?,
+        &tx,
+        |r: graspline_proto::ResendTerminals| Some(Event::Resend(r.after_seq)),
+        &rejected,
+    );
+    drop(tx);
+
     // Entries not journaled since the last that was (said once, not per
     // entry: a full disk would otherwise fill the log with the same line).
     let mut unjournaled = 0u64;
@@ -421,7 +410,6 @@ pub fn run_source(
             }
         }
     };
-    quit.store(true, Ordering::Relaxed);
     let joined = helpers.join();
     report.rejected = rejected.load(Ordering::Relaxed);
     result.and(joined).map(|()| report)
@@ -473,6 +461,8 @@ mod tests {
         };
         std::fs::remove_dir_all(&dir).unwrap();
         Bus::remove_root_leftovers(&config);
+        // Refused before the bus was touched: nothing left in shared memory.
+        assert_eq!(Bus::root_files(&config), Vec::<String>::new());
         let e = result.unwrap_err();
         assert!(matches!(e, PipelineError::Journal(_)), "{e:?}");
         let message = e.to_string();

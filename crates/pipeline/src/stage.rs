@@ -18,7 +18,7 @@ use graspline_proto::{
 };
 
 use crate::error::PipelineError;
-use crate::pump::{Helpers, pump};
+use crate::pump::Helpers;
 use crate::stop::StopFlag;
 
 /// What a stage decides with. Implementations are deterministic per
@@ -294,39 +294,27 @@ pub fn run_stage(
     let stage = spec.stage;
     // Subscribe to everything before the first beat: the source sends
     // nothing to a member it has not heard from, so nothing is missed.
-    let mut helpers = Helpers::default();
-    helpers.add(
-        "subscriber",
-        pump(
-            bus.subscriber(input)?,
-            tx.clone(),
-            move |c: Candidate| {
-                (c.route.member(stage) == Some(member)).then(|| Event::Candidate(Box::new(c)))
-            },
-            Arc::clone(&quit),
-            Arc::clone(&undecodable),
-        ),
+    let mut helpers = Helpers::new(Arc::clone(&quit));
+    helpers.pump(
+        bus.subscriber(input)?,
+        &tx,
+        move |c: Candidate| {
+            (c.route.member(stage) == Some(member)).then(|| Event::Candidate(Box::new(c)))
+        },
+        &undecodable,
     );
-    helpers.add(
-        "subscriber",
-        pump(
-            bus.subscriber(topics::LEDGER)?,
-            tx.clone(),
-            |s| Some(Event::Ledger(s)),
-            Arc::clone(&quit),
-            Arc::clone(&undecodable),
-        ),
+    helpers.pump(
+        bus.subscriber(topics::LEDGER)?,
+        &tx,
+        |s| Some(Event::Ledger(s)),
+        &undecodable,
     );
     if decider.wants_objects() {
-        helpers.add(
-            "subscriber",
-            pump(
-                bus.subscriber(topics::OBJECTS)?,
-                tx.clone(),
-                |o| Some(Event::Object(Box::new(o))),
-                Arc::clone(&quit),
-                Arc::clone(&undecodable),
-            ),
+        helpers.pump(
+            bus.subscriber(topics::OBJECTS)?,
+            &tx,
+            |o| Some(Event::Object(Box::new(o))),
+            &undecodable,
         );
     }
     drop(tx);
@@ -499,7 +487,6 @@ pub fn run_stage(
             break Ok(());
         }
     };
-    quit.store(true, Ordering::Relaxed);
     let joined = helpers.join();
     report.rejected += undecodable.load(Ordering::Relaxed);
     // A helper's error is the loop's when the loop had none.

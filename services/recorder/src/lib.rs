@@ -317,7 +317,7 @@ pub fn record(
     // after the stall limit fail) the stages' publishing.
     let (tx, rx) = mpsc::channel::<(usize, u64, Vec<u8>)>();
     let quit = Arc::new(AtomicBool::new(false));
-    let mut helpers = graspline_pipeline::Helpers::default();
+    let mut helpers = graspline_pipeline::Helpers::new(Arc::clone(&quit));
     for (i, (suffix, _)) in topics::ALL.iter().enumerate() {
         let mut sub = bus.raw_subscriber(&format!("{}/{suffix}", bus.config().root))?;
         let (tx, quit) = (tx.clone(), Arc::clone(&quit));
@@ -518,7 +518,6 @@ pub fn record(
     );
     writer.finish().map_err(mc)?;
     tracing::info!("file finished");
-    quit.store(true, Ordering::Relaxed);
     if let Some(e) = failed {
         return Err(e.into());
     }
