@@ -46,6 +46,7 @@ use graspline_sim::load::{self, LoadError, MaskReading, PartColour, PartPixels, 
 use serde_json::json;
 
 use crate::launchfile::LaunchFile;
+use crate::stages::Role;
 use crate::supervisor::{Supervisor, SupervisorOptions};
 
 /// The scale the pipeline works at (the Lowering model's training scale).
@@ -144,6 +145,21 @@ pub struct PlanArgs {
     /// not black and white is refused.
     #[arg(long, value_name = "LEVEL|otsu")]
     pub threshold: Option<Threshold>,
+    /// Plan with this Lowering implementation (learned, learned-nsga2,
+    /// learned-nsga3, exact, sim) in a local pipeline of its own, whatever
+    /// runs on the bus: to see which step a learned stage gets wrong,
+    /// plan once as it is and once with that stage `sim`, the simulator's
+    /// truth.
+    #[arg(long, value_name = "IMPL")]
+    pub lowering: Option<String>,
+    /// Plan with this Closing implementation (learned, sim) in a local
+    /// pipeline of its own (see --lowering).
+    #[arg(long, value_name = "IMPL")]
+    pub closing: Option<String>,
+    /// Plan with this Lifting implementation (learned, sim) in a local
+    /// pipeline of its own (see --lowering).
+    #[arg(long, value_name = "IMPL")]
+    pub lifting: Option<String>,
     /// Write the JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -541,6 +557,30 @@ pub fn request_id() -> ObjectId {
 }
 
 impl PlanArgs {
+    /// The stage implementations asked for, each checked.
+    fn chosen_stages(&self) -> anyhow::Result<Vec<(Role, String)>> {
+        let asked = [
+            (Role::Lowering, &self.lowering),
+            (Role::Closing, &self.closing),
+            (Role::Lifting, &self.lifting),
+        ];
+        let mut chosen = Vec::new();
+        for (role, implementation) in asked {
+            let Some(implementation) = implementation else {
+                continue;
+            };
+            if !role.implementations().contains(&implementation.as_str()) {
+                bail!(
+                    "--{} {implementation:?}: give one of {}",
+                    role.as_str(),
+                    role.implementations().join(", ")
+                );
+            }
+            chosen.push((role, implementation.clone()));
+        }
+        Ok(chosen)
+    }
+
     /// The physics the part is planned with.
     fn physics(&self) -> PhysicalParams {
         let mut physics = match self.density {
@@ -570,6 +610,19 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     }
     if args.out.is_some() && (args.json.is_some() || args.png.is_some()) {
         bail!("--out names the files itself; give it or --json / --png");
+    }
+    let chosen = args.chosen_stages()?;
+    if !chosen.is_empty() {
+        if remote(&config) {
+            bail!(
+                "--lowering, --closing and --lifting choose the stages of a local pipeline: \
+                 leave out --zenoh-connect, or swap the running pipeline's stage \
+                 (`graspline swap closing sim`)"
+            );
+        }
+        // A root of its own: the chosen stages, never a pipeline that
+        // happens to run on the bus.
+        config.root = graspline_proto::Root::new(&format!("plan-{}", std::process::id()))?;
     }
     if let Some(why) = args.physics().problem() {
         bail!("part physics: {why}");
@@ -602,7 +655,7 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     let bus =
         Bus::open(&config, &format!("plan-{}", std::process::id())).context("joining the bus")?;
     let timeout = Duration::from_secs(args.timeout);
-    let plans = plan_all(&bus, &config, &parts, timeout);
+    let plans = plan_all(&bus, &config, &parts, timeout, &chosen);
     // On an error too: this process's node is the root's last.
     bus.close_now();
     Bus::remove_root_leftovers(&config);
@@ -643,8 +696,9 @@ fn plan_all(
     config: &BusConfig,
     parts: &[(&PathBuf, Prepared)],
     timeout: Duration,
+    chosen: &[(Role, String)],
 ) -> anyhow::Result<Vec<Vec<Row>>> {
-    if pipeline_running(bus, config)? {
+    if chosen.is_empty() && pipeline_running(bus, config)? {
         let mut client = PlanClient::new(bus)?;
         parts
             .iter()
@@ -658,11 +712,22 @@ fn plan_all(
             config.zenoh.connect.join(", ")
         )
     } else {
-        eprintln!(
-            "graspline plan: no pipeline on root {:?}; starting a local one",
-            config.root.as_str()
-        );
-        let mut supervisor = local_pipeline(config)?;
+        if chosen.is_empty() {
+            eprintln!(
+                "graspline plan: no pipeline on root {:?}; starting a local one",
+                config.root.as_str()
+            );
+        } else {
+            let said: Vec<String> = chosen
+                .iter()
+                .map(|(role, implementation)| format!("{} {implementation}", role.as_str()))
+                .collect();
+            eprintln!(
+                "graspline plan: starting a local pipeline with {}",
+                said.join(", ")
+            );
+        }
+        let mut supervisor = local_pipeline(config, chosen)?;
         let stop = StopFlag::from_signals()?;
         let result = PlanClient::new(bus).and_then(|mut client| {
             parts
@@ -729,10 +794,15 @@ fn write_plan(
     Ok(())
 }
 
-/// The built-in local pipeline: learned stages, no recorder, a source
-/// that serves requests only.
-pub fn local_pipeline(config: &BusConfig) -> anyhow::Result<Supervisor> {
+/// The built-in local pipeline: learned stages where `chosen` names no
+/// other, no recorder, a source that serves requests only.
+pub fn local_pipeline(config: &BusConfig, chosen: &[(Role, String)]) -> anyhow::Result<Supervisor> {
     let mut launch = LaunchFile::default();
+    for (role, implementation) in chosen {
+        if let Some(stage) = launch.stages.get_mut(role.as_str()) {
+            stage.implementation = implementation.clone();
+        }
+    }
     launch.bus.root = config.root.as_str().to_owned();
     launch.bus.transport = config.transport;
     // Over zenoh its processes dial this client (and meet each other

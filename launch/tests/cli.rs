@@ -503,6 +503,46 @@ fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
         }
     }
     assert!(read > 0, "{plan}");
+
+    // The simulator's truth in place of the learned Closing and Lifting,
+    // in a pipeline of its own: their evidence is the simulator's.
+    let truth = dir.join("truth.json");
+    let out = Command::new(GRASPLINE)
+        .arg("plan")
+        .arg(&png)
+        .args(part_args)
+        .args(["--closing", "sim", "--lifting", "sim", "--json"])
+        .arg(&truth)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("starting a local pipeline with closing sim, lifting sim"),
+        "{err}"
+    );
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&truth).unwrap()).unwrap();
+    let past_lowering: Vec<&serde_json::Value> = plan["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["stage"] != "lowering")
+        .collect();
+    assert!(!past_lowering.is_empty(), "{plan}");
+    for c in past_lowering {
+        let evidence = c["evidence"].as_object().unwrap();
+        assert!(
+            evidence.contains_key("closing.normal_force_n")
+                && !evidence.contains_key("closing.p_closed"),
+            "{c}"
+        );
+    }
+    let err = refused(&png, &["--closing", "magic"]);
+    assert!(
+        err.contains("--closing \"magic\": give one of learned, sim"),
+        "{err}"
+    );
 }
 
 /// `graspline plan` of a bar over zenoh, with `extra` arguments.
