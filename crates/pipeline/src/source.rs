@@ -4,7 +4,7 @@
 //! of lost work.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -157,10 +157,9 @@ pub fn run_source(
     let done_objects = bus.publisher(topics::OBJECTS_DONE)?;
     let ledger_pub = bus.publisher(topics::LEDGER)?;
     let (tx, rx) = mpsc::channel();
-    let quit = Arc::new(AtomicBool::new(false));
     let rejected = Arc::new(AtomicU64::new(0));
     // Each pump is held as it starts: an early return stops those begun.
-    let mut helpers = Helpers::new(Arc::clone(&quit));
+    let mut helpers = Helpers::new(Arc::default());
     helpers.pump(
         bus.subscriber(topics::MEMBERS)?,
         &tx,
