@@ -2,7 +2,7 @@
 //! stage, the overlays of the recorded objects, and with `--drops` each
 //! drop-out with its evidence (by stage, reason, object and time).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
@@ -11,7 +11,9 @@ use graspline_recorder::report::{DropFilter, Recorded, Report, read, write_overl
 
 #[derive(clap::Args)]
 pub struct ReportArgs {
-    /// The recording.
+    /// The recording (its first file; the segments a restarted recorder
+    /// wrote beside it are read with it), or a folder of recordings: a
+    /// table of its runs, and with a filter each run's drop-outs.
     pub recording: PathBuf,
     /// Print JSON instead of tables.
     #[arg(long)]
@@ -179,6 +181,13 @@ pub fn print_report(r: &Report, json: bool) -> anyhow::Result<()> {
             " (ended without its summary: the recorder was killed, or could not write: its log says which)"
         }
     );
+    if let Some((first, last)) = r.logged_ns {
+        println!(
+            "logged {} to {} (UTC)",
+            utc_seconds(first),
+            utc_seconds(last)
+        );
+    }
     println!(
         "{} objects ({} done), {} candidates, {} terminal records ({} distinct, {} missing), {} replayed",
         r.objects,
@@ -230,34 +239,54 @@ pub fn print_report(r: &Report, json: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
+impl ReportArgs {
+    fn filter(&self) -> DropFilter {
+        DropFilter {
+            stage: self.stage,
+            reason: self.reason,
+            object: self.object.map(ObjectId),
+            since_ns: self.since.map(ns_since_epoch),
+            until_ns: self.until.map(ns_since_epoch),
+        }
+    }
+}
+
+/// The report as JSON, with the drop-outs `filter` picks (at most
+/// `limit` listed, all counted).
+fn report_json(
+    recorded: &Recorded,
+    filter: &DropFilter,
+    limit: usize,
+) -> anyhow::Result<serde_json::Value> {
+    let mut v = serde_json::to_value(&recorded.report)?;
+    let drops: Vec<_> = recorded
+        .drops(filter)
+        .take(limit)
+        .map(|(t, d)| drop_json(t, d))
+        .collect();
+    let matching: Vec<(u64, &DropEvent)> = recorded.drops(filter).collect();
+    v["drops_matching"] = matching.len().into();
+    v["drops_by_reason"] = by_reason(&matching)
+        .into_iter()
+        .map(|((stage, reason), count)| {
+            serde_json::json!({"stage": stage, "reason": reason, "count": count})
+        })
+        .collect::<Vec<_>>()
+        .into();
+    v["drops"] = drops.into();
+    Ok(v)
+}
+
 pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
+    if args.recording.is_dir() {
+        return run_folder(args);
+    }
     let recorded = read(&args.recording)?;
-    let filter = DropFilter {
-        stage: args.stage,
-        reason: args.reason,
-        object: args.object.map(ObjectId),
-        since_ns: args.since.map(ns_since_epoch),
-        until_ns: args.until.map(ns_since_epoch),
-    };
+    let filter = args.filter();
     // A filter asks for the list too.
     let list = args.drops || filter != DropFilter::default();
     if list && args.json {
-        let mut v = serde_json::to_value(&recorded.report)?;
-        let drops: Vec<_> = recorded
-            .drops(&filter)
-            .take(args.limit)
-            .map(|(t, d)| drop_json(t, d))
-            .collect();
-        let matching: Vec<(u64, &DropEvent)> = recorded.drops(&filter).collect();
-        v["drops_matching"] = matching.len().into();
-        v["drops_by_reason"] = by_reason(&matching)
-            .into_iter()
-            .map(|((stage, reason), count)| {
-                serde_json::json!({"stage": stage, "reason": reason, "count": count})
-            })
-            .collect::<Vec<_>>()
-            .into();
-        v["drops"] = drops.into();
+        let v = report_json(&recorded, &filter, args.limit)?;
         println!(
             "{}",
             serde_json::to_string(&v).context("writing the report")?
@@ -280,4 +309,164 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
         println!("\n{n} overlays in {}", dir.display());
     }
     Ok(())
+}
+
+/// The runs a folder holds, oldest first: each run's first file
+/// (`run.mcap`, or `run.<began>.mcap` for one an earlier `up` kept), not
+/// the `-N` segments a restarted recorder wrote after one.
+pub fn runs_in(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    let is_segment = |p: &Path| {
+        let stem = p.file_stem().unwrap_or_default().to_string_lossy();
+        stem.rsplit_once('-').is_some_and(|(base, n)| {
+            n.parse::<u32>().is_ok() && p.with_file_name(format!("{base}.mcap")).is_file()
+        })
+    };
+    files.retain(|p| !is_segment(p));
+    // A run's first file was last written when that run ended (or was
+    // restarted): that order is the runs' order.
+    files.sort_by_key(|p| {
+        (
+            std::fs::metadata(p).and_then(|m| m.modified()).ok(),
+            p.clone(),
+        )
+    });
+    Ok(files)
+}
+
+/// `graspline report DIR`: one line per run, and with a filter each
+/// run's drop-outs.
+fn run_folder(args: &ReportArgs) -> anyhow::Result<()> {
+    let dir = &args.recording;
+    let runs = runs_in(dir)?;
+    anyhow::ensure!(
+        !runs.is_empty(),
+        "{}: no MCAP recordings (*.mcap) in this folder",
+        dir.display()
+    );
+    let filter = args.filter();
+    let list = args.drops || filter != DropFilter::default();
+    let (since, until) = (filter.since_ns, filter.until_ns);
+    let mut rows = Vec::new();
+    let mut listed = Vec::new();
+    for path in &runs {
+        // One run at a time: a folder of days is never in memory at once.
+        let recorded = read(path)?;
+        let r = &recorded.report;
+        // Runs wholly outside --since / --until are left out.
+        if let Some((first, last)) = r.logged_ns
+            && (since.is_some_and(|t| last < t) || until.is_some_and(|t| first >= t))
+        {
+            continue;
+        }
+        if args.json {
+            listed.push(if list {
+                report_json(&recorded, &filter, args.limit)?
+            } else {
+                serde_json::to_value(r)?
+            });
+        } else {
+            rows.push(run_row(r));
+            if list {
+                println!("\n{}", r.file);
+                print_drops(&recorded, &filter, args.limit);
+            }
+        }
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({"folder": dir.display().to_string(), "runs": listed})
+        );
+        return Ok(());
+    }
+    println!(
+        "\n{}: {} of {} run(s){}",
+        dir.display(),
+        rows.len(),
+        runs.len(),
+        if rows.len() < runs.len() {
+            " (the rest lie outside --since / --until)"
+        } else {
+            ""
+        }
+    );
+    println!(
+        "{:<20} {:<20} {:>8} {:>10} {:>8} {:>8} {:>7}  file",
+        "began (UTC)", "ended (UTC)", "objects", "candidates", "accepted", "dropped", "missing"
+    );
+    for row in rows {
+        println!("{row}");
+    }
+    if list {
+        println!(
+            "(each run's drop-outs above; `graspline report FILE` for one run's latency and overlays)"
+        );
+    }
+    Ok(())
+}
+
+/// A log time (ns since the epoch) to the second, UTC.
+fn utc_seconds(ns: u64) -> String {
+    humantime::format_rfc3339_seconds(UNIX_EPOCH + Duration::from_nanos(ns)).to_string()
+}
+
+fn run_row(r: &Report) -> String {
+    let when = |ns: Option<u64>| ns.map_or("-".to_owned(), utc_seconds);
+    let dropped: u64 = r.dropped.iter().map(|d| d.count).sum();
+    format!(
+        "{:<20} {:<20} {:>8} {:>10} {:>8} {:>8} {:>7}  {}{}",
+        when(r.logged_ns.map(|l| l.0)),
+        when(r.logged_ns.map(|l| l.1)),
+        r.objects,
+        r.candidates,
+        r.accepted,
+        dropped,
+        r.missing,
+        r.file,
+        if r.complete { "" } else { " (unfinished)" }
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A folder's runs are the first files, oldest first: a kept run's
+    /// segments and the live run's are not runs of their own.
+    #[test]
+    fn a_folders_runs_are_their_first_files_oldest_first() {
+        let dir = tempfile::tempdir().unwrap();
+        let at = |name: &str, secs: u64| {
+            let f = std::fs::File::create(dir.path().join(name)).unwrap();
+            f.set_modified(UNIX_EPOCH + Duration::from_secs(secs))
+                .unwrap();
+        };
+        at("run.mcap", 300);
+        at("run-1.mcap", 310);
+        at("run.2026-12-24T06-00-12Z.mcap", 100);
+        at("run.2026-12-24T06-00-12Z-1.mcap", 200);
+        at("run.2026-12-23T06-00-00Z.mcap", 50);
+        // A stray `-N` with no first file beside it is a run of its own.
+        at("probe-7.mcap", 400);
+        at("notes.txt", 500);
+        let names: Vec<String> = runs_in(dir.path())
+            .unwrap()
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "run.2026-12-23T06-00-00Z.mcap",
+                "run.2026-12-24T06-00-12Z.mcap",
+                "run.mcap",
+                "probe-7.mcap"
+            ]
+        );
+    }
 }

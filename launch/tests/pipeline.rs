@@ -329,6 +329,24 @@ fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
     assert!(!listed.is_empty() && listed.iter().all(|d| d["object"] == object));
     assert_eq!(report(&["--until", "2000-01-01"])["drops_matching"], 0);
 
+    // Its folder: one run, with the same counts and the time it spans.
+    let out = Command::new(EXE)
+        .args(["report", "--json"])
+        .arg(run.recording().parent().unwrap())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let folder: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let runs = folder["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 1, "{folder}");
+    assert_eq!(runs[0]["terminal"], r.terminal, "{folder}");
+    let (first, last) = r.logged_ns.unwrap();
+    assert!(first < last, "{r:?}");
+
     // The mcap Python package reads every channel, schema and count.
     let script = r#"
 import json, sys, collections

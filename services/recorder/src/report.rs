@@ -82,6 +82,9 @@ pub struct Report {
     pub files: Vec<String>,
     /// Whether it ended cleanly (a killed recorder leaves no summary).
     pub complete: bool,
+    /// When its first and last messages were logged, ns since the Unix
+    /// epoch (none in a recording without messages).
+    pub logged_ns: Option<(u64, u64)>,
     /// Messages per channel.
     pub channels: BTreeMap<String, u64>,
     /// Distinct objects seen.
@@ -262,6 +265,7 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
     let mut terminals: Vec<(u64, Terminal)> = Vec::new();
     let mut stage_events: HashMap<CandidateId, u64> = HashMap::new();
     let mut unreadable = 0;
+    let mut logged_ns: Option<(u64, u64)> = None;
     let suffix = |t: &str| -> Option<&'static str> {
         topics::ALL
             .iter()
@@ -289,6 +293,8 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
                 continue;
             }
         };
+        let t = message.log_time;
+        logged_ns = Some(logged_ns.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
         let topic = &*message.topic;
         match channels.get_mut(topic) {
             Some(n) => *n += 1,
@@ -297,7 +303,6 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
             }
         }
         let Some(s) = suffix(topic) else { continue };
-        let t = message.log_time;
         let Ok(v) = serde_json::from_slice::<serde_json::Value>(&message.data) else {
             unreadable += 1;
             continue;
@@ -399,6 +404,7 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
         file: name,
         files: files.iter().map(|f| f.display().to_string()).collect(),
         complete,
+        logged_ns,
         channels,
         objects: objects.len(),
         objects_done: done.len(),
