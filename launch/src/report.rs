@@ -7,7 +7,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use graspline_proto::{DropEvent, ObjectId, ReasonCode, Stage};
-use graspline_recorder::report::{DropFilter, Recorded, Report, read, write_overlays};
+use graspline_recorder::report::{DropFilter, Recorded, Report, logged_span, read, write_overlays};
 
 #[derive(clap::Args)]
 pub struct ReportArgs {
@@ -353,14 +353,20 @@ fn run_folder(args: &ReportArgs) -> anyhow::Result<()> {
     let (since, until) = (filter.since_ns, filter.until_ns);
     let mut rows = Vec::new();
     let mut listed = Vec::new();
+    let outside = |(first, last): (u64, u64)| {
+        since.is_some_and(|t| last < t) || until.is_some_and(|t| first >= t)
+    };
     for path in &runs {
+        // A finished run's summary says when it ran: one wholly outside
+        // --since / --until is not read at all.
+        if logged_span(path).is_some_and(outside) {
+            continue;
+        }
         // One run at a time: a folder of days is never in memory at once.
         let recorded = read(path)?;
         let r = &recorded.report;
         // Runs wholly outside --since / --until are left out.
-        if let Some((first, last)) = r.logged_ns
-            && (since.is_some_and(|t| last < t) || until.is_some_and(|t| first >= t))
-        {
+        if r.logged_ns.is_some_and(outside) {
             continue;
         }
         if args.json {

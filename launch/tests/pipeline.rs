@@ -346,6 +346,13 @@ fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
     assert_eq!(runs[0]["terminal"], r.terminal, "{folder}");
     let (first, last) = r.logged_ns.unwrap();
     assert!(first < last, "{r:?}");
+    let out = Command::new(EXE)
+        .args(["report", "--json", "--until", "2000-01-01"])
+        .arg(run.recording().parent().unwrap())
+        .output()
+        .unwrap();
+    let none: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(none["runs"], serde_json::json!([]), "{none}");
 
     // The mcap Python package reads every channel, schema and count.
     let script = r#"

@@ -206,6 +206,36 @@ pub fn segments(path: &Path) -> Vec<std::path::PathBuf> {
         .collect()
 }
 
+/// When a recording's first and last messages were logged (ns since the
+/// epoch), from its files' summaries alone: a few KiB read at each file's
+/// end, however long the run. `None` where a file has no summary (its
+/// recorder was killed, or is still writing): only reading it says.
+pub fn logged_span(path: &Path) -> Option<(u64, u64)> {
+    use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader};
+    use std::io::{Read, Seek};
+    let mut span: Option<(u64, u64)> = None;
+    for file in segments(path) {
+        let mut f = std::fs::File::open(&file).ok()?;
+        let mut reader = SummaryReader::new();
+        while let Some(event) = reader.next_event() {
+            match event.ok()? {
+                SummaryReadEvent::ReadRequest(need) => {
+                    let n = f.read(reader.insert(need)).ok()?;
+                    reader.notify_read(n);
+                }
+                SummaryReadEvent::SeekRequest(to) => reader.notify_seeked(f.seek(to).ok()?),
+            }
+        }
+        let stats = reader.finish()?.stats?;
+        if stats.message_count == 0 {
+            continue;
+        }
+        let (a, b) = (stats.message_start_time, stats.message_end_time);
+        span = Some(span.map_or((a, b), |(x, y)| (x.min(a), y.max(b))));
+    }
+    span
+}
+
 /// A recording path's file stem and extension (`run`, `mcap` where it
 /// has none).
 pub(crate) fn stem_and_extension(path: &Path) -> (String, String) {

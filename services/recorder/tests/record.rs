@@ -119,6 +119,11 @@ fn everything_heard_before_the_stop_is_in_a_finished_file() {
     let recorded = report::read(&scratch.recording()).unwrap();
     assert!(recorded.report.complete, "{:?}", recorded.report);
     assert_eq!(recorded.report.channels["/objects"], 3000);
+    // The finished file's summary says when it was logged, as reading it
+    // all does.
+    let span = report::logged_span(&scratch.recording());
+    assert!(span.is_some(), "{:?}", recorded.report);
+    assert_eq!(span, recorded.report.logged_ns);
 }
 
 #[test]
