@@ -353,6 +353,9 @@ fn run_folder(args: &ReportArgs) -> anyhow::Result<()> {
     let (since, until) = (filter.since_ns, filter.until_ns);
     let mut rows = Vec::new();
     let mut listed = Vec::new();
+    // A broken file does not hide the folder's other runs: it is named,
+    // and the exit is non-zero once the rest are reported.
+    let mut unreadable = Vec::new();
     let outside = |(first, last): (u64, u64)| {
         since.is_some_and(|t| last < t) || until.is_some_and(|t| first >= t)
     };
@@ -363,7 +366,13 @@ fn run_folder(args: &ReportArgs) -> anyhow::Result<()> {
             continue;
         }
         // One run at a time: a folder of days is never in memory at once.
-        let recorded = read(path)?;
+        let recorded = match read(path) {
+            Ok(recorded) => recorded,
+            Err(e) => {
+                unreadable.push(e.to_string());
+                continue;
+            }
+        };
         let r = &recorded.report;
         // Runs wholly outside --since / --until are left out.
         if r.logged_ns.is_some_and(outside) {
@@ -386,16 +395,35 @@ fn run_folder(args: &ReportArgs) -> anyhow::Result<()> {
     if args.json {
         println!(
             "{}",
-            serde_json::json!({"folder": dir.display().to_string(), "runs": listed})
+            serde_json::json!({
+                "folder": dir.display().to_string(),
+                "runs": listed,
+                "unreadable": unreadable,
+            })
         );
-        return Ok(());
+    } else {
+        print_runs(dir, &rows, runs.len() - unreadable.len(), list);
     }
+    anyhow::ensure!(
+        unreadable.is_empty(),
+        "{} of {} recordings in {} could not be read: {}",
+        unreadable.len(),
+        runs.len(),
+        dir.display(),
+        unreadable.join("; ")
+    );
+    Ok(())
+}
+
+/// The table of a folder's runs: `read` of them were read (the rest of
+/// those were outside --since / --until).
+fn print_runs(dir: &Path, rows: &[String], read: usize, list: bool) {
     println!(
         "\n{}: {} of {} run(s){}",
         dir.display(),
         rows.len(),
-        runs.len(),
-        if rows.len() < runs.len() {
+        read,
+        if rows.len() < read {
             " (the rest lie outside --since / --until)"
         } else {
             ""
@@ -413,7 +441,6 @@ fn run_folder(args: &ReportArgs) -> anyhow::Result<()> {
             "(each run's drop-outs above; `graspline report FILE` for one run's latency and overlays)"
         );
     }
-    Ok(())
 }
 
 /// A log time (ns since the epoch) to the second, UTC.

@@ -218,6 +218,29 @@ fn bar_png(path: &std::path::Path, w_mm: f32, h_mm: f32, mm_per_px: f32) {
     img.save(path).unwrap();
 }
 
+/// A folder whose recordings cannot be read says which, and exits 2; an
+/// empty one says there is nothing to report.
+#[test]
+fn report_of_a_folder_names_the_recordings_it_cannot_read() {
+    let tmp = scratch("graspline-report-folder-");
+    let dir = tmp.path().to_str().unwrap();
+    fails_naming(&["report", dir], "no MCAP recordings");
+    let broken = tmp.path().join("run.mcap");
+    std::fs::write(&broken, b"not a recording").unwrap();
+    let out = Command::new(GRASPLINE)
+        .args(["report", "--json", dir])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let listed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(listed["runs"], serde_json::json!([]), "{listed}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("1 of 1 recordings") && err.contains(broken.to_str().unwrap()),
+        "{err}"
+    );
+}
+
 #[test]
 fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     let tmp = scratch("graspline-plan-test-");
