@@ -13,6 +13,20 @@ use graspline_proto::{LedgerStatus, MemberBeat, Root, Stage, topics};
 
 const EXE: &str = env!("CARGO_BIN_EXE_graspline");
 
+/// `graspline ARGS`, which must succeed: its stdout as JSON.
+fn json_of(args: &[&str]) -> serde_json::Value {
+    let out = Command::new(EXE)
+        .args(args)
+        .output()
+        .expect("run graspline");
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+}
+
 /// A test's own directory and topic root.
 struct Run {
     root: String,
@@ -276,20 +290,13 @@ fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
     }
 
     // `graspline report --json` says the same.
+    let (overlays, recording) = (run.dir.join("overlays"), run.recording());
     let report = |filters: &[&str]| -> serde_json::Value {
-        let out = Command::new(EXE)
-            .args(["report", "--json", "--limit", "100000", "--overlays"])
-            .arg(run.dir.join("overlays"))
-            .args(filters)
-            .arg(run.recording())
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).unwrap()
+        let mut args = vec!["report", "--json", "--limit", "100000", "--overlays"];
+        args.push(overlays.to_str().unwrap());
+        args.extend(filters);
+        args.push(recording.to_str().unwrap());
+        json_of(&args)
     };
     let json = report(&[]);
     assert_eq!(json["terminal"], r.terminal);
@@ -329,29 +336,21 @@ fn two_hundred_objects_flow_end_to_end_and_the_recording_reads_in_python() {
     assert!(!listed.is_empty() && listed.iter().all(|d| d["object"] == object));
     assert_eq!(report(&["--until", "2000-01-01"])["drops_matching"], 0);
 
-    // Its folder: one run, with the same counts and the time it spans.
-    let out = Command::new(EXE)
-        .args(["report", "--json"])
-        .arg(run.recording().parent().unwrap())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let folder: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let runs = folder["runs"].as_array().unwrap();
-    assert_eq!(runs.len(), 1, "{folder}");
-    assert_eq!(runs[0]["terminal"], r.terminal, "{folder}");
+    // Its folder: one run, with the same counts and the time it spans;
+    // none before it began.
+    let folder = |filters: &[&str]| -> serde_json::Value {
+        let mut args = vec!["report", "--json"];
+        args.extend(filters);
+        args.push(recording.parent().unwrap().to_str().unwrap());
+        json_of(&args)
+    };
+    let all = folder(&[]);
+    let runs = all["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 1, "{all}");
+    assert_eq!(runs[0]["terminal"], r.terminal, "{all}");
     let (first, last) = r.logged_ns.unwrap();
     assert!(first < last, "{r:?}");
-    let out = Command::new(EXE)
-        .args(["report", "--json", "--until", "2000-01-01"])
-        .arg(run.recording().parent().unwrap())
-        .output()
-        .unwrap();
-    let none: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let none = folder(&["--until", "2000-01-01"]);
     assert_eq!(none["runs"], serde_json::json!([]), "{none}");
 
     // The mcap Python package reads every channel, schema and count.
