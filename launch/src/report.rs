@@ -314,7 +314,7 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
 /// The runs a folder holds, oldest first: each run's first file
 /// (`run.mcap`, or `run.<began>.mcap` for one an earlier `up` kept), not
 /// the `-N` segments a restarted recorder wrote after one.
-pub fn runs_in(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+fn runs_in(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("reading {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))

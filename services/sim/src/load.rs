@@ -251,7 +251,9 @@ pub struct MaskReading {
     /// Which pixels are the part.
     pub colour: PartColour,
     /// Read a part with holes as its outline, the holes filled (else such
-    /// a part is refused).
+    /// a part is refused). The plate planned is then heavier than the
+    /// part and its holes are material: no tip is put into one (every
+    /// model here knows plates without holes only).
     pub fill_holes: bool,
     /// Split a grey or colour image into black and white at this level
     /// first (else an image that is not black and white is refused).
@@ -263,8 +265,8 @@ pub struct MaskReading {
 pub enum Threshold {
     /// Pixels brighter than this grey level (0-254) are white.
     Level(u8),
-    /// The level that best separates the image's two brightest groups
-    /// of pixels (Otsu's), chosen from its histogram.
+    /// The level that best splits the image's grey levels into two
+    /// groups (Otsu's: the least spread within each), from its histogram.
     Otsu,
 }
 
