@@ -227,13 +227,23 @@ pub fn record(
             now_ns().saturating_sub(REMEMBER_FOR.as_nanos() as u64),
         );
         let mut last = None;
-        for segment in report::segments(path) {
-            report::each_terminal_in(&segment, |t, logged_ns| {
+        // Newest first: once a segment has given a record and began
+        // before the remember window, the older ones hold neither the
+        // last number nor a record still remembered, and are not read
+        // (a long run's restart must not reread all of it while the line
+        // waits).
+        for segment in report::segments(path).iter().rev() {
+            let mut began = u64::MAX;
+            report::each_terminal_in(segment, |t, logged_ns| {
                 last = last.max(Some(t.seq));
+                began = began.min(logged_ns);
                 if logged_ns >= recent_from {
                     terminal_ids.insert(t.outcome.id(), now);
                 }
             });
+            if last.is_some() && began < recent_from {
+                break;
+            }
         }
         last
     } else {
