@@ -53,6 +53,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     launch.recorder = Some(RecorderSection {
         out: recording.clone(),
         host: "local".into(),
+        rotate_minutes: None,
     });
     let stop = StopFlag::from_signals()?;
     eprintln!(

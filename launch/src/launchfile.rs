@@ -118,6 +118,10 @@ pub struct RecorderSection {
     /// The host that runs it.
     #[serde(default = "local")]
     pub host: String,
+    /// Go on into the next segment after this many minutes (none: one
+    /// file per start); a plant running for days wants 60 or so.
+    #[serde(default)]
+    pub rotate_minutes: Option<f64>,
 }
 
 fn local() -> String {
@@ -184,6 +188,11 @@ impl LaunchFile {
                 bail!("[stages.{required}] is missing: every step needs a stage");
             }
         }
+        if let Some(m) = self.recorder.as_ref().and_then(|r| r.rotate_minutes)
+            && !(m.is_finite() && m > 0.0)
+        {
+            bail!("[recorder] rotate_minutes must be a positive number, got {m}");
+        }
         Ok(())
     }
 
@@ -245,6 +254,10 @@ mod tests {
                 .contains("instances")
         );
         assert!(bad("[stages.lowering]\n[stages.closing]\n").contains("lifting"));
+        assert!(
+            bad("[stages.lowering]\n[stages.closing]\n[stages.lifting]\n[recorder]\nout = \"r.mcap\"\nrotate_minutes = 0\n")
+                .contains("rotate_minutes must be a positive number")
+        );
         assert!(
             bad("[stages.lowering]\n[stages.closing]\nmirrors = 5\n[stages.lifting]\n")
                 .contains("1 to 4")

@@ -6,6 +6,7 @@
 use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::time::Duration;
 
 use anyhow::{Context, bail};
 use graspline_bus::{Bus, BusArgs};
@@ -86,6 +87,14 @@ impl Role {
     }
 }
 
+/// Minutes, a positive number.
+pub fn positive_minutes(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(m) if m.is_finite() && m > 0.0 => Ok(m),
+        _ => Err(format!("{s:?}: give a positive number of minutes")),
+    }
+}
+
 #[derive(clap::Args, Debug, Clone)]
 pub struct StageArgs {
     /// Which process.
@@ -125,6 +134,12 @@ pub struct StageArgs {
     /// the source for the records missed meanwhile).
     #[arg(long)]
     pub resume: bool,
+    /// Recorder: go on into the next segment (`<stem>-N.mcap`) after
+    /// this many minutes, so that a long run is in bounded files (a
+    /// restart rereads only the newest: the last ten minutes' and one
+    /// before them).
+    #[arg(long, value_parser = positive_minutes)]
+    pub rotate_minutes: Option<f64>,
     /// Recorder: the MCAP file to write.
     #[arg(long, default_value = "runs/latest.mcap")]
     pub out: PathBuf,
@@ -409,9 +424,15 @@ pub fn run(args: &StageArgs) -> anyhow::Result<()> {
         }
         Role::Recorder => {
             let bus = Bus::open(&config, &node).context("joining the bus")?;
-            let report =
-                graspline_recorder::record(&bus, &args.out, &stop, args.resume, args.member)
-                    .with_context(|| format!("recording to {}", args.out.display()))?;
+            let options = graspline_recorder::RecordOptions {
+                resume: args.resume,
+                member: args.member,
+                rotate_every: args
+                    .rotate_minutes
+                    .map(|m| Duration::from_secs_f64(m * 60.0)),
+            };
+            let report = graspline_recorder::record(&bus, &args.out, &stop, options)
+                .with_context(|| format!("recording to {}", args.out.display()))?;
             tracing::info!(?report, "recorder done");
             Ok(())
         }

@@ -335,6 +335,9 @@ impl Supervisor {
                 if restart {
                     cmd.arg("--resume");
                 }
+                if let Some(m) = self.launch.recorder.as_ref().and_then(|r| r.rotate_minutes) {
+                    cmd.args(["--rotate-minutes", &m.to_string()]);
+                }
             }
             Role::Closing | Role::Lifting => {
                 if let Some(n) = self

@@ -97,6 +97,116 @@ impl<W: Write + Seek> Drop for McapFile<'_, W> {
     }
 }
 
+impl McapFile<'_, BufWriter<File>> {
+    /// Finishes the file (its summary and footer) and hands it to the OS,
+    /// saying where either fails.
+    fn close(&mut self, path: &Path) -> Result<(), RecordError> {
+        let failed = self.write_failed;
+        self.finish()
+            .map_err(|e| mcap_error(&path.display().to_string(), failed, e))?;
+        let mut file = self.writer.take().expect("taken only here").into_inner();
+        file.flush().map_err(|error| RecordError::Io {
+            path: path.display().to_string(),
+            error,
+        })
+    }
+}
+
+/// An MCAP writer's error on `name`, the file marked failed (so that it
+/// is left unfinished rather than finished twice).
+fn mcap_error(name: &str, write_failed: &Cell<bool>, error: mcap::McapError) -> RecordError {
+    write_failed.set(true);
+    match error {
+        // Its own words say only "I/O error from writing": the system's
+        // say which ("No space left on device").
+        mcap::McapError::Io(error) => RecordError::Io {
+            path: name.to_owned(),
+            error,
+        },
+        error => RecordError::Mcap {
+            path: name.to_owned(),
+            error,
+        },
+    }
+}
+
+/// Creates `path` (and its folder) and adds every channel: the bus
+/// topics, each with its JSON Schema, and the two Foxglove views.
+fn open_file<'a>(
+    path: &Path,
+    write_failed: &'a Cell<bool>,
+) -> Result<(McapFile<'a, BufWriter<File>>, Channels), RecordError> {
+    let name = path.display().to_string();
+    let io = |error| RecordError::Io {
+        path: name.clone(),
+        error,
+    };
+    let mc = |error| mcap_error(&name, write_failed, error);
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    let file = File::create(path).map_err(io)?;
+    let mut writer = McapFile {
+        writer: Some(
+            mcap::WriteOptions::new()
+                .profile("graspline")
+                .compression(Some(mcap::Compression::Zstd))
+                .create(BufWriter::new(file))
+                .map_err(mc)?,
+        ),
+        write_failed,
+    };
+    let mut channels = Channels {
+        ids: HashMap::new(),
+        image: 0,
+        annotations: 0,
+    };
+    for (suffix, kind) in topics::ALL {
+        let schema = writer
+            .add_schema(kind.name(), "jsonschema", &schema_json(kind))
+            .map_err(mc)?;
+        let id = writer
+            .add_channel(schema, &format!("/{suffix}"), "json", &Default::default())
+            .map_err(mc)?;
+        channels.ids.insert(suffix, id);
+    }
+    let raw = writer
+        .add_schema(
+            "foxglove.RawImage",
+            "jsonschema",
+            json::RAW_IMAGE_SCHEMA.as_bytes(),
+        )
+        .map_err(mc)?;
+    channels.image = writer
+        .add_channel(raw, "/objects/image", "json", &Default::default())
+        .map_err(mc)?;
+    let ann = writer
+        .add_schema(
+            "foxglove.ImageAnnotations",
+            "jsonschema",
+            json::IMAGE_ANNOTATIONS_SCHEMA.as_bytes(),
+        )
+        .map_err(mc)?;
+    channels.annotations = writer
+        .add_channel(ann, "/objects/annotations", "json", &Default::default())
+        .map_err(mc)?;
+    Ok((writer, channels))
+}
+
+/// How the recorder runs.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RecordOptions {
+    /// A restart within a run: write the next segment and ask the source
+    /// to resend what the earlier ones miss (else a new run: an earlier
+    /// run's files are kept aside, [`keep_earlier_run`]).
+    pub resume: bool,
+    /// Its member number among the recorders.
+    pub member: u32,
+    /// Go on into the next segment (`run-N.mcap`) after this long, so
+    /// that a long run is in bounded files (none: one file per start).
+    pub rotate_every: Option<Duration>,
+}
+
 /// What the recorder wrote.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct RecordReport {
@@ -201,20 +311,21 @@ pub fn keep_earlier_run(path: &Path) -> Result<Option<PathBuf>, RecordError> {
 }
 
 /// Records every topic of `bus` into `path` until `stop` is set. A new
-/// run (`resume` false) first moves an earlier run's files at `path` aside
-/// ([`keep_earlier_run`]); a restarted
-/// recorder (`resume`) writes the next free sibling and asks the source to
-/// resend every terminal record after the last one the earlier files hold.
-/// Once subscribed to every topic it beats as `member` of
+/// run (`options.resume` false) first moves an earlier run's files at
+/// `path` aside ([`keep_earlier_run`]); a restarted recorder (`resume`)
+/// writes the next free sibling and asks the source to resend every
+/// terminal record after the last one the earlier files hold; with
+/// `rotate_every` it goes on into the next sibling every so often.
+/// Once subscribed to every topic it beats as `options.member` of
 /// [`Stage::Recorder`] every 100 ms, so that a source told to await it
 /// sends nothing it would miss.
 pub fn record(
     bus: &Bus,
     path: &Path,
     stop: &StopFlag,
-    resume: bool,
-    member: u32,
+    options: RecordOptions,
 ) -> Result<RecordReport, RecordError> {
+    let RecordOptions { resume, member, .. } = options;
     // A candidate's record is written once: one heard live and again in
     // the resend, or published by a killed source and again by its
     // successor (under another number), is the same candidate's; a
@@ -250,76 +361,13 @@ pub fn record(
         keep_earlier_run(path)?;
         None
     };
-    let path = fresh_path(path);
-    let name = path.display().to_string();
-    let io = |error| RecordError::Io {
-        path: name.clone(),
-        error,
-    };
     let write_failed = Cell::new(false);
-    let mc = |error| {
-        write_failed.set(true);
-        match error {
-            // Its own words say only "I/O error from writing": the
-            // system's say which ("No space left on device").
-            mcap::McapError::Io(error) => RecordError::Io {
-                path: name.clone(),
-                error,
-            },
-            error => RecordError::Mcap {
-                path: name.clone(),
-                error,
-            },
-        }
-    };
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io)?;
-    }
-    let file = File::create(&path).map_err(io)?;
-    let mut writer = McapFile {
-        writer: Some(
-            mcap::WriteOptions::new()
-                .profile("graspline")
-                .compression(Some(mcap::Compression::Zstd))
-                .create(BufWriter::new(file))
-                .map_err(mc)?,
-        ),
-        write_failed: &write_failed,
-    };
-    let mut channels = Channels {
-        ids: HashMap::new(),
-        image: 0,
-        annotations: 0,
-    };
-    for (suffix, kind) in topics::ALL {
-        let schema = writer
-            .add_schema(kind.name(), "jsonschema", &schema_json(kind))
-            .map_err(mc)?;
-        let id = writer
-            .add_channel(schema, &format!("/{suffix}"), "json", &Default::default())
-            .map_err(mc)?;
-        channels.ids.insert(suffix, id);
-    }
-    let raw = writer
-        .add_schema(
-            "foxglove.RawImage",
-            "jsonschema",
-            json::RAW_IMAGE_SCHEMA.as_bytes(),
-        )
-        .map_err(mc)?;
-    channels.image = writer
-        .add_channel(raw, "/objects/image", "json", &Default::default())
-        .map_err(mc)?;
-    let ann = writer
-        .add_schema(
-            "foxglove.ImageAnnotations",
-            "jsonschema",
-            json::IMAGE_ANNOTATIONS_SCHEMA.as_bytes(),
-        )
-        .map_err(mc)?;
-    channels.annotations = writer
-        .add_channel(ann, "/objects/annotations", "json", &Default::default())
-        .map_err(mc)?;
+    let mut file_path = fresh_path(path);
+    let (mut writer, mut channels) = open_file(&file_path, &write_failed)?;
+    // The file being written names every error (a rotation moves it on).
+    let name = std::cell::RefCell::new(file_path.display().to_string());
+    let mc = |error| mcap_error(&name.borrow(), &write_failed, error);
+    let mut opened = Instant::now();
 
     // One raw subscriber per topic, each pumped at once into one unbounded
     // channel: a writer that falls behind queues in this process's memory
@@ -422,6 +470,20 @@ pub fn record(
             writer.flush().map_err(mc)?;
             last_flush = Instant::now();
             terminal_ids.forget_old(last_flush);
+            // A long run in bounded segments: a restart rereads the
+            // newest only (the last ten minutes' and one before them).
+            if stopped_at_ns.is_none()
+                && options
+                    .rotate_every
+                    .is_some_and(|every| opened.elapsed() >= every)
+            {
+                writer.close(&file_path)?;
+                file_path = fresh_path(path);
+                (writer, channels) = open_file(&file_path, &write_failed)?;
+                *name.borrow_mut() = file_path.display().to_string();
+                opened = Instant::now();
+                tracing::info!("recording on into {}", file_path.display());
+            }
         }
         let wait = if stopped_at_ns.is_some() {
             Duration::from_millis(200)
@@ -526,7 +588,7 @@ pub fn record(
         after_stop_ms = stopped_at_ns.map(|t| now_ns().saturating_sub(t) / 1_000_000),
         "finishing the file"
     );
-    writer.finish().map_err(mc)?;
+    writer.close(&file_path)?;
     tracing::info!("file finished");
     if let Some(e) = failed {
         return Err(e.into());

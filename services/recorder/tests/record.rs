@@ -13,7 +13,7 @@ use std::time::Duration;
 use graspline_bus::{Bus, BusConfig};
 use graspline_pipeline::StopFlag;
 use graspline_proto::{Outcome, Root, Terminal, codec, fixtures, topics};
-use graspline_recorder::{RecordError, RecordReport, record, report};
+use graspline_recorder::{RecordError, RecordOptions, RecordReport, record, report};
 
 /// A root and folder of the test's own, removed with it.
 struct Scratch {
@@ -68,10 +68,24 @@ fn start_as(
     stop: &StopFlag,
     resume: bool,
 ) -> JoinHandle<Result<RecordReport, RecordError>> {
+    let options = RecordOptions {
+        resume,
+        member: 1,
+        rotate_every: None,
+    };
+    start_with(config, path, stop, options)
+}
+
+fn start_with(
+    config: &BusConfig,
+    path: &Path,
+    stop: &StopFlag,
+    options: RecordOptions,
+) -> JoinHandle<Result<RecordReport, RecordError>> {
     let (config, path, stop) = (config.clone(), path.to_owned(), stop.clone());
     std::thread::spawn(move || {
         let bus = Bus::open(&config, "recorder").unwrap();
-        record(&bus, &path, &stop, resume, 1)
+        record(&bus, &path, &stop, options)
     })
 }
 
@@ -282,4 +296,46 @@ fn a_restarted_recorder_asks_for_what_follows_its_files_and_writes_none_they_hol
     assert_eq!((r.terminal, r.terminal_unique), (2, 2), "{r:?}");
     let fresh = report::read(&scratch.recording()).unwrap().report;
     assert_eq!((fresh.files.len(), fresh.terminal), (1, 0), "{fresh:?}");
+}
+
+/// A recorder that goes on into a new segment at every flush: each
+/// message is in one of its files, every file is finished (its summary
+/// says when it was logged), and the report reads them as one run.
+#[test]
+fn a_rotating_recorders_segments_are_finished_and_read_as_one_run() {
+    let scratch = Scratch::new("rotate");
+    let stop = StopFlag::new();
+    let options = RecordOptions {
+        resume: false,
+        member: 1,
+        rotate_every: Some(Duration::ZERO),
+    };
+    let recorder = start_with(&scratch.config, &scratch.recording(), &stop, options);
+    {
+        let bus = Bus::open(&scratch.config, "peer").unwrap();
+        let terminals = bus.publisher(topics::TERMINAL).unwrap();
+        terminals
+            .wait_for_subscriber(Duration::from_secs(60))
+            .unwrap();
+        for i in 0..100 {
+            terminals.publish(&record_of(i, i as u16)).unwrap();
+        }
+        // Some records before a rotation, some after it.
+        let second = scratch.dir.join("run-1.mcap");
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        while !second.exists() {
+            assert!(std::time::Instant::now() < deadline, "no rotation");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        for i in 100..200 {
+            terminals.publish(&record_of(i, i as u16)).unwrap();
+        }
+        stop.stop();
+        join(recorder);
+    }
+    let recorded = report::read(&scratch.recording()).unwrap();
+    let r = &recorded.report;
+    assert!(r.files.len() >= 2 && r.complete, "{r:?}");
+    assert_eq!((r.terminal, r.terminal_unique), (200, 200), "{r:?}");
+    assert_eq!(report::logged_span(&scratch.recording()), r.logged_ns);
 }
