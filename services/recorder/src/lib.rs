@@ -77,13 +77,17 @@ impl<W: Write + Seek> std::ops::Deref for McapFile<'_, W> {
     type Target = mcap::Writer<W>;
 
     fn deref(&self) -> &Self::Target {
-        self.writer.as_ref().expect("taken only on drop")
+        self.writer
+            .as_ref()
+            .expect("taken only by close, never used after it, or on drop")
     }
 }
 
 impl<W: Write + Seek> std::ops::DerefMut for McapFile<'_, W> {
     fn deref_mut(&mut self) -> &mut Self::Target {
-        self.writer.as_mut().expect("taken only on drop")
+        self.writer
+            .as_mut()
+            .expect("taken only by close, never used after it, or on drop")
     }
 }
 
@@ -104,7 +108,7 @@ impl McapFile<'_, BufWriter<File>> {
         let failed = self.write_failed;
         self.finish()
             .map_err(|e| mcap_error(&path.display().to_string(), failed, e))?;
-        let mut file = self.writer.take().expect("taken only here").into_inner();
+        let mut file = self.writer.take().expect("closed once").into_inner();
         file.flush().map_err(|error| RecordError::Io {
             path: path.display().to_string(),
             error,
