@@ -40,7 +40,13 @@ pub fn run(args: &BenchLoweringArgs) -> anyhow::Result<()> {
         for c in pick_candidates(&mask, args.seed, &config) {
             let patch = patch_at(&mask, c, &config)?;
             let t0 = Instant::now();
-            let decision = std::hint::black_box(decide(&patch, camera.m_per_px, &geometry, &grid));
+            let decision = std::hint::black_box(decide(
+                &patch,
+                camera.m_per_px,
+                &geometry,
+                &grid,
+                graspline_proto::DEFAULT_CLEARANCE_M,
+            ));
             times_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             passed += decision.pose.is_some() as usize;
         }

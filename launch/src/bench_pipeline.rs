@@ -219,7 +219,11 @@ pub fn run(args: &BenchPipelineArgs) -> anyhow::Result<()> {
     );
     let one = throughput(args.objects, args.seed, 1, &args.lowering)?;
     let two = throughput(args.objects, args.seed, 2, &args.lowering)?;
-    let mut feed = SimFeed::new(args.latency_objects + 1, args.seed);
+    let mut feed = SimFeed::new(
+        args.latency_objects + 1,
+        args.seed,
+        graspline_proto::DEFAULT_CLEARANCE_M,
+    );
     // Request ids (a running source's own count from 0); the same ids,
     // hence the same candidates, for both measurements.
     let objects: Vec<_> = std::iter::from_fn(|| feed.next_object())

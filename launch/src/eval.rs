@@ -97,6 +97,12 @@ pub struct LoweringArgs {
     /// Only these methods (gde3, nsga2, nsga3, exact), comma-separated.
     #[arg(long, value_delimiter = ',')]
     methods: Vec<String>,
+    /// Clearance the tips keep, mm, in every method and in the grid
+    /// search and whole-part truth they are scored against (the paper's
+    /// protocol had none; serving keeps 2).
+    #[arg(long, default_value_t = graspline_proto::DEFAULT_CLEARANCE_M * 1e3,
+          value_parser = crate::stages::clearance_mm)]
+    clearance_mm: f32,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -133,20 +139,29 @@ fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
     let path = args.model.clone().unwrap_or_else(default_model_path);
     let elm = Elm::load(&path)?;
     let started = Instant::now();
-    let table = TipTable::for_elm_cached(
+    let table = TipTable::for_clearance(
         &elm,
+        &GripperGeometry::default(),
+        args.clearance_mm / 1e3,
         graspline_lowering::bits::default_cache_dir().as_deref(),
     );
     let table_s = started.elapsed().as_secs_f64();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let patches: Vec<EvalPatch> = lowering_test_patches(args.seed, args.patches, threads, &|_| {})?
-        .into_iter()
-        .map(|p| EvalPatch {
-            patch: p.patch,
-            m_per_px: p.m_per_px,
-            part_truth: Some(p.part_truth),
-        })
-        .collect();
+    let patches: Vec<EvalPatch> = lowering_test_patches(
+        args.seed,
+        args.patches,
+        args.clearance_mm / 1e3,
+        threads,
+        &|_| {},
+    )?
+    .into_iter()
+    .map(|p| EvalPatch {
+        patch: p.patch,
+        m_per_px: p.m_per_px,
+        part_truth: Some(p.part_truth),
+        clearance_m: args.clearance_mm / 1e3,
+    })
+    .collect();
     let progress = ProgressBar::new((patches.len() * methods.len() * 2) as u64).with_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} lowering searches, eta {eta}")
             .expect("valid template"),
@@ -172,12 +187,13 @@ fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
     }
     let grid = truth_grid();
     println!(
-        "{} patches, {} lowerable by grid search (theta every {:.0} deg, t every {:.1} mm over +-{:.0} cm, exact b); the whole-part truth agrees on {}",
+        "{} patches, {} lowerable by grid search (theta every {:.0} deg, t every {:.1} mm over +-{:.0} cm, exact b, {:.1} mm clearance); the whole-part truth agrees on {}",
         report.patches,
         report.truth_positives,
         grid.theta_step_rad.to_degrees(),
         grid.t_step_m * 1e3,
         grid.t_max_m * 1e2,
+        args.clearance_mm,
         report.part_truth_agrees
     );
     println!(

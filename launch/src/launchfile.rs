@@ -27,6 +27,26 @@ pub struct LaunchFile {
     pub stages: BTreeMap<String, StageSection>,
     /// The recorder (none: no recording).
     pub recorder: Option<RecorderSection>,
+    /// The cell's gripper.
+    #[serde(default)]
+    pub gripper: GripperSection,
+}
+
+/// `[gripper]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct GripperSection {
+    /// Clearance the open tips keep from the part, mm (from every object
+    /// pixel's centre of its mask; default one 2 mm pixel).
+    pub clearance_mm: f32,
+}
+
+impl Default for GripperSection {
+    fn default() -> Self {
+        Self {
+            clearance_mm: graspline_proto::DEFAULT_CLEARANCE_M * 1e3,
+        }
+    }
 }
 
 /// `[bus]`.
@@ -142,6 +162,7 @@ impl Default for LaunchFile {
             source: SourceSection::default(),
             stages: default_stages(),
             recorder: None,
+            gripper: GripperSection::default(),
         }
     }
 }
@@ -187,6 +208,9 @@ impl LaunchFile {
             if !self.stages.contains_key(required) {
                 bail!("[stages.{required}] is missing: every step needs a stage");
             }
+        }
+        if let Err(e) = crate::stages::clearance_mm(&self.gripper.clearance_mm.to_string()) {
+            bail!("[gripper] clearance_mm: {e}");
         }
         if let Some(m) = self.recorder.as_ref().and_then(|r| r.rotate_minutes)
             && !(m.is_finite() && m > 0.0)
@@ -265,6 +289,10 @@ mod tests {
         assert!(
             bad("[stages.lowering]\nmirrors = 2\n[stages.closing]\n[stages.lifting]\n")
                 .contains("closing and lifting")
+        );
+        assert!(
+            bad("[gripper]\nclearance_mm = -1\n[stages.lowering]\n[stages.closing]\n[stages.lifting]\n")
+                .contains("clearance")
         );
         assert!(toml::from_str::<LaunchFile>("[bus]\ncolour = 1\n").is_err());
     }

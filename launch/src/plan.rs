@@ -18,7 +18,11 @@
 //!   from the image's top-left corner; angles are radians from +u towards
 //!   +v;
 //! - `physics`: material, density, thickness and friction assumed;
-//! - `gripper`: tip depth and width and the largest opening, m;
+//! - `gripper`: tip depth and width and the largest opening, m, the grip
+//!   force per tip, N, and `clearance_m`: what the open tips keep from
+//!   every pixel centre of the part's 2 mm mask (`--clearance-mm`; each
+//!   candidate's Lowering evidence gives `clearance_kept_m`, what its
+//!   pose kept);
 //! - `candidates`: one entry per candidate: `id`, `px` [u, v], `m` [x, y],
 //!   `theta`, `b`, `t` (null when Lowering found no pose), `outcome`
 //!   ("accepted" | "dropped"), `stage` (null | "lowering" | "closing" |
@@ -134,6 +138,11 @@ pub struct PlanArgs {
     /// 1-4).
     #[arg(long, default_value_t = graspline_proto::DEFAULT_GRIP_FORCE_N)]
     pub grip_force_n: f32,
+    /// Clearance the open tips keep from the part, mm: from every pixel
+    /// centre of the part's 2 mm mask, which places an edge only to about
+    /// a pixel (0 to 40).
+    #[arg(long, default_value_t = graspline_proto::DEFAULT_CLEARANCE_M * 1e3)]
+    pub clearance_mm: f32,
     /// Plan a part with holes as a solid plate of its outline (heavier
     /// than the part, no tip put into a hole; the models know plates
     /// without holes only). Without it such a part is refused.
@@ -226,6 +235,7 @@ pub fn prepare(
     mm_per_px: f32,
     reading: MaskReading,
     physics: PhysicalParams,
+    clearance_m: f32,
     id: ObjectId,
 ) -> anyhow::Result<Prepared> {
     if let Some(why) = physics.problem() {
@@ -265,6 +275,7 @@ pub fn prepare(
         m_per_px: PIPELINE_M_PER_PX,
         mask,
         physics,
+        clearance_m,
     };
     Ok(Prepared {
         object,
@@ -474,6 +485,7 @@ pub fn plan_json(p: &Prepared, rows: &[Row], geometry: &GripperGeometry) -> serd
             "tip_width_m": geometry.tip_width_m,
             "b_max_m": geometry.b_max_m,
             "grip_force_n": physics.grip_force_n,
+            "clearance_m": p.object.clearance_m,
         },
         "candidates": candidates,
     })
@@ -605,6 +617,9 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         // zenoh it meets this client only there.
         config.zenoh.listen = vec![crate::supervisor::free_loopback_endpoint()?];
     }
+    // Checked here, not by clap, so that the refusal is one line.
+    crate::stages::clearance_mm(&args.clearance_mm.to_string())
+        .map_err(|e| anyhow::anyhow!("--clearance-mm {e}"))?;
     if args.images.len() > 1 && (args.json.is_some() || args.png.is_some()) {
         bail!("--json and --png name one file each; for several images give --out DIR");
     }
@@ -637,7 +652,14 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     let mut refused = 0;
     let mut parts = Vec::new();
     for path in &args.images {
-        match prepare(path, args.mm_per_px, reading, args.physics(), request_id()) {
+        match prepare(
+            path,
+            args.mm_per_px,
+            reading,
+            args.physics(),
+            args.clearance_mm / 1e3,
+            request_id(),
+        ) {
             Ok(p) => parts.push((path, p)),
             Err(e) if args.images.len() == 1 => return Err(e),
             Err(e) => {

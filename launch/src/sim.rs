@@ -3,9 +3,9 @@
 use std::time::Instant;
 
 use anyhow::bail;
-use graspline_sim::calibrate::{Split, calibration_outcome};
+use graspline_sim::calibrate::{Split, SqueezeSpread, calibration_report};
 use graspline_sim::objects::default_set;
-use graspline_sim::{GripperSpec, Outcome, SimConfig};
+use graspline_sim::{GraspReport, GripperSpec, Outcome, SimConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(clap::Subcommand)]
@@ -85,6 +85,12 @@ pub struct DatasetArgs {
     /// "Session 27").
     #[arg(long, value_enum, default_value_t = BalanceArg::Overall)]
     balance: BalanceArg,
+    /// Families of the test split's parts: `training` (the networks'
+    /// own), `held-out` (kinds no network saw in training: splines, cut
+    /// edges, fine teeth) or `all`. The training split always draws the
+    /// training families.
+    #[arg(long, default_value = "training")]
+    families: graspline_sim::Families,
 }
 
 /// The simulator's physics where it should differ from the presets.
@@ -99,6 +105,10 @@ pub struct PhysicsArgs {
     /// Part-table friction coefficient (default: the material presets').
     #[arg(long)]
     mu_table: Option<f32>,
+    /// Clearance the lowered tips keep from the exact outline, mm.
+    #[arg(long, default_value_t = graspline_proto::DEFAULT_CLEARANCE_M * 1e3,
+          value_parser = crate::stages::clearance_mm)]
+    clearance_mm: f32,
 }
 
 impl PhysicsArgs {
@@ -115,6 +125,7 @@ impl PhysicsArgs {
     /// The gripper with the force given.
     fn gripper(&self, mut gripper: GripperSpec) -> GripperSpec {
         gripper.force_n = self.force_n.unwrap_or(gripper.force_n);
+        gripper.clearance_m = self.clearance_mm / 1e3;
         gripper
     }
 }
@@ -266,24 +277,36 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
             .expect("valid template"),
     );
     let started = Instant::now();
-    let mut outcomes = vec![Outcome::Success; args.n];
+    let mut reports: Vec<Option<GraspReport>> = vec![None; args.n];
     std::thread::scope(|scope| {
-        for (t, chunk) in outcomes.chunks_mut(args.n.div_ceil(threads)).enumerate() {
+        for (t, chunk) in reports.chunks_mut(args.n.div_ceil(threads)).enumerate() {
             let (parts, progress) = (&parts, &progress);
             let first = t * args.n.div_ceil(threads);
             scope.spawn(move || {
                 for (k, slot) in chunk.iter_mut().enumerate() {
-                    *slot = calibration_outcome(parts, first + k, args.seed, &gripper, &config);
+                    *slot = Some(calibration_report(
+                        parts,
+                        first + k,
+                        args.seed,
+                        &gripper,
+                        &config,
+                    ));
                     progress.inc(1);
                 }
             });
         }
     });
     progress.finish_and_clear();
+    let reports: Vec<GraspReport> = reports.into_iter().flatten().collect();
     let seconds = started.elapsed().as_secs_f64();
+    let outcomes: Vec<Outcome> = reports.iter().map(|r| r.outcome).collect();
     let split = Split::from_outcomes(&outcomes);
+    let squeeze = SqueezeSpread::of(&reports, gripper.force_n);
     if args.json {
-        println!("{}", serde_json::json!({ "n": args.n, "split": split }));
+        println!(
+            "{}",
+            serde_json::json!({ "n": args.n, "split": split, "squeeze": squeeze })
+        );
     } else {
         println!(
             "{} random grasps on {} parts (seed {}), {:.0} grasps/s on {threads} thread(s)",
@@ -301,6 +324,10 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
         ] {
             println!("{name:<12} {:>5.1}%", share * 100.0);
         }
+        println!(
+            "settled squeeze of the {} grasps reaching lifting, both tips over 2 x {} N: median {:.3}, p90 {:.3}, p99 {:.3}, max {:.3}",
+            squeeze.grasps, gripper.force_n, squeeze.p50, squeeze.p90, squeeze.p99, squeeze.max
+        );
     }
     Ok(())
 }
@@ -330,6 +357,7 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
     spec.mu_table = args.physics.mu_table;
     spec.vary_friction = args.vary_friction;
     spec.vary_force = args.vary_force;
+    spec.test_families = args.families;
     spec.balance = match args.balance {
         BalanceArg::Overall => Balance::Overall,
         BalanceArg::PerPhysics => Balance::PerPhysics,

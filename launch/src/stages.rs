@@ -95,6 +95,21 @@ pub fn positive_minutes(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A clearance in millimetres: a number in [0, 40].
+pub fn clearance_mm(s: &str) -> Result<f32, String> {
+    let bad = || {
+        format!(
+            "{s:?}: give a clearance of 0 to {} mm",
+            graspline_proto::MAX_CLEARANCE_M * 1e3
+        )
+    };
+    let mm: f32 = s.parse().map_err(|_| bad())?;
+    match graspline_proto::clearance_problem(mm / 1e3) {
+        None => Ok(mm),
+        Some(_) => Err(bad()),
+    }
+}
+
 #[derive(clap::Args, Debug, Clone)]
 pub struct StageArgs {
     /// Which process.
@@ -113,6 +128,10 @@ pub struct StageArgs {
     /// Source: seed of the simulated objects and their candidates.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Source: clearance the open tips keep from the simulated parts, mm
+    /// (from every object pixel's centre of their masks).
+    #[arg(long, default_value_t = graspline_proto::DEFAULT_CLEARANCE_M * 1e3, value_parser = clearance_mm)]
+    pub clearance_mm: f32,
     /// Source: exit once every object is done.
     #[arg(long)]
     pub exit_when_done: bool,
@@ -161,15 +180,17 @@ pub struct SimFeed {
     parts: Vec<graspline_sim::objects::Part>,
     next: usize,
     camera: CeilingCamera,
+    clearance_m: f32,
 }
 
 impl SimFeed {
-    /// `n` simulated parts from `seed`.
-    pub fn new(n: u64, seed: u64) -> Self {
+    /// `n` simulated parts from `seed`, the tips to keep `clearance_m`.
+    pub fn new(n: u64, seed: u64, clearance_m: f32) -> Self {
         Self {
             parts: default_set(n as usize, seed),
             next: 0,
             camera: CeilingCamera::default(),
+            clearance_m,
         }
     }
 }
@@ -180,7 +201,7 @@ impl ObjectFeed for SimFeed {
             let i = self.next;
             self.next += 1;
             let placed = PlacedPart::new(&self.parts[i], &self.camera.centred(), self.camera);
-            match placed.object_image(ObjectId(i as u64)) {
+            match placed.object_image(ObjectId(i as u64), self.clearance_m) {
                 Ok(o) => return Some(o),
                 Err(e) => tracing::warn!("simulated part {i} skipped: {e}"),
             }
@@ -223,6 +244,7 @@ pub fn make_candidates(object: &ObjectImage, seed: u64) -> Vec<Candidate> {
                 attempt: 0,
                 group: 1,
                 part,
+                clearance_m: object.clearance_m,
             })
         })
         .collect()
@@ -400,7 +422,7 @@ pub fn run(args: &StageArgs) -> anyhow::Result<()> {
     match args.role {
         Role::Source => {
             let bus = Bus::open(&config, &node).context("joining the bus")?;
-            let mut feed = SimFeed::new(args.objects, args.seed);
+            let mut feed = SimFeed::new(args.objects, args.seed, args.clearance_mm / 1e3);
             let seed = args.seed;
             let options = SourceOptions {
                 exit_when_done: args.exit_when_done,

@@ -317,6 +317,10 @@ impl Supervisor {
                     .args(["--seed", &self.launch.source.seed.to_string()])
                     .arg("--journal")
                     .arg(self.journal());
+                cmd.args([
+                    "--clearance-mm",
+                    &self.launch.gripper.clearance_mm.to_string(),
+                ]);
                 if let Some(kib) = self.launch.source.journal_rewrite_kib {
                     cmd.args(["--journal-rewrite-kib", &kib.to_string()]);
                 }

@@ -21,7 +21,8 @@ use serde::{Serialize, de::DeserializeOwned};
 /// - 4: candidates carry the whole part's extent; the recorder beats as
 ///   a member (`Stage::Recorder`).
 /// - 5: control requests carry the asker's id (sent again until answered).
-pub const WIRE_VERSION: u8 = 5;
+/// - 6: object images and candidates carry the tips' clearance.
+pub const WIRE_VERSION: u8 = 6;
 
 const MAGIC: [u8; 2] = *b"GL";
 

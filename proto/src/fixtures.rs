@@ -27,6 +27,7 @@ pub fn object_image(seq: u64) -> ObjectImage {
         m_per_px: 0.002,
         mask,
         physics: PhysicalParams::preset(Material::Steel),
+        clearance_m: crate::DEFAULT_CLEARANCE_M,
     }
 }
 
@@ -62,6 +63,7 @@ pub fn candidate_with_image(seq: u64, index: u16, side: u32) -> Candidate {
             area_m2: 0.0021,
             com_px: [66.5, 58.25],
         }),
+        clearance_m: crate::DEFAULT_CLEARANCE_M,
     }
 }
 
@@ -84,6 +86,7 @@ pub fn candidate_with_patch(seq: u64, index: u16) -> Candidate {
         attempt: 0,
         group: 1,
         part,
+        clearance_m: crate::DEFAULT_CLEARANCE_M,
     }
 }
 

@@ -161,6 +161,25 @@ pub struct ObjectImage {
     pub mask: BinaryMask,
     /// The physics assumed for the object.
     pub physics: PhysicalParams,
+    /// Clearance the open tips keep from the part, m (default
+    /// [`DEFAULT_CLEARANCE_M`]; see [`Candidate::clearance_m`]).
+    #[serde(default)]
+    pub clearance_m: f32,
+}
+
+/// Clearance the open tips keep from the part by default, m: one pixel of
+/// the 2 mm/px ceiling mask, which places an edge only to about a pixel.
+pub const DEFAULT_CLEARANCE_M: f32 = 0.002;
+
+/// The most clearance a request may ask for, m: half the design gripper's
+/// b_max (more leaves no opening at all).
+pub const MAX_CLEARANCE_M: f32 = 0.04;
+
+/// Why a clearance cannot be kept, if it cannot: not a number in
+/// [0, [`MAX_CLEARANCE_M`]].
+pub fn clearance_problem(clearance_m: f32) -> Option<String> {
+    (!(clearance_m.is_finite() && (0.0..=MAX_CLEARANCE_M).contains(&clearance_m)))
+        .then(|| format!("clearance {clearance_m} m is not a number in [0, {MAX_CLEARANCE_M}] m"))
 }
 
 /// Gripper parameters of one grasp: opening width, closing-axis angle and
@@ -223,6 +242,14 @@ pub struct Candidate {
     /// the gripper camera's view may cut the part, and what it cannot see
     /// still weighs on the grip.
     pub part: Option<PartExtent>,
+    /// Clearance the open tips keep from the part, m (from its object
+    /// image): on a mask, from every object pixel's centre; on an exact
+    /// outline, from the outline. A mask places an edge only to about a
+    /// pixel, so a pose clear only to the pixel lands a real tip on the
+    /// real edge. Recorded JSON from before the field existed reads as 0,
+    /// the clearance the pipeline then kept.
+    #[serde(default)]
+    pub clearance_m: f32,
 }
 
 /// A part's area and centre of mass as its ceiling mask gives them (a

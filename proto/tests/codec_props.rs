@@ -114,6 +114,7 @@ fn candidate() -> impl Strategy<Value = Candidate> {
                     area_m2: f32::from(of) * 1e-4,
                     com_px: [u, v],
                 }),
+                clearance_m: f32::from(of % 5) * 1e-3,
             },
         )
 }
@@ -124,6 +125,7 @@ fn object_image() -> impl Strategy<Value = ObjectImage> {
         m_per_px: s,
         mask,
         physics,
+        clearance_m: s.abs() * 1e-3,
     })
 }
 

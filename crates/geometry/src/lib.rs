@@ -9,4 +9,4 @@ mod polygon;
 mod tips;
 
 pub use polygon::{Polygon, ShapeError, ShapeLimits};
-pub use tips::{GripperGeometry, GripperPose2};
+pub use tips::{GripperGeometry, GripperPose2, TOUCH_M2};

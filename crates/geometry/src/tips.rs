@@ -2,6 +2,11 @@ use parry2d::shape::{Cuboid, SharedShape};
 
 use crate::math::{Isometry, Point, Real, Vector, bounds, unit};
 
+/// Overlap areas up to this count as touching, not as a collision, m^2
+/// (0.001 mm^2: a 2 cm tip face 0.05 um into the part). An opening found
+/// exactly and then moved by a clearance in f32 leaves ~1e-10 m^2.
+pub const TOUCH_M2: Real = 1e-9;
+
 /// The parallel-jaw gripper's tips (design defaults: two 1 x 2 cm tips,
 /// opening 0-8 cm).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -97,6 +102,79 @@ impl GripperGeometry {
 }
 
 impl GripperGeometry {
+    /// The guard of these tips at `clearance_m`: each tip grown by the
+    /// clearance on every side (deeper by 2C along the closing axis, wider
+    /// by 2C across it), with b_max less 2C so that the real tips still
+    /// open no wider than b_max. A guard at opening b - 2C stands where
+    /// the real tips at b stand, so anything outside both guards is at
+    /// least C from both tips in every direction (C across a face, C * 2^0.5
+    /// at a corner: a square corner keeps more than a round one would,
+    /// never less). Every clearance test is the zero-clearance test of the
+    /// guard ([`Self::guard_pose`]).
+    pub fn guarded(&self, clearance_m: Real) -> Self {
+        let c = clearance_m.max(0.0);
+        Self {
+            tip_depth_m: self.tip_depth_m + 2.0 * c,
+            tip_width_m: self.tip_width_m + 2.0 * c,
+            b_max_m: self.b_max_m - 2.0 * c,
+        }
+    }
+
+    /// The pose of the [`Self::guarded`] tips that stand where these tips
+    /// at `pose` stand.
+    pub fn guard_pose(pose: &GripperPose2, clearance_m: Real) -> GripperPose2 {
+        GripperPose2 {
+            b_m: pose.b_m - 2.0 * clearance_m.max(0.0),
+            ..*pose
+        }
+    }
+
+    /// Area (m^2) where the tips at `pose`, grown by `clearance_m` on every
+    /// side, overlap the part: 0 means the tips can be lowered there and
+    /// keep the clearance.
+    pub fn overlap_with_clearance(
+        &self,
+        pieces: &[(Isometry, SharedShape)],
+        pose: &GripperPose2,
+        clearance_m: Real,
+    ) -> Real {
+        self.guarded(clearance_m)
+            .overlap_tips_polygon(pieces, &Self::guard_pose(pose, clearance_m))
+    }
+
+    /// [`Self::smallest_free_opening_from`] of tips that keep `clearance_m`
+    /// from the part: the opening of the real tips (at least 2C, their
+    /// guards' inner faces then meeting).
+    pub fn smallest_free_opening_with_clearance(
+        &self,
+        pieces: &[(Isometry, SharedShape)],
+        centre: Point,
+        theta_rad: Real,
+        from_b_m: Real,
+        clearance_m: Real,
+    ) -> Option<Real> {
+        let c = clearance_m.max(0.0);
+        self.guarded(c)
+            .smallest_free_opening_from(pieces, centre, theta_rad, from_b_m - 2.0 * c)
+            .map(|b| b + 2.0 * c)
+    }
+
+    /// The distance the tips at `pose` keep from the part, m (0 when they
+    /// touch or overlap it): the clearance a pose actually has, the
+    /// evidence beside the clearance asked for.
+    pub fn clearance_kept(&self, pieces: &[(Isometry, SharedShape)], pose: &GripperPose2) -> Real {
+        let tip = self.tip_cuboid();
+        let mut least = Real::INFINITY;
+        for tip_pose in self.tip_poses(pose) {
+            for (piece_pose, piece) in pieces {
+                let d = parry2d::query::distance(&tip_pose, &tip, piece_pose, piece.as_ref())
+                    .unwrap_or(0.0);
+                least = least.min(d);
+            }
+        }
+        least.max(0.0)
+    }
+
     /// The smallest opening b in [0, b_max] at which the open tips around
     /// `centre`, closing along `theta_rad`, clear the part (given as its
     /// convex pieces), or `None` if none does. Exact over continuous b:
@@ -300,6 +378,73 @@ mod tests {
                 (None, None) => {}
                 other => panic!("theta {theta}: {other:?}"),
             }
+        }
+    }
+
+    #[test]
+    fn clearance_widens_the_opening_by_twice_itself_at_an_edge_across_the_axis() {
+        let g = GripperGeometry::default();
+        let part = rect(0.03, 0.06).convex_pieces();
+        for c in [0.0, 0.001, 0.002, 0.005] {
+            let b = g
+                .smallest_free_opening_with_clearance(&part, Point::origin(), 0.0, 0.0, c)
+                .unwrap();
+            assert!((b - (0.03 + 2.0 * c)).abs() < 1e-6, "clearance {c}: b {b}");
+            let pose = GripperPose2 {
+                centre: Point::origin(),
+                theta_rad: 0.0,
+                b_m: b,
+            };
+            let kept = g.clearance_kept(&part, &pose);
+            assert!((kept - c).abs() < 1e-5, "clearance {c}: kept {kept}");
+            assert!(g.overlap_with_clearance(&part, &pose, c) <= TOUCH_M2);
+            // A hair narrower breaks the clearance.
+            let tight = GripperPose2 {
+                b_m: b - 2e-4,
+                ..pose
+            };
+            if c > 0.0 {
+                assert!(g.overlap_with_clearance(&part, &tight, c) > TOUCH_M2);
+            }
+        }
+        // Wider than b_max with the clearance: refused.
+        let wide = rect(0.078, 0.09).convex_pieces();
+        assert!(
+            g.smallest_free_opening(&wide, Point::origin(), 0.0)
+                .is_some()
+        );
+        assert_eq!(
+            g.smallest_free_opening_with_clearance(&wide, Point::origin(), 0.0, 0.0, 0.002),
+            None
+        );
+    }
+
+    #[test]
+    fn a_tilted_tip_beside_a_part_corner_keeps_the_clearance() {
+        // A tip corner passing a part corner sideways: widening b alone
+        // would leave it touching; the guard keeps C in every direction.
+        let g = GripperGeometry::default();
+        let part = rect(0.03, 0.03).convex_pieces();
+        let c = 0.002;
+        for k in 0..24 {
+            let theta = 0.1 + k as Real * 0.06;
+            // Centres near a corner, so the tips' sides pass it.
+            let centre = Point::new(0.012 - 0.0004 * k as Real, 0.009 + 0.0003 * k as Real);
+            let Some(b) = g.smallest_free_opening_with_clearance(&part, centre, theta, 0.0, c)
+            else {
+                continue;
+            };
+            let pose = GripperPose2 {
+                centre,
+                theta_rad: theta,
+                b_m: b,
+            };
+            let kept = g.clearance_kept(&part, &pose);
+            assert!(kept >= c - 2e-5, "theta {theta}: kept {kept}");
+            // Without the clearance the same search touches the part.
+            let b0 = g.smallest_free_opening(&part, centre, theta).unwrap();
+            let touching = GripperPose2 { b_m: b0, ..pose };
+            assert!(g.clearance_kept(&part, &touching) < 1e-5);
         }
     }
 

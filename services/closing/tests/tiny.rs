@@ -503,6 +503,7 @@ fn lowered(density_kg_m3: f32, index: u16) -> graspline_proto::Candidate {
         attempt: 0,
         group: 1,
         part: None,
+        clearance_m: graspline_proto::DEFAULT_CLEARANCE_M,
     }
 }
 

@@ -19,11 +19,18 @@ fn benches(c: &mut Criterion) {
     let table = TipTable::for_elm(&elm);
     let geometry = GripperGeometry::default();
     // A lowerable and a blocked patch from the test set.
-    let patches = lowering_test_patches(1, 40, 1, &|_| {}).expect("test patches");
+    let clearance = graspline_proto::DEFAULT_CLEARANCE_M;
+    let patches = lowering_test_patches(1, 40, clearance, 1, &|_| {}).expect("test patches");
     let truth = |p: &graspline_sim::dataset::LoweringPatch| {
-        decide(&p.patch, p.m_per_px, &geometry, &SearchGrid::default())
-            .pose
-            .is_some()
+        decide(
+            &p.patch,
+            p.m_per_px,
+            &geometry,
+            &SearchGrid::default(),
+            clearance,
+        )
+        .pose
+        .is_some()
     };
     let free = patches
         .iter()
@@ -58,6 +65,7 @@ fn benches(c: &mut Criterion) {
                     p.m_per_px,
                     &geometry,
                     &SearchGrid::default(),
+                    clearance,
                 )
             })
         });

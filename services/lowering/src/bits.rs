@@ -258,6 +258,22 @@ impl TipTable {
         Self::build_cached(elm, Self::B_STEP_M, Self::THETA_STEP_DEG, cache)
     }
 
+    /// The table of `elm`'s tips keeping `clearance_m` from the part: its
+    /// own at none, else that of its guard ELM ([`Elm::for_guard`]), each
+    /// kept in `cache`. Search it with `geometry.guarded(clearance_m)`
+    /// and add 2C to the opening found.
+    pub fn for_clearance(
+        elm: &Elm,
+        geometry: &graspline_geometry::GripperGeometry,
+        clearance_m: Real,
+        cache: Option<&Path>,
+    ) -> Self {
+        if clearance_m <= 0.0 {
+            return Self::for_elm_cached(elm, cache);
+        }
+        Self::for_elm_cached(&elm.for_guard(geometry, clearance_m, cache), cache)
+    }
+
     /// [`Self::build`], kept in `cache` (see [`Self::for_elm_cached`]).
     pub fn build_cached(
         elm: &Elm,

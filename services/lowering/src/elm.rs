@@ -100,6 +100,11 @@ pub enum ModelError {
     },
 }
 
+/// Hidden units of a guard ELM ([`Elm::for_guard`]).
+pub const GUARD_HIDDEN: usize = 600;
+/// Spread of a guard ELM's random input weights.
+pub const GUARD_INPUT_SCALE: f64 = 10.0;
+
 /// A trained gripper-image ELM.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Elm {
@@ -242,6 +247,55 @@ impl Elm {
     /// Hidden units.
     pub fn hidden(&self) -> usize {
         self.w.nrows()
+    }
+
+    /// The ELM of `geometry`'s tips grown by `clearance_m` on every side
+    /// (their guard, [`GripperGeometry::guarded`]), trained as this one
+    /// was (its hidden units, patch and range; the default settings of
+    /// `graspline train lowering`, which made the committed model): the
+    /// search on its images keeps the clearance exactly as the twin does.
+    /// Training takes about a second, so the model is kept in `cache`,
+    /// named by a CRC-32 of this model and the guard; a file that does not
+    /// load is trained again and rewritten.
+    pub fn for_guard(
+        &self,
+        geometry: &GripperGeometry,
+        clearance_m: Real,
+        cache: Option<&Path>,
+    ) -> Self {
+        let guard = geometry.guarded(clearance_m);
+        let config = ElmConfig {
+            hidden: GUARD_HIDDEN.max(self.hidden()),
+            input_scale: GUARD_INPUT_SCALE,
+            b_max_m: self.b_max_m,
+            ..ElmConfig::default()
+        };
+        let train = || Self::train(&config, &guard, self.patch, &|_| {});
+        let Some(dir) = cache else {
+            return train();
+        };
+        let mut h = crc32fast::Hasher::new();
+        h.update(&self.fingerprint().to_le_bytes());
+        for v in [guard.tip_depth_m, guard.tip_width_m, guard.b_max_m] {
+            h.update(&v.to_le_bytes());
+        }
+        let path = dir.join(format!("elm-guard-{:08x}.safetensors", h.finalize()));
+        if let Ok(elm) = Self::load(&path)
+            && elm.hidden() == config.hidden
+            && elm.patch == self.patch
+        {
+            return elm;
+        }
+        let elm = train();
+        let tmp = dir.join(format!(".elm-guard.{}", std::process::id()));
+        let written = std::fs::create_dir_all(dir)
+            .and_then(|()| elm.save(&tmp))
+            .and_then(|()| std::fs::rename(&tmp, &path));
+        if let Err(e) = written {
+            let _ = std::fs::remove_file(&tmp);
+            tracing::debug!("guard ELM not cached in {}: {e}", dir.display());
+        }
+        elm
     }
 
     /// Writes the model as safetensors (`w` L x 3, `c` L, `beta` L x P,

@@ -121,10 +121,13 @@ pub struct EvalPatch {
     pub m_per_px: Real,
     /// The simulator's whole-part truth, when known.
     pub part_truth: Option<bool>,
+    /// Clearance the tips keep from its object pixel centres, m.
+    pub clearance_m: Real,
 }
 
 /// Runs every method in `methods` on clean and noisy copies of `patches`;
-/// `progress` is called once per (method, noise, patch).
+/// `progress` is called once per (method, noise, patch). `table` holds the
+/// model's tips at the patches' clearance ([`TipTable::for_clearance`]).
 pub fn evaluate(
     patches: &[EvalPatch],
     table: &TipTable,
@@ -137,7 +140,7 @@ pub fn evaluate(
     let truth: Vec<bool> = patches
         .iter()
         .map(|p| {
-            decide_on_grid(&p.patch, p.m_per_px, geometry, &truth_grid())
+            decide_on_grid(&p.patch, p.m_per_px, geometry, &truth_grid(), p.clearance_m)
                 .pose
                 .is_some()
         })
@@ -157,13 +160,22 @@ pub fn evaluate(
                 let patch = if is_noisy { &noisy[i] } else { &p.patch };
                 let t0 = Instant::now();
                 let found = match method {
-                    Method::Exact => decide(patch, p.m_per_px, geometry, &SearchGrid::default())
-                        .pose
-                        .is_some(),
+                    Method::Exact => decide(
+                        patch,
+                        p.m_per_px,
+                        geometry,
+                        &SearchGrid::default(),
+                        p.clearance_m,
+                    )
+                    .pose
+                    .is_some(),
                     Method::Model(optimiser) => {
+                        // As the stage does: the guards' images, searched
+                        // with the guards' geometry.
+                        let guard = geometry.guarded(p.clearance_m);
                         // A patch the noise emptied cannot be searched: a
                         // candidate with nothing under it is not found.
-                        match Problem::new(table, patch, p.m_per_px, geometry, config.t_max_m) {
+                        match Problem::new(table, patch, p.m_per_px, &guard, config.t_max_m) {
                             Ok(problem) => search(&problem, optimiser, config, seed ^ i as u64)?
                                 .pose
                                 .is_some(),

@@ -197,7 +197,28 @@ fn lowest_pair(right: &[(Real, Real)], left: &[(Real, Real)], t2: Real) -> Optio
 /// tips' own coordinates u = s + t (right inner face) and w = s - t (left)
 /// each object pixel forbids one interval of u or of w; the answer is the
 /// lowest u + w over pairs of free gaps, |u - w| <= 2 t_max.
+///
+/// The tips keep `clearance_m` from every object pixel centre: the search
+/// runs with their guards ([`GripperGeometry::guarded`]: grown by the
+/// clearance on every side) and the opening reported is the real tips',
+/// 2C wider than the guards'.
 pub fn decide(
+    patch: &BinaryMask,
+    m_per_px: Real,
+    geometry: &GripperGeometry,
+    grid: &SearchGrid,
+    clearance_m: Real,
+) -> LoweringDecision {
+    let c = clearance_m.max(0.0);
+    let mut decision = decide_guarded(patch, m_per_px, &geometry.guarded(c), grid);
+    if let Some((b, _, _)) = &mut decision.pose {
+        *b += 2.0 * c;
+    }
+    decision
+}
+
+/// [`decide`] at no clearance, on the tips of `geometry` as they are.
+fn decide_guarded(
     patch: &BinaryMask,
     m_per_px: Real,
     geometry: &GripperGeometry,
@@ -248,16 +269,35 @@ pub fn decide(
         theta_step_rad: grid.theta_step_rad.max(5f32.to_radians()),
         ..*grid
     };
-    decide_on_grid(patch, m_per_px, geometry, &coarse)
+    grid_guarded(patch, m_per_px, geometry, &coarse, 0.0)
 }
 
 /// Grid search: every grid angle and every grid shift t, with the exact
-/// smallest opening at each (the ground truth, on a fine grid).
+/// smallest opening at each (the ground truth, on a fine grid), the tips
+/// keeping `clearance_m` from every object pixel centre as in [`decide`].
 pub fn decide_on_grid(
     patch: &BinaryMask,
     m_per_px: Real,
     geometry: &GripperGeometry,
     grid: &SearchGrid,
+    clearance_m: Real,
+) -> LoweringDecision {
+    let c = clearance_m.max(0.0);
+    let mut decision = grid_guarded(patch, m_per_px, &geometry.guarded(c), grid, c);
+    if let Some((b, _, _)) = &mut decision.pose {
+        *b += 2.0 * c;
+    }
+    decision
+}
+
+/// [`decide_on_grid`] on guards already grown by `clearance_m` (which
+/// only moves where the candidate must lie: between the real tips).
+fn grid_guarded(
+    patch: &BinaryMask,
+    m_per_px: Real,
+    geometry: &GripperGeometry,
+    grid: &SearchGrid,
+    clearance_m: Real,
 ) -> LoweringDecision {
     let points = object_points(patch, m_per_px);
     let (d, hw) = (geometry.tip_depth_m, geometry.tip_width_m / 2.0);
@@ -294,8 +334,9 @@ pub fn decide_on_grid(
             min_collision = min_collision.min(covered_at_max);
             // Poses that cannot beat the best so far stop early.
             let limit = best.map_or(s_max, |(b, _, _)| b / 2.0);
-            // The candidate stays between the tips: s >= |t|.
-            let half = first_free(merge(right, left), d, t.abs(), limit);
+            // The candidate stays between the real tips: s + C >= |t|.
+            let from = (t.abs() - clearance_m).max(0.0);
+            let half = first_free(merge(right, left), d, from, limit);
             if half <= s_max && best.is_none_or(|(b, _, _)| 2.0 * half < b) {
                 best = Some((2.0 * half, theta, t));
             }
@@ -354,6 +395,7 @@ mod tests {
             0.002,
             &GripperGeometry::default(),
             &SearchGrid::default(),
+            0.0,
         );
         let (b, theta, _) = d.pose.unwrap();
         assert!((0.028..0.0285).contains(&b), "{b}");
@@ -367,6 +409,7 @@ mod tests {
             0.002,
             &GripperGeometry::default(),
             &SearchGrid::default(),
+            0.0,
         );
         assert_eq!(d.pose, None);
         assert!(d.min_collision_px > 0);
@@ -382,7 +425,7 @@ mod tests {
             t_step_m: 0.004,
             t_max_m: 0.004,
         };
-        let exact = decide_on_grid(&l, 0.002, &GripperGeometry::default(), &grid)
+        let exact = decide_on_grid(&l, 0.002, &GripperGeometry::default(), &grid, 0.0)
             .pose
             .unwrap();
         let brute = [-0.004, 0.0, 0.004].map(|t| (scan(&l, 0.0, t), t));
@@ -424,7 +467,7 @@ mod tests {
             t_step_m: 1.0,
             t_max_m: 0.004,
         };
-        let (b, theta, t) = decide(&l, 0.002, &GripperGeometry::default(), &grid)
+        let (b, theta, t) = decide(&l, 0.002, &GripperGeometry::default(), &grid, 0.0)
             .pose
             .unwrap();
         assert_eq!(theta, 0.0);

@@ -5,6 +5,7 @@
 //! - [`candidates`]: up to 30 points per object and their 51 x 51 patches;
 //! - [`elm`]: the gripper-image ELM ((b, theta) to the tip image), trained
 //!   by `graspline train lowering`;
+//! - [`clearance`]: the distance the tips keep from the part on a mask;
 //! - [`bits`]: its tips on a lattice, bit-packed, for fast collision counts;
 //! - [`search`]: the bi-objective search (NSGA-II and our NSGA-III survival
 //!   on moors, [`gde3`] our own) and the paper's decision rule;
@@ -16,6 +17,7 @@
 
 pub mod bits;
 pub mod candidates;
+pub mod clearance;
 pub mod elm;
 pub mod eval;
 pub mod exact;

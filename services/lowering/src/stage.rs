@@ -4,7 +4,8 @@
 //! Closing; a drop says why with the numbers behind it; a malformed
 //! candidate is dropped as invalid, never a panic.
 
-use std::sync::Arc;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
 
 use graspline_camera::GripperView;
 use graspline_geometry::math::{Point, Real, unit};
@@ -14,6 +15,7 @@ use graspline_proto::{
 };
 
 use crate::bits::{TipTable, check_patch};
+use crate::clearance::kept_on_patch;
 use crate::elm::Elm;
 use crate::exact::{SearchGrid, decide};
 use crate::search::{Optimiser, Problem, SearchConfig, search};
@@ -29,6 +31,11 @@ pub enum Implementation {
         table: Arc<TipTable>,
         /// The optimiser.
         optimiser: Optimiser,
+        /// The tables of the ELMs of the tips grown by each clearance asked
+        /// for (their guards, [`Elm::for_guard`]), by the clearance in
+        /// micrometres: built on first use, about 3 s the first time on a
+        /// machine and a fraction of that from the cache after.
+        guards: Arc<Mutex<HashMap<u32, Arc<TipTable>>>>,
     },
     /// The exact twin (no model).
     Exact,
@@ -54,9 +61,13 @@ pub struct LoweringStage {
 
 impl LoweringStage {
     /// The learned stage with `optimiser`.
+    /// The tables of the default clearance are made here, at start, so
+    /// that the first candidate does not wait for them.
     pub fn learned(elm: Elm, optimiser: Optimiser) -> Self {
         let table = TipTable::for_elm_cached(&elm, crate::bits::default_cache_dir().as_deref());
-        Self::learned_shared(Arc::new(elm), Arc::new(table), optimiser)
+        let stage = Self::learned_shared(Arc::new(elm), Arc::new(table), optimiser);
+        stage.tips_for(graspline_proto::DEFAULT_CLEARANCE_M);
+        stage
     }
 
     /// The learned stage on a model and table already loaded (several
@@ -66,7 +77,37 @@ impl LoweringStage {
             elm,
             table,
             optimiser,
+            guards: Arc::default(),
         })
+    }
+
+    /// The learned model's tip table for tips keeping `clearance_m`: the
+    /// model's own at none, else its guard ELM's (see
+    /// [`Implementation::Learned`]); `None` for the twin.
+    pub fn tips_for(&self, clearance_m: Real) -> Option<Arc<TipTable>> {
+        let Implementation::Learned {
+            elm, table, guards, ..
+        } = &self.implementation
+        else {
+            return None;
+        };
+        let micrometres = (clearance_m * 1e6).round() as u32;
+        if micrometres == 0 {
+            return Some(table.clone());
+        }
+        // A poisoned lock only means another thread panicked while
+        // building: the tables in it are whole.
+        let mut guards = guards.lock().unwrap_or_else(|e| e.into_inner());
+        let built = guards.entry(micrometres).or_insert_with(|| {
+            let cache = crate::bits::default_cache_dir();
+            Arc::new(TipTable::for_clearance(
+                elm,
+                &self.geometry,
+                clearance_m,
+                cache.as_deref(),
+            ))
+        });
+        Some(built.clone())
     }
 
     /// The exact twin.
@@ -119,12 +160,12 @@ impl LoweringStage {
         if let Err(e) = check_patch(&centre, side, c.m_per_px) {
             return invalid(c, e.to_string());
         }
+        if let Some(why) = graspline_proto::clearance_problem(c.clearance_m) {
+            return invalid(c, why);
+        }
+        let clearance = c.clearance_m;
         let (pose, evidence) = match &self.implementation {
-            Implementation::Learned {
-                elm,
-                table,
-                optimiser,
-            } => {
+            Implementation::Learned { elm, optimiser, .. } => {
                 if (c.m_per_px - elm.patch.m_per_px).abs() > 0.01 * elm.patch.m_per_px {
                     return invalid(
                         c,
@@ -135,16 +176,15 @@ impl LoweringStage {
                         ),
                     );
                 }
-                let problem = match Problem::new(
-                    table,
-                    &centre,
-                    c.m_per_px,
-                    &self.geometry,
-                    self.search.t_max_m,
-                ) {
-                    Ok(p) => p,
-                    Err(e) => return invalid(c, e.to_string()),
-                };
+                // The search runs on the guards' images: a guard at
+                // b - 2C stands where the real tips at b stand.
+                let table = self.tips_for(clearance).expect("a learned stage has tips");
+                let guard = self.geometry.guarded(clearance);
+                let problem =
+                    match Problem::new(&table, &centre, c.m_per_px, &guard, self.search.t_max_m) {
+                        Ok(p) => p,
+                        Err(e) => return invalid(c, e.to_string()),
+                    };
                 // Keyed by what is searched, not by ids: the same patch
                 // gets the same answer in any object, run or replay.
                 let seed = self.seed ^ crate::candidates::picture_seed(&centre);
@@ -152,26 +192,39 @@ impl LoweringStage {
                     Ok(f) => f,
                     Err(e) => return invalid(c, e.to_string()),
                 };
-                let pose = found.pose.map(|p| (p.b_m, p.theta_rad, p.t_m));
+                let pose = found
+                    .pose
+                    .map(|p| (p.b_m + 2.0 * clearance, p.theta_rad, p.t_m));
                 (
                     pose,
                     vec![
                         ("min_collision_px", found.min_collision_px as Real),
-                        ("min_collision_b_m", found.min_collision_b_m),
+                        (
+                            "min_collision_b_m",
+                            found.min_collision_b_m + 2.0 * clearance,
+                        ),
                         ("evaluations", found.evaluations as Real),
                     ],
                 )
             }
             Implementation::Exact => {
-                let d = decide(&centre, c.m_per_px, &self.geometry, &self.grid);
+                let d = decide(&centre, c.m_per_px, &self.geometry, &self.grid, clearance);
                 (
                     d.pose,
                     vec![("min_collision_px", d.min_collision_px as Real)],
                 )
             }
         };
+        let mut evidence = evidence;
+        evidence.push(("clearance_m", clearance));
         match pose {
-            Some((b, theta, t)) => self.pass(c, patch, (b, theta, t), &evidence),
+            Some((b, theta, t)) => {
+                // What the pose kept from the mask's part, beside what was
+                // asked: a person checks one against the other.
+                let kept = kept_on_patch(&centre, c.m_per_px, &self.geometry, (b, theta, t));
+                evidence.push(("clearance_kept_m", kept));
+                self.pass(c, patch, (b, theta, t), &evidence)
+            }
             None => self.drop_out(c, &centre, &evidence),
         }
     }
@@ -218,9 +271,14 @@ impl LoweringStage {
             b_max_m: patch.width() as Real * c.m_per_px * 2.0,
             ..self.geometry
         };
-        let needed = decide(patch, c.m_per_px, &wide, &self.grid)
+        let needed = decide(patch, c.m_per_px, &wide, &self.grid, c.clearance_m)
             .pose
             .map(|(b, _, _)| b);
+        let keeping = if c.clearance_m > 0.0 {
+            format!(" keeping {:.1} mm clear", c.clearance_m * 1e3)
+        } else {
+            String::new()
+        };
         let least = numbers
             .iter()
             .find(|(n, _)| *n == "min_collision_px")
@@ -232,11 +290,11 @@ impl LoweringStage {
         }
         let detail = match needed {
             Some(b) => format!(
-                "no collision-free pose within b_max = {:.3} m: at best the open tips cover {least:.0} object px; this point needs an opening of {b:.3} m",
+                "no collision-free pose{keeping} within b_max = {:.3} m: at best the open tips cover {least:.0} object px; this point needs an opening of {b:.3} m",
                 self.geometry.b_max_m
             ),
             None => format!(
-                "no collision-free pose within b_max = {:.3} m: at best the open tips cover {least:.0} object px, and no opening clears the part within the patch",
+                "no collision-free pose{keeping} within b_max = {:.3} m: at best the open tips cover {least:.0} object px, and no opening clears the part within the patch",
                 self.geometry.b_max_m
             ),
         };

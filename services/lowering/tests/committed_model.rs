@@ -86,3 +86,20 @@ fn a_model_of_the_wrong_shape_is_refused_naming_the_tensor() {
         "{err}"
     );
 }
+
+#[test]
+fn the_guard_elm_of_the_default_clearance_predicts_its_tips_as_well() {
+    // The search keeps a clearance on the images of the tips grown by it;
+    // their ELM, trained as the committed one, must be as faithful.
+    let elm = Elm::load(&committed()).unwrap();
+    let geometry = GripperGeometry::default();
+    let guard = elm.for_guard(&geometry, graspline_proto::DEFAULT_CLEARANCE_M, None);
+    let (mean, worst) = pixel_errors(
+        &guard,
+        &geometry.guarded(graspline_proto::DEFAULT_CLEARANCE_M),
+        400,
+        777,
+    );
+    assert!(mean < 7.0, "mean wrong pixels {mean}");
+    assert!(worst <= 30, "worst pattern {worst} px");
+}

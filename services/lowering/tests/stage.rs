@@ -31,6 +31,27 @@ fn candidate(patch: Option<BinaryMask>, m_per_px: f32) -> Candidate {
         attempt: 0,
         group: 1,
         part: None,
+        clearance_m: graspline_proto::DEFAULT_CLEARANCE_M,
+    }
+}
+
+fn with_clearance(mut c: Candidate, clearance_m: f32) -> Candidate {
+    c.clearance_m = clearance_m;
+    c
+}
+
+fn evidence(c: &Candidate, name: &str) -> f32 {
+    c.evidence
+        .iter()
+        .find(|e| e.stage == Stage::Lowering && e.name == name)
+        .unwrap_or_else(|| panic!("no {name} in {:?}", c.evidence))
+        .value
+}
+
+fn pass(stage: &LoweringStage, c: &Candidate) -> Candidate {
+    match stage.process(c) {
+        Verdict::Pass(c) => *c,
+        other => panic!("{}: {other:?}", stage.name()),
     }
 }
 
@@ -128,6 +149,18 @@ fn malformed_candidates_are_dropped_as_invalid_with_what_is_wrong() {
             "no object pixel",
         ),
         (candidate(Some(narrow()), f32::NAN), "not a positive number"),
+        (
+            with_clearance(candidate(Some(narrow()), 0.002), -0.001),
+            "clearance -0.001 m",
+        ),
+        (
+            with_clearance(candidate(Some(narrow()), 0.002), f32::NAN),
+            "clearance NaN m",
+        ),
+        (
+            with_clearance(candidate(Some(narrow()), 0.002), 1.0),
+            "clearance 1 m",
+        ),
     ];
     for stage in stages() {
         for (c, says) in &cases {
@@ -158,4 +191,79 @@ fn a_replayed_candidate_gets_the_same_answer() {
     let stage = LoweringStage::learned_shared(elm, table, Optimiser::Nsga2);
     let c = candidate(Some(narrow()), 0.002);
     assert_eq!(stage.process(&c), stage.process(&c));
+}
+
+#[test]
+fn the_twins_opening_grows_by_twice_the_clearance_across_an_edge() {
+    let exact = LoweringStage::exact();
+    let at = |clearance_m: f32| {
+        pass(
+            &exact,
+            &with_clearance(candidate(Some(narrow()), 0.002), clearance_m),
+        )
+    };
+    let b = |c: &Candidate| c.pose.unwrap().b_m;
+    for clearance_m in [0.001, 0.002, 0.004] {
+        let grown = b(&at(clearance_m)) - b(&at(0.0));
+        assert!(
+            (grown - 2.0 * clearance_m).abs() <= 1e-4,
+            "{clearance_m}: {grown}"
+        );
+    }
+}
+
+#[test]
+fn every_stage_keeps_the_clearance_and_says_what_it_kept() {
+    for stage in stages() {
+        let kept = pass(&stage, &candidate(Some(narrow()), 0.002));
+        assert_eq!(evidence(&kept, "clearance_m"), 0.002);
+        let measured = evidence(&kept, "clearance_kept_m");
+        // The twin exactly; the learned search to its guard ELM's images
+        // and lattice (a pixel centre on a tip's edge may be mispredicted,
+        // a tip snapped by a quarter pixel).
+        let least = if stage.name() == "exact" {
+            0.002 - 1e-5
+        } else {
+            0.0017
+        };
+        assert!(
+            measured >= least,
+            "{}: kept {measured} at {:?}",
+            stage.name(),
+            kept.pose
+        );
+    }
+}
+
+/// A 22 mm bar between two walls, each 5 px (10 mm) away: a 10 mm tip
+/// fits the slots, a tip and twice a 2 mm clearance does not.
+fn slotted() -> BinaryMask {
+    BinaryMask::from_fn(51, 51, |u, _| u.abs_diff(25) <= 5 || u.abs_diff(25) >= 11).unwrap()
+}
+
+#[test]
+fn a_slot_narrower_than_a_tip_and_twice_the_clearance_is_refused_at_lowering() {
+    let exact = LoweringStage::exact();
+    let snug = pass(
+        &exact,
+        &with_clearance(candidate(Some(slotted()), 0.002), 0.0),
+    );
+    assert!(snug.pose.unwrap().b_m < 0.024, "{:?}", snug.pose);
+    for stage in stages() {
+        match stage.process(&candidate(Some(slotted()), 0.002)) {
+            Verdict::Drop(d) => {
+                assert_eq!(d.stage, Stage::Lowering);
+                assert_eq!(
+                    d.reason,
+                    ReasonCode::NoCollisionFreePose,
+                    "{}",
+                    stage.name()
+                );
+                assert!(d.detail.contains("keeping 2.0 mm clear"), "{}", d.detail);
+                let clearance = d.evidence.iter().find(|e| e.name == "clearance_m");
+                assert_eq!(clearance.map(|e| e.value), Some(0.002), "{d:?}");
+            }
+            other => panic!("{}: {other:?}", stage.name()),
+        }
+    }
 }

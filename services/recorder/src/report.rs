@@ -562,6 +562,7 @@ mod tests {
             m_per_px: 0.002,
             mask: graspline_proto::BinaryMask::from_packed(8, 1, vec![0b0011_1100]).unwrap(),
             physics: graspline_proto::PhysicalParams::preset(graspline_proto::Material::Steel),
+            clearance_m: graspline_proto::DEFAULT_CLEARANCE_M,
         };
         // An object recorded before physics carried the grip force, one
         // of some other shape, and bytes that are not JSON.

@@ -6,7 +6,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::grasp::{Grasp, GripperSpec, Outcome, SimConfig, simulate};
+use crate::grasp::{Grasp, GraspReport, GripperSpec, Outcome, SimConfig, simulate};
 use crate::objects::Part;
 
 /// A uniformly random point of `part`'s area (rejection sampling in its
@@ -81,8 +81,64 @@ pub fn calibration_outcome(
     gripper: &GripperSpec,
     config: &SimConfig,
 ) -> Outcome {
+    calibration_report(parts, i, seed, gripper, config).outcome
+}
+
+/// Everything the simulator found of [`calibration_outcome`]'s grasp.
+pub fn calibration_report(
+    parts: &[Part],
+    i: usize,
+    seed: u64,
+    gripper: &GripperSpec,
+    config: &SimConfig,
+) -> GraspReport {
     let part = &parts[i % parts.len()];
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let grasp = random_grasp(part, gripper, &mut rng);
-    simulate(part, &grasp, gripper, config).outcome
+    simulate(part, &grasp, gripper, config)
+}
+
+/// The settled squeeze over the grasps that reach Lifting: both tips'
+/// normal forces together, as a multiple of twice the grip force (1 on
+/// flat faces across the axis; a slanted edge raises it by the geometry).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SqueezeSpread {
+    /// Grasps that reached Lifting.
+    pub grasps: usize,
+    /// Median multiple.
+    pub p50: f64,
+    /// 90th percentile.
+    pub p90: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+impl SqueezeSpread {
+    /// The spread over `reports`, at grip force `grip_n` per tip.
+    pub fn of(reports: &[GraspReport], grip_n: f32) -> Self {
+        let mut k: Vec<f64> = reports
+            .iter()
+            .filter(|r| r.lifting.is_some())
+            .filter_map(|r| r.closing.as_ref())
+            .map(|c| {
+                f64::from(c.contacts[0].normal_force_n + c.contacts[1].normal_force_n)
+                    / f64::from(2.0 * grip_n)
+            })
+            .collect();
+        k.sort_by(f64::total_cmp);
+        let at = |p: f64| {
+            k.get(((k.len().max(1) - 1) as f64 * p).round() as usize)
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        Self {
+            grasps: k.len(),
+            p50: at(0.5),
+            p90: at(0.9),
+            p99: at(0.99),
+            max: k.last().copied().unwrap_or(f64::NAN),
+        }
+    }
 }

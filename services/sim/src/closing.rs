@@ -20,16 +20,35 @@ use serde::Serialize;
 use crate::grasp::{Grasp, GripperSpec, SimConfig};
 use crate::objects::Part;
 
-/// Contact of one tip with the part at the end of closing.
+/// Contact of one tip with the part in the settled grasp: the contact
+/// forces of every step of the hold after closing ([`HOLD_S`]), averaged,
+/// then bounded by what the tip's motor and the contact's slant allow and
+/// by the balance of the two tips along the axis ([`settle`]).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TipContact {
-    /// Total normal force, N.
+    /// Normal force of the settled squeeze, N.
     pub normal_force_n: Real,
+    /// The mean contact normal's angle off the closing axis, rad (0 on a
+    /// face across the axis; a slanted edge wedges the tip and raises its
+    /// normal force to the grip force over the cosine).
+    pub slant_rad: Real,
     /// Centre of the contact patch, gripper frame, m.
     pub centre: [Real; 2],
     /// Extent of the contact points across the closing axis, m.
     pub spread_m: Real,
 }
+
+/// How long the closed grasp is held and its contact forces averaged, s:
+/// one step's impulse is a transient (a tip still settling reads several
+/// times its grip, its partner a fraction), the mean over 50 ms is the
+/// squeeze (25 steps at the default 1/500 s).
+pub const HOLD_S: Real = 0.05;
+
+/// The steepest slant a tip's normal force is raised for, rad (75
+/// degrees: up to 3.9 times the grip). Pressed along the axis onto an
+/// edge more slanted than this, a real tip slides or its pad gives; a
+/// rigid simulation would wedge it without bound.
+pub const MAX_SLANT_RAD: Real = 75.0 * std::f32::consts::PI / 180.0;
 
 /// What closing found.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -124,42 +143,107 @@ fn area_samples(part: &Part, n: usize) -> Vec<Point> {
     pts
 }
 
-fn tip_contact(
-    narrow: &NarrowPhase,
-    colliders: &ColliderSet,
-    tip: ColliderHandle,
-    object: ColliderHandle,
-    dt: Real,
-) -> TipContact {
-    let mut force = 0.0;
-    let mut weighted = Vector::zeros();
-    let (mut y_lo, mut y_hi) = (Real::INFINITY, Real::NEG_INFINITY);
-    if let Some(pair) = narrow.contact_pair(tip, object) {
+/// One tip's contact impulses summed over the hold.
+#[derive(Debug, Clone, Copy)]
+struct HeldContact {
+    /// Normal impulse, N s.
+    impulse: Real,
+    /// Normal impulse times |n . axis|, N s.
+    axial: Real,
+    /// Normal impulse times the contact point, N s m.
+    weighted: Vector,
+    /// Extent of the loaded contact points across the axis, m.
+    y_lo: Real,
+    y_hi: Real,
+}
+
+impl Default for HeldContact {
+    fn default() -> Self {
+        Self {
+            impulse: 0.0,
+            axial: 0.0,
+            weighted: Vector::zeros(),
+            y_lo: Real::INFINITY,
+            y_hi: Real::NEG_INFINITY,
+        }
+    }
+}
+
+impl HeldContact {
+    /// Adds one step's contacts of `tip` with `object`.
+    fn add(
+        &mut self,
+        narrow: &NarrowPhase,
+        colliders: &ColliderSet,
+        tip: ColliderHandle,
+        object: ColliderHandle,
+    ) {
+        let Some(pair) = narrow.contact_pair(tip, object) else {
+            return;
+        };
         let pos1 = colliders[pair.collider1].position();
         for manifold in &pair.manifolds {
+            let along = manifold.data.normal.x.abs();
             for contact in &manifold.points {
-                let f = contact.data.impulse / dt;
-                if f <= 0.0 {
+                let j = contact.data.impulse;
+                if j <= 0.0 {
                     continue;
                 }
                 let p = pos1 * contact.local_p1;
-                force += f;
-                weighted += p.coords * f;
-                y_lo = y_lo.min(p.y);
-                y_hi = y_hi.max(p.y);
+                self.impulse += j;
+                self.axial += j * along;
+                self.weighted += p.coords * j;
+                self.y_lo = self.y_lo.min(p.y);
+                self.y_hi = self.y_hi.max(p.y);
             }
         }
     }
-    let centre = if force > 0.0 {
-        weighted / force
-    } else {
-        Vector::zeros()
-    };
-    TipContact {
-        normal_force_n: force,
-        centre: [centre.x, centre.y],
-        spread_m: if force > 0.0 { y_hi - y_lo } else { 0.0 },
+
+    /// The mean normal force over `held_s`, N, and the mean normal's
+    /// cosine to the axis.
+    fn mean(&self, held_s: Real) -> (Real, Real) {
+        if self.impulse <= 0.0 || held_s <= 0.0 {
+            return (0.0, 1.0);
+        }
+        (self.impulse / held_s, self.axial / self.impulse)
     }
+}
+
+/// The settled squeeze from the hold's sums: each tip's mean normal
+/// force, at most what its motor pressing `grip_n` along the axis can
+/// give on a contact of that slant (`grip_n / cos`, the slant capped at
+/// [`MAX_SLANT_RAD`]); then the two tips' pushes along the axis balanced
+/// to within `table_n`, the table friction that can hold the part
+/// against the difference (the stronger tip's push brought down).
+fn settle(held: &[HeldContact; 2], held_s: Real, grip_n: Real, table_n: Real) -> [TipContact; 2] {
+    let means = held.map(|h| h.mean(held_s));
+    let cos_floor = MAX_SLANT_RAD.cos();
+    let mut normal = means.map(|(n, cos)| n.min(grip_n / cos.max(cos_floor)));
+    let push = |k: usize, normal: &[Real; 2]| normal[k] * means[k].1;
+    let (weak, strong) = if push(0, &normal) <= push(1, &normal) {
+        (0, 1)
+    } else {
+        (1, 0)
+    };
+    let most = push(weak, &normal) + table_n;
+    if push(strong, &normal) > most {
+        normal[strong] = most / means[strong].1.max(cos_floor);
+    }
+    [0, 1].map(|k| {
+        let h = &held[k];
+        let loaded = h.impulse > 0.0;
+        let centre = if loaded {
+            h.weighted / h.impulse
+        } else {
+            Vector::zeros()
+        };
+        TipContact {
+            normal_force_n: normal[k],
+            slant_rad: means[k].1.clamp(0.0, 1.0).acos(),
+            centre: [centre.x, centre.y],
+            spread_m: if loaded { h.y_hi - h.y_lo } else { 0.0 },
+        }
+    })
 }
 
 /// Simulates closing the gripper at `grasp` on `part`.
@@ -268,12 +352,16 @@ pub fn close(
     let gravity = Vector::zeros();
 
     let steps = (config.max_time_s / config.dt_s).ceil() as usize;
+    let hold_steps = (HOLD_S / config.dt_s).ceil().max(1.0) as usize;
     let mut quiet = 0;
     let mut t = 0.0;
     let mut settled = false;
+    // Steps held once closing ended (settled, or out of time).
+    let mut held_steps: Option<usize> = None;
+    let mut held = [HeldContact::default(); 2];
     // (gap, shift, turn) after each step, for the path.
     let mut trace: Vec<(Real, [Real; 2], Real)> = Vec::with_capacity(steps);
-    for _ in 0..steps {
+    loop {
         {
             let body = &mut bodies[object];
             let (v, w) = (*body.linvel(), body.angvel());
@@ -310,8 +398,19 @@ pub fn close(
             &(),
             &(),
         );
-        t += config.dt_s;
         let width = bodies[tips[1]].translation().x - bodies[tips[0]].translation().x - 2.0 * hd;
+        if let Some(n) = &mut held_steps {
+            // Holding the closed grasp: its contacts, step by step.
+            for (k, sum) in held.iter_mut().enumerate() {
+                sum.add(&narrow, &colliders, tip_colliders[k], object_collider);
+            }
+            *n += 1;
+            if *n >= hold_steps || width < CLOSED_ON_NOTHING_M {
+                break;
+            }
+            continue;
+        }
+        t += config.dt_s;
         let now = &bodies[object];
         trace.push((
             width,
@@ -327,18 +426,23 @@ pub fn close(
             quiet += 1;
             if quiet >= 10 {
                 settled = true;
-                break;
+                held_steps = Some(0);
             }
         } else {
             quiet = 0;
+        }
+        if trace.len() >= steps && held_steps.is_none() {
+            // Out of time unsettled: what it holds is what the hold finds.
+            held_steps = Some(0);
         }
     }
 
     let width = bodies[tips[1]].translation().x - bodies[tips[0]].translation().x - 2.0 * hd;
     let body = &bodies[object];
     let com = body.translation();
-    let contacts =
-        tip_colliders.map(|c| tip_contact(&narrow, &colliders, c, object_collider, config.dt_s));
+    let held_s = held_steps.unwrap_or(0) as Real * config.dt_s;
+    let table_n = part.physics.mu_table * mass * config.gravity_m_s2;
+    let contacts = settle(&held, held_s, gripper.force_n, table_n);
     let pushed_out = width < CLOSED_ON_NOTHING_M;
     ClosingResult {
         final_width_m: width.max(0.0),
@@ -371,4 +475,78 @@ fn path_of(trace: &[(Real, [Real; 2], Real)]) -> [PathPoint; PATH_FRACTIONS.len(
         let &(_, shift_m, turn_rad) = trace[start..].iter().find(|p| p.0 <= gap).unwrap_or(end);
         PathPoint { shift_m, turn_rad }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tip held `s` seconds at `force_n` on a contact whose normal is
+    /// `slant_deg` off the axis, at `y`.
+    fn held(force_n: Real, slant_deg: Real, s: Real) -> HeldContact {
+        let j = force_n * s;
+        HeldContact {
+            impulse: j,
+            axial: j * slant_deg.to_radians().cos(),
+            weighted: Vector::new(0.01, 0.002) * j,
+            y_lo: -0.003,
+            y_hi: 0.007,
+        }
+    }
+
+    #[test]
+    fn a_spike_on_a_flat_face_is_brought_down_to_the_grip() {
+        // One tip read 35 N, its partner 1.9 N: no settled squeeze gives
+        // that; each tip presses at most its 2 N, and the pair balances.
+        let out = settle(
+            &[held(35.0, 0.0, 0.05), held(1.9, 0.0, 0.05)],
+            0.05,
+            2.0,
+            0.05,
+        );
+        assert!((out[0].normal_force_n - 1.95).abs() < 1e-4, "{out:?}");
+        assert!((out[1].normal_force_n - 1.9).abs() < 1e-4, "{out:?}");
+        assert!((out[0].centre[0] - 0.01).abs() < 1e-6 && (out[0].spread_m - 0.01).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_slanted_edge_raises_the_normal_force_by_the_cosine() {
+        // At 30 degrees a 2 N push along the axis presses 2 / cos 30 =
+        // 2.31 N onto the edge; the flat partner's 2 N balances its push.
+        let out = settle(
+            &[held(9.0, 30.0, 0.05), held(2.0, 0.0, 0.05)],
+            0.05,
+            2.0,
+            0.01,
+        );
+        let want = 2.0 / 30f32.to_radians().cos();
+        assert!((out[0].normal_force_n - want).abs() < 1e-3, "{out:?}");
+        assert!((out[0].slant_rad.to_degrees() - 30.0).abs() < 0.01);
+        // Beyond the steepest slant, no more than its cosine allows.
+        let steep = settle(
+            &[held(50.0, 89.0, 0.05), held(50.0, 89.0, 0.05)],
+            0.05,
+            2.0,
+            0.0,
+        );
+        let most = 2.0 / MAX_SLANT_RAD.cos();
+        assert!(
+            steep.iter().all(|c| (c.normal_force_n - most).abs() < 1e-3),
+            "{steep:?}"
+        );
+    }
+
+    #[test]
+    fn a_tip_that_never_touched_reads_no_force() {
+        let out = settle(
+            &[HeldContact::default(), held(2.0, 0.0, 0.05)],
+            0.05,
+            2.0,
+            0.1,
+        );
+        assert_eq!(out[0].normal_force_n, 0.0);
+        assert_eq!(out[0].spread_m, 0.0);
+        // Its partner pushes against the table alone: at most its friction.
+        assert!((out[1].normal_force_n - 0.1).abs() < 1e-6, "{out:?}");
+    }
 }

@@ -30,7 +30,7 @@ use crate::calibrate::random_point;
 use crate::closing;
 use crate::grasp::{Grasp, GripperSpec, SimConfig};
 use crate::lifting;
-use crate::objects::{Part, default_set};
+use crate::objects::{Families, Part, set_of};
 use crate::stage::{GroundTruth, LoweringGrid, PlacedPart, Verdict};
 
 /// Which camera draws the Closing and Lifting datasets' images.
@@ -128,6 +128,10 @@ pub struct DatasetSpec {
     /// ([`sample_physics`]) instead of `gripper.force_n` for all: a set to
     /// learn the force from, so the networks serve another gripper's.
     pub vary_force: bool,
+    /// The families of the test split's parts (the training split's are
+    /// always [`Families::Training`]): [`Families::HeldOut`] scores a
+    /// network on kinds of part it never saw.
+    pub test_families: Families,
     /// How positives and negatives are balanced (not written for
     /// [`Balance::Overall`], so the manifests of sets made before it are
     /// unchanged).
@@ -299,6 +303,7 @@ impl DatasetSpec {
             mu_table: None,
             vary_friction: false,
             vary_force: false,
+            test_families: Families::Training,
             balance: Balance::Overall,
         }
     }
@@ -435,7 +440,12 @@ fn world(spec: &DatasetSpec, test: bool) -> World {
     let mut parts = Vec::new();
     let mut ids = Vec::new();
     let mut masks = Vec::new();
-    for (i, mut part) in default_set(n, seed).into_iter().enumerate() {
+    let families = if test {
+        spec.test_families
+    } else {
+        Families::Training
+    };
+    for (i, mut part) in set_of(families, n, seed).into_iter().enumerate() {
         if spec.kind == DatasetKind::Lowering {
             // Lowering only fails where a part is wider than the opening
             // every way: grow each part to fill the 10 cm box so that such
@@ -486,9 +496,13 @@ fn smallest_free_b(
     gripper: &GripperSpec,
 ) -> Option<Real> {
     let pieces = part.polygon.convex_pieces();
-    gripper
-        .geometry
-        .smallest_free_opening_from(&pieces, p + unit(theta) * t, theta, 2.0 * t.abs())
+    gripper.geometry.smallest_free_opening_with_clearance(
+        &pieces,
+        p + unit(theta) * t,
+        theta,
+        2.0 * t.abs(),
+        gripper.clearance_m,
+    )
 }
 
 fn patch(mask: &BinaryMask, centre_px: [Real; 2], side: u32) -> Vec<u8> {
@@ -533,6 +547,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize, physics_at: usize) 
             attempt: 0,
             group: 1,
             part: None,
+            clearance_m: spec.gripper.clearance_m,
         };
         let (positive, floats) = match w.truth.lowering(&candidate) {
             Verdict::Pass(c) => {
@@ -1185,14 +1200,17 @@ pub struct LoweringPatch {
 /// The test split of the lowering dataset of `seed` with `n` patches, in
 /// memory: the same patches, in the same order, that
 /// `graspline sim dataset --kind lowering --n-test n --seed seed` writes.
+/// Its part truth keeps `clearance_m` from the exact outline.
 pub fn lowering_test_patches(
     seed: u64,
     n: usize,
+    clearance_m: Real,
     threads: usize,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Vec<LoweringPatch>, DatasetError> {
     let mut spec = DatasetSpec::new(DatasetKind::Lowering, seed);
     spec.n_test = n;
+    spec.gripper.clearance_m = clearance_m;
     spec.threads = threads;
     let (_, samples) = make_split(&spec, true, None, progress)?;
     let m_per_px = CeilingCamera::default().m_per_px;

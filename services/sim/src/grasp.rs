@@ -47,6 +47,10 @@ pub struct GripperSpec {
     pub close_speed_m_s: Real,
     /// Mass of one tip, kg (default 0.02).
     pub tip_mass_kg: Real,
+    /// Clearance the open tips keep from the part while lowered, m
+    /// (default [`graspline_proto::DEFAULT_CLEARANCE_M`]): the lowering
+    /// truth judges the exact outline grown by it.
+    pub clearance_m: Real,
 }
 
 impl Default for GripperSpec {
@@ -56,6 +60,7 @@ impl Default for GripperSpec {
             force_n: 2.0,
             close_speed_m_s: 0.1,
             tip_mass_kg: 0.02,
+            clearance_m: graspline_proto::DEFAULT_CLEARANCE_M,
         }
     }
 }

@@ -12,8 +12,9 @@ pub mod lifting;
 pub mod load;
 pub mod lowering;
 pub mod objects;
+pub mod shapes;
 pub mod stage;
 
 pub use grasp::{Grasp, GraspReport, GripperSpec, Outcome, SimConfig, simulate};
-pub use objects::{Family, Part};
+pub use objects::{Families, Family, Part};
 pub use stage::{GroundTruth, PlacedPart, Verdict};

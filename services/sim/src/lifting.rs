@@ -9,7 +9,9 @@
 //! and a torsion up to mu N e, e the mean distance of the patch's points
 //! from its centre (uniform pressure). Both together follow the elliptic
 //! limit surface (f / mu N)^2 + (tau / mu N e)^2 <= 1, summed over the
-//! two patches.
+//! two patches. N is the settled squeeze's (`closing::settle`): the
+//! contact force held over 50 ms after closing, bounded by the grip and
+//! the contact's slant, not one step's transient impulse.
 
 use graspline_geometry::math::{Real, Vector};
 use serde::Serialize;

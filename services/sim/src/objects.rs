@@ -9,6 +9,8 @@ use graspline_proto::{Material, PhysicalParams};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::shapes;
+
 /// A family of part outlines.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -35,11 +37,40 @@ pub enum Family {
     ConvexBlob,
     /// Random concave blobs.
     ConcaveBlob,
+    /// Irregular stars: every tip and notch at its own radius and angle.
+    RandomStar,
+    /// Thin-limbed, branching plates: strokes 6-12 mm wide, forked.
+    Branching,
+    /// Unions of two to four rectangles and ellipses.
+    Union,
+    /// Smooth closed splines through random points (silhouettes).
+    Spline,
+    /// Rectangles and ellipses with bites and slots cut from the edge.
+    Difference,
+    /// Rectangles and discs with fine teeth, 3-8 mm apart.
+    Toothed,
 }
 
 impl Family {
-    /// Every family, in a fixed order.
-    pub const ALL: [Family; 11] = [
+    /// Every family, in a fixed order: the training ones, then the held
+    /// out.
+    pub const ALL: [Family; 17] = {
+        let mut all = [Family::Rectangle; 17];
+        let mut i = 0;
+        while i < all.len() {
+            all[i] = if i < Family::TRAINING.len() {
+                Family::TRAINING[i]
+            } else {
+                Family::HELD_OUT[i - Family::TRAINING.len()]
+            };
+            i += 1;
+        }
+        all
+    };
+
+    /// The families the networks train on: the drafted ones, and three
+    /// kinds unlike them (irregular stars, thin limbs, unions).
+    pub const TRAINING: [Family; 14] = [
         Family::Rectangle,
         Family::Bar,
         Family::Ellipse,
@@ -51,7 +82,76 @@ impl Family {
         Family::Triangle,
         Family::ConvexBlob,
         Family::ConcaveBlob,
+        Family::RandomStar,
+        Family::Branching,
+        Family::Union,
     ];
+
+    /// Families no network sees in training, to score them on parts of a
+    /// kind they never met: smooth silhouettes, cut-outs, fine teeth.
+    pub const HELD_OUT: [Family; 3] = [Family::Spline, Family::Difference, Family::Toothed];
+
+    /// The snake-case name, as in manifests and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Family::Rectangle => "rectangle",
+            Family::Bar => "bar",
+            Family::Ellipse => "ellipse",
+            Family::LBracket => "l_bracket",
+            Family::TBracket => "t_bracket",
+            Family::UBracket => "u_bracket",
+            Family::Cross => "cross",
+            Family::Star => "star",
+            Family::Triangle => "triangle",
+            Family::ConvexBlob => "convex_blob",
+            Family::ConcaveBlob => "concave_blob",
+            Family::RandomStar => "random_star",
+            Family::Branching => "branching",
+            Family::Union => "union",
+            Family::Spline => "spline",
+            Family::Difference => "difference",
+            Family::Toothed => "toothed",
+        }
+    }
+}
+
+/// Which families a set of parts is drawn from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Families {
+    /// The training families ([`Family::TRAINING`]).
+    #[default]
+    Training,
+    /// The held-out families ([`Family::HELD_OUT`]).
+    HeldOut,
+    /// Every family.
+    All,
+}
+
+impl Families {
+    /// The families, in their fixed order.
+    pub fn list(self) -> &'static [Family] {
+        match self {
+            Families::Training => &Family::TRAINING,
+            Families::HeldOut => &Family::HELD_OUT,
+            Families::All => &Family::ALL,
+        }
+    }
+}
+
+impl std::str::FromStr for Families {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "training" => Ok(Families::Training),
+            "held-out" => Ok(Families::HeldOut),
+            "all" => Ok(Families::All),
+            other => Err(format!(
+                "unknown families {other:?}: training, held-out or all"
+            )),
+        }
+    }
 }
 
 /// A part to grasp: its outline in metres (object frame) and its physics.
@@ -90,8 +190,22 @@ fn cm(points: &[(Real, Real)]) -> Vec<Point> {
         .collect()
 }
 
-fn outline(family: Family, rng: &mut ChaCha8Rng) -> Vec<Point> {
-    match family {
+/// A family's outline from `rng`, m (`None`: the draw is not one plate).
+fn outline(family: Family, rng: &mut ChaCha8Rng) -> Option<Vec<Point>> {
+    let mm = |o: Option<shapes::Outline>| {
+        o.map(|o| {
+            o.into_iter()
+                .map(|[x, y]| Point::new(x as Real / 1000.0, y as Real / 1000.0))
+                .collect()
+        })
+    };
+    Some(match family {
+        Family::RandomStar => return mm(shapes::random_star(rng)),
+        Family::Branching => return mm(shapes::branching(rng)),
+        Family::Union => return mm(shapes::union(rng)),
+        Family::Spline => return mm(shapes::spline(rng)),
+        Family::Difference => return mm(shapes::difference(rng)),
+        Family::Toothed => return mm(shapes::toothed(rng)),
         Family::Rectangle => {
             let w = rng.random_range(1.5..5.0);
             let h = w * rng.random_range(1.0..2.5_f32);
@@ -210,7 +324,7 @@ fn outline(family: Family, rng: &mut ChaCha8Rng) -> Vec<Point> {
                 })
                 .collect()
         }
-    }
+    })
 }
 
 /// One part of `family` from `rng`, centred on its centroid and turned by a
@@ -220,7 +334,9 @@ pub fn generate(family: Family, material: Material, rng: &mut ChaCha8Rng) -> Par
     let limits = ShapeLimits::default();
     for _ in 0..100 {
         let turn = rng.random_range(0.0..TAU);
-        let raw = outline(family, rng);
+        let Some(raw) = outline(family, rng) else {
+            continue;
+        };
         let Ok(p) = Polygon::new(raw, &limits) else {
             continue;
         };
@@ -255,15 +371,22 @@ pub fn density_range() -> (f32, f32) {
         })
 }
 
-/// The default object set: `n` parts cycling through every family and the
-/// three material presets ([`MATERIALS`]), from `seed`.
+/// The default object set: `n` parts cycling through the training
+/// families and the three material presets ([`MATERIALS`]), from `seed`.
 pub fn default_set(n: usize, seed: u64) -> Vec<Part> {
+    set_of(Families::Training, n, seed)
+}
+
+/// `n` parts cycling through `families` and the three material presets,
+/// from `seed`.
+pub fn set_of(families: Families, n: usize, seed: u64) -> Vec<Part> {
+    let list = families.list();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
         .map(|i| {
             generate(
-                Family::ALL[i % Family::ALL.len()],
-                MATERIALS[(i / Family::ALL.len()) % MATERIALS.len()],
+                list[i % list.len()],
+                MATERIALS[(i / list.len()) % MATERIALS.len()],
                 &mut rng,
             )
         })
@@ -289,8 +412,32 @@ mod tests {
     }
 
     #[test]
+    fn every_family_of_every_set_makes_valid_parts_and_the_sets_are_disjoint() {
+        for families in [Families::Training, Families::HeldOut, Families::All] {
+            let set = set_of(families, 3 * families.list().len(), 11);
+            for (i, p) in set.iter().enumerate() {
+                let f = families.list()[i % families.list().len()];
+                assert_eq!(p.family, Some(f));
+                let (lo, hi) = p.polygon.bounds();
+                assert!((hi - lo).max() <= 0.1 + 1e-6, "{f:?}");
+                assert!(p.polygon.min_width() >= 0.01 - 1e-6, "{f:?}");
+            }
+        }
+        assert!(
+            Family::TRAINING
+                .iter()
+                .all(|f| !Family::HELD_OUT.contains(f))
+        );
+        assert_eq!(
+            Family::TRAINING.len() + Family::HELD_OUT.len(),
+            Family::ALL.len()
+        );
+        assert_eq!("held-out".parse::<Families>(), Ok(Families::HeldOut));
+    }
+
+    #[test]
     fn the_set_spans_the_materials_and_density_range_it_names() {
-        let set = default_set(3 * Family::ALL.len(), 1);
+        let set = default_set(3 * Family::TRAINING.len(), 1);
         let densities: Vec<f32> = set.iter().map(|p| p.physics.density_kg_m3).collect();
         let (lo, hi) = density_range();
         assert_eq!((lo, hi), (1200.0, 7850.0));

@@ -42,8 +42,9 @@ impl PlacedPart {
         }
     }
 
-    /// The ceiling image message of this part.
-    pub fn object_image(&self, id: ObjectId) -> Result<ObjectImage, ImageError> {
+    /// The ceiling image message of this part, its tips to keep
+    /// `clearance_m` from it.
+    pub fn object_image(&self, id: ObjectId, clearance_m: Real) -> Result<ObjectImage, ImageError> {
         Ok(ObjectImage {
             object_id: id,
             m_per_px: self.camera.m_per_px,
@@ -51,6 +52,7 @@ impl PlacedPart {
                 .camera
                 .render(&self.part.polygon, &Isometry::identity())?,
             physics: self.part.physics,
+            clearance_m,
         })
     }
 }
@@ -160,6 +162,11 @@ impl GroundTruth {
         let Some(placed) = self.part(c.id) else {
             return Self::invalid(c, Stage::Lowering, "unknown object to the simulator");
         };
+        if let Some(why) = graspline_proto::clearance_problem(c.clearance_m) {
+            return Self::invalid(c, Stage::Lowering, &why);
+        }
+        // The candidate's clearance, kept from the exact outline.
+        let clearance = c.clearance_m;
         let geo = &self.gripper.geometry;
         let pieces = placed.part.polygon.convex_pieces();
         let p = placed.camera.px_to_m(c.point_px);
@@ -169,11 +176,12 @@ impl GroundTruth {
                 theta_rad: theta,
                 b_m: b,
             };
-            geo.overlap_tips_polygon(&pieces, &pose)
+            geo.overlap_with_clearance(&pieces, &pose, clearance)
         };
         if let Some(pose) = c.pose {
             let area = overlap(pose.theta_rad, pose.b_m, pose.t_m);
-            return self.lowering_verdict(placed, c, (area == 0.0).then_some(pose), area);
+            let free = (area <= graspline_geometry::TOUCH_M2).then_some(pose);
+            return self.lowering_verdict(placed, c, free, area);
         }
         let g = &self.grid;
         let thetas: Vec<Real> = (0..)
@@ -187,11 +195,12 @@ impl GroundTruth {
         for &theta in &thetas {
             for &t in &ts {
                 // The candidate stays between the tips: b >= 2 |t|.
-                if let Some(b) = geo.smallest_free_opening_from(
+                if let Some(b) = geo.smallest_free_opening_with_clearance(
                     &pieces,
                     p + unit(theta) * t,
                     theta,
                     2.0 * t.abs(),
+                    clearance,
                 ) && best.is_none_or(|pose| b < pose.b_m)
                 {
                     best = Some(GripperPose {
@@ -224,6 +233,11 @@ impl GroundTruth {
             Some(pose) => {
                 let mut next = c.clone();
                 next.pose = Some(pose);
+                let grasp = Self::grasp(placed, c, &pose);
+                let kept = self
+                    .gripper
+                    .geometry
+                    .clearance_kept(&placed.part.polygon.convex_pieces(), &grasp.pose());
                 next.evidence.extend(evidence(
                     Stage::Lowering,
                     &[
@@ -231,9 +245,10 @@ impl GroundTruth {
                         ("theta_rad", pose.theta_rad),
                         ("t_m", pose.t_m),
                         ("overlap_m2", 0.0),
+                        ("clearance_m", c.clearance_m),
+                        ("clearance_kept_m", kept),
                     ],
                 ));
-                let grasp = Self::grasp(placed, c, &pose);
                 next.image = self.view_before(placed, &grasp).ok();
                 Verdict::Pass(Box::new(next))
             }
@@ -244,7 +259,8 @@ impl GroundTruth {
                     Stage::Lowering,
                     ReasonCode::NoCollisionFreePose,
                     format!(
-                        "no collision-free pose within b_max = {:.3} m: the open tips overlap the part by at least {px:.1} px",
+                        "no collision-free pose keeping {:.1} mm clear within b_max = {:.3} m: the open tips, grown by the clearance, overlap the part by at least {px:.1} px",
+                        c.clearance_m * 1e3,
                         self.gripper.geometry.b_max_m
                     ),
                     evidence(
@@ -253,6 +269,7 @@ impl GroundTruth {
                             ("min_overlap_m2", overlap_m2),
                             ("min_overlap_px", px),
                             ("b_max_m", self.gripper.geometry.b_max_m),
+                            ("clearance_m", c.clearance_m),
                         ],
                     ),
                 ))

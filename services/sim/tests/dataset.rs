@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use graspline_sim::Families;
 use graspline_sim::dataset::{
     DatasetKind, DatasetSpec, TEST_OBJECT_ID_BASE, ViewCamera, write_dataset,
 };
@@ -527,4 +528,31 @@ fn a_lifting_sets_whole_part_lies_where_the_images_show_the_part() {
         checked >= 16,
         "only {checked} of 160 images show their part whole"
     );
+}
+
+#[test]
+fn a_held_out_test_split_draws_other_parts_and_its_manifest_says_so() {
+    let write = |families: Families| {
+        let dir = temp_dir("families");
+        let mut spec = small(DatasetKind::Lifting, 2);
+        (spec.n_train, spec.n_test) = (0, 6);
+        spec.test_families = families;
+        write_dataset(&spec, dir.path(), &|_| {}).unwrap();
+        let manifest = std::fs::read_to_string(dir.path().join("manifest.json")).unwrap();
+        (files(dir.path()), manifest)
+    };
+    let (own_files, own_manifest) = write(Families::Training);
+    let (held_out, manifest) = write(Families::HeldOut);
+    let m: serde_json::Value = serde_json::from_str(&manifest).unwrap();
+    assert_eq!(m["spec"]["test_families"], "held-out", "{m}");
+    let own: serde_json::Value = serde_json::from_str(&own_manifest).unwrap();
+    assert_eq!(own["spec"]["test_families"], "training");
+    let shard = |f: &[(String, Vec<u8>)]| -> Vec<u8> {
+        f.iter()
+            .find(|(n, _)| n.starts_with("test"))
+            .map(|(_, b)| b.clone())
+            .unwrap()
+    };
+    // Other kinds of part: other grasps, other images.
+    assert_ne!(shard(&own_files), shard(&held_out));
 }

@@ -56,6 +56,7 @@ fn candidate_at_centre(id: u64) -> Candidate {
         attempt: 0,
         group: 1,
         part: None,
+        clearance_m: graspline_proto::DEFAULT_CLEARANCE_M,
     }
 }
 
@@ -67,8 +68,8 @@ fn a_narrow_part_passes_all_three_steps_and_is_accepted_at_its_centre() {
     };
     let pose = lowered.pose.expect("lowering sets the pose");
     assert!(
-        (0.03..0.034).contains(&pose.b_m),
-        "smallest opening across the 3 cm side: {pose:?}"
+        (0.034 - 1e-5..0.038).contains(&pose.b_m),
+        "smallest opening across the 3 cm side, 2 mm clear of each edge: {pose:?}"
     );
     let image = lowered.image.as_ref().expect("the image after lowering");
     assert_eq!((image.width(), image.height()), (64, 64));
@@ -124,4 +125,41 @@ fn a_candidate_without_a_pose_is_refused_by_closing_and_lifting() {
         panic!("unknown object")
     };
     assert_eq!(event.reason, ReasonCode::InvalidCandidate);
+}
+
+#[test]
+fn the_twins_lowering_keeps_the_candidates_clearance_from_the_exact_outline() {
+    let twin = twin_with(&rect(0.03, 0.06), 4);
+    let opening = |clearance_m: f32| {
+        let mut c = candidate_at_centre(4);
+        c.clearance_m = clearance_m;
+        let Verdict::Pass(lowered) = twin.lowering(&c) else {
+            panic!("lowering should pass at {clearance_m}")
+        };
+        let kept = lowered
+            .evidence
+            .iter()
+            .find(|e| e.name == "clearance_kept_m")
+            .unwrap()
+            .value;
+        assert!(kept >= clearance_m - 1e-5, "{clearance_m}: kept {kept}");
+        lowered.pose.unwrap().b_m
+    };
+    // Across the 3 cm side: 2C wider, exactly (the grid's angle is 0).
+    let grown = opening(0.003) - opening(0.0);
+    assert!((grown - 0.006).abs() < 1e-5, "{grown}");
+    // A pose given on the candidate is judged with its clearance: the
+    // tips 1 mm off each edge are free without one, not with 2 mm.
+    let mut c = candidate_at_centre(4);
+    c.pose = Some(graspline_proto::GripperPose {
+        b_m: 0.032,
+        theta_rad: 0.0,
+        t_m: 0.0,
+    });
+    let Verdict::Drop(d) = twin.lowering(&c) else {
+        panic!("1 mm is less than the 2 mm clearance")
+    };
+    assert!(d.detail.contains("keeping 2.0 mm clear"), "{}", d.detail);
+    c.clearance_m = 0.0;
+    assert!(matches!(twin.lowering(&c), Verdict::Pass(_)));
 }

@@ -74,14 +74,24 @@ fn grasp(x: Real, y: Real, theta_rad: Real, b_m: Real) -> Grasp {
     }
 }
 
+/// The design gripper with no clearance: these cases give their openings
+/// exactly, some a tip's touch from the part (the clearance has its own
+/// tests, in the geometry and the stages).
+fn gripper() -> GripperSpec {
+    GripperSpec {
+        clearance_m: 0.0,
+        ..GripperSpec::default()
+    }
+}
+
 fn run(part: &Part, g: &Grasp) -> GraspReport {
-    simulate(part, g, &GripperSpec::default(), &SimConfig::default())
+    simulate(part, g, &gripper(), &SimConfig::default())
 }
 
 fn with_force(part: &Part, g: &Grasp, force_n: Real) -> GraspReport {
     let gripper = GripperSpec {
         force_n,
-        ..GripperSpec::default()
+        ..gripper()
     };
     simulate(part, g, &gripper, &SimConfig::default())
 }
@@ -244,4 +254,78 @@ fn the_30_degree_wedge_squirts_out_once_the_friction_angle_is_below_its_half_ang
     assert!(w.physics.mu_tip.atan().to_degrees() < 15.0);
     let r = run(&w, &grasp(0.0, 0.08 * 2.0 / 3.0, 0.0, 0.045));
     assert_eq!(r.outcome, Outcome::PushedOut, "{r:#?}");
+}
+
+#[test]
+fn a_rectangle_squeezed_at_2_n_per_tip_reads_2_n_at_each_tip_at_any_time_step() {
+    // The settled squeeze, not one step's impulse: the same at every step
+    // size the integration might be run at.
+    for dt in [1.0 / 250.0, 1.0 / 500.0, 1.0 / 1000.0, 1.0 / 2000.0] {
+        let config = SimConfig {
+            dt_s: dt,
+            ..SimConfig::default()
+        };
+        let r = simulate(
+            &rect(0.03, 0.06, Material::Aluminium),
+            &grasp(0.004, 0.003, 0.0, 0.05),
+            &gripper(),
+            &config,
+        );
+        let closing = r.closing.expect("it closes");
+        for c in &closing.contacts {
+            assert!(
+                (c.normal_force_n - 2.0).abs() <= 0.1,
+                "dt {dt}: each tip presses 2 N +- 5 %: {c:?}"
+            );
+            assert!(c.slant_rad < 0.05, "a face across the axis: {c:?}");
+        }
+    }
+}
+
+#[test]
+fn a_part_heavier_than_twice_mu_times_the_grip_slips_and_a_lighter_one_holds() {
+    // Grasped at its centre of mass there is no moment: it holds while its
+    // weight W <= 2 mu F (mu 0.6, 2 N per tip: 2.4 N).
+    let plate = |thickness_m: Real| {
+        let mut p = rect(0.03, 0.08, Material::Steel);
+        p.physics.thickness_m = thickness_m;
+        p
+    };
+    let weight = |p: &Part| p.mass_kg() * 9.81;
+    let (light, heavy) = (plate(0.008), plate(0.016));
+    assert!(weight(&light) < 0.9 * 2.4 && weight(&heavy) > 1.1 * 2.4);
+    let g = grasp(0.0, 0.0, 0.0, 0.05);
+    assert_eq!(run(&light, &g).outcome, Outcome::Success);
+    let r = run(&heavy, &g);
+    assert_eq!(r.outcome, Outcome::Slipped, "{r:#?}");
+    let l = r.lifting.unwrap();
+    assert!(
+        (l.tangential_capacity_n - 2.4).abs() < 0.12,
+        "mu times the settled 2 x 2 N: {l:?}"
+    );
+}
+
+#[test]
+fn a_wedge_raises_the_normal_force_as_its_angle_says() {
+    // The tips' corners meet the sides of a 40 degree wedge (half-angle
+    // 20 degrees < atan 0.6 = 31: it jams): each contact's normal lies 20
+    // degrees off the axis, so a tip pushing 2 N along it presses up to
+    // 2 / cos 20 = 2.13 N onto the side; friction along the side may
+    // carry part of the push, down to 2 / (cos 20 + 0.6 sin 20) = 1.75 N.
+    let w = wedge(40.0, 0.08);
+    let r = run(&w, &grasp(0.0, 0.05, 0.0, 0.06));
+    let closing = r.closing.expect("it jams");
+    assert!(!closing.pushed_out, "{closing:#?}");
+    let phi = 20f32.to_radians();
+    for c in &closing.contacts {
+        assert!(
+            (c.slant_rad - phi).abs() < 2f32.to_radians(),
+            "the side's slant: {c:?}"
+        );
+        assert!(
+            c.normal_force_n <= 2.0 / c.slant_rad.cos() + 1e-3
+                && c.normal_force_n >= 0.95 * 2.0 / (phi.cos() + 0.6 * phi.sin()),
+            "{c:?}"
+        );
+    }
 }
