@@ -93,6 +93,13 @@ pub const PATH_FRACTIONS: [Real; 3] = [0.25, 0.5, 0.75];
 
 const SOLVER_ITERATIONS: usize = 4;
 
+/// Contact stiffness as a natural frequency at the design's 2 N, Hz (see
+/// `close`).
+const CONTACT_HZ: Real = 300.0;
+
+/// rapier's length unit for these scenes, m: parts are centimetres.
+const LENGTH_UNIT_M: Real = 0.01;
+
 /// rapier 0.30 applies a motor's force limit once per solver iteration and
 /// once more in its stabilisation pass, so a blocked motor pushes with
 /// (n + 1) / n of its limit (measured: 4.0, 3.0, 2.5, 2.25 N for a 2 N
@@ -333,14 +340,25 @@ pub fn close(
         dt: config.dt_s,
         // Parts are centimetres, not metres: scale rapier's tolerances
         // (allowed penetration, prediction distance) down with them.
-        length_unit: 0.01,
+        length_unit: LENGTH_UNIT_M,
         // Stiff contacts: at rapier's default 30 Hz a 20 g tip pressing
         // 2 N sinks ~3 mm into the part; at 300 Hz well under 0.1 mm.
-        contact_natural_frequency: 300.0,
+        // The sink grows with the force over the stiffness, which grows
+        // with the frequency squared: so the frequency grows with the
+        // root of the grip, and a 200 N tip sinks as little as a 2 N one.
+        contact_natural_frequency: CONTACT_HZ * (gripper.force_n / 2.0).max(1.0).sqrt(),
+        num_solver_iterations: SOLVER_ITERATIONS,
         // Critically damped: rapier's default 5 (over-damped, "softer")
         // left a steel bar between 5 N tips jittering for the whole run.
         contact_damping_ratio: 1.0,
-        num_solver_iterations: SOLVER_ITERATIONS,
+        // rapier pushes overlapping bodies apart at most this fast, by
+        // default 10 length units (10 cm) a second: about the tips' own
+        // closing speed, so a tip pressing a light part (2 N on 2.4 g of
+        // plastic, 20 N on 16 g of steel) sank through it faster than the
+        // contact pushed back, and the grasp read as pushed out. Three
+        // times the closing speed keeps up with any tip; unbounded, a
+        // heavy part squeezed at 200 N was thrown sideways.
+        normalized_max_corrective_velocity: 3.0 * gripper.close_speed_m_s / LENGTH_UNIT_M,
         ..IntegrationParameters::default()
     };
     let mut pipeline = PhysicsPipeline::new();

@@ -329,3 +329,63 @@ fn a_wedge_raises_the_normal_force_as_its_angle_says() {
         );
     }
 }
+
+#[test]
+fn a_200_n_tip_squeezes_a_20_g_part_and_a_2_n_tip_a_2_g_one_without_sinking_through() {
+    // The ends of the grip range cells use, on light parts: the contact
+    // must push back as hard as the motor presses (it sank through them
+    // when rapier capped how fast overlaps are pushed apart).
+    // (A 177 g plate at 200 N still drifts and reads about 70 % of its
+    // grip at 4 solver iterations: the wider world's open question.)
+    for (part, force_n) in [
+        (rect(0.02, 0.025, Material::Steel), 200.0),
+        (rect(0.02, 0.02, Material::Steel), 20.0),
+        (rect(0.02, 0.02, Material::Plastic), 2.0),
+    ] {
+        let (lo, hi) = part.polygon.bounds();
+        let b = hi.x - lo.x + 0.01;
+        let r = with_force(&part, &grasp(0.003, 0.002, 0.0, b), force_n);
+        let c = r.closing.as_ref().expect("it closes");
+        let mass = part.mass_kg();
+        assert!(!c.pushed_out, "{mass} kg at {force_n} N: {c:#?}");
+        assert!(
+            (c.final_width_m - (hi.x - lo.x)).abs() < 5e-4,
+            "{mass} kg at {force_n} N: the tips stop at the part: {c:#?}"
+        );
+        for tip in &c.contacts {
+            assert!(
+                (tip.normal_force_n - force_n).abs() <= 0.15 * force_n,
+                "{mass} kg at {force_n} N: {tip:?}"
+            );
+        }
+    }
+}
+
+/// Grip force per tip at which a bar held across its narrow side `d` from
+/// its centre just holds (see [`bar_threshold_n`]), for any bar.
+fn threshold_n(part: &Part, d: Real) -> Real {
+    let p = part.physics;
+    let weight = part.mass_kg() * 9.81;
+    let (lo, hi) = part.polygon.bounds();
+    let e = mean_radius((hi.x - lo.x).min(0.02), p.thickness_m);
+    weight / (2.0 * p.mu_tip) * (1.0 + (d / e).powi(2)).sqrt()
+}
+
+#[test]
+fn a_thick_steel_bar_slips_and_holds_where_the_hand_calculation_says_at_50_n() {
+    // 2 x 10 x 2 cm of steel (3.1 N) on smooth jaws (mu 0.15), grasped
+    // 4 cm from its centre: the limit surface gives about 54 N per tip.
+    let mut bar = rect(0.02, 0.10, Material::Steel);
+    bar.physics.thickness_m = 0.02;
+    bar.physics.mu_tip = 0.15;
+    let threshold = threshold_n(&bar, 0.04);
+    assert!(
+        (45.0..65.0).contains(&threshold),
+        "hand calculation: {threshold} N"
+    );
+    let g = grasp(0.0, 0.04, 0.0, 0.04);
+    let below = with_force(&bar, &g, 0.9 * threshold);
+    let above = with_force(&bar, &g, 1.1 * threshold);
+    assert_eq!(below.outcome, Outcome::Slipped, "{below:#?}");
+    assert_eq!(above.outcome, Outcome::Success, "{above:#?}");
+}
