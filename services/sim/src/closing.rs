@@ -91,7 +91,21 @@ pub struct PathPoint {
 /// they stopped) at which [`ClosingResult::path`] samples the part.
 pub const PATH_FRACTIONS: [Real; 3] = [0.25, 0.5, 0.75];
 
+/// Solver iterations (rapier's substeps) at the design's 2 N grip.
 const SOLVER_ITERATIONS: usize = 4;
+
+/// The most solver iterations a strong grip gets.
+const MAX_SOLVER_ITERATIONS: usize = 32;
+
+/// Solver iterations for a grip of `force_n` per tip: four at 2 N, growing
+/// with the root of the grip up to [`MAX_SOLVER_ITERATIONS`] (32 from
+/// 128 N). At four a 177 g plate squeezed at 200 N slid about a
+/// centimetre sideways and read 70 % of its grip; at 32 it holds still
+/// at its grip. Below 2 N nothing changes.
+fn solver_iterations(force_n: Real) -> usize {
+    let n = (SOLVER_ITERATIONS as Real * (force_n / 2.0).max(1.0).sqrt()).round() as usize;
+    n.clamp(SOLVER_ITERATIONS, MAX_SOLVER_ITERATIONS)
+}
 
 /// Contact stiffness as a natural frequency at the design's 2 N, Hz (see
 /// `close`).
@@ -103,9 +117,11 @@ const LENGTH_UNIT_M: Real = 0.01;
 /// rapier 0.30 applies a motor's force limit once per solver iteration and
 /// once more in its stabilisation pass, so a blocked motor pushes with
 /// (n + 1) / n of its limit (measured: 4.0, 3.0, 2.5, 2.25 N for a 2 N
-/// limit at n = 1, 2, 4, 8). Scaled back here; a test checks the contact
+/// limit at n = 1, 2, 4, 8). Scaled back here; tests check the contact
 /// forces equal the grip force.
-const MOTOR_FORCE_SCALE: Real = SOLVER_ITERATIONS as Real / (SOLVER_ITERATIONS as Real + 1.0);
+fn motor_force_scale(iterations: usize) -> Real {
+    iterations as Real / (iterations as Real + 1.0)
+}
 
 impl ClosingResult {
     /// The part's rigid motion during closing in the frame the grasp was
@@ -261,6 +277,7 @@ pub fn close(
     config: &SimConfig,
 ) -> ClosingResult {
     let geo = &gripper.geometry;
+    let iterations = solver_iterations(gripper.force_n);
     let to_gripper = grasp.pose().frame().inverse();
     let outline = part.polygon.transformed(&to_gripper);
     let com0 = outline.centroid();
@@ -326,7 +343,7 @@ pub fn close(
             .limits(limits)
             .motor_model(MotorModel::ForceBased)
             .motor_velocity(-side * gripper.close_speed_m_s, 100.0 * gripper.force_n)
-            .motor_max_force(gripper.force_n * MOTOR_FORCE_SCALE);
+            .motor_max_force(gripper.force_n * motor_force_scale(iterations));
         joints.insert(ground, tip, joint, true);
         tips[k] = tip;
     }
@@ -347,7 +364,7 @@ pub fn close(
         // with the frequency squared: so the frequency grows with the
         // root of the grip, and a 200 N tip sinks as little as a 2 N one.
         contact_natural_frequency: CONTACT_HZ * (gripper.force_n / 2.0).max(1.0).sqrt(),
-        num_solver_iterations: SOLVER_ITERATIONS,
+        num_solver_iterations: iterations,
         // Critically damped: rapier's default 5 (over-damped, "softer")
         // left a steel bar between 5 N tips jittering for the whole run.
         contact_damping_ratio: 1.0,
@@ -356,9 +373,14 @@ pub fn close(
         // closing speed, so a tip pressing a light part (2 N on 2.4 g of
         // plastic, 20 N on 16 g of steel) sank through it faster than the
         // contact pushed back, and the grasp read as pushed out. Three
-        // times the closing speed keeps up with any tip; unbounded, a
-        // heavy part squeezed at 200 N was thrown sideways.
-        normalized_max_corrective_velocity: 3.0 * gripper.close_speed_m_s / LENGTH_UNIT_M,
+        // times the closing speed keeps up with any tip at four
+        // iterations (unbounded, a heavy part squeezed at 200 N was
+        // thrown sideways); the finer substeps of a strong grip need it
+        // as many times more (at three times, 200 N sank through 20 g).
+        normalized_max_corrective_velocity: 3.0
+            * gripper.close_speed_m_s
+            * (iterations as Real / SOLVER_ITERATIONS as Real)
+            / LENGTH_UNIT_M,
         ..IntegrationParameters::default()
     };
     let mut pipeline = PhysicsPipeline::new();

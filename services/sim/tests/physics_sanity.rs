@@ -335,12 +335,14 @@ fn a_200_n_tip_squeezes_a_20_g_part_and_a_2_n_tip_a_2_g_one_without_sinking_thro
     // The ends of the grip range cells use, on light parts: the contact
     // must push back as hard as the motor presses (it sank through them
     // when rapier capped how fast overlaps are pushed apart).
-    // (A 177 g plate at 200 N still drifts and reads about 70 % of its
-    // grip at 4 solver iterations: the wider world's open question.)
+    // A heavy plate too, which at a strong grip slid sideways and read
+    // 70 % of it before the solver's iterations grew with the grip.
     for (part, force_n) in [
         (rect(0.02, 0.025, Material::Steel), 200.0),
         (rect(0.02, 0.02, Material::Steel), 20.0),
         (rect(0.02, 0.02, Material::Plastic), 2.0),
+        (rect(0.05, 0.09, Material::Steel), 50.0),
+        (rect(0.05, 0.09, Material::Steel), 200.0),
     ] {
         let (lo, hi) = part.polygon.bounds();
         let b = hi.x - lo.x + 0.01;
@@ -354,10 +356,15 @@ fn a_200_n_tip_squeezes_a_20_g_part_and_a_2_n_tip_a_2_g_one_without_sinking_thro
         );
         for tip in &c.contacts {
             assert!(
-                (tip.normal_force_n - force_n).abs() <= 0.15 * force_n,
+                (tip.normal_force_n - force_n).abs() <= 0.05 * force_n,
                 "{mass} kg at {force_n} N: {tip:?}"
             );
         }
+        // Squeezed at its width's middle, it moves only along the axis.
+        assert!(
+            c.object_shift_m[1].abs() < 1e-3 && c.object_turn_rad.abs() < 0.01,
+            "{mass} kg at {force_n} N: {c:#?}"
+        );
     }
 }
 
