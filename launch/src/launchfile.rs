@@ -209,7 +209,7 @@ impl LaunchFile {
                 bail!("[stages.{required}] is missing: every step needs a stage");
             }
         }
-        if let Err(e) = crate::stages::clearance_mm(&self.gripper.clearance_mm.to_string()) {
+        if let Err(e) = crate::stages::check_clearance_mm(self.gripper.clearance_mm) {
             bail!("[gripper] clearance_mm: {e}");
         }
         if let Some(m) = self.recorder.as_ref().and_then(|r| r.rotate_minutes)

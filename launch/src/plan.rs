@@ -618,7 +618,7 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         config.zenoh.listen = vec![crate::supervisor::free_loopback_endpoint()?];
     }
     // Checked here, not by clap, so that the refusal is one line.
-    crate::stages::clearance_mm(&args.clearance_mm.to_string())
+    crate::stages::check_clearance_mm(args.clearance_mm)
         .map_err(|e| anyhow::anyhow!("--clearance-mm {e}"))?;
     if args.images.len() > 1 && (args.json.is_some() || args.png.is_some()) {
         bail!("--json and --png name one file each; for several images give --out DIR");

@@ -95,19 +95,25 @@ pub fn positive_minutes(s: &str) -> Result<f64, String> {
     }
 }
 
-/// A clearance in millimetres: a number in [0, 40].
+/// A clearance in millimetres, as a flag gives it: a number in [0, 40].
 pub fn clearance_mm(s: &str) -> Result<f32, String> {
-    let bad = || {
-        format!(
-            "{s:?}: give a clearance of 0 to {} mm",
-            graspline_proto::MAX_CLEARANCE_M * 1e3
-        )
-    };
-    let mm: f32 = s.parse().map_err(|_| bad())?;
+    let mm: f32 = s.parse().map_err(|_| clearance_refused(s))?;
+    check_clearance_mm(mm)
+}
+
+/// `mm` if it is a clearance in [0, 40] mm, else why not.
+pub fn check_clearance_mm(mm: f32) -> Result<f32, String> {
     match graspline_proto::clearance_problem(mm / 1e3) {
         None => Ok(mm),
-        Some(_) => Err(bad()),
+        Some(_) => Err(clearance_refused(&mm.to_string())),
     }
+}
+
+fn clearance_refused(given: &str) -> String {
+    format!(
+        "{given:?}: give a clearance of 0 to {} mm",
+        graspline_proto::MAX_CLEARANCE_M * 1e3
+    )
 }
 
 #[derive(clap::Args, Debug, Clone)]

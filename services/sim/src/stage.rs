@@ -181,7 +181,7 @@ impl GroundTruth {
         if let Some(pose) = c.pose {
             let area = overlap(pose.theta_rad, pose.b_m, pose.t_m);
             let free = (area <= graspline_geometry::TOUCH_M2).then_some(pose);
-            return self.lowering_verdict(placed, c, free, area);
+            return self.lowering_verdict(placed, &pieces, c, free, area);
         }
         let g = &self.grid;
         let thetas: Vec<Real> = (0..)
@@ -212,19 +212,20 @@ impl GroundTruth {
             }
         }
         if best.is_some() {
-            return self.lowering_verdict(placed, c, best, 0.0);
+            return self.lowering_verdict(placed, &pieces, c, best, 0.0);
         }
         let min_overlap = thetas
             .iter()
             .flat_map(|&theta| ts.iter().map(move |&t| (theta, t)))
             .map(|(theta, t)| overlap(theta, geo.b_max_m, t))
             .fold(Real::INFINITY, Real::min);
-        self.lowering_verdict(placed, c, None, min_overlap)
+        self.lowering_verdict(placed, &pieces, c, None, min_overlap)
     }
 
     fn lowering_verdict(
         &self,
         placed: &PlacedPart,
+        pieces: &[(Isometry, parry2d::shape::SharedShape)],
         c: &Candidate,
         pose: Option<GripperPose>,
         overlap_m2: Real,
@@ -234,10 +235,7 @@ impl GroundTruth {
                 let mut next = c.clone();
                 next.pose = Some(pose);
                 let grasp = Self::grasp(placed, c, &pose);
-                let kept = self
-                    .gripper
-                    .geometry
-                    .clearance_kept(&placed.part.polygon.convex_pieces(), &grasp.pose());
+                let kept = self.gripper.geometry.clearance_kept(pieces, &grasp.pose());
                 next.evidence.extend(evidence(
                     Stage::Lowering,
                     &[
