@@ -222,7 +222,7 @@ pub fn run(args: &BenchPipelineArgs) -> anyhow::Result<()> {
     let mut feed = SimFeed::new(
         args.latency_objects + 1,
         args.seed,
-        graspline_proto::DEFAULT_CLEARANCE_M,
+        crate::gripper::GripperFile::default(),
     );
     // Request ids (a running source's own count from 0); the same ids,
     // hence the same candidates, for both measurements.

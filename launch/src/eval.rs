@@ -12,7 +12,9 @@ use graspline_lowering::elm::{Elm, default_model_path};
 use graspline_lowering::eval::{EvalPatch, Method, evaluate, truth_grid};
 use graspline_lowering::search::{Optimiser, SearchConfig};
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
-use graspline_sim::dataset::lowering_test_patches;
+use graspline_sim::dataset::{
+    DatasetKind, DatasetSpec, PhysicsWorld, lowering_test_patches, write_dataset,
+};
 use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(clap::Subcommand)]
@@ -27,11 +29,37 @@ pub enum EvalCommand {
     Lifting(LiftingArgs),
 }
 
+/// Which test set an eval scores.
+#[derive(clap::Args)]
+pub struct TestSetArgs {
+    /// The dataset (`graspline sim dataset --kind closing|lifting --out
+    /// DIR`); without it, a test set of `--world` is made first
+    /// (`--n-test` samples of `--test-families`' parts, seed `--seed`) and
+    /// scored.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// The world the test set is drawn from: `presets` (the materials at
+    /// 5 mm, 2 N, the presets' friction) or `wide` (1-200 N per tip, 1-20
+    /// mm plates up to 1 kg, friction drawn); with `--data`, the set's
+    /// manifest must name it.
+    #[arg(long)]
+    world: Option<PhysicsWorld>,
+    /// Families of the test parts made without `--data`.
+    #[arg(long, default_value = "training")]
+    test_families: graspline_sim::Families,
+    /// Samples of the test set made without `--data` (default: the
+    /// paper's test sizes, 5,000 for Closing and 2,000 for Lifting).
+    #[arg(long)]
+    n_test: Option<usize>,
+    /// Seed of the test set made without `--data`.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
 #[derive(clap::Args)]
 pub struct ClosingArgs {
-    /// The dataset (`graspline sim dataset --kind closing --out DIR`).
-    #[arg(long)]
-    data: PathBuf,
+    #[command(flatten)]
+    set: TestSetArgs,
     /// The weights (default: the committed model).
     #[arg(long)]
     model: Option<PathBuf>,
@@ -58,9 +86,8 @@ pub struct ClosingArgs {
 
 #[derive(clap::Args)]
 pub struct LiftingArgs {
-    /// The dataset (`graspline sim dataset --kind lifting --out DIR`).
-    #[arg(long)]
-    data: PathBuf,
+    #[command(flatten)]
+    set: TestSetArgs,
     /// The Lifting weights (default: the committed model).
     #[arg(long)]
     model: Option<PathBuf>,
@@ -103,6 +130,11 @@ pub struct LoweringArgs {
     #[arg(long, default_value_t = graspline_proto::DEFAULT_CLEARANCE_M * 1e3,
           value_parser = crate::stages::clearance_mm)]
     clearance_mm: f32,
+    /// The gripper whose tips every method searches and the truth judges
+    /// (a gripper file, `graspline plan --gripper`; default the design
+    /// gripper): another gripper's ELM is trained for its tips.
+    #[arg(long, value_name = "FILE")]
+    gripper: Option<PathBuf>,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -138,10 +170,14 @@ fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
     let methods = methods(&args.methods)?;
     let path = args.model.clone().unwrap_or_else(default_model_path);
     let elm = Elm::load(&path)?;
+    let geometry = match &args.gripper {
+        Some(file) => GripperGeometry::from(crate::gripper::GripperFile::load(file)?.tips()),
+        None => GripperGeometry::default(),
+    };
     let started = Instant::now();
     let table = TipTable::for_clearance(
         &elm,
-        &GripperGeometry::default(),
+        &geometry,
         args.clearance_mm / 1e3,
         graspline_lowering::bits::default_cache_dir().as_deref(),
     );
@@ -150,6 +186,7 @@ fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
     let patches: Vec<EvalPatch> = lowering_test_patches(
         args.seed,
         args.patches,
+        geometry,
         args.clearance_mm / 1e3,
         threads,
         &|_| {},
@@ -174,7 +211,7 @@ fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
     let report = evaluate(
         &patches,
         &table,
-        &GripperGeometry::default(),
+        &geometry,
         &config,
         &methods,
         args.seed,
@@ -217,18 +254,91 @@ fn lowering(args: &LoweringArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Where a test set of `--data` / `--world` lies: the given set, its
+/// manifest checked against the world asked for, or one made for it in a
+/// folder removed with the returned guard.
+struct TestSet {
+    dir: PathBuf,
+    world: PhysicsWorld,
+    _made: Option<tempfile::TempDir>,
+}
+
+impl TestSet {
+    fn of(kind: DatasetKind, args: &TestSetArgs) -> anyhow::Result<Self> {
+        let world = args.world;
+        if let Some(dir) = &args.data {
+            let path = dir.join("manifest.json");
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let manifest: serde_json::Value = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not JSON", path.display()))?;
+            // Sets of the presets do not write the field.
+            let made_in = match manifest["spec"]["world"].as_str() {
+                Some(w) => w
+                    .parse()
+                    .map_err(|e: String| anyhow::anyhow!("{}: {e}", path.display()))?,
+                None => PhysicsWorld::Presets,
+            };
+            if let Some(want) = world
+                && want != made_in
+            {
+                bail!(
+                    "{}: the set was made in the {made_in} world, not {want} (`graspline sim dataset --world {want}`)",
+                    dir.display()
+                );
+            }
+            return Ok(Self {
+                dir: dir.clone(),
+                world: made_in,
+                _made: None,
+            });
+        }
+        let world = world.unwrap_or_default();
+        let n_test = args.n_test.unwrap_or(kind.paper_sizes().1);
+        anyhow::ensure!(n_test > 0, "--n-test must be positive");
+        let made = tempfile::Builder::new()
+            .prefix("graspline-eval-")
+            .tempdir()
+            .context("making a folder for the test set")?;
+        let mut spec = DatasetSpec::new(kind, args.seed);
+        (spec.n_train, spec.n_test) = (0, n_test);
+        spec.world = world;
+        spec.test_families = args.test_families;
+        let progress = ProgressBar::new(n_test as u64).with_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} test samples, eta {eta}")
+                .expect("valid template"),
+        );
+        write_dataset(&spec, made.path(), &|_| progress.inc(1))?;
+        progress.finish_and_clear();
+        Ok(Self {
+            dir: made.path().to_path_buf(),
+            world,
+            _made: Some(made),
+        })
+    }
+}
+
+/// `scores` as JSON with the world it was scored in.
+fn with_world(scores: &impl serde::Serialize, world: PhysicsWorld) -> anyhow::Result<String> {
+    let mut json = serde_json::to_value(scores)?;
+    json["world"] = serde_json::Value::String(world.to_string());
+    Ok(serde_json::to_string(&json)?)
+}
+
 fn closing(args: &ClosingArgs) -> anyhow::Result<()> {
+    let set = TestSet::of(DatasetKind::Closing, &args.set)?;
+    let data = &set.dir;
     let path = args
         .model
         .clone()
         .unwrap_or_else(graspline_closing::net::default_model_path);
     let model = ClosingModel::load(&path)?.with_views(args.mirrors.map_or(&[][..], Mirror::first));
-    let scores = graspline_closing::eval::evaluate_on(&model, &args.data, &args.split, args.limit)?;
+    let scores = graspline_closing::eval::evaluate_on(&model, data, &args.split, args.limit)?;
     if let Some(png) = &args.png {
-        closing_examples(&model, &args.data, png)?;
+        closing_examples(&model, data, png)?;
     }
     if args.json {
-        println!("{}", serde_json::to_string(&scores)?);
+        println!("{}", with_world(&scores, set.world)?);
         return Ok(());
     }
     println!(
@@ -383,17 +493,18 @@ fn lifting(args: &LiftingArgs) -> anyhow::Result<()> {
         .unwrap_or_else(graspline_closing::net::default_model_path);
     let closing =
         ClosingModel::load(&closing_path)?.with_views(args.mirrors.map_or(&[][..], Mirror::first));
+    let set = TestSet::of(DatasetKind::Lifting, &args.set)?;
     // What the Lifting stage sees when serving: the Closing network's
     // rendering of the image after closing.
-    let scores =
-        graspline_lifting::eval::evaluate(&model, &args.data, &|before, physics, parts| {
-            closing.predict_after_bytes(before, physics, parts)
-        })?;
+    let scores = graspline_lifting::eval::evaluate(&model, &set.dir, &|before, physics, parts| {
+        closing.predict_after_bytes(before, physics, parts)
+    })?;
     if args.json {
         let mut json = serde_json::to_value(&scores)?;
         json["mirrors"] = model.views().len().into();
         json["closing_mirrors"] = closing.views().len().into();
         json["closing_refined"] = closing.refined().into();
+        json["world"] = set.world.to_string().into();
         println!("{json}");
         return Ok(());
     }

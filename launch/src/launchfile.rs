@@ -32,22 +32,9 @@ pub struct LaunchFile {
     pub gripper: GripperSection,
 }
 
-/// `[gripper]`.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
-pub struct GripperSection {
-    /// Clearance the open tips keep from the part, mm (from every object
-    /// pixel's centre of its mask; default one 2 mm pixel).
-    pub clearance_mm: f32,
-}
-
-impl Default for GripperSection {
-    fn default() -> Self {
-        Self {
-            clearance_mm: graspline_proto::DEFAULT_CLEARANCE_M * 1e3,
-        }
-    }
-}
+/// `[gripper]`: the cell's gripper, as a gripper file gives it
+/// ([`crate::gripper`]).
+pub type GripperSection = crate::gripper::GripperFile;
 
 /// `[bus]`.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -209,8 +196,8 @@ impl LaunchFile {
                 bail!("[stages.{required}] is missing: every step needs a stage");
             }
         }
-        if let Err(e) = crate::stages::check_clearance_mm(self.gripper.clearance_mm) {
-            bail!("[gripper] clearance_mm: {e}");
+        if let Err(e) = self.gripper.check() {
+            bail!("[gripper] {e}");
         }
         if let Some(m) = self.recorder.as_ref().and_then(|r| r.rotate_minutes)
             && !(m.is_finite() && m > 0.0)

@@ -6,6 +6,7 @@ mod bench_lowering;
 mod bench_pipeline;
 mod demo;
 mod eval;
+pub mod gripper;
 pub mod launchfile;
 mod peers;
 pub mod plan;

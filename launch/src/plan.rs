@@ -40,6 +40,8 @@ use graspline_camera::CeilingCamera;
 use graspline_geometry::ShapeError;
 use graspline_geometry::math::{Isometry, Real, Vector};
 use graspline_geometry::{GripperGeometry, Polygon};
+
+use crate::gripper::GripperFile;
 use graspline_pipeline::StopFlag;
 use graspline_proto::{
     Candidate, CandidateId, Evidence, GripperPose, Material, ObjectDone, ObjectId, ObjectImage,
@@ -134,15 +136,21 @@ pub struct PlanArgs {
     /// 0.3; the networks learned 0.15-0.6).
     #[arg(long)]
     pub mu_table: Option<f32>,
-    /// Grip force per tip of the cell's gripper, N (the networks learned
-    /// 1-4).
-    #[arg(long, default_value_t = graspline_proto::DEFAULT_GRIP_FORCE_N)]
-    pub grip_force_n: f32,
+    /// Grip force per tip of the cell's gripper, N (default the gripper
+    /// file's, else 2; the networks learned 1-200).
+    #[arg(long)]
+    pub grip_force_n: Option<f32>,
     /// Clearance the open tips keep from the part, mm: from every pixel
     /// centre of the part's 2 mm mask, which places an edge only to about
-    /// a pixel (0 to 40).
-    #[arg(long, default_value_t = graspline_proto::DEFAULT_CLEARANCE_M * 1e3)]
-    pub clearance_mm: f32,
+    /// a pixel (0 to 40; default the gripper file's, else 2).
+    #[arg(long)]
+    pub clearance_mm: Option<f32>,
+    /// The cell's gripper file (TOML: tip_depth_mm, tip_width_mm,
+    /// b_max_mm, grip_force_n, closing_speed_mm_s, mu_tip, clearance_mm;
+    /// each left out is the design gripper's): the flags above override
+    /// what it gives.
+    #[arg(long, value_name = "FILE")]
+    pub gripper: Option<PathBuf>,
     /// Plan a part with holes as a solid plate of its outline (heavier
     /// than the part, no tip put into a hole; the models know plates
     /// without holes only). Without it such a part is refused.
@@ -235,7 +243,7 @@ pub fn prepare(
     mm_per_px: f32,
     reading: MaskReading,
     physics: PhysicalParams,
-    clearance_m: f32,
+    gripper: &GripperFile,
     id: ObjectId,
 ) -> anyhow::Result<Prepared> {
     if let Some(why) = physics.problem() {
@@ -275,7 +283,8 @@ pub fn prepare(
         m_per_px: PIPELINE_M_PER_PX,
         mask,
         physics,
-        clearance_m,
+        clearance_m: gripper.clearance_m(),
+        tips: gripper.tips(),
     };
     Ok(Prepared {
         object,
@@ -593,8 +602,23 @@ impl PlanArgs {
         Ok(chosen)
     }
 
-    /// The physics the part is planned with.
-    fn physics(&self) -> PhysicalParams {
+    /// The gripper planned with: the file's, else the design gripper,
+    /// with what the flags give over it.
+    fn gripper(&self) -> anyhow::Result<GripperFile> {
+        let mut gripper = match &self.gripper {
+            Some(path) => GripperFile::load(path)?,
+            None => GripperFile::default(),
+        };
+        if let Some(mm) = self.clearance_mm {
+            gripper.clearance_mm = mm;
+        }
+        gripper.grip_force_n = self.grip_force_n.or(gripper.grip_force_n);
+        gripper.mu_tip = self.mu_tip.or(gripper.mu_tip);
+        Ok(gripper)
+    }
+
+    /// The physics the part is planned with, by `gripper`.
+    fn physics(&self, gripper: &GripperFile) -> PhysicalParams {
         let mut physics = match self.density {
             Some(density_kg_m3) => PhysicalParams {
                 density_kg_m3,
@@ -603,9 +627,8 @@ impl PlanArgs {
             None => PhysicalParams::preset(self.material.material()),
         };
         physics.thickness_m = self.thickness_mm / 1000.0;
-        physics.mu_tip = self.mu_tip.unwrap_or(physics.mu_tip);
         physics.mu_table = self.mu_table.unwrap_or(physics.mu_table);
-        physics.grip_force_n = self.grip_force_n;
+        gripper.apply(&mut physics);
         physics
     }
 }
@@ -618,8 +641,14 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         config.zenoh.listen = vec![crate::supervisor::free_loopback_endpoint()?];
     }
     // Checked here, not by clap, so that the refusal is one line.
-    crate::stages::check_clearance_mm(args.clearance_mm)
-        .map_err(|e| anyhow::anyhow!("--clearance-mm {e}"))?;
+    if let Some(mm) = args.clearance_mm {
+        crate::stages::check_clearance_mm(mm).map_err(|e| anyhow::anyhow!("--clearance-mm {e}"))?;
+    }
+    // The file is checked as it is read; the flags over it are checked
+    // where they are read (the clearance above, the physics below), so a
+    // refusal names the flag.
+    let gripper = args.gripper()?;
+    let physics = args.physics(&gripper);
     if args.images.len() > 1 && (args.json.is_some() || args.png.is_some()) {
         bail!("--json and --png name one file each; for several images give --out DIR");
     }
@@ -639,7 +668,7 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
         // happens to run on the bus.
         config.root = graspline_proto::Root::new(&format!("plan-{}", std::process::id()))?;
     }
-    if let Some(why) = args.physics().problem() {
+    if let Some(why) = physics.problem() {
         bail!("part physics: {why}");
     }
     let reading = MaskReading {
@@ -656,8 +685,8 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
             path,
             args.mm_per_px,
             reading,
-            args.physics(),
-            args.clearance_mm / 1e3,
+            physics,
+            &gripper,
             request_id(),
         ) {
             Ok(p) => parts.push((path, p)),
@@ -671,8 +700,16 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     if parts.is_empty() {
         bail!("none of the {} images can be planned", args.images.len());
     }
-    for warning in graspline_sim::dataset::unlearned_physics(&args.physics()) {
+    let unlearned = graspline_sim::dataset::unlearned_physics(&physics);
+    for warning in unlearned.into_iter().chain(gripper.unlearned()) {
         eprintln!("graspline plan: warning: {warning}");
+    }
+    for (path, prepared) in &parts {
+        let area_m2 = prepared.outline.area();
+        let mass_kg = area_m2 * physics.density_kg_m3 * physics.thickness_m;
+        if let Some(warning) = graspline_sim::dataset::unlearned_mass(mass_kg) {
+            eprintln!("graspline plan: warning: {}: {warning}", path.display());
+        }
     }
     let bus =
         Bus::open(&config, &format!("plan-{}", std::process::id())).context("joining the bus")?;
@@ -798,7 +835,7 @@ fn write_plan(
     png: Option<&Path>,
 ) -> anyhow::Result<()> {
     print_table(prepared, rows);
-    let geometry = GripperGeometry::default();
+    let geometry = GripperGeometry::from(prepared.object.tips);
     if let Some(path) = json {
         let text = serde_json::to_string_pretty(&plan_json(prepared, rows, &geometry))?;
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;

@@ -77,6 +77,14 @@ pub struct DatasetArgs {
     /// that serve any gripper's force.
     #[arg(long)]
     vary_force: bool,
+    /// The physics the samples are drawn from: `presets` (the parts'
+    /// materials at 5 mm, the gripper's force, and the friction the flags
+    /// above give) or `wide` (the range of real cells: 1-200 N per tip,
+    /// 1-20 mm plates of at most 1 kg, friction drawn as --vary-friction
+    /// draws it, a third of the samples at the presets), which the
+    /// committed networks are trained on.
+    #[arg(long, default_value = "presets")]
+    world: graspline_sim::dataset::PhysicsWorld,
     /// How each split is made half positive: `overall` (one quota over
     /// the split) or, for a set of varied friction or force,
     /// `per-physics` (pairs that share one draw, one grasp that ends each
@@ -357,6 +365,7 @@ fn dataset(args: &DatasetArgs) -> anyhow::Result<()> {
     spec.mu_table = args.physics.mu_table;
     spec.vary_friction = args.vary_friction;
     spec.vary_force = args.vary_force;
+    spec.world = args.world;
     spec.test_families = args.families;
     spec.balance = match args.balance {
         BalanceArg::Overall => Balance::Overall,

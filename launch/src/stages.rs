@@ -135,9 +135,14 @@ pub struct StageArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Source: clearance the open tips keep from the simulated parts, mm
-    /// (from every object pixel's centre of their masks).
-    #[arg(long, default_value_t = graspline_proto::DEFAULT_CLEARANCE_M * 1e3, value_parser = clearance_mm)]
-    pub clearance_mm: f32,
+    /// (from every object pixel's centre of their masks; default the
+    /// gripper file's, else 2).
+    #[arg(long, value_parser = clearance_mm)]
+    pub clearance_mm: Option<f32>,
+    /// Source: the cell's gripper file (tips, b_max, force, tip friction,
+    /// clearance; `graspline::gripper`); default the design gripper.
+    #[arg(long, value_name = "FILE")]
+    pub gripper: Option<std::path::PathBuf>,
     /// Source: exit once every object is done.
     #[arg(long)]
     pub exit_when_done: bool,
@@ -186,17 +191,18 @@ pub struct SimFeed {
     parts: Vec<graspline_sim::objects::Part>,
     next: usize,
     camera: CeilingCamera,
-    clearance_m: f32,
+    gripper: crate::gripper::GripperFile,
 }
 
 impl SimFeed {
-    /// `n` simulated parts from `seed`, the tips to keep `clearance_m`.
-    pub fn new(n: u64, seed: u64, clearance_m: f32) -> Self {
+    /// `n` simulated parts from `seed`, for `gripper` (its tips,
+    /// clearance, force and tip friction).
+    pub fn new(n: u64, seed: u64, gripper: crate::gripper::GripperFile) -> Self {
         Self {
             parts: default_set(n as usize, seed),
             next: 0,
             camera: CeilingCamera::default(),
-            clearance_m,
+            gripper,
         }
     }
 }
@@ -206,8 +212,11 @@ impl ObjectFeed for SimFeed {
         while self.next < self.parts.len() {
             let i = self.next;
             self.next += 1;
-            let placed = PlacedPart::new(&self.parts[i], &self.camera.centred(), self.camera);
-            match placed.object_image(ObjectId(i as u64), self.clearance_m) {
+            let mut part = self.parts[i].clone();
+            self.gripper.apply(&mut part.physics);
+            let placed = PlacedPart::new(&part, &self.camera.centred(), self.camera);
+            let (clearance, tips) = (self.gripper.clearance_m(), self.gripper.tips());
+            match placed.object_image(ObjectId(i as u64), clearance, tips) {
                 Ok(o) => return Some(o),
                 Err(e) => tracing::warn!("simulated part {i} skipped: {e}"),
             }
@@ -251,6 +260,7 @@ pub fn make_candidates(object: &ObjectImage, seed: u64) -> Vec<Candidate> {
                 group: 1,
                 part,
                 clearance_m: object.clearance_m,
+                tips: object.tips,
             })
         })
         .collect()
@@ -428,7 +438,12 @@ pub fn run(args: &StageArgs) -> anyhow::Result<()> {
     match args.role {
         Role::Source => {
             let bus = Bus::open(&config, &node).context("joining the bus")?;
-            let mut feed = SimFeed::new(args.objects, args.seed, args.clearance_mm / 1e3);
+            let mut gripper = match &args.gripper {
+                Some(path) => crate::gripper::GripperFile::load(path)?,
+                None => crate::gripper::GripperFile::default(),
+            };
+            gripper.clearance_mm = args.clearance_mm.unwrap_or(gripper.clearance_mm);
+            let mut feed = SimFeed::new(args.objects, args.seed, gripper);
             let seed = args.seed;
             let options = SourceOptions {
                 exit_when_done: args.exit_when_done,

@@ -317,10 +317,7 @@ impl Supervisor {
                     .args(["--seed", &self.launch.source.seed.to_string()])
                     .arg("--journal")
                     .arg(self.journal());
-                cmd.args([
-                    "--clearance-mm",
-                    &self.launch.gripper.clearance_mm.to_string(),
-                ]);
+                cmd.arg("--gripper").arg(self.gripper_file()?);
                 if let Some(kib) = self.launch.source.journal_rewrite_kib {
                     cmd.args(["--journal-rewrite-kib", &kib.to_string()]);
                 }
@@ -375,6 +372,15 @@ impl Supervisor {
 
     /// The source's journal: a restarted source takes it over; a new run
     /// starts without one.
+    /// The launch file's `[gripper]` as a gripper file for the source,
+    /// written beside the journal.
+    fn gripper_file(&self) -> anyhow::Result<PathBuf> {
+        let path = self.journal().with_file_name("gripper.toml");
+        std::fs::write(&path, self.launch.gripper.to_toml())
+            .with_context(|| format!("writing {}", path.display()))?;
+        Ok(path)
+    }
+
     fn journal(&self) -> PathBuf {
         self.options.log_dir.join("source.journal")
     }

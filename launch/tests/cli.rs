@@ -190,6 +190,51 @@ fn eval_lowering_json_scores_every_method_clean_and_noisy() {
 }
 
 #[test]
+fn a_second_gripper_gets_an_elm_of_its_own_and_the_twins_agree_with_it() {
+    // 6 x 30 mm tips opening to 60 mm: the ELM is trained for these tips
+    // (and cached), and the learned search, the exact twin on the mask and
+    // the simulator on the exact outline decide alike.
+    let tmp = scratch("graspline-gripper-");
+    let file = tmp.path().join("narrow.toml");
+    std::fs::write(
+        &file,
+        "tip_depth_mm = 6\ntip_width_mm = 30\nb_max_mm = 60\n",
+    )
+    .unwrap();
+    let json = json_of(&[
+        "eval",
+        "lowering",
+        "--json",
+        "--patches",
+        "30",
+        "--methods",
+        "nsga2,exact",
+        "--gripper",
+        file.to_str().unwrap(),
+    ]);
+    let (patches, positives) = (
+        json["patches"].as_u64().unwrap(),
+        json["truth_positives"].as_u64().unwrap(),
+    );
+    assert!(positives > 5 && positives < patches, "{json}");
+    assert!(
+        json["part_truth_agrees"].as_u64().unwrap() >= patches * 8 / 10,
+        "{json}"
+    );
+    for r in json["results"].as_array().unwrap() {
+        if r["noisy"] == false {
+            assert!(r["mcc"].as_f64().unwrap() >= 0.8, "{r}");
+        }
+    }
+    // A gripper the ceiling patch cannot show is refused in a line.
+    std::fs::write(&file, "b_max_mm = 95\n").unwrap();
+    fails_naming(
+        &["eval", "lowering", "--gripper", file.to_str().unwrap()],
+        "narrow.toml",
+    );
+}
+
+#[test]
 fn eval_lowering_with_a_missing_model_fails_naming_the_file() {
     fails_naming(
         &[
@@ -816,4 +861,201 @@ fn eval_closing_and_lifting_print_the_issues_json_with_intervals_over_the_test_p
             assert!(number(&json, "past_the_edge") <= 40.0, "{json}");
         }
     }
+}
+
+#[test]
+fn eval_in_the_wide_world_makes_its_test_set_and_a_set_of_another_world_is_refused() {
+    // Without --data the eval draws a test set of the world asked for.
+    for kind in ["closing", "lifting"] {
+        let json = json_of(&["eval", kind, "--world", "wide", "--n-test", "30", "--json"]);
+        assert_eq!(json["world"], "wide", "{json}");
+        assert_eq!(json["samples"], 30, "{json}");
+    }
+    // A set of the presets is not scored as the wide world's.
+    let tmp = scratch("graspline-eval-world-");
+    let dir = tmp.path().join("presets");
+    let dir = dir.to_str().unwrap();
+    let made = Command::new(GRASPLINE)
+        .args([
+            "sim", "dataset", "--kind", "lifting", "--n", "0", "--n-test", "10",
+        ])
+        .args(["--test-parts", "3", "--out", dir])
+        .output()
+        .expect("run graspline");
+    assert!(made.status.success(), "{made:?}");
+    let err = one_line_failure(&["eval", "lifting", "--data", dir, "--world", "wide"]);
+    assert!(err.contains("presets world, not wide"), "{err}");
+}
+
+/// A bold capital A, 90 mm tall with 18 mm strokes, as a mask PNG at 1
+/// mm/px: two slanted legs and a crossbar (its counter a hole, which
+/// `--fill-holes` plans as plate).
+fn letter_a_png(path: &std::path::Path) {
+    let (w, h, stroke) = (80.0f32, 90.0f32, 18.0f32);
+    let margin = 10.0;
+    // Distance from (x, y) to the segment a-b.
+    let seg = |x: f32, y: f32, a: (f32, f32), b: (f32, f32)| {
+        let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+        let t = (((x - a.0) * dx + (y - a.1) * dy) / (dx * dx + dy * dy)).clamp(0.0, 1.0);
+        ((x - a.0 - t * dx).powi(2) + (y - a.1 - t * dy).powi(2)).sqrt()
+    };
+    let apex = (margin + w / 2.0, margin + stroke / 2.0);
+    let (left, right) = (
+        (margin + stroke / 2.0, margin + h - stroke / 2.0),
+        (margin + w - stroke / 2.0, margin + h - stroke / 2.0),
+    );
+    let bar_y = margin + 0.62 * h;
+    let size = (w + 2.0 * margin) as u32;
+    let img = image::GrayImage::from_fn(size, (h + 2.0 * margin) as u32, |u, v| {
+        let (x, y) = (u as f32 + 0.5, v as f32 + 0.5);
+        let on_leg = seg(x, y, apex, left) < stroke / 2.0 || seg(x, y, apex, right) < stroke / 2.0;
+        let on_bar = (y - bar_y).abs() < stroke / 2.5 && x > margin + 12.0 && x < margin + w - 12.0;
+        let inside = (margin..margin + h).contains(&y);
+        image::Luma([if inside && (on_leg || on_bar) { 255 } else { 0 }])
+    });
+    img.save(path).unwrap();
+}
+
+/// The outcome of every candidate of a plan: id -> accepted.
+fn accepted_by_id(plan: &serde_json::Value) -> std::collections::BTreeMap<u64, bool> {
+    plan["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| (c["id"].as_u64().unwrap(), c["outcome"] == "accepted"))
+        .collect()
+}
+
+#[test]
+fn a_50_n_gripper_on_a_steel_letter_a_accepts_most_of_what_the_simulator_holds() {
+    // 5 mm steel (129 g as a plate), jaws of friction 0.5, 50 N per tip:
+    // the chain learned 1-200 N, and accepts most grasps the simulator
+    // twin accepts (where the networks committed before dropped them
+    // all). Issue 11's bar is 80 %; today's networks accept 13 of the 18
+    // (72 %, RESULTS.md "The simulator's truth"), so this guards two
+    // thirds, and the bar stays open.
+    let tmp = scratch("graspline-letter-a-");
+    let png = tmp.path().join("a.png");
+    letter_a_png(&png);
+    let plan = |extra: &[&str]| {
+        let json = tmp.path().join(format!("plan-{}.json", extra.len()));
+        let root = format!("plan-a{}-{}", extra.len(), std::process::id());
+        let out = Command::new(GRASPLINE)
+            .arg("plan")
+            .arg(&png)
+            .args(["--mm-per-px", "1", "--fill-holes", "--grip-force-n", "50"])
+            .args(["--mu-tip", "0.5", "--root", &root, "--json"])
+            .arg(&json)
+            .args(extra)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{err}");
+        // 50 N lies inside what the networks learned: no warning.
+        assert!(!err.contains("extrapolated"), "{err}");
+        let text = std::fs::read_to_string(&json).unwrap();
+        accepted_by_id(&serde_json::from_str(&text).unwrap())
+    };
+    let twin = plan(&["--closing", "sim", "--lifting", "sim"]);
+    let learned = plan(&[]);
+    assert_eq!(
+        twin.keys().collect::<Vec<_>>(),
+        learned.keys().collect::<Vec<_>>()
+    );
+    let held: Vec<u64> = twin
+        .iter()
+        .filter(|&(_, &a)| a)
+        .map(|(&id, _)| id)
+        .collect();
+    assert!(
+        held.len() >= 5,
+        "the simulator holds {} of {}",
+        held.len(),
+        twin.len()
+    );
+    let agreed = held.iter().filter(|id| learned[id]).count();
+    assert!(
+        agreed * 3 >= held.len() * 2,
+        "the learned chain accepts {agreed} of the {} the simulator holds: {learned:?}",
+        held.len()
+    );
+}
+
+#[test]
+fn a_second_gripper_plans_end_to_end_and_the_simulator_lowers_as_its_elm_does() {
+    // 6 x 30 mm tips opening to 60 mm, from a gripper file: the plan says
+    // which gripper it is for, no pose opens past its b_max, and the
+    // simulator's lowering on the part decides as the learned one does.
+    let tmp = scratch("graspline-second-gripper-");
+    let (png, file) = (tmp.path().join("a.png"), tmp.path().join("g.toml"));
+    letter_a_png(&png);
+    std::fs::write(
+        &file,
+        "tip_depth_mm = 6\ntip_width_mm = 30\nb_max_mm = 60\n",
+    )
+    .unwrap();
+    let plan = |tag: &str, extra: &[&str]| {
+        let json = tmp.path().join(format!("{tag}.json"));
+        let root = format!("plan-g{tag}-{}", std::process::id());
+        let out = Command::new(GRASPLINE)
+            .arg("plan")
+            .arg(&png)
+            .args([
+                "--mm-per-px",
+                "1",
+                "--fill-holes",
+                "--root",
+                &root,
+                "--gripper",
+            ])
+            .arg(&file)
+            .arg("--json")
+            .arg(&json)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let plan: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        plan
+    };
+    let learned = plan("learned", &[]);
+    let g = &learned["gripper"];
+    let mm = |k: &str| (g[k].as_f64().unwrap() * 1e3).round();
+    assert_eq!(
+        (mm("tip_depth_m"), mm("tip_width_m"), mm("b_max_m")),
+        (6.0, 30.0, 60.0)
+    );
+    let lowered = |plan: &serde_json::Value| -> std::collections::BTreeMap<u64, bool> {
+        plan["candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| {
+                if let Some(b) = c["b"].as_f64() {
+                    assert!(b <= 0.06 + 1e-5, "{c}");
+                }
+                (c["id"].as_u64().unwrap(), c["stage"] != "lowering")
+            })
+            .collect()
+    };
+    let (ours, twin) = (
+        lowered(&learned),
+        lowered(&plan("sim", &["--lowering", "sim"])),
+    );
+    assert_eq!(
+        ours.keys().collect::<Vec<_>>(),
+        twin.keys().collect::<Vec<_>>()
+    );
+    let agree = ours.iter().filter(|(id, l)| twin[id] == **l).count();
+    assert!(
+        agree * 10 >= ours.len() * 8,
+        "{agree} of {}: {ours:?} {twin:?}",
+        ours.len()
+    );
+    assert!(ours.values().any(|&l| l), "{ours:?}");
 }

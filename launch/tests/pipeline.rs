@@ -452,7 +452,7 @@ fn any_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
     // the terminal records are complete. Count the candidates the source
     // made, independently of the recording.
     let mut feed =
-        graspline::stages::SimFeed::new(objects, 3, graspline_proto::DEFAULT_CLEARANCE_M);
+        graspline::stages::SimFeed::new(objects, 3, graspline::gripper::GripperFile::default());
     let expected: usize = std::iter::from_fn(|| feed.next_object())
         .map(|o| graspline::stages::make_candidates(&o, 3).len())
         .sum();

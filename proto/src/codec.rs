@@ -22,7 +22,7 @@ use serde::{Serialize, de::DeserializeOwned};
 ///   a member (`Stage::Recorder`).
 /// - 5: control requests carry the asker's id (sent again until answered).
 /// - 6: object images and candidates carry the tips' clearance.
-pub const WIRE_VERSION: u8 = 6;
+pub const WIRE_VERSION: u8 = 7;
 
 const MAGIC: [u8; 2] = *b"GL";
 

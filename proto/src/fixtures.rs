@@ -28,6 +28,7 @@ pub fn object_image(seq: u64) -> ObjectImage {
         mask,
         physics: PhysicalParams::preset(Material::Steel),
         clearance_m: crate::DEFAULT_CLEARANCE_M,
+        tips: Default::default(),
     }
 }
 
@@ -64,6 +65,7 @@ pub fn candidate_with_image(seq: u64, index: u16, side: u32) -> Candidate {
             com_px: [66.5, 58.25],
         }),
         clearance_m: crate::DEFAULT_CLEARANCE_M,
+        tips: Default::default(),
     }
 }
 
@@ -87,6 +89,7 @@ pub fn candidate_with_patch(seq: u64, index: u16) -> Candidate {
         group: 1,
         part,
         clearance_m: crate::DEFAULT_CLEARANCE_M,
+        tips: Default::default(),
     }
 }
 

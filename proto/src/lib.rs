@@ -39,8 +39,8 @@ pub use ids::{CandidateId, ObjectId};
 pub use image::{BinaryMask, ImageError, TwoChannelImage};
 pub use messages::{
     AcceptedGrasp, Candidate, DEFAULT_CLEARANCE_M, DEFAULT_GRIP_FORCE_N, DropEvent, Evidence,
-    GripperPose, MAX_CLEARANCE_M, Material, ObjectImage, PartExtent, PhysicalParams, Route, Stage,
-    Verdict, clearance_problem,
+    GripperPose, MAX_CLEARANCE_M, MAX_GRIPPER_SPAN_M, MIN_TIP_M, Material, ObjectImage, PartExtent,
+    PhysicalParams, Route, Stage, TipGeometry, Verdict, clearance_problem,
 };
 pub use reason::ReasonCode;
 pub use topic::{Root, RootError, Topic, topics};

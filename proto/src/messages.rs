@@ -165,6 +165,76 @@ pub struct ObjectImage {
     /// [`DEFAULT_CLEARANCE_M`]; see [`Candidate::clearance_m`]).
     #[serde(default)]
     pub clearance_m: f32,
+    /// The gripper's tips and largest opening (default the design
+    /// gripper's; see [`Candidate::tips`]).
+    #[serde(default)]
+    pub tips: TipGeometry,
+}
+
+/// The gripper's tips and its largest opening, which every stage must
+/// know alike: Lowering searches poses of these tips, Closing and Lifting
+/// read pictures with them drawn, and the twins simulate them. They ride
+/// with each part, so one cell's stages on any host serve its gripper, and
+/// a recording says which gripper each decision was for.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, schemars::JsonSchema)]
+pub struct TipGeometry {
+    /// Tip extent along the closing axis, m (default 0.01).
+    pub tip_depth_m: f32,
+    /// Tip extent across the closing axis, m (default 0.02).
+    pub tip_width_m: f32,
+    /// Largest opening between the tips' inner faces, m (default 0.08).
+    pub b_max_m: f32,
+}
+
+impl Default for TipGeometry {
+    fn default() -> Self {
+        Self {
+            tip_depth_m: 0.01,
+            tip_width_m: 0.02,
+            b_max_m: 0.08,
+        }
+    }
+}
+
+/// Smallest tip side a gripper may have, m: a millimetre is half a
+/// ceiling pixel, below what the masks resolve.
+pub const MIN_TIP_M: f32 = 0.001;
+/// Largest span of the open gripper (both tips' depth and b_max), and
+/// largest tip width, m: what the 51-pixel ceiling patch (102 mm) around a
+/// candidate shows at the ceiling scale of 2 mm/px.
+pub const MAX_GRIPPER_SPAN_M: f32 = 0.102;
+
+impl TipGeometry {
+    /// Why these tips cannot be planned with, if they cannot: a side under
+    /// [`MIN_TIP_M`], a side or opening that is not a number, or an open
+    /// gripper wider than the ceiling patch shows ([`MAX_GRIPPER_SPAN_M`]).
+    pub fn problem(&self) -> Option<String> {
+        let sides = [
+            ("tip depth", self.tip_depth_m),
+            ("tip width", self.tip_width_m),
+        ];
+        for (name, v) in sides {
+            if !(v.is_finite() && (MIN_TIP_M..=MAX_GRIPPER_SPAN_M).contains(&v)) {
+                return Some(format!(
+                    "{name} {v} m is not a number in [{MIN_TIP_M}, {MAX_GRIPPER_SPAN_M}] m"
+                ));
+            }
+        }
+        if !(self.b_max_m.is_finite() && self.b_max_m > 0.0) {
+            return Some(format!("b_max {} m is not a positive number", self.b_max_m));
+        }
+        let span = 2.0 * self.tip_depth_m + self.b_max_m;
+        (span > MAX_GRIPPER_SPAN_M + 1e-6).then(|| {
+            format!(
+                "the open gripper spans {:.0} mm (2 x {:.0} mm tips and b_max {:.0} mm), more \
+                 than the {:.0} mm ceiling patch each candidate is decided on",
+                span * 1e3,
+                self.tip_depth_m * 1e3,
+                self.b_max_m * 1e3,
+                MAX_GRIPPER_SPAN_M * 1e3
+            )
+        })
+    }
 }
 
 /// Clearance the open tips keep from the part by default, m: one pixel of
@@ -250,6 +320,11 @@ pub struct Candidate {
     /// the clearance the pipeline then kept.
     #[serde(default)]
     pub clearance_m: f32,
+    /// The gripper's tips and largest opening (from its object image).
+    /// Recorded JSON from before the field existed reads as the design
+    /// gripper, the one the pipeline then served.
+    #[serde(default)]
+    pub tips: TipGeometry,
 }
 
 /// A part's area and centre of mass as its ceiling mask gives them (a

@@ -115,6 +115,7 @@ fn candidate() -> impl Strategy<Value = Candidate> {
                     com_px: [u, v],
                 }),
                 clearance_m: f32::from(of % 5) * 1e-3,
+                tips: Default::default(),
             },
         )
 }
@@ -126,6 +127,7 @@ fn object_image() -> impl Strategy<Value = ObjectImage> {
         mask,
         physics,
         clearance_m: s.abs() * 1e-3,
+        tips: Default::default(),
     })
 }
 

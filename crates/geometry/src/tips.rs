@@ -29,6 +29,28 @@ impl Default for GripperGeometry {
     }
 }
 
+/// The wire's tips (which ride with every part) as the geometry's.
+impl From<graspline_proto::TipGeometry> for GripperGeometry {
+    fn from(t: graspline_proto::TipGeometry) -> Self {
+        Self {
+            tip_depth_m: t.tip_depth_m,
+            tip_width_m: t.tip_width_m,
+            b_max_m: t.b_max_m,
+        }
+    }
+}
+
+/// The geometry as the wire carries it.
+impl From<GripperGeometry> for graspline_proto::TipGeometry {
+    fn from(g: GripperGeometry) -> Self {
+        Self {
+            tip_depth_m: g.tip_depth_m,
+            tip_width_m: g.tip_width_m,
+            b_max_m: g.b_max_m,
+        }
+    }
+}
+
 /// Where the gripper stands: its centre, closing-axis angle and opening
 /// width (the gap between the inner tip faces).
 #[derive(Debug, Clone, Copy, PartialEq)]

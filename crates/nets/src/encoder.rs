@@ -46,20 +46,39 @@ pub fn reaches_the_edge(object: &[u8]) -> bool {
     })
 }
 
-/// Areal density (kg/m^2) the networks read as 1: a 5 mm steel plate.
-pub const AREAL_DENSITY_SCALE: f32 = 7850.0 * 0.005;
-
 /// Numbers the networks read beside the picture ([`Physics::inputs`]).
 pub const PHYSICS_INPUTS: usize = 4;
 
+/// Standard gravity, m/s^2 (the simulator's).
+pub const GRAVITY_M_S2: f32 = 9.81;
+
+/// Mass the networks read as 0, kg (its logarithm is read).
+const MASS_SCALE_KG: f32 = 0.1;
+/// Grip-to-weight ratios passed on, least and most: a grip under a tenth
+/// of the weight holds nothing, and one 10^5 times the weight is as good
+/// as infinite against the part's table friction.
+const GRIP_RATIO_RANGE: (f32, f32) = (0.01, 1e5);
+/// Masses passed on, kg, least and most.
+const MASS_RANGE_KG: (f32, f32) = (1e-4, 10.0);
+/// Area a part is taken to have where none is given, m^2 (the default
+/// parts' median is about 2,000 mm^2): the presets of tests and benches.
+pub const REFERENCE_AREA_M2: f32 = 0.002;
+
 /// What decides a grasp that the camera cannot see: the part's weight per
-/// area (density times thickness), which sets how far the force-limited
-/// tips push it across the table and how much their grip must carry, the
-/// tip and table friction, and the grip force itself. A cell whose jaws,
-/// table or gripper are not the presets' closes and lifts otherwise: the
-/// density-only networks lost 0.11 of Closing MCC at the design's first
-/// friction guess (RESULTS.md, "Session 25"), and the friction-reading
-/// ones 0.03 at a fifth more grip force ("Session 26").
+/// area (density times thickness) and its whole area, which set how far
+/// the force-limited tips push it across the table and how much their
+/// grip must carry, the tip and table friction, and the grip force
+/// itself. A cell whose jaws, table or gripper are not the presets'
+/// closes and lifts otherwise: the density-only networks lost 0.11 of
+/// Closing MCC at the design's first friction guess (RESULTS.md, "Session
+/// 25"), and the friction-reading ones 0.03 at a fifth more grip force
+/// ("Session 26").
+///
+/// The networks read it without units where physics allows
+/// ([`Self::inputs`]): the grip against the weight, and the mass for the
+/// inertia the tips meet at their closing speed. A 200 N gripper on a
+/// 1 kg plate and a 2 N one on a 10 g chip are then the same grasp, and a
+/// range of 1-200 N per tip is learned as one range of ratios.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Physics {
     /// Density times plate thickness, kg/m^2.
@@ -70,33 +89,80 @@ pub struct Physics {
     pub mu_table: f32,
     /// Grip force limit per tip, N.
     pub grip_force_n: f32,
+    /// The whole part's area, m^2, as its mask gives it (the gripper view
+    /// may cut the part).
+    pub area_m2: f32,
 }
 
 impl Physics {
-    /// A candidate's physics.
-    pub fn of(p: &graspline_proto::PhysicalParams) -> Self {
+    /// A candidate's physics, for a part of `area_m2`.
+    pub fn of(p: &graspline_proto::PhysicalParams, area_m2: f32) -> Self {
         Self {
             areal_density_kg_m2: p.density_kg_m3 * p.thickness_m,
             mu_tip: p.mu_tip,
             mu_table: p.mu_table,
             grip_force_n: p.grip_force_n,
+            area_m2,
         }
     }
 
-    /// A material's presets ([`graspline_proto::PhysicalParams::preset`]).
+    /// A candidate's physics, on the whole part its source measured
+    /// ([`graspline_proto::Candidate::part`]), or why there is none: the
+    /// networks weigh the part, and a candidate without its extent
+    /// cannot be weighed.
+    pub fn of_candidate(c: &graspline_proto::Candidate) -> Result<Self, String> {
+        let extent = c
+            .part
+            .ok_or("no whole-part extent (the source sets the part's area and centre of mass)")?;
+        if !(extent.area_m2.is_finite() && extent.area_m2 > 0.0) {
+            return Err(format!(
+                "whole-part area {} m^2 is not a part's",
+                extent.area_m2
+            ));
+        }
+        Ok(Self::of(&c.physics, extent.area_m2))
+    }
+
+    /// A material's presets ([`graspline_proto::PhysicalParams::preset`])
+    /// on a part of [`REFERENCE_AREA_M2`].
     pub fn preset(material: graspline_proto::Material) -> Self {
-        Self::of(&graspline_proto::PhysicalParams::preset(material))
+        Self::of(
+            &graspline_proto::PhysicalParams::preset(material),
+            REFERENCE_AREA_M2,
+        )
+    }
+
+    /// The part's mass, kg.
+    pub fn mass_kg(&self) -> f32 {
+        self.area_m2 * self.areal_density_kg_m2
+    }
+
+    /// The part's weight, N.
+    pub fn weight_n(&self) -> f32 {
+        self.mass_kg() * GRAVITY_M_S2
+    }
+
+    /// The grip force per tip over the part's weight.
+    pub fn grip_ratio(&self) -> f32 {
+        let w = self.weight_n();
+        if w > 0.0 {
+            (self.grip_force_n / w).clamp(GRIP_RATIO_RANGE.0, GRIP_RATIO_RANGE.1)
+        } else {
+            GRIP_RATIO_RANGE.1
+        }
     }
 
     /// The physics as the evidence of a decision the networks made from
-    /// it (`mu_tip`, `mu_table`, `areal_density_kg_m2`, `grip_force_n`): what a person
-    /// checking it must know the network assumed.
+    /// it (`mu_tip`, `mu_table`, `areal_density_kg_m2`, `grip_force_n`,
+    /// `part_weight_n`): what a person checking it must know the network
+    /// assumed.
     pub fn evidence(&self, stage: graspline_proto::Stage) -> Vec<graspline_proto::Evidence> {
         [
             ("mu_tip", self.mu_tip),
             ("mu_table", self.mu_table),
             ("areal_density_kg_m2", self.areal_density_kg_m2),
             ("grip_force_n", self.grip_force_n),
+            ("part_weight_n", self.weight_n()),
         ]
         .into_iter()
         .map(|(name, value)| graspline_proto::Evidence {
@@ -110,8 +176,12 @@ impl Physics {
     /// In words, for a drop-out's detail.
     pub fn describe(&self) -> String {
         format!(
-            "tip friction {:.2}, table friction {:.2}, {:.1} kg/m^2, {:.1} N grip",
-            self.mu_tip, self.mu_table, self.areal_density_kg_m2, self.grip_force_n
+            "tip friction {:.2}, table friction {:.2}, {:.1} kg/m^2, {:.0} g part, {:.1} N grip",
+            self.mu_tip,
+            self.mu_table,
+            self.areal_density_kg_m2,
+            self.mass_kg() * 1e3,
+            self.grip_force_n
         )
     }
 
@@ -119,26 +189,30 @@ impl Physics {
     /// [`crate::weights::Terms`].
     pub fn terms() -> String {
         format!(
-            "physics: areal density / {AREAL_DENSITY_SCALE} kg/m^2, mu_tip, mu_table, grip force / {} N",
-            graspline_proto::DEFAULT_GRIP_FORCE_N
+            "physics: mu_tip, mu_table, ln(grip per tip / weight) / 5 ({}-{}), \
+             ln(mass / {MASS_SCALE_KG} kg) / 3 ({}-{} kg), weight from the whole part's area",
+            GRIP_RATIO_RANGE.0, GRIP_RATIO_RANGE.1, MASS_RANGE_KG.0, MASS_RANGE_KG.1
         )
     }
 
-    /// The networks' input, each of order one.
+    /// The networks' input, each of order one and without units: the
+    /// friction, the grip against the weight, and the mass.
     pub fn inputs(&self) -> [f32; PHYSICS_INPUTS] {
+        let mass = self.mass_kg().clamp(MASS_RANGE_KG.0, MASS_RANGE_KG.1);
         [
-            self.areal_density_kg_m2 / AREAL_DENSITY_SCALE,
             self.mu_tip,
             self.mu_table,
-            self.grip_force_n / graspline_proto::DEFAULT_GRIP_FORCE_N,
+            self.grip_ratio().ln() / 5.0,
+            (mass / MASS_SCALE_KG).ln() / 3.0,
         ]
     }
 
     /// Each sample's physics from a set's `density`, `thickness`,
-    /// `mu_tip` and `mu_table` tensors; a set made before they were all
-    /// written is refused with the command that remakes it. The grip
-    /// force comes from its `grip_force` tensor, or for a set made before
-    /// that was written, from the one force its manifest records.
+    /// `mu_tip`, `mu_table` and `part_area` tensors; a set made before
+    /// they were all written is refused with the command that remakes it.
+    /// The grip force comes from its `grip_force` tensor, or for a set
+    /// made before that was written, from the one force its manifest
+    /// records.
     pub fn of_split(
         split: &crate::data::Split,
         dir: &std::path::Path,
@@ -157,6 +231,7 @@ impl Physics {
         };
         let (density, thickness) = (column("density")?, column("thickness")?);
         let (mu_tip, mu_table) = (column("mu_tip")?, column("mu_table")?);
+        let area = column("part_area")?;
         let grip_force = if split.tensors.iter().any(|c| c.name == "grip_force") {
             split.f32s("grip_force")?.0
         } else {
@@ -168,6 +243,7 @@ impl Physics {
                 mu_tip: mu_tip[i],
                 mu_table: mu_table[i],
                 grip_force_n: grip_force[i],
+                area_m2: area[i],
             })
             .collect())
     }
@@ -671,6 +747,7 @@ mod tests {
             column("thickness", [0.005, 0.01]),
             column("mu_tip", [0.25, 0.5]),
             column("mu_table", [0.3, 0.2]),
+            column("part_area", [0.002, 0.004]),
         ];
         tensors.extend(extra.iter().map(|&(n, v)| column(n, v)));
         tensors.sort_by(|a, b| a.name.cmp(&b.name));
@@ -691,7 +768,11 @@ mod tests {
             [1.5, 3.5]
         );
         assert_eq!(with[1].areal_density_kg_m2, 12.0);
-        assert_eq!(with[1].inputs()[3], 3.5 / 2.0);
+        assert_eq!(with[1].area_m2, 0.004);
+        // 4,000 mm^2 at 12 kg/m^2 is 48 g, 0.47 N: a grip of 7.4 weights.
+        let grip = 3.5 / (0.004 * 12.0 * GRAVITY_M_S2);
+        assert!((with[1].inputs()[2] - grip.ln() / 5.0).abs() < 1e-5);
+        assert!((with[1].inputs()[3] - (0.048f32 / 0.1).ln() / 3.0).abs() < 1e-5);
 
         // A set made before sets wrote the force: its manifest's, and a
         // clear error where the manifest is gone.

@@ -9,11 +9,11 @@
 
 use crate::NetError;
 use crate::data::Split;
-use crate::encoder::Physics;
+use crate::encoder::{GRAVITY_M_S2, Physics};
 use crate::mirror::Mirror;
 
 /// Numbers [`WholePart::inputs`] gives the network.
-pub const WHOLE_PART_INPUTS: usize = 4;
+pub const WHOLE_PART_INPUTS: usize = 5;
 
 /// Area the network reads as 1, m^2: a 100 mm square (the default parts'
 /// 400 to 4,200 mm^2 read as 0.04 to 0.42; the committed weights learned
@@ -25,8 +25,12 @@ const COM_SCALE: f32 = 0.05;
 /// Largest weight-to-grip ratio passed on: a part four times too heavy
 /// for its grip is lost however the rest looks.
 const LOAD_CAP: f32 = 4.0;
-/// Standard gravity, m/s^2 (the simulator's).
-const GRAVITY_M_S2: f32 = 9.81;
+/// Lever the moment load measures the tips' friction torque on, m: a
+/// centimetre, about a tip's half length (the simulator's tips turn a part
+/// on a patch, so their torque grows with the grip like their force).
+const GRIP_LEVER_M: f32 = 0.01;
+/// Largest moment load passed on.
+const MOMENT_CAP: f32 = 10.0;
 
 /// A part's area and centre of mass in the gripper frame (m, x along the
 /// closing axis), after closing for the Lifting network.
@@ -62,18 +66,33 @@ impl WholePart {
         }
     }
 
+    /// The weight's moment about the grip centre over the friction at
+    /// both tips on [`GRIP_LEVER_M`] (`W r / (2 mu F l)`): how hard the
+    /// part pulls to turn out of the tips, without units.
+    pub fn moment_load(&self, physics: &Physics) -> f32 {
+        let weight = self.area_m2 * physics.areal_density_kg_m2 * GRAVITY_M_S2;
+        let r = self.com_m[0].hypot(self.com_m[1]);
+        let capacity = 2.0 * physics.mu_tip * physics.grip_force_n * GRIP_LEVER_M;
+        if capacity > 0.0 {
+            (weight * r / capacity).min(MOMENT_CAP)
+        } else {
+            MOMENT_CAP
+        }
+    }
+
     /// How [`Self::inputs`] reads the part, for a network's
     /// [`crate::weights::Terms`].
     pub fn terms() -> String {
         format!(
             "whole part: area / {AREA_SCALE} m^2, centre of mass x, y / {COM_SCALE} m in the gripper frame \
-             mirrored with the picture, load W / (2 mu_tip F) up to {LOAD_CAP}"
+             mirrored with the picture, load W / (2 mu_tip F) up to {LOAD_CAP}, moment load \
+             W r / (2 mu_tip F {GRIP_LEVER_M} m) up to {MOMENT_CAP}"
         )
     }
 
     /// The network's input in the view `mirror` shows: area, centre of
-    /// mass (mirrored like the picture) and [`Self::load`], each of order
-    /// one.
+    /// mass (mirrored like the picture), [`Self::load`] and
+    /// [`Self::moment_load`], each of order one.
     pub fn inputs(&self, physics: &Physics, mirror: Mirror) -> [f32; WHOLE_PART_INPUTS] {
         let [x, y] = mirror.point(self.com_m);
         [
@@ -81,6 +100,7 @@ impl WholePart {
             x / COM_SCALE,
             y / COM_SCALE,
             self.load(physics),
+            self.moment_load(physics),
         ]
     }
 
@@ -159,5 +179,11 @@ mod tests {
         assert!((seen[0] - 0.2).abs() < 1e-6, "{seen:?}");
         assert_eq!((flipped[1], flipped[2]), (seen[1], -seen[2]));
         assert_eq!(flipped[3], seen[3]);
+        // 0.77 N at 31.6 mm from the grip centre over 2 x 0.25 x 2 N on 1 cm.
+        let r = 0.01f32.hypot(0.03);
+        let moment =
+            part.area_m2 * steel.areal_density_kg_m2 * 9.81 * r / (2.0 * 0.25 * 2.0 * 0.01);
+        assert!((seen[4] - moment.min(MOMENT_CAP)).abs() < 1e-4, "{seen:?}");
+        assert!(part.moment_load(&firmer) < part.moment_load(&steel));
     }
 }

@@ -74,21 +74,17 @@ impl ClosingStage {
         let side = self.view.out_px;
         let mut verdicts: Vec<Option<Verdict>> = Vec::with_capacity(batch.len());
         let mut images = Vec::new();
+        let mut physics = Vec::new();
         for c in batch {
-            match checked_image(c, side) {
-                Ok(image) => {
+            match checked_image(c, side).and_then(|image| Ok((image, Physics::of_candidate(c)?))) {
+                Ok((image, p)) => {
                     images.push(image);
+                    physics.push(p);
                     verdicts.push(None);
                 }
                 Err(why) => verdicts.push(Some(Verdict::invalid(c, Stage::Closing, why))),
             }
         }
-        let physics: Vec<Physics> = batch
-            .iter()
-            .zip(&verdicts)
-            .filter(|(_, v)| v.is_none())
-            .map(|(c, _)| Physics::of(&c.physics))
-            .collect();
         let outcomes = match self.model.predict(&images, &physics) {
             Ok(o) => o,
             Err(e) => {
@@ -127,7 +123,7 @@ impl ClosingStage {
                 ("motion_turn_rad", o.turn_rad),
             ],
         );
-        let physics = Physics::of(&c.physics);
+        let physics = Physics::of_candidate(c).expect("checked");
         evidence.extend(physics.evidence(Stage::Closing));
         if !o.closed {
             return Verdict::Drop(DropEvent {
@@ -143,7 +139,7 @@ impl ClosingStage {
                 evidence,
             });
         }
-        let after = render(image.object(), &o, &self.view, &self.geometry, m_per_px);
+        let after = render(image.object(), &o, &self.view, &c.tips.into(), m_per_px);
         let before_pose = channel_pose(image.object(), side, fov);
         let after_pose = channel_pose(&after[after.len() / 2..], side, fov);
         for (when, pose) in [("before", before_pose), ("after", after_pose)] {

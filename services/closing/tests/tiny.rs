@@ -502,8 +502,13 @@ fn lowered(density_kg_m3: f32, index: u16) -> graspline_proto::Candidate {
         route: Default::default(),
         attempt: 0,
         group: 1,
-        part: None,
+        // The whole part the network weighs: 2,000 mm^2 about the point.
+        part: Some(graspline_proto::PartExtent {
+            area_m2: 0.002,
+            com_px: [63.5, 63.5],
+        }),
         clearance_m: graspline_proto::DEFAULT_CLEARANCE_M,
+        tips: Default::default(),
     }
 }
 
@@ -518,7 +523,24 @@ fn a_candidate_whose_density_or_scale_the_network_cannot_read_is_refused_and_the
         m_per_px: 0.001,
         ..lowered(2700.0, 2)
     };
-    let verdicts = stage.decide(&[lowered(f32::NAN, 0), lowered(2700.0, 1), finer]);
+    // A candidate without its whole part cannot be weighed.
+    let unweighed = graspline_proto::Candidate {
+        part: None,
+        ..lowered(2700.0, 3)
+    };
+    let verdicts = stage.decide(&[lowered(f32::NAN, 0), lowered(2700.0, 1), finer, unweighed]);
+    let Verdict::Drop(refused) = &verdicts[3] else {
+        panic!(
+            "a candidate without its part must be refused: {:?}",
+            verdicts[3]
+        )
+    };
+    assert_eq!(refused.reason, ReasonCode::InvalidCandidate);
+    assert!(
+        refused.detail.contains("no whole-part extent"),
+        "{}",
+        refused.detail
+    );
     let Verdict::Drop(refused) = &verdicts[0] else {
         panic!("a NaN density must be refused: {:?}", verdicts[0])
     };

@@ -152,7 +152,7 @@ impl LiftingStage {
             .iter()
             .zip(&refused)
             .filter(|(_, r)| r.is_none())
-            .map(|(c, _)| Physics::of(&c.physics))
+            .map(|(c, _)| Physics::of_candidate(c).expect("checked with its whole part"))
             .collect();
         let p = match self.model.predict(&images, &physics, &parts) {
             Ok(p) => p,
@@ -177,7 +177,7 @@ impl LiftingStage {
     }
 
     fn verdict(&self, c: &Candidate, p_stays: f32, part: &WholePart) -> Verdict {
-        let physics = Physics::of(&c.physics);
+        let physics = Physics::of_candidate(c).expect("checked with its whole part");
         let mut evidence: Vec<Evidence> = [
             ("p_stays", p_stays),
             // What the network read beside the picture: the whole part's

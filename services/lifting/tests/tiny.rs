@@ -259,6 +259,7 @@ fn a_candidate_whose_density_or_scale_the_network_cannot_read_is_refused_by_name
             com_px: [60.0, 63.5],
         }),
         clearance_m: graspline_proto::DEFAULT_CLEARANCE_M,
+        tips: Default::default(),
     };
     // Seen from 1 mm/px, the view shows half the world the network knows.
     let finer = Candidate {

@@ -20,7 +20,8 @@ fn benches(c: &mut Criterion) {
     let geometry = GripperGeometry::default();
     // A lowerable and a blocked patch from the test set.
     let clearance = graspline_proto::DEFAULT_CLEARANCE_M;
-    let patches = lowering_test_patches(1, 40, clearance, 1, &|_| {}).expect("test patches");
+    let patches = lowering_test_patches(1, 40, Default::default(), clearance, 1, &|_| {})
+        .expect("test patches");
     let truth = |p: &graspline_sim::dataset::LoweringPatch| {
         decide(
             &p.patch,

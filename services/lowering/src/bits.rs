@@ -259,7 +259,8 @@ impl TipTable {
     }
 
     /// The table of `elm`'s tips keeping `clearance_m` from the part: its
-    /// own at none, else that of its guard ELM ([`Elm::for_guard`]), each
+    /// own for the design gripper at none (the committed model's), else
+    /// that of its guard ELM ([`Elm::for_guard`]), each
     /// kept in `cache`. Search it with `geometry.guarded(clearance_m)`
     /// and add 2C to the opening found.
     pub fn for_clearance(
@@ -268,7 +269,7 @@ impl TipTable {
         clearance_m: Real,
         cache: Option<&Path>,
     ) -> Self {
-        if clearance_m <= 0.0 {
+        if clearance_m <= 0.0 && *geometry == graspline_geometry::GripperGeometry::default() {
             return Self::for_elm_cached(elm, cache);
         }
         Self::for_elm_cached(&elm.for_guard(geometry, clearance_m, cache), cache)

@@ -31,17 +31,23 @@ pub enum Implementation {
         table: Arc<TipTable>,
         /// The optimiser.
         optimiser: Optimiser,
-        /// The tables of the ELMs of the tips grown by each clearance asked
-        /// for (their guards, [`Elm::for_guard`]), by the clearance in
-        /// micrometres: built on first use, about 3 s the first time on a
-        /// machine and a fraction of that from the cache after.
-        guards: Arc<Mutex<HashMap<u32, Arc<TipTable>>>>,
+        /// The tables of the ELMs of each gripper's tips grown by each
+        /// clearance asked for (their guards, [`Elm::for_guard`]), by the
+        /// tips and the clearance in micrometres: built on first use,
+        /// about 3 s the first time on a machine and a fraction of that
+        /// from the cache after.
+        guards: Arc<Mutex<HashMap<GuardKey, Arc<TipTable>>>>,
     },
     /// The exact twin (no model).
     Exact,
 }
 
-/// The stage.
+/// A guard table's key: the tips' sides and b_max, and the clearance, in
+/// micrometres.
+type GuardKey = [u32; 4];
+
+/// The stage. The gripper's tips come with each candidate
+/// ([`Candidate::tips`]): one stage serves any gripper.
 #[derive(Debug)]
 pub struct LoweringStage {
     /// Who decides.
@@ -50,8 +56,6 @@ pub struct LoweringStage {
     pub search: SearchConfig,
     /// The twin's angle grid.
     pub grid: SearchGrid,
-    /// The gripper.
-    pub geometry: GripperGeometry,
     /// The gripper-camera view made for Closing.
     pub view: GripperView,
     /// Base seed; each candidate's search is seeded by it and the patch
@@ -66,7 +70,10 @@ impl LoweringStage {
     pub fn learned(elm: Elm, optimiser: Optimiser) -> Self {
         let table = TipTable::for_elm_cached(&elm, crate::bits::default_cache_dir().as_deref());
         let stage = Self::learned_shared(Arc::new(elm), Arc::new(table), optimiser);
-        stage.tips_for(graspline_proto::DEFAULT_CLEARANCE_M);
+        stage.tips_for(
+            &GripperGeometry::default(),
+            graspline_proto::DEFAULT_CLEARANCE_M,
+        );
         stage
     }
 
@@ -81,28 +88,35 @@ impl LoweringStage {
         })
     }
 
-    /// The learned model's tip table for tips keeping `clearance_m`: the
-    /// model's own at none, else its guard ELM's (see
+    /// The learned model's tip table for `geometry`'s tips keeping
+    /// `clearance_m`: the model's own for the design gripper at none,
+    /// else the guard ELM's of those tips (see
     /// [`Implementation::Learned`]); `None` for the twin.
-    pub fn tips_for(&self, clearance_m: Real) -> Option<Arc<TipTable>> {
+    pub fn tips_for(&self, geometry: &GripperGeometry, clearance_m: Real) -> Option<Arc<TipTable>> {
         let Implementation::Learned {
             elm, table, guards, ..
         } = &self.implementation
         else {
             return None;
         };
-        let micrometres = (clearance_m * 1e6).round() as u32;
-        if micrometres == 0 {
+        let um = |m: Real| (m * 1e6).round() as u32;
+        let key = [
+            um(geometry.tip_depth_m),
+            um(geometry.tip_width_m),
+            um(geometry.b_max_m),
+            um(clearance_m),
+        ];
+        if key[3] == 0 && *geometry == GripperGeometry::default() {
             return Some(table.clone());
         }
         // A poisoned lock only means another thread panicked while
         // building: the tables in it are whole.
         let mut guards = guards.lock().unwrap_or_else(|e| e.into_inner());
-        let built = guards.entry(micrometres).or_insert_with(|| {
+        let built = guards.entry(key).or_insert_with(|| {
             let cache = crate::bits::default_cache_dir();
             Arc::new(TipTable::for_clearance(
                 elm,
-                &self.geometry,
+                geometry,
                 clearance_m,
                 cache.as_deref(),
             ))
@@ -120,7 +134,6 @@ impl LoweringStage {
             implementation,
             search: SearchConfig::default(),
             grid: SearchGrid::default(),
-            geometry: GripperGeometry::default(),
             view: GripperView::default(),
             seed: 1,
         }
@@ -163,7 +176,11 @@ impl LoweringStage {
         if let Some(why) = graspline_proto::clearance_problem(c.clearance_m) {
             return invalid(c, why);
         }
+        if let Some(why) = c.tips.problem() {
+            return invalid(c, why);
+        }
         let clearance = c.clearance_m;
+        let geometry = GripperGeometry::from(c.tips);
         let (pose, evidence) = match &self.implementation {
             Implementation::Learned { elm, optimiser, .. } => {
                 if (c.m_per_px - elm.patch.m_per_px).abs() > 0.01 * elm.patch.m_per_px {
@@ -178,8 +195,10 @@ impl LoweringStage {
                 }
                 // The search runs on the guards' images: a guard at
                 // b - 2C stands where the real tips at b stand.
-                let table = self.tips_for(clearance).expect("a learned stage has tips");
-                let guard = self.geometry.guarded(clearance);
+                let table = self
+                    .tips_for(&geometry, clearance)
+                    .expect("a learned stage has tips");
+                let guard = geometry.guarded(clearance);
                 let problem =
                     match Problem::new(&table, &centre, c.m_per_px, &guard, self.search.t_max_m) {
                         Ok(p) => p,
@@ -208,7 +227,7 @@ impl LoweringStage {
                 )
             }
             Implementation::Exact => {
-                let d = decide(&centre, c.m_per_px, &self.geometry, &self.grid, clearance);
+                let d = decide(&centre, c.m_per_px, &geometry, &self.grid, clearance);
                 (
                     d.pose,
                     vec![("min_collision_px", d.min_collision_px as Real)],
@@ -221,7 +240,7 @@ impl LoweringStage {
             Some((b, theta, t)) => {
                 // What the pose kept from the mask's part, beside what was
                 // asked: a person checks one against the other.
-                let kept = kept_on_patch(&centre, c.m_per_px, &self.geometry, (b, theta, t));
+                let kept = kept_on_patch(&centre, c.m_per_px, &geometry, (b, theta, t));
                 evidence.push(("clearance_kept_m", kept));
                 self.pass(c, patch, (b, theta, t), &evidence)
             }
@@ -260,16 +279,17 @@ impl LoweringStage {
             theta_rad: theta,
             b_m: b,
         };
-        next.image = Some(self.view.render(patch, mpp, &pose, &self.geometry, b));
+        next.image = Some(self.view.render(patch, mpp, &pose, &c.tips.into(), b));
         Verdict::Pass(Box::new(next))
     }
 
     fn drop_out(&self, c: &Candidate, patch: &BinaryMask, numbers: &[(&str, Real)]) -> Verdict {
         // The opening it would need: the twin with a gripper that opens
         // as wide as the patch.
+        let geometry = GripperGeometry::from(c.tips);
         let wide = GripperGeometry {
             b_max_m: patch.width() as Real * c.m_per_px * 2.0,
-            ..self.geometry
+            ..geometry
         };
         let needed = decide(patch, c.m_per_px, &wide, &self.grid, c.clearance_m)
             .pose
@@ -284,18 +304,18 @@ impl LoweringStage {
             .find(|(n, _)| *n == "min_collision_px")
             .map_or(0.0, |&(_, v)| v);
         let mut all: Vec<(&str, Real)> = numbers.to_vec();
-        all.push(("b_max_m", self.geometry.b_max_m));
+        all.push(("b_max_m", geometry.b_max_m));
         if let Some(b) = needed {
             all.push(("needed_b_m", b));
         }
         let detail = match needed {
             Some(b) => format!(
                 "no collision-free pose{keeping} within b_max = {:.3} m: at best the open tips cover {least:.0} object px; this point needs an opening of {b:.3} m",
-                self.geometry.b_max_m
+                geometry.b_max_m
             ),
             None => format!(
                 "no collision-free pose{keeping} within b_max = {:.3} m: at best the open tips cover {least:.0} object px, and no opening clears the part within the patch",
-                self.geometry.b_max_m
+                geometry.b_max_m
             ),
         };
         Verdict::Drop(DropEvent {

@@ -32,6 +32,7 @@ fn candidate(patch: Option<BinaryMask>, m_per_px: f32) -> Candidate {
         group: 1,
         part: None,
         clearance_m: graspline_proto::DEFAULT_CLEARANCE_M,
+        tips: Default::default(),
     }
 }
 
@@ -262,6 +263,46 @@ fn a_slot_narrower_than_a_tip_and_twice_the_clearance_is_refused_at_lowering() {
                 assert!(d.detail.contains("keeping 2.0 mm clear"), "{}", d.detail);
                 let clearance = d.evidence.iter().find(|e| e.name == "clearance_m");
                 assert_eq!(clearance.map(|e| e.value), Some(0.002), "{d:?}");
+            }
+            other => panic!("{}: {other:?}", stage.name()),
+        }
+    }
+}
+
+#[test]
+fn each_candidate_is_searched_with_the_tips_it_carries() {
+    // A 5 x 3 cm block: the design gripper (b_max 80 mm) takes it across
+    // either side; a gripper opening to 40 mm only across its 30 mm side,
+    // and one opening to 30 mm not at all. The learned stages build an ELM
+    // for each gripper's tips.
+    let block =
+        BinaryMask::from_fn(51, 51, |u, v| u.abs_diff(25) <= 12 && v.abs_diff(25) <= 7).unwrap();
+    let tips = |b_max_m: f32| graspline_proto::TipGeometry {
+        tip_depth_m: 0.006,
+        tip_width_m: 0.03,
+        b_max_m,
+    };
+    for stage in stages() {
+        let mut c = candidate(Some(block.clone()), 0.002);
+        c.tips = tips(0.04);
+        let passed = pass(&stage, &c);
+        let b = passed.pose.unwrap().b_m;
+        assert!((0.03..=0.04 + 1e-6).contains(&b), "{}: b {b}", stage.name());
+        assert!((evidence(&passed, "b_m") - b).abs() < 1e-6);
+        c.tips = tips(0.03);
+        match stage.process(&c) {
+            Verdict::Drop(d) => {
+                assert_eq!(d.reason, ReasonCode::NoCollisionFreePose, "{d:?}");
+                assert!(d.detail.contains("b_max = 0.030 m"), "{}", d.detail);
+            }
+            other => panic!("{}: {other:?}", stage.name()),
+        }
+        // Tips the ceiling patch cannot show are refused, not searched.
+        c.tips = tips(0.095);
+        match stage.process(&c) {
+            Verdict::Drop(d) => {
+                assert_eq!(d.reason, ReasonCode::InvalidCandidate, "{d:?}");
+                assert!(d.detail.contains("ceiling patch"), "{}", d.detail);
             }
             other => panic!("{}: {other:?}", stage.name()),
         }

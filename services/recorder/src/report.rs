@@ -504,12 +504,14 @@ fn object_from_json(v: &serde_json::Value) -> Option<ObjectImage> {
 /// many.
 pub fn write_overlays(recorded: &Recorded, dir: &Path, limit: usize) -> std::io::Result<usize> {
     std::fs::create_dir_all(dir)?;
-    let tip = graspline_tip();
     let mut n = 0;
     for (id, marks) in recorded.marks.iter().take(limit) {
         let Some(o) = recorded.objects.get(id) else {
             continue;
         };
+        // The tips of the gripper the object was planned for (a recording
+        // from before they rode with it reads as the design gripper's).
+        let tip = (o.tips.tip_depth_m, o.tips.tip_width_m);
         let img = draw(&o.mask, o.m_per_px, marks, tip);
         img.save_with_format(
             dir.join(format!("object-{}.png", id.0)),
@@ -519,12 +521,6 @@ pub fn write_overlays(recorded: &Recorded, dir: &Path, limit: usize) -> std::io:
         n += 1;
     }
     Ok(n)
-}
-
-/// Tip depth and width, m (the default gripper's).
-fn graspline_tip() -> (f32, f32) {
-    let g = graspline_geometry::GripperGeometry::default();
-    (g.tip_depth_m, g.tip_width_m)
 }
 
 #[cfg(test)]
@@ -563,6 +559,7 @@ mod tests {
             mask: graspline_proto::BinaryMask::from_packed(8, 1, vec![0b0011_1100]).unwrap(),
             physics: graspline_proto::PhysicalParams::preset(graspline_proto::Material::Steel),
             clearance_m: graspline_proto::DEFAULT_CLEARANCE_M,
+            tips: Default::default(),
         };
         // An object recorded before physics carried the grip force, one
         // of some other shape, and bytes that are not JSON.

@@ -128,6 +128,12 @@ pub struct DatasetSpec {
     /// ([`sample_physics`]) instead of `gripper.force_n` for all: a set to
     /// learn the force from, so the networks serve another gripper's.
     pub vary_force: bool,
+    /// The physics the samples are drawn from ([`PhysicsWorld::Wide`]:
+    /// the grippers, thicknesses and friction of real cells; not written
+    /// for the presets, so the manifests of sets made before it are
+    /// unchanged).
+    #[serde(skip_serializing_if = "PhysicsWorld::is_presets")]
+    pub world: PhysicsWorld,
     /// The families of the test split's parts (the training split's are
     /// always [`Families::Training`]): [`Families::HeldOut`] scores a
     /// network on kinds of part it never saw.
@@ -138,6 +144,62 @@ pub struct DatasetSpec {
     #[serde(skip_serializing_if = "Balance::is_overall")]
     pub balance: Balance,
 }
+
+/// The physics a set's samples are drawn from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PhysicsWorld {
+    /// The parts' material presets at 5 mm, the gripper's force, and the
+    /// friction the spec gives (drawn with `vary_friction`, the force with
+    /// `vary_force`).
+    #[default]
+    Presets,
+    /// The cells' range: grip force per tip drawn from
+    /// [`WIDE_GRIP_FORCE_RANGE`] and plate thickness from
+    /// [`WIDE_THICKNESS_RANGE_M`] (each log-uniform, the thickness capped
+    /// so the part weighs at most [`WIDE_MAX_MASS_KG`]), tip and table
+    /// friction drawn as `vary_friction` draws them. A share
+    /// [`PRESET_FRICTION_SHARE`] of samples keeps the presets' force and
+    /// thickness (and, by its own draw, their friction), so the presets
+    /// stay densely sampled.
+    Wide,
+}
+
+impl PhysicsWorld {
+    fn is_presets(&self) -> bool {
+        *self == PhysicsWorld::Presets
+    }
+}
+
+impl std::str::FromStr for PhysicsWorld {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "presets" => Ok(PhysicsWorld::Presets),
+            "wide" => Ok(PhysicsWorld::Wide),
+            _ => Err(format!("world {s:?}: want presets or wide")),
+        }
+    }
+}
+
+impl std::fmt::Display for PhysicsWorld {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            PhysicsWorld::Presets => "presets",
+            PhysicsWorld::Wide => "wide",
+        })
+    }
+}
+
+/// Grip force per tip a [`PhysicsWorld::Wide`] sample draws from
+/// (log-uniform), N: from a small electric gripper to a pneumatic one.
+pub const WIDE_GRIP_FORCE_RANGE: std::ops::RangeInclusive<Real> = 1.0..=200.0;
+/// Plate thickness a [`PhysicsWorld::Wide`] sample draws from
+/// (log-uniform), m.
+pub const WIDE_THICKNESS_RANGE_M: std::ops::RangeInclusive<Real> = 0.001..=0.02;
+/// Heaviest part a [`PhysicsWorld::Wide`] sample makes, kg: its thickness
+/// is capped to stay under it.
+pub const WIDE_MAX_MASS_KG: Real = 1.0;
 
 /// How a split is made half positive.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
@@ -182,32 +244,36 @@ pub const PRESET_FRICTION_SHARE: f64 = 1.0 / 3.0;
 pub const GRIP_FORCE_RANGE: std::ops::RangeInclusive<Real> = 1.0..=4.0;
 
 /// What of `physics` lies outside what the Closing and Lifting networks
-/// learned (a `vary_friction`, `vary_force` set of the default parts),
-/// each said in a line: their answers there are extrapolated.
+/// learned (a [`PhysicsWorld::Wide`] set of the default parts), each said
+/// in a line: their answers there are extrapolated.
 pub fn unlearned_physics(physics: &PhysicalParams) -> Vec<String> {
     let (lo, hi) = crate::objects::density_range();
-    let thickness = PhysicalParams::preset(Material::Steel).thickness_m;
+    let (t_lo, t_hi) = (
+        *WIDE_THICKNESS_RANGE_M.start(),
+        *WIDE_THICKNESS_RANGE_M.end(),
+    );
     let areal = physics.density_kg_m3 * physics.thickness_m;
     let mut out = Vec::new();
-    if !(lo * thickness..=hi * thickness).contains(&areal) {
+    if !(lo * t_lo * 0.99..=hi * t_hi * 1.01).contains(&areal) {
         out.push(format!(
-            "{:.0} kg/m^3 at {:.1} mm is {areal:.1} kg/m^2, outside the {:.1}-{:.1} the \
-             Closing and Lifting networks learned ({lo:.0}-{hi:.0} kg/m^3 at {:.0} mm); \
+            "{:.0} kg/m^3 at {:.1} mm is {areal:.1} kg/m^2, outside the {:.1}-{:.0} the \
+             Closing and Lifting networks learned ({lo:.0}-{hi:.0} kg/m^3 at {:.0}-{:.0} mm); \
              their answers for it are extrapolated",
             physics.density_kg_m3,
             physics.thickness_m * 1e3,
-            lo * thickness,
-            hi * thickness,
-            thickness * 1e3,
+            lo * t_lo,
+            hi * t_hi,
+            t_lo * 1e3,
+            t_hi * 1e3,
         ));
     }
-    if !GRIP_FORCE_RANGE.contains(&physics.grip_force_n) {
+    if !WIDE_GRIP_FORCE_RANGE.contains(&physics.grip_force_n) {
         out.push(format!(
             "grip force {} N per tip lies outside the {}-{} N the Closing and Lifting networks \
              learned; their answers for it are extrapolated",
             physics.grip_force_n,
-            GRIP_FORCE_RANGE.start(),
-            GRIP_FORCE_RANGE.end()
+            WIDE_GRIP_FORCE_RANGE.start(),
+            WIDE_GRIP_FORCE_RANGE.end()
         ));
     }
     for (name, mu, range) in [
@@ -226,6 +292,23 @@ pub fn unlearned_physics(physics: &PhysicalParams) -> Vec<String> {
     out
 }
 
+/// A mass heavier than the networks learned, in a line (`mass_kg` of a
+/// part of `physics`): their answers for it are extrapolated.
+pub fn unlearned_mass(mass_kg: Real) -> Option<String> {
+    (mass_kg > WIDE_MAX_MASS_KG * 1.05).then(|| {
+        format!(
+            "the part weighs {mass_kg:.2} kg, more than the {WIDE_MAX_MASS_KG} kg the Closing \
+             and Lifting networks learned; their answers for it are extrapolated"
+        )
+    })
+}
+
+/// A log-uniform draw from `range`.
+fn log_uniform(rng: &mut ChaCha8Rng, range: &std::ops::RangeInclusive<Real>) -> Real {
+    rng.random_range(range.start().ln()..=range.end().ln())
+        .exp()
+}
+
 /// Sample `i`'s physics: the part's, with the spec's fixed friction and
 /// its gripper's force; for a `vary_friction` set friction drawn from
 /// [`MU_TIP_RANGE`] and [`MU_TABLE_RANGE`], for a `vary_force` set a force
@@ -233,23 +316,35 @@ pub fn unlearned_physics(physics: &PhysicalParams) -> Vec<String> {
 /// [`PRESET_FRICTION_SHARE`] of the samples). Each draw has its own
 /// stream, so the grasps drawn are those of the same set without it, and
 /// a set that varies both has the friction of the set that varies that
-/// alone.
+/// alone. A [`PhysicsWorld::Wide`] set draws the force and the thickness
+/// (of a part of `area_m2`) from the cells' range, and the friction as
+/// `vary_friction` does.
 pub fn sample_physics(
     spec: &DatasetSpec,
     part: &PhysicalParams,
+    area_m2: Real,
     test: bool,
     i: usize,
 ) -> PhysicalParams {
     let mut physics = *part;
     physics.grip_force_n = spec.gripper.force_n;
-    if spec.vary_force {
+    if spec.world == PhysicsWorld::Wide {
+        let split = if test { 0x0a1d_e7e5 } else { 0x0a1d_e7a1 };
+        let mut rng = sample_rng(spec, split, i);
+        if !rng.random_bool(PRESET_FRICTION_SHARE) {
+            physics.grip_force_n = log_uniform(&mut rng, &WIDE_GRIP_FORCE_RANGE);
+            let heaviest = WIDE_MAX_MASS_KG / (area_m2 * physics.density_kg_m3).max(1e-9);
+            let t = log_uniform(&mut rng, &WIDE_THICKNESS_RANGE_M);
+            physics.thickness_m = t.min(heaviest).max(*WIDE_THICKNESS_RANGE_M.start());
+        }
+    } else if spec.vary_force {
         let split = if test { 0x0f0c_e7e5 } else { 0x0f0c_e7a1 };
         let mut rng = sample_rng(spec, split, i);
         if !rng.random_bool(PRESET_FRICTION_SHARE) {
             physics.grip_force_n = rng.random_range(GRIP_FORCE_RANGE);
         }
     }
-    if spec.vary_friction {
+    if spec.vary_friction || spec.world == PhysicsWorld::Wide {
         let split = if test { 0x00f1_c7e5 } else { 0x00f1_c7a1 };
         let mut rng = sample_rng(spec, split, i);
         if !rng.random_bool(PRESET_FRICTION_SHARE) {
@@ -303,6 +398,7 @@ impl DatasetSpec {
             mu_table: None,
             vary_friction: false,
             vary_force: false,
+            world: PhysicsWorld::Presets,
             test_families: Families::Training,
             balance: Balance::Overall,
         }
@@ -548,6 +644,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize, physics_at: usize) 
             group: 1,
             part: None,
             clearance_m: spec.gripper.clearance_m,
+            tips: spec.gripper.geometry.into(),
         };
         let (positive, floats) = match w.truth.lowering(&candidate) {
             Verdict::Pass(c) => {
@@ -566,7 +663,8 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize, physics_at: usize) 
     }
     let t = rng.random_range(-0.01..0.01);
     let b = smallest_free_b(&placed.part, p, theta, t, &spec.gripper)?;
-    let physics = sample_physics(spec, &placed.part.physics, test, physics_at);
+    let area_m2 = placed.part.polygon.area();
+    let physics = sample_physics(spec, &placed.part.physics, area_m2, test, physics_at);
     let gripper = spec.gripper_of(&physics);
     let part = Part {
         physics,
@@ -632,6 +730,9 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize, physics_at: usize) 
                 ],
                 None => vec![serving, after.as_bytes().to_vec()],
             };
+            // The whole part's area as serving's source measures it on the
+            // ceiling mask: with the density, the weight the grip meets.
+            let extent = PartExtent::of_mask(&w.masks[k], m_per_px)?;
             Some(Sample {
                 positive: !r.pushed_out,
                 object_id,
@@ -640,6 +741,7 @@ fn draw(spec: &DatasetSpec, w: &World, test: bool, i: usize, physics_at: usize) 
                     .into_iter()
                     .chain(path)
                     .chain(physics_floats(&physics))
+                    .chain([extent.area_m2])
                     .collect(),
                 again: Some(Again {
                     part: k,
@@ -729,6 +831,9 @@ fn layout(spec: &DatasetSpec) -> Vec<(String, String, Vec<usize>)> {
                 t("mu_table", "F32", vec![]),
                 // Grip force per tip, N (the gripper's, or drawn).
                 t("grip_force", "F32", vec![]),
+                // The whole part's area, m^2, from the ceiling mask: the
+                // part's weight, with its density and thickness.
+                t("part_area", "F32", vec![]),
                 t("object_id", "U64", vec![]),
             ]);
             if spec.closed_share_runs > 0 {
@@ -1204,12 +1309,14 @@ pub struct LoweringPatch {
 pub fn lowering_test_patches(
     seed: u64,
     n: usize,
+    geometry: graspline_geometry::GripperGeometry,
     clearance_m: Real,
     threads: usize,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Vec<LoweringPatch>, DatasetError> {
     let mut spec = DatasetSpec::new(DatasetKind::Lowering, seed);
     spec.n_test = n;
+    spec.gripper.geometry = geometry;
     spec.gripper.clearance_m = clearance_m;
     spec.threads = threads;
     let (_, samples) = make_split(&spec, true, None, progress)?;

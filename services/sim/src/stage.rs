@@ -42,9 +42,14 @@ impl PlacedPart {
         }
     }
 
-    /// The ceiling image message of this part, its tips to keep
-    /// `clearance_m` from it.
-    pub fn object_image(&self, id: ObjectId, clearance_m: Real) -> Result<ObjectImage, ImageError> {
+    /// The ceiling image message of this part, for a gripper of `tips`
+    /// keeping `clearance_m` from it.
+    pub fn object_image(
+        &self,
+        id: ObjectId,
+        clearance_m: Real,
+        tips: graspline_proto::TipGeometry,
+    ) -> Result<ObjectImage, ImageError> {
         Ok(ObjectImage {
             object_id: id,
             m_per_px: self.camera.m_per_px,
@@ -53,6 +58,7 @@ impl PlacedPart {
                 .render(&self.part.polygon, &Isometry::identity())?,
             physics: self.part.physics,
             clearance_m,
+            tips,
         })
     }
 }
@@ -151,6 +157,17 @@ impl GroundTruth {
         }
     }
 
+    /// The gripper simulated for `c`: the tips and the grip force per tip
+    /// the candidate carries (a cell's gripper, not the design one), at
+    /// this twin's closing speed.
+    fn gripper_for(&self, c: &Candidate) -> GripperSpec {
+        GripperSpec {
+            geometry: c.tips.into(),
+            force_n: c.physics.grip_force_n,
+            ..self.gripper
+        }
+    }
+
     fn invalid(c: &Candidate, stage: Stage, what: &str) -> Verdict {
         Verdict::invalid(c, stage, what)
     }
@@ -165,9 +182,12 @@ impl GroundTruth {
         if let Some(why) = graspline_proto::clearance_problem(c.clearance_m) {
             return Self::invalid(c, Stage::Lowering, &why);
         }
+        if let Some(why) = c.tips.problem() {
+            return Self::invalid(c, Stage::Lowering, &why);
+        }
         // The candidate's clearance, kept from the exact outline.
         let clearance = c.clearance_m;
-        let geo = &self.gripper.geometry;
+        let geo = &self.gripper_for(c).geometry;
         let pieces = placed.part.polygon.convex_pieces();
         let p = placed.camera.px_to_m(c.point_px);
         let overlap = |theta: Real, b: Real, t: Real| {
@@ -235,7 +255,10 @@ impl GroundTruth {
                 let mut next = c.clone();
                 next.pose = Some(pose);
                 let grasp = Self::grasp(placed, c, &pose);
-                let kept = self.gripper.geometry.clearance_kept(pieces, &grasp.pose());
+                let kept = self
+                    .gripper_for(c)
+                    .geometry
+                    .clearance_kept(pieces, &grasp.pose());
                 next.evidence.extend(evidence(
                     Stage::Lowering,
                     &[
@@ -247,7 +270,7 @@ impl GroundTruth {
                         ("clearance_kept_m", kept),
                     ],
                 ));
-                next.image = self.view_before(placed, &grasp).ok();
+                next.image = self.view_before(placed, c, &grasp).ok();
                 Verdict::Pass(Box::new(next))
             }
             None => {
@@ -259,14 +282,14 @@ impl GroundTruth {
                     format!(
                         "no collision-free pose keeping {:.1} mm clear within b_max = {:.3} m: the open tips, grown by the clearance, overlap the part by at least {px:.1} px",
                         c.clearance_m * 1e3,
-                        self.gripper.geometry.b_max_m
+                        c.tips.b_max_m
                     ),
                     evidence(
                         Stage::Lowering,
                         &[
                             ("min_overlap_m2", overlap_m2),
                             ("min_overlap_px", px),
-                            ("b_max_m", self.gripper.geometry.b_max_m),
+                            ("b_max_m", c.tips.b_max_m),
                             ("clearance_m", c.clearance_m),
                         ],
                     ),
@@ -278,6 +301,7 @@ impl GroundTruth {
     fn view_before(
         &self,
         placed: &PlacedPart,
+        c: &Candidate,
         grasp: &Grasp,
     ) -> Result<graspline_proto::TwoChannelImage, ImageError> {
         let mask = placed
@@ -287,7 +311,7 @@ impl GroundTruth {
             &mask,
             placed.camera.m_per_px,
             &grasp.pose(),
-            &self.gripper.geometry,
+            &c.tips.into(),
             grasp.b_m,
         ))
     }
@@ -307,8 +331,11 @@ impl GroundTruth {
                 "no gripper pose (it has not passed Lowering)",
             ));
         };
+        if let Some(why) = c.physics.problem() {
+            return Err(Self::invalid(c, stage, &why));
+        }
         let grasp = Self::grasp(placed, c, &pose);
-        let result = closing::close(&placed.part, &grasp, &self.gripper, &self.config);
+        let result = closing::close(&placed.part, &grasp, &self.gripper_for(c), &self.config);
         Ok((placed, grasp, result))
     }
 
@@ -368,7 +395,7 @@ impl GroundTruth {
                     &mask,
                     placed.camera.m_per_px,
                     &grasp.pose(),
-                    &self.gripper.geometry,
+                    &c.tips.into(),
                     r.final_width_m,
                 )
             });
@@ -388,7 +415,7 @@ impl GroundTruth {
                 "the tips close on nothing here (it should have dropped at Closing)",
             );
         }
-        let l = lifting::lift(&placed.part, &r, &self.gripper, &self.config);
+        let l = lifting::lift(&placed.part, &r, &self.gripper_for(c), &self.config);
         let numbers = evidence(
             Stage::Lifting,
             &[

@@ -372,8 +372,8 @@ fn a_set_of_varied_friction_writes_each_samples_own_within_the_ranges() {
         "{tip:?} {force:?}"
     );
 
-    // What plan warns of: the learned ranges' edges, and the weight per
-    // area rather than the density alone.
+    // What plan warns of: the learned (wide world's) ranges' edges, and
+    // the weight per area rather than the density alone.
     assert!(unlearned_physics(&preset).is_empty());
     let grippy = graspline_proto::PhysicalParams {
         mu_tip: 0.9,
@@ -382,23 +382,96 @@ fn a_set_of_varied_friction_writes_each_samples_own_within_the_ranges() {
     let w = unlearned_physics(&grippy);
     assert!(w.len() == 1 && w[0].contains("tip friction 0.9"), "{w:?}");
     let thick = graspline_proto::PhysicalParams {
-        thickness_m: 0.02,
+        thickness_m: 0.03,
         ..preset
     };
     let w = unlearned_physics(&thick);
     assert!(w.len() == 1 && w[0].contains("kg/m^2"), "{w:?}");
-    let thin_steel_as_thick_plastic = graspline_proto::PhysicalParams {
+    let thick_plastic_as_thin_steel = graspline_proto::PhysicalParams {
         density_kg_m3: 1200.0,
-        thickness_m: 0.02,
+        thickness_m: 0.1,
         ..preset
     };
-    assert!(unlearned_physics(&thin_steel_as_thick_plastic).is_empty());
+    assert!(unlearned_physics(&thick_plastic_as_thin_steel).is_empty());
+    let pneumatic = graspline_proto::PhysicalParams {
+        grip_force_n: 150.0,
+        ..preset
+    };
+    assert!(unlearned_physics(&pneumatic).is_empty());
     let hard = graspline_proto::PhysicalParams {
-        grip_force_n: 6.0,
+        grip_force_n: 400.0,
         ..preset
     };
     let w = unlearned_physics(&hard);
-    assert!(w.len() == 1 && w[0].contains("grip force 6 N"), "{w:?}");
+    assert!(w.len() == 1 && w[0].contains("grip force 400 N"), "{w:?}");
+    assert!(graspline_sim::dataset::unlearned_mass(0.8).is_none());
+    assert!(
+        graspline_sim::dataset::unlearned_mass(3.0)
+            .unwrap()
+            .contains("3.00 kg")
+    );
+}
+
+#[test]
+fn a_wide_world_set_draws_forces_and_thicknesses_of_real_cells_under_a_kilogram() {
+    use graspline_sim::dataset::{
+        MU_TIP_RANGE, PhysicsWorld, WIDE_GRIP_FORCE_RANGE, WIDE_MAX_MASS_KG, WIDE_THICKNESS_RANGE_M,
+    };
+    let dir = temp_dir("wide");
+    let mut spec = small(DatasetKind::Closing, 2);
+    (spec.n_train, spec.n_test) = (60, 0);
+    spec.world = PhysicsWorld::Wide;
+    write_dataset(&spec, dir.path(), &|_| {}).unwrap();
+    let mut columns: std::collections::BTreeMap<&str, Vec<f32>> = Default::default();
+    for (name, bytes) in files(dir.path()) {
+        if !name.starts_with("train-") {
+            continue;
+        }
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        for column in ["mu_tip", "thickness", "grip_force", "density", "part_area"] {
+            let t = st.tensor(column).unwrap();
+            columns.entry(column).or_default().extend(
+                t.data()
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes(b.try_into().unwrap())),
+            );
+        }
+    }
+    let preset = graspline_proto::PhysicalParams::preset(graspline_proto::Material::Steel);
+    let force = &columns["grip_force"];
+    assert_eq!(force.len(), 60);
+    assert!(
+        force.iter().all(|f| WIDE_GRIP_FORCE_RANGE.contains(f)),
+        "{force:?}"
+    );
+    // A third or so at the presets, and forces above 20 N among the rest.
+    let at_preset = force.iter().filter(|&&f| f == preset.grip_force_n).count();
+    assert!(
+        (8..=35).contains(&at_preset),
+        "{at_preset} of 60: {force:?}"
+    );
+    assert!(
+        force.iter().filter(|&&f| f > 20.0).count() >= 5,
+        "{force:?}"
+    );
+    let thickness = &columns["thickness"];
+    assert!(
+        thickness.iter().filter(|&&t| t != 0.005).count() >= 20,
+        "{thickness:?}"
+    );
+    for i in 0..60 {
+        let t = thickness[i];
+        assert!(WIDE_THICKNESS_RANGE_M.contains(&t), "{t}");
+        // The part's area (from its mask, to a pixel's edge) keeps it
+        // under the kilogram.
+        let mass = columns["part_area"][i] * t * columns["density"][i];
+        assert!(mass <= WIDE_MAX_MASS_KG * 1.1, "sample {i}: {mass} kg");
+        assert!(MU_TIP_RANGE.contains(&columns["mu_tip"][i]));
+    }
+    // Friction is drawn too, as --vary-friction draws it.
+    let tips: std::collections::BTreeSet<u32> =
+        columns["mu_tip"].iter().map(|m| m.to_bits()).collect();
+    assert!(tips.len() > 10, "{tips:?}");
 }
 
 #[test]

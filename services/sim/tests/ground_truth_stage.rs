@@ -57,6 +57,7 @@ fn candidate_at_centre(id: u64) -> Candidate {
         group: 1,
         part: None,
         clearance_m: graspline_proto::DEFAULT_CLEARANCE_M,
+        tips: Default::default(),
     }
 }
 

@@ -396,3 +396,33 @@ fn a_thick_steel_bar_slips_and_holds_where_the_hand_calculation_says_at_50_n() {
     assert_eq!(below.outcome, Outcome::Slipped, "{below:#?}");
     assert_eq!(above.outcome, Outcome::Success, "{above:#?}");
 }
+
+#[test]
+fn a_wedge_that_table_friction_holds_at_2_n_is_squeezed_out_at_200_n() {
+    // A 40 degree steel wedge (10 mm, 183 g) on smooth jaws (mu 0.25, a
+    // friction angle of 14 degrees under its 20 degree half-angle): the
+    // tips squeeze it out along its bisector with about
+    // 2 F (tan 20 - 0.25) / (1 + 0.25 tan 20) = 0.21 F. At 2 N that is
+    // 0.42 N, under the 1.1 N of table friction (mu 0.6), and the wedge
+    // stays; at 200 N it is 42 N, and the wedge is thrown out. So grasps
+    // held at 2 N that a strong grip ejects are physics, not the solver.
+    let mut w = wedge(40.0, 0.08);
+    w.physics = PhysicalParams {
+        mu_tip: 0.25,
+        mu_table: 0.6,
+        thickness_m: 0.01,
+        ..PhysicalParams::preset(Material::Steel)
+    };
+    let weight = w.mass_kg() * 9.81;
+    let squeeze = |f: Real| {
+        let t = 20f32.to_radians().tan();
+        2.0 * f * (t - 0.25) / (1.0 + 0.25 * t)
+    };
+    assert!(squeeze(2.0) < 0.5 * 0.6 * weight && squeeze(200.0) > 10.0 * 0.6 * weight);
+    let g = grasp(0.0, 0.08 * 2.0 / 3.0, 0.0, 0.05);
+    let weak = with_force(&w, &g, 2.0);
+    let strong = with_force(&w, &g, 200.0);
+    let weak_closing = weak.closing.as_ref().expect("it closes");
+    assert!(!weak_closing.pushed_out, "{weak:#?}");
+    assert_eq!(strong.outcome, Outcome::PushedOut, "{strong:#?}");
+}
