@@ -27,6 +27,9 @@ pub enum EvalCommand {
     /// The Lifting network on the simulator's images after closing and on
     /// the Closing network's predictions.
     Lifting(LiftingArgs),
+    /// The chain end to end on new parts (the paper's Overall Model),
+    /// judged by the simulator on each part's exact outline.
+    Overall(crate::overall::OverallArgs),
 }
 
 /// Which test set an eval scores.
@@ -145,6 +148,7 @@ pub fn run(command: &EvalCommand) -> anyhow::Result<()> {
         EvalCommand::Lowering(args) => lowering(args),
         EvalCommand::Closing(args) => closing(args),
         EvalCommand::Lifting(args) => lifting(args),
+        EvalCommand::Overall(args) => crate::overall::run(args),
     }
 }
 

@@ -6,8 +6,10 @@ mod bench_lowering;
 mod bench_pipeline;
 mod demo;
 mod eval;
+pub mod forceclosure;
 pub mod gripper;
 pub mod launchfile;
+pub mod overall;
 mod peers;
 pub mod plan;
 mod report;
@@ -55,6 +57,9 @@ enum Command {
         #[command(subcommand)]
         what: BenchCommand,
     },
+    /// The paper's force-closure check of the grasps the chain accepts
+    /// on a part image.
+    Forceclosure(forceclosure::ForceClosureArgs),
     /// Score a model against the simulator's truth.
     Eval {
         #[command(subcommand)]
@@ -146,6 +151,7 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
             what: BenchCommand::Pipeline(args),
         } => bench_pipeline::run(&args),
         Command::Eval { what } => eval::run(&what),
+        Command::Forceclosure(args) => forceclosure::run(&args),
         Command::Demo(args) => demo::run(&args),
         Command::Plan(args) => plan::run(&args),
         Command::Up(args) => up::up(&args),

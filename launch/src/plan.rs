@@ -20,9 +20,10 @@
 //! - `physics`: material, density, thickness and friction assumed;
 //! - `gripper`: tip depth and width and the largest opening, m, the grip
 //!   force per tip, N, and `clearance_m`: what the open tips keep from
-//!   every pixel centre of the part's 2 mm mask (`--clearance-mm`; each
-//!   candidate's Lowering evidence gives `clearance_kept_m`, what its
-//!   pose kept);
+//!   the part's edge (`--clearance-mm`; Lowering keeps it plus 1.5 px
+//!   from every part pixel's centre of the 2 mm mask, its evidence
+//!   `mask_clearance_m`; `clearance_kept_m` is what the pose kept from
+//!   the edge at worst);
 //! - `candidates`: one entry per candidate: `id`, `px` [u, v], `m` [x, y],
 //!   `theta`, `b`, `t` (null when Lowering found no pose), `outcome`
 //!   ("accepted" | "dropped"), `stage` (null | "lowering" | "closing" |
@@ -66,7 +67,7 @@ pub enum MaterialArg {
 }
 
 impl MaterialArg {
-    fn material(self) -> Material {
+    pub fn material(self) -> Material {
         match self {
             MaterialArg::Steel => Material::Steel,
             MaterialArg::Aluminium => Material::Aluminium,
@@ -140,9 +141,10 @@ pub struct PlanArgs {
     /// file's, else 2; the networks learned 1-200).
     #[arg(long)]
     pub grip_force_n: Option<f32>,
-    /// Clearance the open tips keep from the part, mm: from every pixel
-    /// centre of the part's 2 mm mask, which places an edge only to about
-    /// a pixel (0 to 40; default the gripper file's, else 2).
+    /// Clearance the open tips keep from the part's edge, mm (0 to 40;
+    /// default the gripper file's, else 2): a 2 mm mask places an edge
+    /// only to within a pixel or so, so Lowering keeps this plus 1.5 px
+    /// (3 mm) from every part pixel's centre.
     #[arg(long)]
     pub clearance_mm: Option<f32>,
     /// The cell's gripper file (TOML: tip_depth_mm, tip_width_mm,

@@ -4,7 +4,7 @@
 //! logic; nothing here decides a candidate.
 
 use std::collections::{HashMap, VecDeque};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -134,9 +134,9 @@ pub struct StageArgs {
     /// Source: seed of the simulated objects and their candidates.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Source: clearance the open tips keep from the simulated parts, mm
-    /// (from every object pixel's centre of their masks; default the
-    /// gripper file's, else 2).
+    /// Source: clearance the open tips keep from the simulated parts'
+    /// edges, mm (Lowering keeps it plus 1.5 px from every part pixel's
+    /// centre of their masks; default the gripper file's, else 2).
     #[arg(long, value_parser = clearance_mm)]
     pub clearance_mm: Option<f32>,
     /// Source: the cell's gripper file (tips, b_max, force, tip friction,
@@ -359,13 +359,20 @@ impl Decider for Twin {
     }
 }
 
-fn model_path(dir: &Option<PathBuf>, file: &str, default: PathBuf) -> PathBuf {
-    dir.as_ref().map_or(default, |d| d.join(file))
+fn model_path(dir: Option<&Path>, file: &str, default: PathBuf) -> PathBuf {
+    dir.map_or(default, |d| d.join(file))
 }
 
-/// Builds the decider of `role` running `implementation`.
-fn decider(args: &StageArgs, stage: Stage) -> anyhow::Result<Box<dyn Decider>> {
-    let implementation = args.implementation.as_str();
+/// Builds the decider of `stage` running `implementation` (one of its
+/// role's [`Role::implementations`]), its weights from `models` (default
+/// the shipped ones), Closing and Lifting averaging over `mirrors` views.
+/// The stage processes and `graspline eval overall` decide with these.
+pub fn decider(
+    stage: Stage,
+    implementation: &str,
+    models: Option<&Path>,
+    mirrors: Option<u8>,
+) -> anyhow::Result<Box<dyn Decider + Send>> {
     if implementation == "sim" {
         return Ok(Box::new(Twin {
             stage,
@@ -387,7 +394,7 @@ fn decider(args: &StageArgs, stage: Stage) -> anyhow::Result<Box<dyn Decider>> {
                 ),
             };
             let path = model_path(
-                &args.models,
+                models,
                 "lowering_elm.safetensors",
                 graspline_lowering::elm::default_model_path(),
             );
@@ -404,23 +411,23 @@ fn decider(args: &StageArgs, stage: Stage) -> anyhow::Result<Box<dyn Decider>> {
         }
         (Stage::Closing, "learned") => {
             let path = model_path(
-                &args.models,
+                models,
                 "closing.safetensors",
                 graspline_closing::net::default_model_path(),
             );
             Box::new(Closing(ClosingStage::new(
-                ClosingModel::load(&path)?.with_views(args.mirrors.map_or(&[][..], Mirror::first)),
+                ClosingModel::load(&path)?.with_views(mirrors.map_or(&[][..], Mirror::first)),
             )))
         }
         (Stage::Lifting, "learned") => {
             let path = model_path(
-                &args.models,
+                models,
                 "lifting.safetensors",
                 graspline_lifting::net::default_model_path(),
             );
             Box::new(Lifting(LiftingStage::new(
                 LiftingModel::load(&path)?
-                    .with_views(Mirror::first(args.mirrors.unwrap_or(SERVED_VIEWS))),
+                    .with_views(Mirror::first(mirrors.unwrap_or(SERVED_VIEWS))),
             )))
         }
         (stage, other) => bail!(
@@ -483,7 +490,12 @@ pub fn run(args: &StageArgs) -> anyhow::Result<()> {
             let stage = role.stage().expect("deciding roles have a stage");
             // Load before joining: a missing weights file fails at once,
             // and the source never addresses a member that is not ready.
-            let mut decider = decider(args, stage)?;
+            let mut decider = decider(
+                stage,
+                &args.implementation,
+                args.models.as_deref(),
+                args.mirrors,
+            )?;
             let bus = Bus::open(&config, &node).context("joining the bus")?;
             let spec = MemberSpec {
                 stage,

@@ -1059,3 +1059,109 @@ fn a_second_gripper_plans_end_to_end_and_the_simulator_lowers_as_its_elm_does() 
     );
     assert!(ours.values().any(|&l| l), "{ours:?}");
 }
+
+#[test]
+fn eval_overall_json_judges_every_candidate_on_the_part_whatever_the_threads() {
+    let args = ["eval", "overall", "--objects", "3", "--seed", "5", "--json"];
+    let one = json_of(&[&args[..], &["--threads", "1"]].concat());
+    let two = json_of(&[&args[..], &["--threads", "2"]].concat());
+    for key in [
+        "objects",
+        "candidates",
+        "confusion",
+        "mcc",
+        "correct_reason",
+        "correct_reason_paper",
+        "touching",
+        "force_closure",
+        "by_stage",
+        "by_family",
+        "by_material",
+    ] {
+        assert!(!one[key].is_null(), "no {key} in {one}");
+    }
+    assert_eq!(one["objects"], 3);
+    let c = &one["confusion"];
+    let total: u64 = ["tp", "fp", "fn", "tn"]
+        .iter()
+        .map(|k| c[k].as_u64().unwrap())
+        .sum();
+    assert_eq!(total, one["candidates"].as_u64().unwrap(), "{one}");
+    assert!(total > 0);
+    // Every candidate enters Lowering; the families' counts add up.
+    let lowering = &one["by_stage"]["lowering"];
+    let judged: u64 = ["tp", "fp", "fn", "tn"]
+        .iter()
+        .map(|k| lowering[k].as_u64().unwrap())
+        .sum();
+    assert_eq!(judged, total);
+    let by_family: u64 = one["by_family"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|f| f["candidates"].as_u64().unwrap())
+        .sum();
+    assert_eq!(by_family, total);
+    let fc = &one["force_closure"];
+    assert_eq!(
+        fc["accepted"],
+        c["tp"].as_u64().unwrap() + c["fp"].as_u64().unwrap()
+    );
+    // The same parts, poses and decisions on one thread or two.
+    for key in [
+        "confusion",
+        "by_stage",
+        "touching",
+        "force_closure",
+        "by_family",
+    ] {
+        assert_eq!(one[key], two[key], "{key}");
+    }
+}
+
+#[test]
+fn forceclosure_json_pairs_a_rectangle_across_its_faces_and_checks_the_chain() {
+    let dir = scratch("graspline-fc-");
+    let path = dir.path().join("rect.png");
+    // 80 x 40 mm at 2 mm/px: white on black.
+    image::GrayImage::from_fn(60, 40, |x, y| {
+        image::Luma([if (10..50).contains(&x) && (10..30).contains(&y) {
+            255
+        } else {
+            0
+        }])
+    })
+    .save(&path)
+    .unwrap();
+    let png = dir.path().join("fc.png");
+    let json = json_of(&[
+        "forceclosure",
+        path.to_str().unwrap(),
+        "--material",
+        "plastic",
+        "--png",
+        png.to_str().unwrap(),
+        "--json",
+    ]);
+    let pairs = json["pairs"].as_array().unwrap();
+    assert!(pairs.len() > 50, "{}", pairs.len());
+    // Pixel centres at (u + 0.5) 2 mm: the part spans 20-100 mm by
+    // 20-60 mm; every pair's midpoint is on a centre line.
+    for p in pairs {
+        let m = [p["m"][0].as_f64().unwrap(), p["m"][1].as_f64().unwrap()];
+        let on_x = (m[0] - 0.06).abs() < 0.002;
+        let on_y = (m[1] - 0.04).abs() < 0.002;
+        assert!(on_x || on_y, "{p}");
+    }
+    let accepted = json["accepted"].as_array().unwrap();
+    assert!(!accepted.is_empty(), "{json}");
+    assert_eq!(
+        json["agreeing"].as_u64().unwrap() as usize,
+        accepted.iter().filter(|a| a["agrees"] == true).count()
+    );
+    assert!(image::open(&png).is_ok());
+    fails_naming(
+        &["forceclosure", "/nonexistent/part.png"],
+        "/nonexistent/part.png",
+    );
+}

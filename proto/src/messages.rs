@@ -237,8 +237,8 @@ impl TipGeometry {
     }
 }
 
-/// Clearance the open tips keep from the part by default, m: one pixel of
-/// the 2 mm/px ceiling mask, which places an edge only to about a pixel.
+/// Clearance the open tips keep from the part's edge by default, m (one
+/// pixel of the 2 mm/px ceiling mask).
 pub const DEFAULT_CLEARANCE_M: f32 = 0.002;
 
 /// The most clearance a request may ask for, m: half the design gripper's
@@ -312,11 +312,11 @@ pub struct Candidate {
     /// the gripper camera's view may cut the part, and what it cannot see
     /// still weighs on the grip.
     pub part: Option<PartExtent>,
-    /// Clearance the open tips keep from the part, m (from its object
-    /// image): on a mask, from every object pixel's centre; on an exact
-    /// outline, from the outline. A mask places an edge only to about a
-    /// pixel, so a pose clear only to the pixel lands a real tip on the
-    /// real edge. Recorded JSON from before the field existed reads as 0,
+    /// Clearance the open tips keep from the part's edge, m (from its
+    /// object image). A mask places an edge only to within a pixel or so
+    /// (a sharp corner further), so a stage deciding on a mask keeps it
+    /// plus a margin from every part pixel's centre (Lowering: 1.5 px);
+    /// the simulator keeps it from the exact outline. Recorded JSON from before the field existed reads as 0,
     /// the clearance the pipeline then kept.
     #[serde(default)]
     pub clearance_m: f32,

@@ -124,6 +124,26 @@ impl GripperGeometry {
 }
 
 impl GripperGeometry {
+    /// The farthest inner-face distance from the centre of a square window
+    /// (half side `half_m`, axis-aligned) at which a tip pointing along
+    /// `theta` lies wholly inside it (negative: nowhere). A search that
+    /// sees only a patch of the part cannot clear a tip beyond the patch.
+    pub fn reach_in_window(&self, theta: Real, half_m: Real) -> Real {
+        let (c, s) = (theta.cos().abs(), theta.sin().abs());
+        let hw = self.tip_width_m / 2.0;
+        // The outer corners (r + d) u +- hw n, in each image axis.
+        let axis = |along: Real, across: Real| {
+            if along < 1e-6 {
+                Real::INFINITY
+            } else {
+                (half_m - hw * across) / along
+            }
+        };
+        axis(c, s).min(axis(s, c)) - self.tip_depth_m
+    }
+}
+
+impl GripperGeometry {
     /// The guard of these tips at `clearance_m`: each tip grown by the
     /// clearance on every side (deeper by 2C along the closing axis, wider
     /// by 2C across it), with b_max less 2C so that the real tips still
@@ -312,6 +332,20 @@ fn polygon_area(points: &[Point]) -> Real {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_tip_reaches_as_far_as_its_outer_corners_stay_in_the_window() {
+        let g = GripperGeometry::default();
+        // Along an axis: the outer face at the window's edge.
+        assert!((g.reach_in_window(0.0, 0.05) - 0.04).abs() < 1e-6);
+        assert!((g.reach_in_window(std::f32::consts::FRAC_PI_2, 0.05) - 0.04).abs() < 1e-6);
+        // At 45 degrees the far corner touches the edge.
+        let r = g.reach_in_window(std::f32::consts::FRAC_PI_4, 0.05);
+        let corner = (r + g.tip_depth_m) * std::f32::consts::FRAC_1_SQRT_2
+            + g.tip_width_m / 2.0 * std::f32::consts::FRAC_1_SQRT_2;
+        assert!((corner - 0.05).abs() < 1e-6, "{corner}");
+        assert!(g.reach_in_window(0.3, 0.005) < 0.0);
+    }
     use crate::{Polygon, ShapeLimits};
 
     fn rect(w: Real, h: Real) -> Polygon {

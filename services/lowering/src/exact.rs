@@ -58,6 +58,14 @@ fn object_points(patch: &BinaryMask, m_per_px: Real) -> Vec<(Real, Real)> {
         .collect()
 }
 
+/// Half the side of the square a patch shows, m, from its centre pixel's
+/// centre (where the candidate is) to its edge.
+pub fn half_window_m(patch: &BinaryMask, m_per_px: Real) -> Real {
+    // The centre pixel is (n / 2); its far side is the nearer edge.
+    let n = patch.width().min(patch.height());
+    ((n - n / 2) as Real - 0.5) * m_per_px
+}
+
 /// Smallest half-opening s >= `from` outside the closed intervals
 /// [r - d, r] for every reach r in `reaches` (ascending); gives up with
 /// some value above `limit` once the answer cannot be at or below it.
@@ -225,6 +233,7 @@ fn decide_guarded(
     grid: &SearchGrid,
 ) -> LoweringDecision {
     let points = object_points(patch, m_per_px);
+    let window = half_window_m(patch, m_per_px);
     let (d, hw) = (geometry.tip_depth_m, geometry.tip_width_m / 2.0);
     let s_max = geometry.b_max_m / 2.0;
     let angles = (std::f32::consts::PI / grid.theta_step_rad)
@@ -250,6 +259,14 @@ fn decide_guarded(
             d,
             &mut left,
         );
+        // Beyond the patch nothing is known: a tip must stay in it.
+        let reach = geometry.reach_in_window(theta, window);
+        for g in [&mut right, &mut left] {
+            g.retain(|&(lo, _)| lo <= reach);
+            for (_, hi) in g.iter_mut() {
+                *hi = hi.min(reach);
+            }
+        }
         if let Some((u, w)) = lowest_pair(&right, &left, 2.0 * grid.t_max_m) {
             let b = u + w;
             if b <= 2.0 * s_max && best.is_none_or(|(bb, _, _)| b < bb) {
@@ -270,6 +287,39 @@ fn decide_guarded(
         ..*grid
     };
     grid_guarded(patch, m_per_px, geometry, &coarse, 0.0)
+}
+
+/// The smallest opening of at least `from_b_m` at angle `theta` and shift
+/// `t` whose tips keep `clearance_m` from every object pixel centre and
+/// stay in the patch (None: none within b_max). What the learned stage
+/// opens a pose to when its ELM's tips, a pixel off at an edge, came
+/// nearer than the clearance.
+pub fn opening_at(
+    patch: &BinaryMask,
+    m_per_px: Real,
+    geometry: &GripperGeometry,
+    clearance_m: Real,
+    (theta, t): (Real, Real),
+    from_b_m: Real,
+) -> Option<Real> {
+    let c = clearance_m.max(0.0);
+    let guard = geometry.guarded(c);
+    let (d, hw) = (guard.tip_depth_m, guard.tip_width_m / 2.0);
+    let (cos, sin) = (theta.cos(), theta.sin());
+    let mut xs: Vec<Real> = object_points(patch, m_per_px)
+        .into_iter()
+        .filter(|&(x, y)| (-sin * x + cos * y).abs() <= hw)
+        .map(|(x, y)| cos * x + sin * y)
+        .collect();
+    xs.sort_by(Real::total_cmp);
+    let split = xs.partition_point(|&x| x < t);
+    let right = xs[split..].iter().map(|&x| x - t);
+    let left = xs[..split].iter().rev().map(|&x| t - x);
+    let limit = (guard.b_max_m / 2.0)
+        .min(guard.reach_in_window(theta, half_window_m(patch, m_per_px)) - t.abs());
+    let from = ((from_b_m - 2.0 * c) / 2.0).max(t.abs() - c).max(0.0);
+    let half = first_free(merge(right, left), d, from, limit);
+    (half <= limit).then_some(2.0 * half + 2.0 * c)
 }
 
 /// Grid search: every grid angle and every grid shift t, with the exact
@@ -300,6 +350,11 @@ fn grid_guarded(
     clearance_m: Real,
 ) -> LoweringDecision {
     let points = object_points(patch, m_per_px);
+    let window = half_window_m(patch, m_per_px);
+    // What an open tip beyond the patch counts: all its pixels (nothing
+    // is known there).
+    let unseen_px =
+        (geometry.tip_depth_m * geometry.tip_width_m / (m_per_px * m_per_px)).ceil() as u32;
     let (d, hw) = (geometry.tip_depth_m, geometry.tip_width_m / 2.0);
     let s_max = geometry.b_max_m / 2.0;
     let steps = (grid.t_max_m / grid.t_step_m).round() as i32;
@@ -312,6 +367,7 @@ fn grid_guarded(
     for i in 0..angles {
         let theta = i as Real * grid.theta_step_rad;
         let (c, s) = (theta.cos(), theta.sin());
+        let reach = geometry.reach_in_window(theta, window);
         // Object pixels in the strip the tips sweep, by position along the
         // closing axis. Sorted once per angle: every shift t then gives the
         // pixels' reaches |x - t| in order by merging the two sides.
@@ -328,16 +384,20 @@ fn grid_guarded(
             let split = xs.partition_point(|&x| x < t);
             let right = xs[split..].iter().map(|&x| x - t);
             let left = xs[..split].iter().rev().map(|&x| t - x);
+            // The tips stay in the patch: s + |t| within reach.
+            let in_view = reach - t.abs();
+            let unseen = if s_max > in_view { 2 * unseen_px } else { 0 };
             let covered_at_max = merge(right.clone(), left.clone())
                 .filter(|r| (s_max..=s_max + d).contains(r))
-                .count() as u32;
+                .count() as u32
+                + unseen;
             min_collision = min_collision.min(covered_at_max);
             // Poses that cannot beat the best so far stop early.
-            let limit = best.map_or(s_max, |(b, _, _)| b / 2.0);
+            let limit = best.map_or(s_max, |(b, _, _)| b / 2.0).min(in_view);
             // The candidate stays between the real tips: s + C >= |t|.
             let from = (t.abs() - clearance_m).max(0.0);
             let half = first_free(merge(right, left), d, from, limit);
-            if half <= s_max && best.is_none_or(|(b, _, _)| 2.0 * half < b) {
+            if half <= s_max.min(in_view) && best.is_none_or(|(b, _, _)| 2.0 * half < b) {
                 best = Some((2.0 * half, theta, t));
             }
         }

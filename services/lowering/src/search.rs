@@ -116,6 +116,18 @@ pub struct Problem<'a> {
     object: ObjectBits,
     b_max_m: Real,
     t_max_m: Real,
+    /// Per lattice direction, the farthest inner-face distance at which a
+    /// tip stays in the patch ([`GripperGeometry::reach_in_window`]).
+    reach: Vec<Real>,
+    /// A tip's pixels and depth: a tip partly out of the patch counts the
+    /// share of its pixels beyond the reach, as nothing is known there
+    /// (the ELM's images end at the patch's edge). A share, not all, so
+    /// the search is led back into view.
+    tip_px: Real,
+    tip_depth_m: Real,
+    /// The searched tips and the patch's half side, m.
+    geometry: GripperGeometry,
+    window_m: Real,
     evaluations: Cell<usize>,
     least: Cell<(u32, Real)>,
 }
@@ -130,21 +142,47 @@ impl<'a> Problem<'a> {
         t_max_m: Real,
     ) -> Result<Self, PatchError> {
         check_patch(patch, table.side(), m_per_px)?;
+        let window = crate::exact::half_window_m(patch, m_per_px);
+        let directions = (std::f32::consts::TAU / table.phi_step_rad).round() as usize;
         Ok(Self {
             table,
             object: ObjectBits::new(patch),
             b_max_m: geometry.b_max_m,
             t_max_m,
+            reach: (0..directions)
+                .map(|j| geometry.reach_in_window(j as Real * table.phi_step_rad, window))
+                .collect(),
+            tip_px: geometry.tip_depth_m * geometry.tip_width_m / (m_per_px * m_per_px),
+            tip_depth_m: geometry.tip_depth_m,
+            geometry: *geometry,
+            window_m: window,
             evaluations: Cell::new(0),
             least: Cell::new((u32::MAX, 0.0)),
         })
     }
 
-    /// The lattice pose of genes `x` (unit cube).
+    /// The widest half-opening at `theta` and shift share `tau` (t = tau
+    /// min(t_max, half)) whose tips stay in the patch, within b_max.
+    fn widest_half(&self, theta: Real, tau: Real) -> Real {
+        let reach = self.geometry.reach_in_window(theta, self.window_m);
+        let tau = tau.abs();
+        // half + tau min(t_max, half) <= reach.
+        let half = if reach - tau * self.t_max_m >= self.t_max_m {
+            reach - tau * self.t_max_m
+        } else {
+            reach / (1.0 + tau)
+        };
+        half.clamp(0.0, self.b_max_m / 2.0)
+    }
+
+    /// The lattice pose of genes `x` (unit cube): x0 the opening as a
+    /// share of the widest that keeps the tips in the patch at that angle
+    /// and shift, so every gene is a pose the patch can judge.
     pub fn pose(&self, x: [f64; 3]) -> LatticePose {
-        let half = x[0] as Real * self.b_max_m / 2.0;
         let theta = x[1] as Real * std::f32::consts::PI;
-        let t = (2.0 * x[2] as Real - 1.0) * self.t_max_m.min(half);
+        let tau = 2.0 * x[2] as Real - 1.0;
+        let half = x[0] as Real * self.widest_half(theta, tau);
+        let t = tau * self.t_max_m.min(half);
         let (right, j) = self.table.snap(half + t, theta);
         let (left, k) = self.table.snap(half - t, theta + std::f32::consts::PI);
         // Both tips snap to the lattice; the pose reported is theirs.
@@ -161,11 +199,35 @@ impl<'a> Problem<'a> {
         }
     }
 
-    /// Object pixels under the predicted tips at `pose`.
+    /// How far the tip at lattice point (i, j) reaches beyond the patch,
+    /// m (0 in view; beyond the table, a whole tip).
+    fn beyond_view(&self, i: Option<usize>, j: usize) -> Real {
+        match i {
+            Some(i) => {
+                (i as Real * self.table.r_step_m - self.reach[j % self.reach.len()]).max(0.0)
+            }
+            None => self.tip_depth_m,
+        }
+    }
+
+    fn in_view(&self, i: Option<usize>, j: usize) -> bool {
+        self.beyond_view(i, j) == 0.0
+    }
+
+    /// Object pixels under the predicted tips at `pose`, a tip reaching
+    /// beyond the patch counting at least one pixel and up to all its
+    /// pixels, by how far.
     pub fn collisions(&self, pose: &LatticePose) -> u32 {
         pose.tips
             .iter()
-            .map(|&(i, j)| self.object.overlap(&self.table.tip(i, j)))
+            .map(|&(i, j)| match self.beyond_view(i, j) {
+                0.0 => self.object.overlap(&self.table.tip(i, j)),
+                out => {
+                    let share = (out / self.tip_depth_m).min(1.0);
+                    (share * self.tip_px).ceil().max(1.0) as u32
+                        + self.object.overlap(&self.table.tip(i, j))
+                }
+            })
             .sum()
     }
 
@@ -233,9 +295,8 @@ impl Problem<'_> {
         let mut at = [right.unwrap_or(n), left.unwrap_or(n)];
         let angle = [j, k];
         let free = |i: usize, a: usize| {
-            self.object
-                .overlap(&self.table.tip(Some(i).filter(|&i| i < n), a))
-                == 0
+            let i = Some(i).filter(|&i| i < n);
+            self.in_view(i, a) && self.object.overlap(&self.table.tip(i, a)) == 0
         };
         loop {
             let mut moved = false;

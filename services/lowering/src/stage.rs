@@ -17,7 +17,7 @@ use graspline_proto::{
 use crate::bits::{TipTable, check_patch};
 use crate::clearance::kept_on_patch;
 use crate::elm::Elm;
-use crate::exact::{SearchGrid, decide};
+use crate::exact::{SearchGrid, decide, opening_at};
 use crate::search::{Optimiser, Problem, SearchConfig, search};
 
 /// Which implementation decides.
@@ -69,10 +69,11 @@ impl LoweringStage {
     /// that the first candidate does not wait for them.
     pub fn learned(elm: Elm, optimiser: Optimiser) -> Self {
         let table = TipTable::for_elm_cached(&elm, crate::bits::default_cache_dir().as_deref());
+        let edge = elm.patch.m_per_px * EDGE_PX;
         let stage = Self::learned_shared(Arc::new(elm), Arc::new(table), optimiser);
         stage.tips_for(
             &GripperGeometry::default(),
-            graspline_proto::DEFAULT_CLEARANCE_M,
+            graspline_proto::DEFAULT_CLEARANCE_M + edge,
         );
         stage
     }
@@ -179,7 +180,10 @@ impl LoweringStage {
         if let Some(why) = c.tips.problem() {
             return invalid(c, why);
         }
-        let clearance = c.clearance_m;
+        // The clearance asked is from the part's real edge; a mask places
+        // that edge anywhere up to a pixel beyond the last part pixel's
+        // centre, so the tips keep it plus that pixel from the centres.
+        let clearance = mask_clearance(c);
         let geometry = GripperGeometry::from(c.tips);
         let (pose, evidence) = match &self.implementation {
             Implementation::Learned { elm, optimiser, .. } => {
@@ -211,20 +215,37 @@ impl LoweringStage {
                     Ok(f) => f,
                     Err(e) => return invalid(c, e.to_string()),
                 };
-                let pose = found
+                let mut pose = found
                     .pose
                     .map(|p| (p.b_m + 2.0 * clearance, p.theta_rad, p.t_m));
-                (
-                    pose,
-                    vec![
-                        ("min_collision_px", found.min_collision_px as Real),
-                        (
-                            "min_collision_b_m",
-                            found.min_collision_b_m + 2.0 * clearance,
-                        ),
-                        ("evaluations", found.evaluations as Real),
-                    ],
-                )
+                let mut numbers = vec![
+                    ("min_collision_px", found.min_collision_px as Real),
+                    (
+                        "min_collision_b_m",
+                        found.min_collision_b_m + 2.0 * clearance,
+                    ),
+                    ("evaluations", found.evaluations as Real),
+                ];
+                // The ELM's tip images are a pixel off at an edge at
+                // worst: the pose it found is checked on the patch's
+                // geometry and opened at its angle until its guards clear
+                // every part pixel; where it cannot open, the exact twin
+                // decides (the evidence says which).
+                if let Some((b, theta, t)) = pose {
+                    let opened =
+                        opening_at(&centre, c.m_per_px, &geometry, clearance, (theta, t), b);
+                    pose = match opened {
+                        Some(b2) => {
+                            numbers.push(("opened_by_m", b2 - b));
+                            Some((b2, theta, t))
+                        }
+                        None => {
+                            numbers.push(("exact_fallback", 1.0));
+                            decide(&centre, c.m_per_px, &geometry, &self.grid, clearance).pose
+                        }
+                    };
+                }
+                (pose, numbers)
             }
             Implementation::Exact => {
                 let d = decide(&centre, c.m_per_px, &geometry, &self.grid, clearance);
@@ -235,13 +256,15 @@ impl LoweringStage {
             }
         };
         let mut evidence = evidence;
-        evidence.push(("clearance_m", clearance));
+        evidence.push(("clearance_m", c.clearance_m));
+        evidence.push(("mask_clearance_m", clearance));
         match pose {
             Some((b, theta, t)) => {
-                // What the pose kept from the mask's part, beside what was
+                // What the pose kept from the part's edge at worst (a pixel
+                // nearer than from the mask's part pixels), beside what was
                 // asked: a person checks one against the other.
                 let kept = kept_on_patch(&centre, c.m_per_px, &geometry, (b, theta, t));
-                evidence.push(("clearance_kept_m", kept));
+                evidence.push(("clearance_kept_m", kept - c.m_per_px * EDGE_PX));
                 self.pass(c, patch, (b, theta, t), &evidence)
             }
             None => self.drop_out(c, &centre, &evidence),
@@ -285,14 +308,30 @@ impl LoweringStage {
 
     fn drop_out(&self, c: &Candidate, patch: &BinaryMask, numbers: &[(&str, Real)]) -> Verdict {
         // The opening it would need: the twin with a gripper that opens
-        // as wide as the patch.
+        // as wide as the patch, on the patch framed by empty table (at
+        // least that much: the part may go on beyond the patch).
         let geometry = GripperGeometry::from(c.tips);
         let wide = GripperGeometry {
             b_max_m: patch.width() as Real * c.m_per_px * 2.0,
             ..geometry
         };
-        let needed = decide(patch, c.m_per_px, &wide, &self.grid, c.clearance_m)
-            .pose
+        let margin = patch.width();
+        let framed = BinaryMask::from_fn(
+            patch.width() + 2 * margin,
+            patch.height() + 2 * margin,
+            |u, v| {
+                u >= margin
+                    && v >= margin
+                    && u - margin < patch.width()
+                    && v - margin < patch.height()
+                    && patch.get(u - margin, v - margin)
+            },
+        );
+        let needed = framed
+            .ok()
+            .and_then(|framed| {
+                decide(&framed, c.m_per_px, &wide, &self.grid, mask_clearance(c)).pose
+            })
             .map(|(b, _, _)| b);
         let keeping = if c.clearance_m > 0.0 {
             format!(" keeping {:.1} mm clear", c.clearance_m * 1e3)
@@ -310,7 +349,7 @@ impl LoweringStage {
         }
         let detail = match needed {
             Some(b) => format!(
-                "no collision-free pose{keeping} within b_max = {:.3} m: at best the open tips cover {least:.0} object px; this point needs an opening of {b:.3} m",
+                "no collision-free pose{keeping} within b_max = {:.3} m: at best the open tips cover {least:.0} object px (a tip beyond the patch counting as covering); this point needs an opening of {b:.3} m or more",
                 geometry.b_max_m
             ),
             None => format!(
@@ -338,6 +377,16 @@ fn evidence(items: &[(&str, Real)]) -> Vec<Evidence> {
             value,
         })
         .collect()
+}
+
+/// Pixels from a mask's last part pixel centre to where the part's real
+/// edge may lie: up to the next pixel's centre.
+pub const EDGE_PX: Real = 1.5;
+
+/// The clearance the tips keep from the part pixels' centres of `c`'s
+/// mask, so as to keep `c.clearance_m` from the real edge.
+pub fn mask_clearance(c: &Candidate) -> Real {
+    c.clearance_m + c.m_per_px * EDGE_PX
 }
 
 fn invalid(c: &Candidate, why: String) -> Verdict {

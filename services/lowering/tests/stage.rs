@@ -238,8 +238,12 @@ fn every_stage_keeps_the_clearance_and_says_what_it_kept() {
 
 /// A 22 mm bar between two walls, each 5 px (10 mm) away: a 10 mm tip
 /// fits the slots, a tip and twice a 2 mm clearance does not.
+/// A bar 11 px (22 mm) wide between two slots whose pixel centres are
+/// 9 px (18 mm) apart: a 10 mm tip fits at no clearance (it keeps 1.5 px
+/// from the part pixels, where the real edge may lie: 16 mm) but not at
+/// 2 mm (20 mm).
 fn slotted() -> BinaryMask {
-    BinaryMask::from_fn(51, 51, |u, _| u.abs_diff(25) <= 5 || u.abs_diff(25) >= 11).unwrap()
+    BinaryMask::from_fn(51, 51, |u, _| u.abs_diff(25) <= 5 || u.abs_diff(25) >= 14).unwrap()
 }
 
 #[test]
@@ -249,7 +253,8 @@ fn a_slot_narrower_than_a_tip_and_twice_the_clearance_is_refused_at_lowering() {
         &exact,
         &with_clearance(candidate(Some(slotted()), 0.002), 0.0),
     );
-    assert!(snug.pose.unwrap().b_m < 0.024, "{:?}", snug.pose);
+    // 20 mm between the bar's outer pixel centres, 3 mm each side.
+    assert!(snug.pose.unwrap().b_m < 0.0265, "{:?}", snug.pose);
     for stage in stages() {
         match stage.process(&candidate(Some(slotted()), 0.002)) {
             Verdict::Drop(d) => {

@@ -445,3 +445,34 @@ mod tests {
         assert!(densities.iter().all(|d| (lo..=hi).contains(d)));
     }
 }
+
+#[cfg(test)]
+mod pieces_tests {
+    use super::*;
+
+    /// The physics and the overlap test see the convex pieces; the camera
+    /// sees the polygon: they must be the same plate.
+    #[test]
+    fn every_part_s_convex_pieces_cover_exactly_its_area() {
+        for seed in [1, 2, 0x6f76_6572_616c_6c01] {
+            for (i, p) in set_of(Families::All, 3 * Family::ALL.len(), seed)
+                .iter()
+                .enumerate()
+            {
+                let pieces: f32 = p
+                    .polygon
+                    .convex_pieces()
+                    .iter()
+                    .map(|(_, s)| s.mass_properties(1.0).mass())
+                    .sum();
+                let area = p.polygon.area();
+                // parry's decomposition drops slivers of up to 0.2 %.
+                assert!(
+                    (pieces - area).abs() < 1e-2 * area,
+                    "seed {seed} part {i} ({:?}): pieces {pieces} m^2, polygon {area} m^2",
+                    p.family
+                );
+            }
+        }
+    }
+}
