@@ -60,8 +60,9 @@ pub struct OverallArgs {
     #[arg(long)]
     pub noisy: bool,
     /// Families the parts are drawn from: `all`, `training` (new parts of
-    /// the families the networks trained on) or `held-out` (families no
-    /// network saw).
+    /// the families the networks trained on), `held-out` (families no
+    /// network saw) or `reach` (made to fail at Lowering; no network saw
+    /// them either).
     #[arg(long, default_value = "all")]
     pub families: Families,
     /// The gripper (a gripper file, `graspline plan --gripper`; default
@@ -284,6 +285,8 @@ struct Record {
     /// Accepted, and a force-closure point lies within 5 mm of its final
     /// grasp point (None unless accepted).
     force_closure: Option<bool>,
+    /// The Lifting network's probability of staying, where it decided.
+    p_stays: Option<f32>,
 }
 
 /// A confusion and its MCC.
@@ -425,6 +428,38 @@ pub struct Report {
     pub by_material: BTreeMap<String, Figures>,
     /// Wall time of the chain's three steps per candidate, one thread.
     pub chain_ms_per_candidate: f64,
+    /// The Lifting step inside the chain at other thresholds than it
+    /// serves at, on the candidates it decided that the truth closes:
+    /// how its threshold is calibrated (on a validation run).
+    pub lifting_sweep: Vec<Sweep>,
+}
+
+/// The Lifting step's score at one threshold.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Sweep {
+    pub threshold: f32,
+    #[serde(flatten)]
+    pub scored: Scored,
+}
+
+fn lifting_sweep(records: &[&Record]) -> Vec<Sweep> {
+    (1..20)
+        .map(|k| {
+            let threshold = k as f32 * 0.05;
+            let mut c = Confusion::default();
+            for r in records {
+                if let (Some(p), Some(true), Some(holds)) =
+                    (r.p_stays, r.truth.closing, r.truth.lifting)
+                {
+                    c.add(holds, p >= threshold);
+                }
+            }
+            Sweep {
+                threshold,
+                scored: c.into(),
+            }
+        })
+        .collect()
 }
 
 /// What to evaluate.
@@ -503,6 +538,13 @@ fn evaluate_object(
                 dropped_at: d.dropped_at(),
                 chain_invalid: matches!(&d.end, Err(e) if e.reason == ReasonCode::InvalidCandidate),
                 truth: t,
+                p_stays: match &d.end {
+                    Ok(a) => &a.evidence,
+                    Err(e) => &e.evidence,
+                }
+                .iter()
+                .find(|e| e.stage == Stage::Lifting && e.name == "p_stays")
+                .map(|e| e.value),
                 touching: accepted.is_some() && !t.lowering,
                 force_closure: accepted.map(|a| {
                     let p = [f64::from(a.grasp_m[0]), f64::from(a.grasp_m[1])];
@@ -610,6 +652,7 @@ pub fn evaluate(setup: &Setup, progress: &(dyn Fn() + Sync)) -> anyhow::Result<R
         } else {
             0.0
         },
+        lifting_sweep: lifting_sweep(&records),
         all,
         by_family,
         by_material,
@@ -685,6 +728,7 @@ pub fn run(args: &OverallArgs) -> anyhow::Result<()> {
             Families::All => "all",
             Families::Training => "training",
             Families::HeldOut => "held-out",
+            Families::Reach => "reach",
         },
         if args.noisy { ", noisy masks" } else { "" },
         a.candidates,

@@ -25,7 +25,7 @@ use graspline_pipeline::{
     Decider, MemberSpec, ObjectFeed, SourceOptions, StageOptions, StopFlag, run_source, run_stage,
 };
 use graspline_proto::{Candidate, CandidateId, ObjectId, ObjectImage, PartExtent, Stage, Verdict};
-use graspline_sim::objects::default_set;
+use graspline_sim::objects::{Families, set_of};
 use graspline_sim::stage::{GroundTruth, PlacedPart};
 
 /// A process of the pipeline.
@@ -186,7 +186,7 @@ pub struct StageArgs {
     pub bus: BusArgs,
 }
 
-/// The simulator's object stream: `n` parts of the default families.
+/// The simulator's object stream: `n` parts cycling through every family.
 pub struct SimFeed {
     parts: Vec<graspline_sim::objects::Part>,
     next: usize,
@@ -199,7 +199,9 @@ impl SimFeed {
     /// clearance, force and tip friction).
     pub fn new(n: u64, seed: u64, gripper: crate::gripper::GripperFile) -> Self {
         Self {
-            parts: default_set(n as usize, seed),
+            // Every family: the held-out and reach ones show each step's
+            // drop-out, not only Closing's and Lifting's.
+            parts: set_of(Families::All, n as usize, seed),
             next: 0,
             camera: CeilingCamera::default(),
             gripper,

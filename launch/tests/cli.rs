@@ -1165,3 +1165,33 @@ fn forceclosure_json_pairs_a_rectangle_across_its_faces_and_checks_the_chain() {
         "/nonexistent/part.png",
     );
 }
+
+#[test]
+fn the_demo_shows_every_step_s_reason_on_a_tenth_of_its_candidates_or_more() {
+    let dir = scratch("graspline-demo-");
+    let out = dir.path().join("demo");
+    let json = json_of(&[
+        "demo",
+        "--objects",
+        "50",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    let candidates = json["candidates"].as_u64().unwrap();
+    assert_eq!(json["terminal_unique"], candidates, "{json}");
+    for (stage, reason) in [
+        ("lowering", "no_collision_free_pose"),
+        ("closing", "pushed_out"),
+        ("lifting", "slips_while_lifting"),
+    ] {
+        let n: u64 = json["dropped"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["stage"] == stage && r["reason"] == reason)
+            .map(|r| r["count"].as_u64().unwrap())
+            .sum();
+        assert!(10 * n >= candidates, "{stage}: {n} of {candidates}");
+    }
+}

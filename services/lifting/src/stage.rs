@@ -20,9 +20,19 @@ pub const SIDE: u32 = 64;
 pub struct LiftingStage {
     /// The network.
     pub model: LiftingModel,
-    /// Least probability of staying that is accepted (default 0.5).
+    /// Least probability of staying that is accepted (default
+    /// [`SERVED_THRESHOLD`]).
     pub threshold: f32,
 }
+
+/// The probability of staying the served stage accepts from. In the chain
+/// the network reads the Closing network's predicted images, not the
+/// simulator's it trained on, and it leans to "slips" on them: on a
+/// validation run of the training families (`graspline eval overall
+/// --families training --seed 7 --objects 300 --json`, its
+/// `lifting_sweep`) the stage's MCC peaks near 0.2 (0.850, against 0.804
+/// at 0.5). Calibrate it again when the weights change.
+pub const SERVED_THRESHOLD: f32 = 0.2;
 
 fn invalid(c: &Candidate, what: String) -> Verdict {
     Verdict::invalid(c, Stage::Lifting, what)
@@ -103,11 +113,11 @@ pub fn grasp_point(c: &Candidate) -> Option<([Real; 2], [Real; 2])> {
 }
 
 impl LiftingStage {
-    /// The stage at the default threshold.
+    /// The stage at the served threshold.
     pub fn new(model: LiftingModel) -> Self {
         Self {
             model,
-            threshold: 0.5,
+            threshold: SERVED_THRESHOLD,
         }
     }
 

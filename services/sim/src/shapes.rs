@@ -263,6 +263,74 @@ pub fn toothed(rng: &mut ChaCha8Rng) -> Option<Outline> {
     Some(out)
 }
 
+/// A comb: a bar 15 to 25 mm high with three to six fingers 35 to 60 mm
+/// long, 8 to 14 mm wide and 4 to 9 mm apart (narrower than a 10 mm tip
+/// and its clearance): a finger can only be taken along its length, and
+/// the comb no way at all where that is wider than b_max.
+pub fn slotted(rng: &mut ChaCha8Rng) -> Option<Outline> {
+    let fingers = rng.random_range(3..=6);
+    let (finger, gap) = (rng.random_range(8.0..14.0), rng.random_range(4.0..9.0));
+    let (base, long) = (rng.random_range(15.0..25.0), rng.random_range(35.0..60.0));
+    let w = fingers as f64 * finger + (fingers - 1) as f64 * gap;
+    if w > 95.0 {
+        return None;
+    }
+    let mut acc = vec![rectangle([0.0, 0.0], w, base, 0.0)];
+    for k in 0..fingers {
+        let x = -w / 2.0 + finger / 2.0 + k as f64 * (finger + gap);
+        // Overlapping the bar by a millimetre: one plate.
+        let f = rectangle([x, base / 2.0 + long / 2.0 - 1.0], finger, long, 0.0);
+        acc = vec![single(combine(&acc, &[f], OverlayRule::Union))?];
+    }
+    acc.pop()
+}
+
+/// A broad ellipse or round-ended plate, 84 to 98 mm long and 60 to 95 mm
+/// across: wider than the 80 mm the gripper opens along its length, and
+/// often across too (then no candidate has a pose).
+pub fn wide(rng: &mut ChaCha8Rng) -> Option<Outline> {
+    let long = rng.random_range(84.0..98.0);
+    let short = rng.random_range(60.0..95.0_f64).min(long);
+    if rng.random_bool(0.5) {
+        return Some(ellipse([0.0, 0.0], long / 2.0, short / 2.0, 0.0, 48));
+    }
+    // A plate with half-disc ends.
+    let r = short / 2.0;
+    let straight = long / 2.0 - r;
+    let mut out = Vec::new();
+    for (cx, from) in [(straight, -PI / 2.0), (-straight, PI / 2.0)] {
+        for i in 0..=16 {
+            let t = from + PI * i as f64 / 16.0;
+            out.push([cx + r * t.cos(), r * t.sin()]);
+        }
+    }
+    Some(out)
+}
+
+/// A disc or plate crowded with knobs 6 to 12 mm across round its rim,
+/// 2 to 8 mm apart: no tip fits between them.
+pub fn crowded(rng: &mut ChaCha8Rng) -> Option<Outline> {
+    let r = rng.random_range(25.0..36.0);
+    let knob = rng.random_range(8.0..14.0);
+    let gap = rng.random_range(2.0..8.0);
+    let n = ((TAU * (r + knob / 2.0)) / (knob + gap)).floor().max(5.0) as usize;
+    let mut acc = vec![ellipse(
+        [0.0, 0.0],
+        r,
+        r * rng.random_range(0.7..1.0),
+        0.0,
+        40,
+    )];
+    let arc = rng.random_range(0.5..1.0);
+    for k in 0..((n as f64 * arc) as usize).max(3) {
+        let t = TAU * k as f64 / n as f64;
+        let c = [(r + knob * 0.2) * t.cos(), (r + knob * 0.2) * t.sin()];
+        let bump = ellipse(c, knob / 2.0, knob / 2.0, 0.0, 16);
+        acc = vec![single(combine(&acc, &[bump], OverlayRule::Union))?];
+    }
+    acc.pop()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
