@@ -488,7 +488,7 @@ mod pieces_tests {
     /// The physics and the overlap test see the convex pieces; the camera
     /// sees the polygon: they must be the same plate.
     #[test]
-    fn every_part_s_convex_pieces_cover_exactly_its_area() {
+    fn every_part_s_convex_pieces_cover_its_area_and_no_more_than_a_few_per_cent_beyond() {
         for seed in [1, 2, 0x6f76_6572_616c_6c01] {
             for (i, p) in set_of(Families::All, 3 * Family::ALL.len(), seed)
                 .iter()
