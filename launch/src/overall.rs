@@ -112,6 +112,17 @@ impl Decided {
     pub fn dropped_at(&self) -> Option<Stage> {
         self.end.as_ref().err().map(|d| d.stage)
     }
+
+    /// The value of evidence `name` that `stage` gave, if it gave it.
+    pub fn evidence(&self, stage: Stage, name: &str) -> Option<f32> {
+        match &self.end {
+            Ok(a) => &a.evidence,
+            Err(e) => &e.evidence,
+        }
+        .iter()
+        .find(|e| e.stage == stage && e.name == name)
+        .map(|e| e.value)
+    }
 }
 
 impl Chain {
@@ -287,6 +298,9 @@ struct Record {
     force_closure: Option<bool>,
     /// The Lifting network's probability of staying, where it decided.
     p_stays: Option<f32>,
+    /// The Closing network's probability of closing on the part, where it
+    /// decided.
+    p_closed: Option<f32>,
 }
 
 /// A confusion and its MCC.
@@ -432,6 +446,8 @@ pub struct Report {
     /// serves at, on the candidates it decided that the truth closes:
     /// how its threshold is calibrated (on a validation run).
     pub lifting_sweep: Vec<Sweep>,
+    /// The same for the Closing step, on the candidates it decided.
+    pub closing_sweep: Vec<Sweep>,
 }
 
 /// The Lifting step's score at one threshold.
@@ -442,17 +458,15 @@ pub struct Sweep {
     pub scored: Scored,
 }
 
-fn lifting_sweep(records: &[&Record]) -> Vec<Sweep> {
+/// A step's confusion at thresholds 0.05..0.95 over the (probability,
+/// truth) pairs of the candidates it decided.
+fn sweep(pairs: &[(f32, bool)]) -> Vec<Sweep> {
     (1..20)
         .map(|k| {
             let threshold = k as f32 * 0.05;
             let mut c = Confusion::default();
-            for r in records {
-                if let (Some(p), Some(true), Some(holds)) =
-                    (r.p_stays, r.truth.closing, r.truth.lifting)
-                {
-                    c.add(holds, p >= threshold);
-                }
+            for &(p, truth) in pairs {
+                c.add(truth, p >= threshold);
             }
             Sweep {
                 threshold,
@@ -460,6 +474,25 @@ fn lifting_sweep(records: &[&Record]) -> Vec<Sweep> {
             }
         })
         .collect()
+}
+
+fn lifting_sweep(records: &[&Record]) -> Vec<Sweep> {
+    let pairs: Vec<(f32, bool)> = records
+        .iter()
+        .filter_map(|r| match (r.p_stays, r.truth.closing, r.truth.lifting) {
+            (Some(p), Some(true), Some(holds)) => Some((p, holds)),
+            _ => None,
+        })
+        .collect();
+    sweep(&pairs)
+}
+
+fn closing_sweep(records: &[&Record]) -> Vec<Sweep> {
+    let pairs: Vec<(f32, bool)> = records
+        .iter()
+        .filter_map(|r| Some((r.p_closed?, r.truth.closing?)))
+        .collect();
+    sweep(&pairs)
 }
 
 /// What to evaluate.
@@ -538,13 +571,8 @@ fn evaluate_object(
                 dropped_at: d.dropped_at(),
                 chain_invalid: matches!(&d.end, Err(e) if e.reason == ReasonCode::InvalidCandidate),
                 truth: t,
-                p_stays: match &d.end {
-                    Ok(a) => &a.evidence,
-                    Err(e) => &e.evidence,
-                }
-                .iter()
-                .find(|e| e.stage == Stage::Lifting && e.name == "p_stays")
-                .map(|e| e.value),
+                p_stays: d.evidence(Stage::Lifting, "p_stays"),
+                p_closed: d.evidence(Stage::Closing, "p_closed"),
                 touching: accepted.is_some() && !t.lowering,
                 force_closure: accepted.map(|a| {
                     let p = [f64::from(a.grasp_m[0]), f64::from(a.grasp_m[1])];
@@ -653,6 +681,7 @@ pub fn evaluate(setup: &Setup, progress: &(dyn Fn() + Sync)) -> anyhow::Result<R
             0.0
         },
         lifting_sweep: lifting_sweep(&records),
+        closing_sweep: closing_sweep(&records),
         all,
         by_family,
         by_material,

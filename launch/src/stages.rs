@@ -18,6 +18,7 @@ use graspline_lifting::stage::LiftingStage;
 use graspline_lowering::bits::TipTable;
 use graspline_lowering::candidates::{CandidateConfig, patch_at, pick_candidates};
 use graspline_lowering::elm::Elm;
+use graspline_lowering::exact::SearchGrid;
 use graspline_lowering::search::Optimiser;
 use graspline_lowering::stage::LoweringStage;
 use graspline_nets::mirror::{Mirror, SERVED_VIEWS};
@@ -232,9 +233,13 @@ impl ObjectFeed for SimFeed {
 }
 
 /// The candidates of an object: up to 30 points 1 cm apart and a patch
-/// around each.
+/// around each, as wide as its tips reach.
 pub fn make_candidates(object: &ObjectImage, seed: u64) -> Vec<Candidate> {
-    let config = CandidateConfig::default();
+    let config = CandidateConfig::for_tips(
+        &object.tips.into(),
+        SearchGrid::default().t_max_m,
+        object.m_per_px,
+    );
     let points = pick_candidates(&object.mask, seed, &config);
     let of = points.len() as u16;
     // Once per object: every candidate carries the whole part's weight.

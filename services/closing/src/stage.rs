@@ -22,7 +22,19 @@ pub struct ClosingStage {
     pub view: GripperView,
     /// The gripper.
     pub geometry: GripperGeometry,
+    /// Least probability of closing on the part that passes (default
+    /// [`SERVED_THRESHOLD`]).
+    pub threshold: f32,
 }
+
+/// The probability of closing on the part the served stage passes from.
+/// Candidates that reach Closing in the chain are those the Lowering step
+/// passed, a mix unlike the training set's; on a validation run of the
+/// training families (`graspline eval overall --families training --seed
+/// 7 --objects 300 --json`, its `closing_sweep`) the step's MCC peaks at
+/// 0.3 (0.892, against 0.871 at 0.5). Calibrate it again when the weights
+/// or the candidates change.
+pub const SERVED_THRESHOLD: f32 = 0.3;
 
 /// The gripper image a candidate must carry into Closing or Lifting, or
 /// why it is refused.
@@ -66,6 +78,7 @@ impl ClosingStage {
             model,
             view: GripperView::default(),
             geometry: GripperGeometry::default(),
+            threshold: SERVED_THRESHOLD,
         }
     }
 
@@ -108,7 +121,8 @@ impl ClosingStage {
             .collect()
     }
 
-    fn verdict(&self, c: &Candidate, o: ClosingOutcome) -> Verdict {
+    fn verdict(&self, c: &Candidate, mut o: ClosingOutcome) -> Verdict {
+        o.closed = o.p_closed >= self.threshold;
         let image = c.image.as_ref().expect("checked");
         let m_per_px = c.m_per_px;
         let side = self.view.out_px;
@@ -117,6 +131,7 @@ impl ClosingStage {
             Stage::Closing,
             &[
                 ("p_closed", o.p_closed),
+                ("p_closed_threshold", self.threshold),
                 ("final_width_m", if o.closed { o.width_m } else { 0.0 }),
                 ("motion_shift_x_m", o.shift_m[0]),
                 ("motion_shift_y_m", o.shift_m[1]),
@@ -132,8 +147,9 @@ impl ClosingStage {
                 stage: Stage::Closing,
                 reason: ReasonCode::PushedOut,
                 detail: format!(
-                    "pushed out of the gripper: the network gives the tips a {:.0} % chance of stopping on the part ({})",
+                    "pushed out of the gripper: the network gives the tips a {:.0} % chance of stopping on the part, under the {:.0} % it passes from ({})",
                     o.p_closed * 100.0,
+                    self.threshold * 100.0,
                     physics.describe()
                 ),
                 evidence,

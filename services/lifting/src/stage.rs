@@ -30,7 +30,7 @@ pub struct LiftingStage {
 /// simulator's it trained on, and it leans to "slips" on them: on a
 /// validation run of the training families (`graspline eval overall
 /// --families training --seed 7 --objects 300 --json`, its
-/// `lifting_sweep`) the stage's MCC peaks near 0.2 (0.850, against 0.804
+/// `lifting_sweep`) the stage's MCC peaks near 0.2 (0.845, against 0.795
 /// at 0.5). Calibrate it again when the weights change.
 pub const SERVED_THRESHOLD: f32 = 0.2;
 
@@ -190,6 +190,7 @@ impl LiftingStage {
         let physics = Physics::of_candidate(c).expect("checked with its whole part");
         let mut evidence: Vec<Evidence> = [
             ("p_stays", p_stays),
+            ("p_stays_threshold", self.threshold),
             // What the network read beside the picture: the whole part's
             // weight against the grip, and where it acts.
             ("part_area_m2", part.area_m2),
@@ -212,8 +213,9 @@ impl LiftingStage {
                 stage: Stage::Lifting,
                 reason: ReasonCode::SlipsWhileLifting,
                 detail: format!(
-                    "slips while lifting: the network gives the part a {:.0} % chance of staying between the tips ({}; the part weighs {:.0} % of what friction at both tips carries, its centre of mass {:.1} mm off the closing axis)",
+                    "slips while lifting: the network gives the part a {:.0} % chance of staying between the tips, under the {:.0} % it accepts from ({}; the part weighs {:.0} % of what friction at both tips carries, its centre of mass {:.1} mm off the closing axis)",
                     p_stays * 100.0,
+                    self.threshold * 100.0,
                     physics.describe(),
                     part.load(&physics) * 100.0,
                     part.com_m[1].abs() * 1e3

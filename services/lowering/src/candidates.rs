@@ -1,7 +1,9 @@
 //! Grasp candidates: up to 30 random object pixels at least 5 px (1 cm)
-//! apart, seeded by the object's picture, and the 51 x 51 patch around
-//! each.
+//! apart, seeded by the object's picture, and the patch around each: the
+//! paper's 51 x 51 at least, and as wide as the open tips reach.
 
+use graspline_geometry::GripperGeometry;
+use graspline_geometry::math::Real;
 use graspline_proto::{BinaryMask, ImageError};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -24,6 +26,33 @@ impl Default for CandidateConfig {
             max_candidates: 30,
             min_distance_px: 5.0,
             patch_px: 51,
+        }
+    }
+}
+
+/// The widest patch a candidate carries, px: 401 x 401 bits is 20 KB,
+/// well inside a message's limit.
+pub const MAX_PATCH_PX: u32 = 401;
+
+impl CandidateConfig {
+    /// The paper's defaults with a patch that shows all the tips of
+    /// `geometry` can reach from the candidate (translated by up to
+    /// `t_max_m`, open at b_max): the 51 px patch is 102 mm at 2 mm/px,
+    /// while a tip of an 80 mm gripper shifted 2 cm reaches 70 mm out, and
+    /// a part the tips could clear there would be dropped unseen.
+    pub fn for_tips(geometry: &GripperGeometry, t_max_m: Real, m_per_px: Real) -> Self {
+        let reach = t_max_m.max(0.0) + geometry.b_max_m / 2.0 + geometry.tip_depth_m;
+        // The window ends half a pixel past the last pixel centre
+        // ([`crate::exact::half_window_m`]): (h + 0.5) px >= reach.
+        let half_px = (reach / m_per_px - 0.5).ceil();
+        let side = if half_px.is_finite() && half_px > 0.0 {
+            (2.0 * half_px.min(MAX_PATCH_PX as Real) + 1.0) as u32
+        } else {
+            MAX_PATCH_PX
+        };
+        Self {
+            patch_px: side.clamp(Self::default().patch_px, MAX_PATCH_PX),
+            ..Self::default()
         }
     }
 }
@@ -121,6 +150,31 @@ mod tests {
         assert!((1..30).contains(&few.len()), "{}", few.len());
         let empty = BinaryMask::new(64, 64).unwrap();
         assert!(pick_candidates(&empty, 1, &CandidateConfig::default()).is_empty());
+    }
+
+    #[test]
+    fn the_patch_shows_what_the_open_tips_reach() {
+        let geometry = GripperGeometry::default();
+        // 2 cm + 40 mm + 10 mm = 70 mm: 35 px a side at 2 mm/px, and the
+        // window then ends 71 mm out.
+        let side = CandidateConfig::for_tips(&geometry, 0.02, 0.002).patch_px;
+        assert_eq!(side, 71);
+        let patch = BinaryMask::new(side, side).unwrap();
+        assert!(crate::exact::half_window_m(&patch, 0.002) >= 0.07);
+        // Never under the paper's patch, never past the message cap.
+        let small = GripperGeometry {
+            b_max_m: 0.01,
+            ..geometry
+        };
+        assert_eq!(CandidateConfig::for_tips(&small, 0.0, 0.002).patch_px, 51);
+        assert_eq!(
+            CandidateConfig::for_tips(&geometry, 0.02, 1e-6).patch_px,
+            MAX_PATCH_PX
+        );
+        assert_eq!(
+            CandidateConfig::for_tips(&geometry, 0.02, 0.0).patch_px,
+            MAX_PATCH_PX
+        );
     }
 
     #[test]

@@ -125,9 +125,12 @@ fn runs(
     out: &mut Vec<(Real, Real)>,
 ) {
     let w = d / 2.0;
-    // Patch pixels lie within 8 cm of the centre for patches up to 57 px
-    // at 2 mm; anything further lands in the end bins, still exactly.
-    let reach: Real = 0.08;
+    // Bins cover every pixel's position along the axis (at most its
+    // distance from the centre), so that no two runs share a bin.
+    let reach = points
+        .iter()
+        .fold(0.0 as Real, |r, &(x, y)| r.max(x.abs() + y.abs()))
+        + w;
     let n = (2.0 * reach / w).ceil() as usize + 1;
     bins.clear();
     bins.resize(n, (Real::INFINITY, Real::NEG_INFINITY));

@@ -157,8 +157,9 @@ impl LoweringStage {
             Implementation::Learned { table, .. } => table.side(),
             Implementation::Exact => 51,
         };
-        // A larger patch is welcome (the gripper view sees further); the
-        // decision uses its centre.
+        // A larger patch is welcome: the learned search sees its centre
+        // (the side it was trained on), and the exact twin all of it, so
+        // that tips shifted and open wide are judged on what they reach.
         let centre = if patch.width() >= side && patch.height() >= side {
             match patch.crop_centred(
                 i64::from(patch.width() / 2),
@@ -185,6 +186,8 @@ impl LoweringStage {
         // centre, so the tips keep it plus that pixel from the centres.
         let clearance = mask_clearance(c);
         let geometry = GripperGeometry::from(c.tips);
+        let wider = patch.width() > centre.width() && patch.height() > centre.height();
+        let view = if wider { patch } else { &centre };
         let (pose, evidence) = match &self.implementation {
             Implementation::Learned { elm, optimiser, .. } => {
                 if (c.m_per_px - elm.patch.m_per_px).abs() > 0.01 * elm.patch.m_per_px {
@@ -231,24 +234,34 @@ impl LoweringStage {
                 // geometry and opened at its angle until its guards clear
                 // every part pixel; where it cannot open, the exact twin
                 // decides (the evidence says which).
-                if let Some((b, theta, t)) = pose {
-                    let opened =
-                        opening_at(&centre, c.m_per_px, &geometry, clearance, (theta, t), b);
-                    pose = match opened {
-                        Some(b2) => {
-                            numbers.push(("opened_by_m", b2 - b));
-                            Some((b2, theta, t))
+                let exact = || decide(view, c.m_per_px, &geometry, &self.grid, clearance).pose;
+                pose = match pose {
+                    Some((b, theta, t)) => {
+                        match opening_at(&centre, c.m_per_px, &geometry, clearance, (theta, t), b) {
+                            Some(b2) => {
+                                numbers.push(("opened_by_m", b2 - b));
+                                Some((b2, theta, t))
+                            }
+                            None => {
+                                numbers.push(("exact_fallback", 1.0));
+                                exact()
+                            }
                         }
-                        None => {
-                            numbers.push(("exact_fallback", 1.0));
-                            decide(&centre, c.m_per_px, &geometry, &self.grid, clearance).pose
-                        }
-                    };
-                }
+                    }
+                    // The search saw only its window; where the patch
+                    // shows more, a pose with a tip beyond that window
+                    // may still be free, and the twin looks for it.
+                    None if wider => {
+                        let found = exact();
+                        numbers.push(("wide_view_exact", 1.0));
+                        found
+                    }
+                    None => None,
+                };
                 (pose, numbers)
             }
             Implementation::Exact => {
-                let d = decide(&centre, c.m_per_px, &geometry, &self.grid, clearance);
+                let d = decide(view, c.m_per_px, &geometry, &self.grid, clearance);
                 (
                     d.pose,
                     vec![("min_collision_px", d.min_collision_px as Real)],
@@ -263,11 +276,11 @@ impl LoweringStage {
                 // What the pose kept from the part's edge at worst (a pixel
                 // nearer than from the mask's part pixels), beside what was
                 // asked: a person checks one against the other.
-                let kept = kept_on_patch(&centre, c.m_per_px, &geometry, (b, theta, t));
+                let kept = kept_on_patch(view, c.m_per_px, &geometry, (b, theta, t));
                 evidence.push(("clearance_kept_m", kept - c.m_per_px * EDGE_PX));
                 self.pass(c, patch, (b, theta, t), &evidence)
             }
-            None => self.drop_out(c, &centre, &evidence),
+            None => self.drop_out(c, view, &evidence),
         }
     }
 

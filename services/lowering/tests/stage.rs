@@ -313,3 +313,34 @@ fn each_candidate_is_searched_with_the_tips_it_carries() {
         }
     }
 }
+
+#[test]
+fn a_pose_past_the_paper_s_patch_is_found_where_the_patch_shows_it() {
+    // A bar 60 mm across (x) and far longer than b_max the other way; the
+    // candidate (the patch's centre) sits 10 mm in from its left edge. The
+    // one pose closes across x with the gripper shifted about 2 cm right:
+    // its right tip ends about 65 mm out, past the 51 px patch's 51 mm.
+    let bar = |side: u32| {
+        let c = side / 2;
+        BinaryMask::from_fn(side, side, move |u, _| u + 5 >= c && u < c + 25).unwrap()
+    };
+    for stage in stages() {
+        let c = candidate(Some(bar(51)), 0.002);
+        assert!(
+            matches!(stage.process(&c), Verdict::Drop(_)),
+            "{}: the 51 px patch shows no room for the right tip",
+            stage.name()
+        );
+        let wide = pass(&stage, &candidate(Some(bar(71)), 0.002));
+        let pose = wide.pose.expect("a pose");
+        assert!(
+            (0.06..=0.08).contains(&pose.b_m) && pose.t_m > 0.01,
+            "{}: {pose:?}",
+            stage.name()
+        );
+        assert!(pose.theta_rad.cos().abs() > 0.95, "{pose:?}");
+        if stage.name() != "exact" {
+            assert_eq!(evidence(&wide, "wide_view_exact"), 1.0);
+        }
+    }
+}

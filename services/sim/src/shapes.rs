@@ -263,16 +263,17 @@ pub fn toothed(rng: &mut ChaCha8Rng) -> Option<Outline> {
     Some(out)
 }
 
-/// A comb: a bar 15 to 25 mm high with three to six fingers 35 to 60 mm
+/// A comb: a bar 15 to 25 mm high with four to eight fingers 55 to 75 mm
 /// long, 8 to 14 mm wide and 4 to 9 mm apart (narrower than a 10 mm tip
 /// and its clearance): a finger can only be taken along its length, and
-/// the comb no way at all where that is wider than b_max.
+/// the comb no way at all where that is wider than b_max (80 to 100 mm
+/// across its fingers, most often 80 mm or more along them too).
 pub fn slotted(rng: &mut ChaCha8Rng) -> Option<Outline> {
-    let fingers = rng.random_range(3..=6);
+    let fingers = rng.random_range(4..=8);
     let (finger, gap) = (rng.random_range(8.0..14.0), rng.random_range(4.0..9.0));
-    let (base, long) = (rng.random_range(15.0..25.0), rng.random_range(35.0..60.0));
+    let (base, long) = (rng.random_range(15.0..25.0), rng.random_range(55.0..75.0));
     let w = fingers as f64 * finger + (fingers - 1) as f64 * gap;
-    if w > 95.0 {
+    if !(80.0..=100.0).contains(&w) {
         return None;
     }
     let mut acc = vec![rectangle([0.0, 0.0], w, base, 0.0)];
@@ -285,12 +286,14 @@ pub fn slotted(rng: &mut ChaCha8Rng) -> Option<Outline> {
     acc.pop()
 }
 
-/// A broad ellipse or round-ended plate, 84 to 98 mm long and 60 to 95 mm
-/// across: wider than the 80 mm the gripper opens along its length, and
-/// often across too (then no candidate has a pose).
+/// A broad ellipse or round-ended plate, 84 to 98 mm long and 82 to 98 mm
+/// across: wider than the 80 mm the gripper opens every way, so that only
+/// points at the very rim, where a tip's strip cuts a short chord, have a
+/// pose (a tip shifted to reach past a narrower side finds one: a part
+/// only long is graspable across).
 pub fn wide(rng: &mut ChaCha8Rng) -> Option<Outline> {
     let long = rng.random_range(84.0..98.0);
-    let short = rng.random_range(60.0..95.0_f64).min(long);
+    let short = rng.random_range(82.0..98.0_f64).min(long);
     if rng.random_bool(0.5) {
         return Some(ellipse([0.0, 0.0], long / 2.0, short / 2.0, 0.0, 48));
     }
@@ -307,10 +310,11 @@ pub fn wide(rng: &mut ChaCha8Rng) -> Option<Outline> {
     Some(out)
 }
 
-/// A disc or plate crowded with knobs 6 to 12 mm across round its rim,
-/// 2 to 8 mm apart: no tip fits between them.
+/// A disc or plate crowded with knobs 8 to 14 mm across round its rim,
+/// 2 to 8 mm apart: no tip fits between them, and the knobs make it too
+/// broad to open round whole (about 80 to 100 mm across the knobs).
 pub fn crowded(rng: &mut ChaCha8Rng) -> Option<Outline> {
-    let r = rng.random_range(25.0..36.0);
+    let r = rng.random_range(33.0..42.0);
     let knob = rng.random_range(8.0..14.0);
     let gap = rng.random_range(2.0..8.0);
     let n = ((TAU * (r + knob / 2.0)) / (knob + gap)).floor().max(5.0) as usize;
