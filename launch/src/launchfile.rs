@@ -178,8 +178,11 @@ impl LaunchFile {
                     role.implementations()
                 );
             }
-            if s.instances == 0 {
-                bail!("[stages.{name}] instances must be at least 1");
+            if s.instances == 0 || s.instances > MAX_INSTANCES {
+                bail!(
+                    "[stages.{name}] instances must be 1 to {MAX_INSTANCES}, got {}",
+                    s.instances
+                );
             }
             match (s.mirrors, role) {
                 (None, _) | (Some(1..=4), Role::Closing | Role::Lifting) => {}
@@ -199,10 +202,15 @@ impl LaunchFile {
         if let Err(e) = self.gripper.check() {
             bail!("[gripper] {e}");
         }
-        if let Some(m) = self.recorder.as_ref().and_then(|r| r.rotate_minutes)
-            && !(m.is_finite() && m > 0.0)
+        if let Some(kib) = self.source.journal_rewrite_kib
+            && let Err(why) = crate::stages::check_rewrite_kib(kib)
         {
-            bail!("[recorder] rotate_minutes must be a positive number, got {m}");
+            bail!("[source] journal_rewrite_kib {why}");
+        }
+        if let Some(m) = self.recorder.as_ref().and_then(|r| r.rotate_minutes)
+            && let Err(why) = crate::stages::check_minutes(m)
+        {
+            bail!("[recorder] rotate_minutes {why}");
         }
         Ok(())
     }
@@ -230,6 +238,17 @@ impl LaunchFile {
         })
     }
 }
+
+/// The most instances of one stage: a swap runs the new beside the old
+/// while they drain, and each topic takes 16 subscribers (the recorder
+/// and the supervisor among them).
+pub const MAX_INSTANCES: u16 = 6;
+
+/// The longest recorder segment, minutes (a week).
+pub const MAX_ROTATE_MINUTES: f64 = 7.0 * 24.0 * 60.0;
+
+/// The longest a command waits for an answer, s (a day).
+pub const MAX_TIMEOUT_S: u64 = 24 * 60 * 60;
 
 /// The role of a `[stages.<name>]` table.
 pub fn stage_role(name: &str) -> anyhow::Result<Role> {
@@ -267,7 +286,7 @@ mod tests {
         assert!(bad("[stages.lowering]\n[stages.closing]\n").contains("lifting"));
         assert!(
             bad("[stages.lowering]\n[stages.closing]\n[stages.lifting]\n[recorder]\nout = \"r.mcap\"\nrotate_minutes = 0\n")
-                .contains("rotate_minutes must be a positive number")
+                .contains("rotate_minutes must be a number of minutes")
         );
         assert!(
             bad("[stages.lowering]\n[stages.closing]\nmirrors = 5\n[stages.lifting]\n")

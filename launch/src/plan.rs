@@ -191,7 +191,7 @@ pub struct PlanArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// How long to wait for the result, s.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 300, value_parser = crate::stages::timeout_s)]
     pub timeout: u64,
     #[command(flatten)]
     pub bus: BusArgs,

@@ -181,6 +181,9 @@ pub fn print_report(r: &Report, json: bool) -> anyhow::Result<()> {
             " (ended without its summary: the recorder was killed, or could not write: its log says which)"
         }
     );
+    for d in &r.damaged {
+        println!("damaged, read up to the damage: {d}");
+    }
     if let Some((first, last)) = r.logged_ns {
         println!(
             "logged {} to {} (UTC)",

@@ -90,9 +90,69 @@ impl Role {
 
 /// Minutes, a positive number.
 pub fn positive_minutes(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(m) if m.is_finite() && m > 0.0 => Ok(m),
-        _ => Err(format!("{s:?}: give a positive number of minutes")),
+    let m: f64 = s
+        .parse()
+        .map_err(|_| format!("{s:?}: give a number of minutes"))?;
+    check_minutes(m).map_err(|why| format!("{s:?}: {why}"))
+}
+
+/// `m` if it is a segment length in (0, a week] minutes, else why not.
+pub fn check_minutes(m: f64) -> Result<f64, String> {
+    if m.is_finite() && m > 0.0 && m <= crate::launchfile::MAX_ROTATE_MINUTES {
+        Ok(m)
+    } else {
+        // 1e300 as written, not as 301 digits.
+        let got = if m.abs() >= 1e9 {
+            format!("{m:e}")
+        } else {
+            m.to_string()
+        };
+        Err(format!(
+            "must be a number of minutes in (0, {}], got {got}",
+            crate::launchfile::MAX_ROTATE_MINUTES
+        ))
+    }
+}
+
+/// The most a journal grows between rewrites, KiB (1 GiB).
+pub const MAX_REWRITE_KIB: u64 = 1 << 20;
+
+/// `kib` if it is a journal growth in [1, 1 GiB] KiB, else why not.
+pub fn check_rewrite_kib(kib: u64) -> Result<u64, String> {
+    if (1..=MAX_REWRITE_KIB).contains(&kib) {
+        Ok(kib)
+    } else {
+        Err(format!("must be 1 to {MAX_REWRITE_KIB} KiB, got {kib}"))
+    }
+}
+
+/// [`check_rewrite_kib`] of a flag's text.
+pub fn rewrite_kib(s: &str) -> Result<u64, String> {
+    let kib: u64 = s
+        .parse()
+        .map_err(|_| format!("{s:?}: give a whole number of KiB"))?;
+    check_rewrite_kib(kib).map_err(|why| format!("{s:?}: {why}"))
+}
+
+/// A wait in seconds, as a flag gives it: 1 s to a day.
+pub fn timeout_s(s: &str) -> Result<u64, String> {
+    match s.parse::<u64>() {
+        Ok(t) if (1..=crate::launchfile::MAX_TIMEOUT_S).contains(&t) => Ok(t),
+        _ => Err(format!(
+            "{s:?}: give a whole number of seconds from 1 to {}",
+            crate::launchfile::MAX_TIMEOUT_S
+        )),
+    }
+}
+
+/// A stage's instance count, as a flag gives it.
+pub fn instances(s: &str) -> Result<u16, String> {
+    match s.parse::<u16>() {
+        Ok(n) if (1..=crate::launchfile::MAX_INSTANCES).contains(&n) => Ok(n),
+        _ => Err(format!(
+            "{s:?}: give 1 to {} instances (each topic takes 16 subscribers, and a swap runs old and new together)",
+            crate::launchfile::MAX_INSTANCES
+        )),
     }
 }
 
@@ -154,7 +214,7 @@ pub struct StageArgs {
     /// Source: sum the journal up (the ledger's totals and the objects in
     /// flight) once this many KiB were appended since it last was, so it
     /// stays small however long the run.
-    #[arg(long, default_value_t = graspline_pipeline::source::JOURNAL_REWRITE_AFTER >> 10)]
+    #[arg(long, default_value_t = graspline_pipeline::source::JOURNAL_REWRITE_AFTER >> 10, value_parser = rewrite_kib)]
     pub journal_rewrite_kib: u64,
     /// Source: send nothing while no recorder beats (a recorded run: the
     /// bus keeps no history, so what is sent before the recorder

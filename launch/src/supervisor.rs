@@ -620,7 +620,11 @@ impl Supervisor {
             } => {
                 let role = Role::of_stage(*stage)
                     .with_context(|| format!("the {} cannot be scaled", stage.as_str()))?;
-                anyhow::ensure!(*instances > 0, "at least one instance");
+                anyhow::ensure!(
+                    (1..=crate::launchfile::MAX_INSTANCES).contains(instances),
+                    "{instances} instances: a stage runs 1 to {}",
+                    crate::launchfile::MAX_INSTANCES
+                );
                 let current = self.members_of(*stage);
                 let implementation = self
                     .procs

@@ -350,11 +350,9 @@ impl NetArgs {
                 && self.lr_decay <= 1.0,
             "--epochs, --batch, --width, --lr, --patience and --shards must be positive, --lr-decay in (0, 1]"
         );
-        let deadline = match self.max_minutes {
-            Some(m) if m.is_finite() && m > 0.0 => {
-                Some(began + std::time::Duration::from_secs_f64(m * 60.0))
-            }
-            Some(m) => anyhow::bail!("--max-minutes must be a positive number, got {m}"),
+        let deadline = match self.max_minutes.map(crate::stages::check_minutes) {
+            Some(Ok(m)) => Some(began + std::time::Duration::from_secs_f64(m * 60.0)),
+            Some(Err(why)) => anyhow::bail!("--max-minutes {why}"),
             None => None,
         };
         Ok(TrainConfig {

@@ -77,7 +77,7 @@ pub struct SwapArgs {
     /// Its new implementation (learned, exact, sim, ...).
     pub implementation: String,
     /// How long to wait for the swap to finish, s.
-    #[arg(long, default_value_t = 120)]
+    #[arg(long, default_value_t = 120, value_parser = crate::stages::timeout_s)]
     pub timeout: u64,
     #[command(flatten)]
     pub bus: BusArgs,
@@ -87,10 +87,11 @@ pub struct SwapArgs {
 pub struct ScaleArgs {
     /// The stage: lowering, closing or lifting.
     pub stage: String,
-    /// Instances to run.
+    /// Instances to run (1 to 6).
+    #[arg(value_parser = crate::stages::instances)]
     pub instances: u16,
     /// How long to wait, s.
-    #[arg(long, default_value_t = 120)]
+    #[arg(long, default_value_t = 120, value_parser = crate::stages::timeout_s)]
     pub timeout: u64,
     #[command(flatten)]
     pub bus: BusArgs,

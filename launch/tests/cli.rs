@@ -297,6 +297,111 @@ fn report_of_a_folder_names_the_recordings_it_cannot_read() {
     );
 }
 
+/// A small MCAP whose second record claims a terabyte: `report` refuses
+/// it, naming the file, without making a buffer of that size.
+#[test]
+fn a_recording_whose_record_claims_a_terabyte_is_refused_by_name() {
+    let tmp = scratch("graspline-report-crafted-");
+    let path = tmp.path().join("crafted.mcap");
+    let mut bytes = b"\x89MCAP0\r\n".to_vec();
+    // Header record: opcode 1, length, profile and library strings.
+    let header: Vec<u8> = [&b"graspline"[..], &b"crafted"[..]]
+        .iter()
+        .flat_map(|s| {
+            (s.len() as u32)
+                .to_le_bytes()
+                .into_iter()
+                .chain(s.iter().copied())
+        })
+        .collect();
+    bytes.push(0x01);
+    bytes.extend((header.len() as u64).to_le_bytes());
+    bytes.extend(&header);
+    // A message record (opcode 5) of 1 TiB, and a few bytes of it.
+    bytes.push(0x05);
+    bytes.extend((1u64 << 40).to_le_bytes());
+    bytes.extend([0u8; 64]);
+    std::fs::write(&path, &bytes).unwrap();
+    fails_naming(&["report", path.to_str().unwrap()], path.to_str().unwrap());
+}
+
+/// Numbers past what the plant can take are refused with exit 2 and what
+/// the limit is, before anything starts: never a panic (exit 101).
+#[test]
+fn absurd_numbers_are_refused_with_exit_2() {
+    for args in [
+        &["scale", "lowering", "65535"][..],
+        &["scale", "lowering", "0"],
+        &["plan", "part.png", "--timeout", "18446744073709551615"],
+        &["swap", "lowering", "exact", "--timeout", "0"],
+        &["stage", "recorder", "--rotate-minutes", "1e300"],
+        &[
+            "stage",
+            "source",
+            "--journal-rewrite-kib",
+            "18446744073709551615",
+        ],
+    ] {
+        let out = Command::new(GRASPLINE).args(args).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("give") || err.contains("must be"),
+            "{args:?}: {err}"
+        );
+    }
+    let tmp = scratch("graspline-absurd-");
+    for (table, said) in [
+        (
+            "[recorder]\nout = \"r.mcap\"\nrotate_minutes = 1e300\n",
+            "rotate_minutes",
+        ),
+        (
+            "[recorder]\nout = \"r.mcap\"\nrotate_minutes = -1\n",
+            "rotate_minutes",
+        ),
+        ("[source]\njournal_rewrite_kib = 0\n", "journal_rewrite_kib"),
+    ] {
+        let path = tmp.path().join("launch.toml");
+        std::fs::write(
+            &path,
+            format!("[stages.lowering]\n[stages.closing]\n[stages.lifting]\n{table}"),
+        )
+        .unwrap();
+        fails_naming(&["up", path.to_str().unwrap()], said);
+    }
+    let path = tmp.path().join("many.toml");
+    std::fs::write(
+        &path,
+        "[stages.lowering]\ninstances = 1000\n[stages.closing]\n[stages.lifting]\n",
+    )
+    .unwrap();
+    fails_naming(&["up", path.to_str().unwrap()], "instances must be 1 to 6");
+}
+
+/// A PNG whose header claims 20000 x 20000 px is refused from its header.
+#[test]
+fn plan_refuses_an_image_too_large_from_its_header() {
+    let tmp = scratch("graspline-plan-huge-");
+    let path = tmp.path().join("huge.png");
+    let mut bytes = Vec::new();
+    image::GrayImage::from_pixel(1, 1, image::Luma([255]))
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
+        .unwrap();
+    bytes[16..20].copy_from_slice(&20_000u32.to_be_bytes());
+    bytes[20..24].copy_from_slice(&20_000u32.to_be_bytes());
+    let crc = crc32fast::hash(&bytes[12..29]);
+    bytes[29..33].copy_from_slice(&crc.to_be_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+    fails_naming(
+        &["plan", path.to_str().unwrap(), "--mm-per-px", "2"],
+        "20000 x 20000 px",
+    );
+}
+
 #[test]
 fn plan_starts_a_local_pipeline_and_explains_every_candidate() {
     let tmp = scratch("graspline-plan-test-");

@@ -11,6 +11,10 @@ use mcap::McapError;
 use mcap::records::Record;
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
+/// The longest record read, bytes: the recorder writes chunks of under a
+/// megabyte and messages of at most a topic's 64 KiB.
+pub const MAX_RECORD_BYTES: usize = 64 << 20;
+
 /// One message as the file holds it.
 #[derive(Debug, Clone)]
 pub struct Message {
@@ -50,7 +54,11 @@ impl Messages {
         // out and the error come after).
         let options = LinearReaderOptions::default()
             .with_skip_start_magic(true)
-            .with_prevalidate_chunk_crcs(true);
+            .with_prevalidate_chunk_crcs(true)
+            // A record's length is read before the record: past this,
+            // it is damage (or a crafted file), refused before any
+            // buffer of that size is made.
+            .with_record_length_limit(MAX_RECORD_BYTES);
         Ok(Self {
             file: BufReader::new(file),
             reader: LinearReader::new_with_options(options),

@@ -82,6 +82,10 @@ pub struct Report {
     pub files: Vec<String>,
     /// Whether it ended cleanly (a killed recorder leaves no summary).
     pub complete: bool,
+    /// Files that are damaged, not merely cut short (a record longer than
+    /// any the recorder writes, a chunk failing its CRC), each with what
+    /// is wrong: read up to the damage, the rest of the file skipped.
+    pub damaged: Vec<String>,
     /// When its first and last messages were logged, ns since the Unix
     /// epoch (none in a recording without messages).
     pub logged_ns: Option<(u64, u64)>,
@@ -302,15 +306,17 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
             .map(|(s, _)| *s)
             .find(|s| t.strip_prefix('/') == Some(*s))
     };
+    let mut damaged = Vec::new();
+    let mut read_any = false;
     let messages = streams.into_iter().enumerate().flat_map(|(i, stream)| {
         // A killed recorder's file ends at a torn chunk: everything before
         // is good. Only the last file's ending says whether it is complete.
-        let mut torn = false;
+        let mut ended = false;
         stream.map_while(move |m| match m {
             Ok(m) => Some(Ok(m)),
-            Err(_) if !torn => {
-                torn = true;
-                Some(Err(i == last))
+            Err(e) if !ended => {
+                ended = true;
+                Some(Err((i, e)))
             }
             Err(_) => None,
         })
@@ -318,11 +324,17 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
     for message in messages {
         let message = match message {
             Ok(m) => m,
-            Err(is_last) => {
-                complete &= !is_last;
+            Err((i, mcap::McapError::UnexpectedEof)) => {
+                complete &= i != last;
+                continue;
+            }
+            Err((i, error)) => {
+                complete &= i != last;
+                damaged.push((files[i].display().to_string(), error));
                 continue;
             }
         };
+        read_any = true;
         let t = message.log_time;
         logged_ns = Some(logged_ns.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
         let topic = &*message.topic;
@@ -429,11 +441,23 @@ pub fn read(path: &Path) -> Result<Recorded, ReportError> {
             }
         }
     }
+    // Damage before any message anywhere: nothing of it is a recording.
+    if !read_any && !damaged.is_empty() {
+        let (path, error) = damaged.swap_remove(0);
+        return Err(ReportError::Mcap { path, error });
+    }
+    for (path, error) in &damaged {
+        tracing::warn!("{path}: damaged ({error}); the rest of it is skipped");
+    }
     let duplicate_stage_events = stage_events.values().map(|&n| n.saturating_sub(1)).sum();
     let report = Report {
         file: name,
         files: files.iter().map(|f| f.display().to_string()).collect(),
         complete,
+        damaged: damaged
+            .iter()
+            .map(|(path, error)| format!("{path}: {error}"))
+            .collect(),
         logged_ns,
         channels,
         objects: objects.len(),
@@ -593,6 +617,27 @@ mod tests {
         assert_eq!(recorded.report.objects, 1);
         assert_eq!(recorded.objects[&ObjectId(1)], object(1));
         assert_eq!(recorded.report.unreadable, 2);
+        assert!(recorded.report.damaged.is_empty());
+
+        // A second segment whose first record claims a terabyte: named
+        // as damaged and skipped, and the first segment still read.
+        let mut crafted = mcap::MAGIC.to_vec();
+        crafted.push(mcap::records::op::MESSAGE);
+        crafted.extend((1u64 << 40).to_le_bytes());
+        crafted.extend([0u8; 32]);
+        let second = dir.path().join("run-1.mcap");
+        std::fs::write(&second, &crafted).unwrap();
+        let recorded = read(&path).unwrap();
+        assert_eq!(recorded.report.objects, 1);
+        assert_eq!(recorded.report.damaged.len(), 1, "{:?}", recorded.report);
+        assert!(recorded.report.damaged[0].contains("run-1.mcap"));
+        assert!(!recorded.report.complete);
+        // Alone, it is no recording at all, and the error names it.
+        let Err(err) = read(&second) else {
+            panic!("a damaged file alone read as a recording")
+        };
+        let err = err.to_string();
+        assert!(err.contains("run-1.mcap"), "{err}");
     }
 
     #[test]

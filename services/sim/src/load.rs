@@ -3,6 +3,7 @@
 //! polygon JSON file. Every refusal names the file and
 //! what is wrong with it.
 
+use std::io::Read;
 use std::path::Path;
 
 use graspline_geometry::math::{Point, Real, bounds};
@@ -95,6 +96,15 @@ pub enum LoadError {
         /// The part's bounding box in the image, pixels.
         height_px: u32,
     },
+    /// The image or its file is past what is read (checked from the file's
+    /// size and the image's header, before anything is decoded).
+    #[error("{path}: too large: {what}")]
+    TooLarge {
+        /// The file.
+        path: String,
+        /// What is too large, with its size.
+        what: String,
+    },
     /// The JSON does not parse or lacks fields.
     #[error("{path}: {reason}")]
     Json {
@@ -103,6 +113,94 @@ pub enum LoadError {
         /// What serde said.
         reason: String,
     },
+}
+
+/// The widest or tallest mask read, px.
+pub const MAX_SIDE_PX: u32 = 16_384;
+
+/// The most pixels a mask may have: reading makes an RGBA copy (4 bytes a
+/// pixel), which then stays within 256 MiB.
+pub const MAX_PIXELS: u64 = 64 << 20;
+
+/// The largest mask file read, bytes: a PNG of the largest mask is far
+/// smaller, and nothing past this is read into memory.
+pub const MAX_FILE_BYTES: u64 = 256 << 20;
+
+/// The largest polygon file read, bytes (a million points and more).
+pub const MAX_POLYGON_FILE_BYTES: u64 = 64 << 20;
+
+/// The bytes of `path`, refused past `limit` before they are read (and no
+/// more than that read, whatever the file grows to meanwhile).
+fn read_capped(path: &Path, limit: u64) -> Result<Vec<u8>, LoadError> {
+    let name = || path.display().to_string();
+    let io = |error| LoadError::Io {
+        path: name(),
+        error,
+    };
+    let too_large = |size: u64| LoadError::TooLarge {
+        path: name(),
+        what: format!(
+            "the file is {} MiB, over the {} MiB read",
+            size >> 20,
+            limit >> 20
+        ),
+    };
+    let size = std::fs::metadata(path).map_err(io)?.len();
+    if size > limit {
+        return Err(too_large(size));
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(limit + 1).read_to_end(&mut bytes))
+        .map_err(io)?;
+    if bytes.len() as u64 > limit {
+        return Err(too_large(bytes.len() as u64));
+    }
+    Ok(bytes)
+}
+
+/// Decodes the image in `bytes` after checking its header's size against
+/// [`MAX_SIDE_PX`] and [`MAX_PIXELS`], with the decoder's own allocation
+/// limit set, so that a small file claiming a huge image is refused at
+/// once, not after gigabytes.
+fn decode_bounded(name: &str, bytes: &[u8]) -> Result<image::DynamicImage, LoadError> {
+    let decode_error = |e: image::ImageError| LoadError::Decode {
+        path: name.to_owned(),
+        // JPEG is not read: its compression greys a mask's edges and
+        // speckles the flat areas near them, so it decodes to no binary
+        // mask, and the part's outline would be the codec's guess.
+        reason: match e {
+            image::ImageError::Unsupported(_) => {
+                format!("{e}; give the mask in a lossless format: PNG, TIFF, BMP or PNM")
+            }
+            _ => e.to_string(),
+        },
+    };
+    let reader = || {
+        image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| LoadError::Decode {
+                path: name.to_owned(),
+                reason: e.to_string(),
+            })
+    };
+    let (w, h) = reader()?.into_dimensions().map_err(decode_error)?;
+    if w > MAX_SIDE_PX || h > MAX_SIDE_PX || u64::from(w) * u64::from(h) > MAX_PIXELS {
+        return Err(LoadError::TooLarge {
+            path: name.to_owned(),
+            what: format!(
+                "the image is {w} x {h} px; masks are read up to {MAX_SIDE_PX} px a side and {} M pixels",
+                MAX_PIXELS >> 20
+            ),
+        });
+    }
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_SIDE_PX);
+    limits.max_image_height = Some(MAX_SIDE_PX);
+    limits.max_alloc = Some(4 * MAX_PIXELS);
+    let mut reader = reader()?;
+    reader.limits(limits);
+    reader.decode().map_err(decode_error)
 }
 
 /// Grey values within this distance of 0 or 255 still count as binary
@@ -328,22 +426,8 @@ pub fn read_part(
             mm_per_px,
         });
     }
-    let bytes = std::fs::read(path).map_err(|error| LoadError::Io {
-        path: name.clone(),
-        error,
-    })?;
-    let image = image::load_from_memory(&bytes).map_err(|e| LoadError::Decode {
-        path: name.clone(),
-        // JPEG is not read: its compression greys a mask's edges and
-        // speckles the flat areas near them, so it decodes to no binary
-        // mask, and the part's outline would be the codec's guess.
-        reason: match e {
-            image::ImageError::Unsupported(_) => {
-                format!("{e}; give the mask in a lossless format: PNG, TIFF, BMP or PNM")
-            }
-            _ => e.to_string(),
-        },
-    })?;
+    let bytes = read_capped(path, MAX_FILE_BYTES)?;
+    let image = decode_bounded(&name, &bytes)?;
     // A transparent background marks the part by its alpha; otherwise
     // `part_from_grey` tells a white part on black from a black one on
     // white.
@@ -674,11 +758,8 @@ struct PolygonFile {
 /// `{"points_mm": [[x, y], ...]}`).
 pub fn part_from_json(path: &Path, material: Material) -> Result<Part, LoadError> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|error| LoadError::Io {
-        path: name.clone(),
-        error,
-    })?;
-    let file: PolygonFile = serde_json::from_str(&text).map_err(|e| LoadError::Json {
+    let text = read_capped(path, MAX_POLYGON_FILE_BYTES)?;
+    let file: PolygonFile = serde_json::from_slice(&text).map_err(|e| LoadError::Json {
         path: name.clone(),
         reason: e.to_string(),
     })?;

@@ -547,3 +547,59 @@ fn a_grey_picture_is_read_once_a_threshold_splits_it() {
     assert!("255".parse::<Threshold>().is_err());
     assert!("half".parse::<Threshold>().is_err());
 }
+
+/// A PNG whose header claims `w` x `h` px: a 1 x 1 image with its IHDR's
+/// size (and the chunk's CRC) rewritten. Decoding it would ask for w * h
+/// bytes; the header is all a reader needs to refuse it.
+fn png_claiming(w: u32, h: u32) -> TempPath {
+    let mut bytes = Vec::new();
+    GrayImage::from_pixel(1, 1, Luma([255]))
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
+        .unwrap();
+    // Signature (8), then IHDR: length (4), "IHDR" (4), width, height, ...
+    assert_eq!(&bytes[12..16], b"IHDR");
+    bytes[16..20].copy_from_slice(&w.to_be_bytes());
+    bytes[20..24].copy_from_slice(&h.to_be_bytes());
+    let crc = crc32fast::hash(&bytes[12..29]);
+    bytes[29..33].copy_from_slice(&crc.to_be_bytes());
+    let path = temp_path("huge.png");
+    std::fs::write(&path, &bytes).unwrap();
+    path
+}
+
+#[test]
+fn an_image_too_large_is_refused_from_its_header_before_decoding() {
+    for (w, h) in [(20_000, 20_000), (16_385, 10), (10_000, 10_000)] {
+        let path = png_claiming(w, h);
+        let err = part_from_image(&path, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
+        assert!(
+            matches!(err, LoadError::TooLarge { .. }),
+            "{w} x {h}: {err}"
+        );
+        let said = err.to_string();
+        assert!(
+            said.contains(&format!("{w} x {h} px")) && said.contains("huge.png"),
+            "{said}"
+        );
+    }
+    // Within the limits, the same trick is an ordinary decode error (the
+    // pixel data is a 1 x 1 image's), not a refusal by size.
+    let path = png_claiming(100, 100);
+    let err = part_from_image(&path, 2.0, Material::Steel, PartColour::Auto).unwrap_err();
+    assert!(matches!(err, LoadError::Decode { .. }), "{err}");
+}
+
+#[test]
+fn a_polygon_file_past_its_limit_is_refused_unread() {
+    let path = temp_path("big.json");
+    let f = std::fs::File::create(&path).unwrap();
+    // Sparse: 65 MiB claimed, nothing written.
+    f.set_len(graspline_sim::load::MAX_POLYGON_FILE_BYTES + 1)
+        .unwrap();
+    let err = part_from_json(&path, Material::Steel).unwrap_err();
+    assert!(matches!(err, LoadError::TooLarge { .. }), "{err}");
+    assert!(err.to_string().contains("big.json"), "{err}");
+}
