@@ -3,8 +3,16 @@
 //! killed mid-run and restarted picks its ledger up where it stopped
 //! instead of losing the accounting of the work in flight.
 //!
-//! Format: records of a 4-byte little-endian length and a postcard body.
-//! A killed writer can leave a torn last record; reading stops there.
+//! Format: an 8-byte magic, then records of a 4-byte little-endian
+//! length, the body's CRC-32 and a postcard body. A killed writer can
+//! leave a torn last record, and a disk can damage one anywhere: a record
+//! whose length, CRC or body is wrong is skipped (the reader finds the
+//! next whole record after it), said in a warning, and a torn tail is cut
+//! off before anything is appended after it. Admissions are synced to
+//! disk as they are written, terminal records at most
+//! [`SYNC_EVERY`] apart: a host that loses power loses none of the work
+//! admitted, and at most that much of what was recorded (replayed, then
+//! deduplicated).
 //!
 //! A run's journal would grow with every object it sent, and a restarted
 //! source would read it all and make every object's candidates again. So
@@ -15,9 +23,20 @@
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use graspline_proto::{CandidateId, ObjectImage, ReasonCode, Route, Stage};
 use serde::{Deserialize, Serialize};
+
+/// What a journal file begins with (version 2: records with a CRC).
+pub const MAGIC: [u8; 8] = *b"GSPJRNL2";
+
+/// The longest record read, bytes: a snapshot of many objects in flight,
+/// each with its mask, fits; a length past it is damage.
+pub const MAX_RECORD_BYTES: usize = 256 << 20;
+
+/// The most time between a terminal record's write and its fsync.
+pub const SYNC_EVERY: Duration = Duration::from_millis(50);
 
 /// One journal record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -91,6 +110,8 @@ pub struct Journal {
     file: BufWriter<File>,
     /// Bytes appended since it was opened or last rewritten.
     appended: u64,
+    /// When what is written was last synced; `None` while all of it is.
+    unsynced_since: Option<Instant>,
 }
 
 impl Journal {
@@ -103,15 +124,41 @@ impl Journal {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(err)?;
         }
-        let file = OpenOptions::new()
+        let mut file = OpenOptions::new()
             .create(true)
+            .read(true)
             .append(true)
             .open(path)
             .map_err(err)?;
+        let mut bytes = Vec::new();
+        file.read_to_end(&mut bytes).map_err(err)?;
+        if !is_journal(&bytes) {
+            return Err(err(not_a_journal()));
+        }
+        if bytes.len() < MAGIC.len() {
+            // New, or torn as it was made.
+            file.set_len(0).map_err(err)?;
+            file.write_all(&MAGIC).map_err(err)?;
+            file.sync_all().map_err(err)?;
+        } else {
+            // Whatever follows the last whole record is a torn write: cut
+            // it off, or the next record would follow garbage.
+            let scan = scan(&bytes);
+            if scan.end < bytes.len() {
+                tracing::warn!(
+                    "journal {}: cut off {} bytes of a torn record at its end",
+                    path.display(),
+                    bytes.len() - scan.end
+                );
+                file.set_len(scan.end as u64).map_err(err)?;
+                file.sync_all().map_err(err)?;
+            }
+        }
         Ok(Self {
             path: path.to_owned(),
             file: BufWriter::new(file),
             appended: 0,
+            unsynced_since: None,
         })
     }
 
@@ -123,10 +170,24 @@ impl Journal {
     }
 
     /// Appends one record and hands it to the OS (which keeps it through a
-    /// kill of this process).
+    /// kill of this process); an admission is synced to disk at once,
+    /// anything else once [`SYNC_EVERY`] has passed since the oldest
+    /// unsynced write.
     pub fn append(&mut self, entry: &Entry) -> Result<(), JournalError> {
         let n = write_record(&mut self.file, entry).map_err(|e| self.error(e))?;
         self.appended += n;
+        let since = *self.unsynced_since.get_or_insert_with(Instant::now);
+        if matches!(entry, Entry::Admitted { .. }) || since.elapsed() >= SYNC_EVERY {
+            self.sync()?;
+        }
+        Ok(())
+    }
+
+    /// Syncs everything written to disk.
+    pub fn sync(&mut self) -> Result<(), JournalError> {
+        if self.unsynced_since.take().is_some() {
+            self.file.get_ref().sync_data().map_err(|e| self.error(e))?;
+        }
         Ok(())
     }
 
@@ -145,9 +206,13 @@ impl Journal {
         let new = self.path.with_file_name(name);
         let written = (|| -> std::io::Result<BufWriter<File>> {
             let mut file = BufWriter::new(File::create(&new)?);
+            file.write_all(&MAGIC)?;
             write_record(&mut file, entry)?;
             file.get_ref().sync_all()?;
             std::fs::rename(&new, &self.path)?;
+            // The rename itself is durable once the directory is synced.
+            let dir = self.path.parent().filter(|d| !d.as_os_str().is_empty());
+            File::open(dir.unwrap_or(Path::new(".")))?.sync_all()?;
             Ok(file)
         })();
         match written {
@@ -156,6 +221,7 @@ impl Journal {
             Ok(file) => {
                 self.file = file;
                 self.appended = 0;
+                self.unsynced_since = None;
                 Ok(())
             }
             Err(e) => {
@@ -169,10 +235,86 @@ impl Journal {
 /// Writes one record; returns its length on disk.
 fn write_record(f: &mut BufWriter<File>, entry: &Entry) -> std::io::Result<u64> {
     let body = postcard::to_stdvec(entry).expect("journal entries serialise");
+    if body.len() > MAX_RECORD_BYTES {
+        return Err(std::io::Error::other(format!(
+            "a record of {} MiB is past the {} MiB a journal record holds",
+            body.len() >> 20,
+            MAX_RECORD_BYTES >> 20
+        )));
+    }
     f.write_all(&(body.len() as u32).to_le_bytes())?;
+    f.write_all(&crc32fast::hash(&body).to_le_bytes())?;
     f.write_all(&body)?;
     f.flush()?;
-    Ok(4 + body.len() as u64)
+    Ok(8 + body.len() as u64)
+}
+
+/// Whether `bytes` begin as a journal does (or as a part of its magic: a
+/// file torn as it was made).
+fn is_journal(bytes: &[u8]) -> bool {
+    bytes.starts_with(&MAGIC) || MAGIC.starts_with(bytes)
+}
+
+fn not_a_journal() -> std::io::Error {
+    std::io::Error::new(
+        std::io::ErrorKind::InvalidData,
+        "not a graspline journal of this version (move it aside to start afresh)",
+    )
+}
+
+/// What a scan of a journal's bytes found.
+struct Scan {
+    entries: Vec<Entry>,
+    /// Where the last whole record ends.
+    end: usize,
+    /// Bytes of damaged records skipped before it.
+    skipped: usize,
+}
+
+/// The whole record at `at`, and where it ends.
+fn record_at(bytes: &[u8], at: usize) -> Option<(Entry, usize)> {
+    let header = bytes.get(at..at + 8)?;
+    let len = u32::from_le_bytes(header[..4].try_into().expect("4 bytes")) as usize;
+    let crc = u32::from_le_bytes(header[4..].try_into().expect("4 bytes"));
+    if len > MAX_RECORD_BYTES {
+        return None;
+    }
+    let body = bytes.get(at + 8..at + 8 + len)?;
+    if crc32fast::hash(body) != crc {
+        return None;
+    }
+    Some((postcard::from_bytes(body).ok()?, at + 8 + len))
+}
+
+/// Every whole record of a journal's bytes. A damaged one is skipped: the
+/// scan goes on at the next offset where a whole record (its length in
+/// bounds, its CRC right, its body an entry) begins.
+fn scan(bytes: &[u8]) -> Scan {
+    let mut out = Scan {
+        entries: Vec::new(),
+        end: bytes.len().min(MAGIC.len()),
+        skipped: 0,
+    };
+    if bytes.get(..MAGIC.len()) != Some(&MAGIC[..]) {
+        return out;
+    }
+    let mut at = MAGIC.len();
+    while at < bytes.len() {
+        if let Some((entry, next)) = record_at(bytes, at) {
+            out.entries.push(entry);
+            at = next;
+            out.end = next;
+            continue;
+        }
+        match (at + 1..bytes.len()).find(|&k| record_at(bytes, k).is_some()) {
+            Some(k) => {
+                out.skipped += k - at;
+                at = k;
+            }
+            None => break,
+        }
+    }
+    out
 }
 
 /// Reads every whole record of `path` (none if it does not exist).
@@ -191,20 +333,22 @@ pub fn read(path: &Path) -> Result<Vec<Entry>, JournalError> {
             });
         }
     };
-    let mut entries = Vec::new();
-    let mut at = 0;
-    while at + 4 <= bytes.len() {
-        let len = u32::from_le_bytes(bytes[at..at + 4].try_into().expect("4 bytes")) as usize;
-        let Some(body) = bytes.get(at + 4..at + 4 + len) else {
-            break;
-        };
-        let Ok(entry) = postcard::from_bytes(body) else {
-            break;
-        };
-        entries.push(entry);
-        at += 4 + len;
+    if !is_journal(&bytes) {
+        return Err(JournalError {
+            path: path.display().to_string(),
+            error: not_a_journal(),
+        });
     }
-    Ok(entries)
+    let scan = scan(&bytes);
+    if scan.skipped > 0 {
+        tracing::warn!(
+            "journal {}: skipped {} bytes of damaged records; read the {} whole ones",
+            path.display(),
+            scan.skipped,
+            scan.entries.len()
+        );
+    }
+    Ok(scan.entries)
 }
 
 #[cfg(test)]
@@ -246,18 +390,87 @@ mod tests {
         assert!(read(&path).unwrap().is_empty());
     }
 
-    #[test]
-    fn a_rewritten_journal_holds_its_snapshot_then_what_follows() {
-        let path =
-            std::env::temp_dir().join(format!("graspline-journal-rw-{}", std::process::id()));
-        let _ = std::fs::remove_file(&path);
-        let recorded = |index| Entry::Recorded {
+    fn recorded(index: u16) -> Entry {
+        Entry::Recorded {
             id: CandidateId {
                 object: graspline_proto::ObjectId(3),
                 index,
             },
             dropped: None,
-        };
+        }
+    }
+
+    /// The bytes of `entries` as records.
+    fn records(entries: &[Entry]) -> Vec<u8> {
+        let path = std::env::temp_dir().join(format!(
+            "graspline-journal-bytes-{}-{}",
+            std::process::id(),
+            entries.len()
+        ));
+        let _ = std::fs::remove_file(&path);
+        let mut j = Journal::open(&path).unwrap();
+        for e in entries {
+            j.append(e).unwrap();
+        }
+        drop(j);
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        bytes[MAGIC.len()..].to_vec()
+    }
+
+    #[test]
+    fn a_journal_torn_in_its_first_record_still_replays_what_follows() {
+        let path =
+            std::env::temp_dir().join(format!("graspline-journal-torn-{}", std::process::id()));
+        let after: Vec<Entry> = (0..5).map(recorded).collect();
+        // A first record cut short (its header and a byte of its body), and a successor's
+        // records appended after it.
+        let mut bytes = MAGIC.to_vec();
+        bytes.extend(&records(&[recorded(99)])[..9]);
+        bytes.extend(records(&after));
+        std::fs::write(&path, &bytes).unwrap();
+        assert_eq!(read(&path).unwrap(), after);
+        // A damaged byte in a record's body: that record alone is lost.
+        let mut damaged = MAGIC.to_vec();
+        let body = records(&after);
+        damaged.extend(&body);
+        let one = body.len() / after.len();
+        damaged[MAGIC.len() + one + 9] ^= 0x40;
+        std::fs::write(&path, &damaged).unwrap();
+        let mut expected = after.clone();
+        expected.remove(1);
+        assert_eq!(read(&path).unwrap(), expected);
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn a_torn_tail_is_cut_off_before_anything_is_appended() {
+        let path =
+            std::env::temp_dir().join(format!("graspline-journal-tail-{}", std::process::id()));
+        let mut bytes = MAGIC.to_vec();
+        bytes.extend(records(&[recorded(0)]));
+        bytes.extend([200, 0, 0, 0, 1, 2, 3]);
+        std::fs::write(&path, &bytes).unwrap();
+        let mut j = Journal::open(&path).unwrap();
+        j.append(&recorded(1)).unwrap();
+        drop(j);
+        assert_eq!(read(&path).unwrap(), vec![recorded(0), recorded(1)]);
+        // A file that is not a journal is refused, not overwritten.
+        std::fs::write(&path, b"something else entirely").unwrap();
+        assert!(Journal::open(&path).is_err() && read(&path).is_err());
+        assert_eq!(std::fs::read(&path).unwrap(), b"something else entirely");
+        // One torn as it was made (part of its magic) starts afresh.
+        std::fs::write(&path, &MAGIC[..3]).unwrap();
+        Journal::open(&path).unwrap().append(&recorded(7)).unwrap();
+        assert_eq!(read(&path).unwrap(), vec![recorded(7)]);
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn a_rewritten_journal_holds_its_snapshot_then_what_follows() {
+        let path =
+            std::env::temp_dir().join(format!("graspline-journal-rw-{}", std::process::id()));
+        let _ = std::fs::remove_file(&path);
         let mut j = Journal::open(&path).unwrap();
         for i in 0..100 {
             j.append(&recorded(i)).unwrap();
