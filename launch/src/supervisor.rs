@@ -196,9 +196,12 @@ fn backoff(restarts: u32) -> Duration {
     Duration::from_millis(100u64.saturating_mul(1 << restarts.min(6))).min(Duration::from_secs(5))
 }
 
-fn signal(child: &Child, sig: Signal) {
+/// Orders a child to stop (drain and exit): the supervisor's own signal,
+/// which a group's or a cgroup's SIGTERM or SIGINT is not
+/// ([`graspline_pipeline::stop`]).
+fn order_stop(child: &Child) {
     // The process may already be gone; nothing to do then.
-    let _ = kill(Pid::from_raw(child.id() as i32), sig);
+    let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGUSR1);
 }
 
 impl Supervisor {
@@ -297,6 +300,11 @@ impl Supervisor {
         restart: bool,
     ) -> anyhow::Result<Command> {
         let mut cmd = Command::new(&self.exe);
+        // A group of its own: Ctrl-C at the terminal (SIGINT to the
+        // foreground group) or `timeout` reaches the supervisor alone,
+        // which then stops the children in order, so that the source
+        // sees its work in flight finished before the stages go.
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         cmd.arg("stage")
             .arg(role.as_str())
             .args(["--impl", implementation, "--member", &member.to_string()])
@@ -533,7 +541,7 @@ impl Supervisor {
             {
                 p.retiring = true;
                 if let Some(c) = &p.child {
-                    signal(c, Signal::SIGTERM);
+                    order_stop(c);
                 }
             }
             self.answer(ControlReply {
@@ -718,7 +726,7 @@ impl Supervisor {
                 {
                     p.retiring = true;
                     if let Some(c) = &p.child {
-                        signal(c, Signal::SIGTERM);
+                        order_stop(c);
                     }
                 }
                 swap.retired = true;
@@ -845,7 +853,7 @@ impl Supervisor {
                 p.retiring = true;
                 p.restart_at = None;
                 if let Some(c) = &p.child {
-                    signal(c, Signal::SIGTERM);
+                    order_stop(c);
                 }
             }
             let deadline = Instant::now() + limit;

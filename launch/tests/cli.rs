@@ -113,7 +113,7 @@ fn bad_arguments_exit_non_zero_with_one_line() {
             "--max-minutes",
             "0",
         ]),
-        "graspline: --max-minutes must be a positive number, got 0"
+        "graspline: --max-minutes must be a number of minutes in (0, 10080], got 0"
     );
 }
 

@@ -90,6 +90,8 @@ out = "{out}"
 
     fn up_with(&self, launch: &Path, env: &[(&str, &Path)]) -> Up {
         let mut up = Command::new(EXE);
+        // A job of its own, as a shell runs it: Ctrl-C signals its group.
+        std::os::unix::process::CommandExt::process_group(&mut up, 0);
         up.envs(env.iter().copied())
             .arg("up")
             .arg(launch)
@@ -160,6 +162,10 @@ impl Up {
             child: Some(child),
             stderr: Some(stderr),
         }
+    }
+
+    fn pid(&self) -> i32 {
+        self.child.as_ref().expect("running").id() as i32
     }
 
     fn wait(self, limit: Duration) -> String {
@@ -636,6 +642,63 @@ fn a_run_until_done_whose_stage_cannot_start_fails_with_the_stages_error() {
 
 /// The `role` stage processes of the pipeline on `root`: (pid, parent
 /// pid, arguments).
+/// Ctrl-C at the terminal (SIGINT to `up`'s process group) and a stop of
+/// the whole cgroup (SIGTERM to every process of the run, as systemd's
+/// default stop sends) mid-run: every candidate admitted gets exactly one
+/// terminal record, and nothing new is admitted after the stop.
+#[test]
+fn a_group_sigint_or_a_cgroup_sigterm_mid_run_leaves_every_admitted_candidate_terminal() {
+    use nix::sys::signal::{Signal, kill};
+    use nix::unistd::Pid;
+    for (name, signal) in [("sigint", Signal::SIGINT), ("sigterm", Signal::SIGTERM)] {
+        let run = Run::new(&format!("stop-{name}"));
+        let objects = 3000;
+        let up = run.up(&run.launch_file(objects, "learned", 1));
+        let bus = run.bus();
+        ledger_until(&bus, Duration::from_secs(300), |s| {
+            s.objects_done >= 5 && s.candidates_in_flight > 0
+        });
+        if signal == Signal::SIGINT {
+            kill(Pid::from_raw(-up.pid()), signal).unwrap();
+        } else {
+            let mut pids = vec![up.pid()];
+            for role in ["source", "lowering", "closing", "lifting", "recorder"] {
+                pids.extend(stage_processes(role, &run.root).iter().map(|p| p.0 as i32));
+            }
+            assert!(pids.len() >= 6, "{pids:?}");
+            for pid in pids {
+                let _ = kill(Pid::from_raw(pid), signal);
+            }
+        }
+        let (_, err) = up.exit(Duration::from_secs(300));
+        drop(bus);
+        let report = graspline_recorder::report::read(&run.recording())
+            .unwrap()
+            .report;
+        assert!(
+            report.objects < objects as usize,
+            "{name}: not stopped mid-run\n{err}"
+        );
+        assert_eq!(
+            report.objects_done, report.objects,
+            "{name}: {report:?}\n{err}"
+        );
+        assert_eq!(
+            report.candidates, report.candidates_made,
+            "{name}: {report:?}"
+        );
+        assert_eq!(
+            report.terminal, report.candidates,
+            "{name}: {report:?}\n{err}"
+        );
+        assert_eq!(
+            report.terminal_unique, report.candidates,
+            "{name}: {report:?}"
+        );
+        assert_eq!(report.missing, 0, "{name}: {report:?}");
+    }
+}
+
 fn stage_processes(role: &str, root: &str) -> Vec<(u32, u32, Vec<String>)> {
     let mut found = Vec::new();
     for entry in std::fs::read_dir("/proc").unwrap().flatten() {

@@ -1,6 +1,13 @@
 //! Stopping on request: SIGTERM and SIGINT set a flag the loops read, so
 //! a stage finishes (drains) instead of dying mid-message; a supervised
 //! process also stops when its supervisor is gone.
+//!
+//! A supervised process stops on its supervisor's order alone
+//! ([`SUPERVISOR_STOP`]), and on its death. A SIGTERM or SIGINT that
+//! reaches it comes from a signal to a whole group or cgroup (systemd's
+//! stop, `kill -- -PGID`), which its supervisor got too: the supervisor
+//! stops the source first and the stages once the source's work in flight
+//! is terminal, so a stage that went at once would strand that work.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -11,6 +18,9 @@ pub struct StopFlag {
     flag: Arc<AtomicBool>,
     parent: Option<u32>,
 }
+
+/// The signal a supervisor orders its children to stop with.
+pub const SUPERVISOR_STOP: i32 = signal_hook::consts::SIGUSR1;
 
 /// Environment variable the supervisor sets on its children.
 pub const SUPERVISED_ENV: &str = "GRASPLINE_SUPERVISED";
@@ -25,10 +35,20 @@ impl StopFlag {
     /// supervisor when this process runs under one.
     pub fn from_signals() -> std::io::Result<Self> {
         let flag = Arc::new(AtomicBool::new(false));
-        for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-            signal_hook::flag::register(signal, Arc::clone(&flag))?;
-        }
         let parent = std::env::var_os(SUPERVISED_ENV).map(|_| std::os::unix::process::parent_id());
+        let group_signals = [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT];
+        if parent.is_some() {
+            signal_hook::flag::register(SUPERVISOR_STOP, Arc::clone(&flag))?;
+            // Caught (so not fatal) and otherwise left to the supervisor.
+            let ignored = Arc::new(AtomicBool::new(false));
+            for signal in group_signals {
+                signal_hook::flag::register(signal, Arc::clone(&ignored))?;
+            }
+        } else {
+            for signal in group_signals {
+                signal_hook::flag::register(signal, Arc::clone(&flag))?;
+            }
+        }
         Ok(Self { flag, parent })
     }
 

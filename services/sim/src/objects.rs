@@ -366,15 +366,27 @@ pub fn generate(family: Family, material: Material, rng: &mut ChaCha8Rng) -> Par
             continue;
         };
         let c = p.centroid();
-        let centred =
-            p.transformed(&(Isometry::rotation(turn) * Isometry::translation(-c.x, -c.y)));
-        // Turning can push a long part past the 10 cm box: check again.
-        if let Ok(p) = Polygon::new(centred.points().to_vec(), &limits) {
-            return Part {
-                family: Some(family),
-                polygon: p,
-                physics: PhysicalParams::preset(material),
-            };
+        // The families built broad fill the 10 cm box near their own
+        // axes only (a 95 mm comb turned 45 degrees is 130 mm across):
+        // turned at random, or else as drawn (whoever places them turns
+        // them again). Other families keep their one turn, and so their
+        // draws and the datasets made of them.
+        let turns: &[Real] = if Family::REACH.contains(&family) {
+            &[turn, 0.0]
+        } else {
+            &[turn]
+        };
+        for &turn in turns {
+            let centred =
+                p.transformed(&(Isometry::rotation(turn) * Isometry::translation(-c.x, -c.y)));
+            // Turning can push a long part past the 10 cm box: check again.
+            if let Ok(p) = Polygon::new(centred.points().to_vec(), &limits) {
+                return Part {
+                    family: Some(family),
+                    polygon: p,
+                    physics: PhysicalParams::preset(material),
+                };
+            }
         }
     }
     // Every family's ranges are chosen so that almost every draw is valid.
@@ -434,6 +446,20 @@ mod tests {
             assert!(x.polygon.centroid().coords.norm() < 1e-5);
         }
         assert_ne!(a[0].polygon, default_set(1, 8)[0].polygon);
+    }
+
+    #[test]
+    fn the_broad_families_draw_a_valid_part_every_time() {
+        // A broad family that fits the box only near its axes once ran out
+        // of draws now and then, which ended the source that streamed it.
+        for family in Family::REACH {
+            let mut rng = ChaCha8Rng::seed_from_u64(11);
+            for _ in 0..300 {
+                let part = generate(family, Material::Steel, &mut rng);
+                let (lo, hi) = part.polygon.bounds();
+                assert!((hi - lo).max() <= 0.1 + 1e-6, "{family:?}");
+            }
+        }
     }
 
     #[test]
