@@ -258,11 +258,15 @@ impl Supervisor {
             _leftovers: RootLeftovers(own.clone()),
             launch,
         };
-        match std::fs::remove_file(s.journal()) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                return Err(e).with_context(|| format!("removing {}", s.journal().display()));
-            }
-            _ => {}
+        // A journal left by a run that did not finish (its `up` killed,
+        // its host restarted) is taken over by this run's source, which
+        // first finishes the work that run admitted.
+        if std::fs::metadata(s.journal()).is_ok_and(|m| m.len() > 0) {
+            eprintln!(
+                "graspline {}: {} holds an unfinished run: its work in flight is finished first, then its feed goes on (delete the file to start afresh)",
+                s.options.command,
+                s.journal().display()
+            );
         }
         let here = s.options.host.clone();
         if s.launch.recorder.as_ref().is_some_and(|r| r.host == here) {
@@ -824,7 +828,32 @@ impl Supervisor {
             }
             std::thread::sleep(Duration::from_millis(50));
         }
-        self.shutdown()
+        self.shutdown()?;
+        self.keep_or_clear_journal();
+        Ok(())
+    }
+
+    /// A run that finished leaves its journal as `source.journal.finished`
+    /// (its accounting, to read), so the next `up` starts afresh; one
+    /// stopped with its feed or work unfinished keeps it, for the next
+    /// `up` on this launch file to go on from.
+    fn keep_or_clear_journal(&self) {
+        let journal = self.journal();
+        if !journal.exists() {
+            return;
+        }
+        if self.done() {
+            let finished = journal.with_extension("journal.finished");
+            if let Err(e) = std::fs::rename(&journal, &finished) {
+                tracing::warn!("could not move {} aside: {e}", journal.display());
+            }
+        } else {
+            eprintln!(
+                "graspline {}: the run is unfinished; {} keeps its place for the next `up` on this launch file",
+                self.options.command,
+                journal.display()
+            );
+        }
     }
 
     /// Deletes the log directory: for throwaway runs (`plan`, `bench`)

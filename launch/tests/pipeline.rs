@@ -466,8 +466,10 @@ fn any_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_doubled() {
     assert_eq!(r.terminal_unique, expected, "{r:?}");
     assert!(r.replayed > 0);
     // The journal the run ends with is a summary and its tail, and holds
-    // the whole run's accounting.
-    let entries = graspline_pipeline::journal::read(&run.dir.join("logs/source.journal")).unwrap();
+    // the whole run's accounting; a finished run moves it aside.
+    assert!(!run.dir.join("logs/source.journal").exists());
+    let entries =
+        graspline_pipeline::journal::read(&run.dir.join("logs/source.journal.finished")).unwrap();
     let admitted = entries
         .iter()
         .filter(|e| matches!(e, graspline_pipeline::journal::Entry::Admitted { .. }))
@@ -697,6 +699,66 @@ fn a_group_sigint_or_a_cgroup_sigterm_mid_run_leaves_every_admitted_candidate_te
         );
         assert_eq!(report.missing, 0, "{name}: {report:?}");
     }
+}
+
+/// `up` killed with SIGKILL mid-run (its host lost, say), then a new `up`
+/// on the same launch file: the new run takes the journal over, finishes
+/// what the first admitted and goes on with the feed; over both
+/// recordings each candidate has exactly one terminal record.
+#[test]
+fn kill_9_of_up_then_a_new_up_finishes_the_run_with_one_terminal_each() {
+    use nix::sys::signal::{Signal, kill};
+    use nix::unistd::Pid;
+    let run = Run::new("up-kill9");
+    let objects = 60;
+    let launch = run.launch_file(objects, "learned", 1);
+    let up = run.up(&launch);
+    let bus = run.bus();
+    ledger_until(&bus, Duration::from_secs(300), |s| {
+        s.objects_done >= 5 && s.candidates_in_flight > 0
+    });
+    kill(Pid::from_raw(up.pid()), Signal::SIGKILL).unwrap();
+    let _ = up.exit(Duration::from_secs(60));
+    // Its children see it gone and stop on their own; wait for that.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while ["source", "lowering", "closing", "lifting", "recorder"]
+        .iter()
+        .any(|r| !stage_processes(r, &run.root).is_empty())
+    {
+        assert!(Instant::now() < deadline, "the orphans did not stop");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    drop(bus);
+    let again = run.up(&launch);
+    let err = again.wait(Duration::from_secs(600));
+    assert!(err.contains("holds an unfinished run"), "{err}");
+    // The first recording was moved aside; every file of the dir counts.
+    let mut terminals: std::collections::HashMap<graspline_proto::CandidateId, u32> =
+        Default::default();
+    let (mut files, mut made) = (0, 0);
+    for entry in std::fs::read_dir(&run.dir).unwrap().flatten() {
+        let path = entry.path();
+        if path.extension().is_some_and(|e| e == "mcap") {
+            files += 1;
+            // Each object is done in one run or the other.
+            made += graspline_recorder::report::read(&path)
+                .unwrap()
+                .report
+                .candidates_made;
+            graspline_recorder::report::each_terminal_in(&path, |t, _| {
+                *terminals.entry(t.outcome.id()).or_default() += 1;
+            });
+        }
+    }
+    assert!(files >= 2, "{files} recordings");
+    let doubled: Vec<_> = terminals.iter().filter(|&(_, &n)| n > 1).collect();
+    assert!(doubled.is_empty(), "doubled: {doubled:?}");
+    let objects_with_terminals: std::collections::HashSet<_> =
+        terminals.keys().map(|id| id.object).collect();
+    assert_eq!(objects_with_terminals.len(), objects as usize);
+    assert_eq!(terminals.len(), made, "a candidate without its record");
+    // The finished run leaves no journal behind.
+    assert!(!run.dir.join("logs/source.journal").exists());
 }
 
 fn stage_processes(role: &str, root: &str) -> Vec<(u32, u32, Vec<String>)> {
