@@ -68,6 +68,14 @@ impl StopFlag {
         self.flag.load(Ordering::Relaxed)
     }
 
+    /// Whether this process runs supervised and its supervisor is gone
+    /// (killed, say): then what it must outlast (the recorder, the
+    /// source) is for it to tell, not the supervisor.
+    pub fn orphaned(&self) -> bool {
+        self.parent
+            .is_some_and(|parent| std::os::unix::process::parent_id() != parent)
+    }
+
     /// The shared flag, for threads that only need to read it.
     pub fn shared(&self) -> Arc<AtomicBool> {
         Arc::clone(&self.flag)

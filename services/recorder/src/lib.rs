@@ -71,6 +71,17 @@ pub enum RecordError {
 struct McapFile<'a, W: Write + Seek> {
     writer: Option<mcap::Writer<W>>,
     write_failed: &'a Cell<bool>,
+    /// The file again (a second handle), to sync what the writer handed
+    /// the OS: mcap's writer does not lend its own.
+    file: Option<File>,
+}
+
+impl<W: Write + Seek> McapFile<'_, W> {
+    /// Syncs to disk what was flushed: a chunk reported written survives
+    /// the host's power loss, not only the recorder's.
+    fn sync_to_disk(&self) -> std::io::Result<()> {
+        self.file.as_ref().map_or(Ok(()), File::sync_data)
+    }
 }
 
 impl<W: Write + Seek> std::ops::Deref for McapFile<'_, W> {
@@ -109,10 +120,12 @@ impl McapFile<'_, BufWriter<File>> {
         self.finish()
             .map_err(|e| mcap_error(&path.display().to_string(), failed, e))?;
         let mut file = self.writer.take().expect("closed once").into_inner();
-        file.flush().map_err(|error| RecordError::Io {
-            path: path.display().to_string(),
-            error,
-        })
+        file.flush()
+            .and_then(|()| file.get_ref().sync_all())
+            .map_err(|error| RecordError::Io {
+                path: path.display().to_string(),
+                error,
+            })
     }
 }
 
@@ -150,6 +163,7 @@ fn open_file<'a>(
         std::fs::create_dir_all(dir).map_err(io)?;
     }
     let file = File::create(path).map_err(io)?;
+    let again = file.try_clone().map_err(io)?;
     let mut writer = McapFile {
         writer: Some(
             mcap::WriteOptions::new()
@@ -159,6 +173,7 @@ fn open_file<'a>(
                 .map_err(mc)?,
         ),
         write_failed,
+        file: Some(again),
     };
     let mut channels = Channels {
         ids: HashMap::new(),
@@ -233,6 +248,10 @@ fn is_own_beat(bytes: &[u8], member: u32) -> bool {
 
 /// How often the recorder beats (as the stages do).
 const BEAT_EVERY: Duration = Duration::from_millis(100);
+
+/// How long a source must be silent (no ledger) before an orphaned
+/// recorder takes it for gone.
+const SOURCE_SILENT: Duration = Duration::from_secs(2);
 
 /// How often a chunk is closed and flushed.
 const FLUSH_EVERY: Duration = Duration::from_millis(250);
@@ -447,6 +466,7 @@ pub fn record(
     let mut pending = Pending::default();
     let mut sequence = 0u32;
     let mut last_flush = Instant::now();
+    let mut last_ledger: Option<Instant> = None;
     // When the stop was seen, on the clock the pumps stamp messages with.
     let mut stopped_at_ns: Option<u64> = None;
     let mut last_heard_ns = 0;
@@ -456,7 +476,11 @@ pub fn record(
             failed = Some(e);
             break;
         }
-        if stopped_at_ns.is_none() && stop.is_set() {
+        // A recorder whose supervisor was killed outlasts the source: the
+        // orphaned source still records what was in flight (its ledger
+        // beats meanwhile), which would otherwise go unrecorded.
+        let source_heard = last_ledger.is_some_and(|t| t.elapsed() < SOURCE_SILENT);
+        if stopped_at_ns.is_none() && stop.is_set() && !(stop.orphaned() && source_heard) {
             tracing::info!(
                 messages = report.messages,
                 "stop asked: taking what is still queued"
@@ -472,6 +496,9 @@ pub fn record(
         }
         if last_flush.elapsed() >= FLUSH_EVERY {
             writer.flush().map_err(mc)?;
+            writer
+                .sync_to_disk()
+                .map_err(|e| mc(mcap::McapError::Io(e)))?;
             last_flush = Instant::now();
             terminal_ids.forget_old(last_flush);
             // A long run in bounded segments: a restart rereads the
@@ -498,6 +525,9 @@ pub fn record(
             Ok((i, t, bytes)) => {
                 last_heard_ns = t;
                 let (suffix, kind) = topics::ALL[i];
+                if suffix == topics::LEDGER.suffix() {
+                    last_ledger = Some(Instant::now());
+                }
                 let Ok(value) = message_json(kind, &bytes) else {
                     report.undecodable += 1;
                     continue;
@@ -676,6 +706,7 @@ mod tests {
                             drop(McapFile {
                                 writer: Some(writer),
                                 write_failed: &failed,
+                                file: None,
                             })
                         } else {
                             drop(writer)
