@@ -247,6 +247,9 @@ pub const MAX_INSTANCES: u16 = 6;
 /// The longest recorder segment, minutes (a week).
 pub const MAX_ROTATE_MINUTES: f64 = 7.0 * 24.0 * 60.0;
 
+/// The most a journal grows between rewrites, KiB (1 GiB).
+pub const MAX_REWRITE_KIB: u64 = 1 << 20;
+
 /// The longest a command waits for an answer, s (a day).
 pub const MAX_TIMEOUT_S: u64 = 24 * 60 * 60;
 

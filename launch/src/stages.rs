@@ -88,7 +88,7 @@ impl Role {
     }
 }
 
-/// Minutes, a positive number.
+/// Minutes, in (0, a week].
 pub fn positive_minutes(s: &str) -> Result<f64, String> {
     let m: f64 = s
         .parse()
@@ -114,15 +114,13 @@ pub fn check_minutes(m: f64) -> Result<f64, String> {
     }
 }
 
-/// The most a journal grows between rewrites, KiB (1 GiB).
-pub const MAX_REWRITE_KIB: u64 = 1 << 20;
-
 /// `kib` if it is a journal growth in [1, 1 GiB] KiB, else why not.
 pub fn check_rewrite_kib(kib: u64) -> Result<u64, String> {
-    if (1..=MAX_REWRITE_KIB).contains(&kib) {
+    let most = crate::launchfile::MAX_REWRITE_KIB;
+    if (1..=most).contains(&kib) {
         Ok(kib)
     } else {
-        Err(format!("must be 1 to {MAX_REWRITE_KIB} KiB, got {kib}"))
+        Err(format!("must be 1 to {most} KiB, got {kib}"))
     }
 }
 

@@ -60,9 +60,7 @@ impl StopFlag {
     /// Whether a stop was asked for (or the supervisor died: an orphan
     /// is re-parented, so its parent id changes).
     pub fn is_set(&self) -> bool {
-        if let Some(parent) = self.parent
-            && std::os::unix::process::parent_id() != parent
-        {
+        if self.orphaned() {
             self.stop();
         }
         self.flag.load(Ordering::Relaxed)

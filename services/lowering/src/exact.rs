@@ -110,14 +110,24 @@ fn merge(
     })
 }
 
+/// A bound on every point's position along any axis (|x| + |y| is at
+/// least its distance from the centre).
+fn extent(points: &[(Real, Real)]) -> Real {
+    points
+        .iter()
+        .fold(0.0, |r, &(x, y)| r.max(x.abs() + y.abs()))
+}
+
 /// Clusters of the strip's object pixels along the closing axis: (first,
 /// last) position of each maximal run whose neighbours are at most d
 /// apart, ascending. Pixels go into bins of d/2 (tracking each bin's least
 /// and greatest position), so no sort: two pixels in one bin or in
 /// neighbouring bins are within d and always share a run; only across an
 /// empty bin can a run end.
+/// `extent` bounds every point's position along any axis (see
+/// [`extent`]).
 fn runs(
-    points: &[(Real, Real)],
+    (points, extent): (&[(Real, Real)], Real),
     (c, s): (Real, Real),
     hw: Real,
     d: Real,
@@ -125,12 +135,9 @@ fn runs(
     out: &mut Vec<(Real, Real)>,
 ) {
     let w = d / 2.0;
-    // Bins cover every pixel's position along the axis (at most its
-    // distance from the centre), so that no two runs share a bin.
-    let reach = points
-        .iter()
-        .fold(0.0 as Real, |r, &(x, y)| r.max(x.abs() + y.abs()))
-        + w;
+    // Bins cover every pixel's position along the axis, so that no two
+    // runs share a bin.
+    let reach = extent + w;
     let n = (2.0 * reach / w).ceil() as usize + 1;
     bins.clear();
     bins.resize(n, (Real::INFINITY, Real::NEG_INFINITY));
@@ -245,10 +252,11 @@ fn decide_guarded(
     let mut best: Option<(Real, Real, Real)> = None;
     let (mut bins, mut clusters) = (Vec::new(), Vec::new());
     let (mut right, mut left) = (Vec::new(), Vec::new());
+    let extent = extent(&points);
     for i in 0..angles {
         let theta = i as Real * grid.theta_step_rad;
         runs(
-            &points,
+            (&points, extent),
             (theta.cos(), theta.sin()),
             hw,
             d,
