@@ -273,10 +273,26 @@ fn assert_one_terminal_each(report: &graspline_recorder::report::Report, objects
     // The source sends nothing before the recorder beats, so every
     // object's picture and every sending is recorded too.
     assert_eq!(report.objects, objects, "{report:?}");
-    assert_eq!(report.candidates, report.candidates_made, "{report:?}");
-    assert_eq!(report.terminal, report.candidates_made, "{report:?}");
-    assert_eq!(report.terminal_unique, report.candidates_made, "{report:?}");
-    assert_eq!(report.missing, 0, "{report:?}");
+    assert_each_admitted_terminal(report, "");
+}
+
+/// Every object recorded is done, and each candidate it made was sent
+/// and has exactly one terminal record (`context` says which run).
+fn assert_each_admitted_terminal(report: &graspline_recorder::report::Report, context: &str) {
+    assert_eq!(report.objects_done, report.objects, "{context}{report:?}");
+    assert_eq!(
+        report.candidates, report.candidates_made,
+        "{context}{report:?}"
+    );
+    assert_eq!(
+        report.terminal, report.candidates_made,
+        "{context}{report:?}"
+    );
+    assert_eq!(
+        report.terminal_unique, report.candidates_made,
+        "{context}{report:?}"
+    );
+    assert_eq!(report.missing, 0, "{context}{report:?}");
 }
 
 #[test]
@@ -681,23 +697,7 @@ fn a_group_sigint_or_a_cgroup_sigterm_mid_run_leaves_every_admitted_candidate_te
             report.objects < objects as usize,
             "{name}: not stopped mid-run\n{err}"
         );
-        assert_eq!(
-            report.objects_done, report.objects,
-            "{name}: {report:?}\n{err}"
-        );
-        assert_eq!(
-            report.candidates, report.candidates_made,
-            "{name}: {report:?}"
-        );
-        assert_eq!(
-            report.terminal, report.candidates,
-            "{name}: {report:?}\n{err}"
-        );
-        assert_eq!(
-            report.terminal_unique, report.candidates,
-            "{name}: {report:?}"
-        );
-        assert_eq!(report.missing, 0, "{name}: {report:?}");
+        assert_each_admitted_terminal(&report, &format!("{name}: {err}\n"));
     }
 }
 
