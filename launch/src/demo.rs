@@ -54,6 +54,9 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         out: recording.clone(),
         host: "local".into(),
         rotate_minutes: None,
+        keep_days: None,
+        keep_gib: None,
+        min_free_mib: None,
     });
     let stop = StopFlag::from_signals()?;
     eprintln!(

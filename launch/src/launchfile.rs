@@ -129,6 +129,38 @@ pub struct RecorderSection {
     /// file per start); a plant running for days wants 60 or so.
     #[serde(default)]
     pub rotate_minutes: Option<f64>,
+    /// Delete recordings (this run's segments and earlier runs kept
+    /// beside them) last written more than this many days ago.
+    #[serde(default)]
+    pub keep_days: Option<f64>,
+    /// Delete the oldest recordings while all of them together take more
+    /// than this many GiB.
+    #[serde(default)]
+    pub keep_gib: Option<f64>,
+    /// MiB the recorder keeps free on its file system: below it the
+    /// recording stops with its file finished, and the line holds until
+    /// there is room again (default [`DEFAULT_MIN_FREE_MIB`]).
+    #[serde(default)]
+    pub min_free_mib: Option<u64>,
+}
+
+impl RecorderSection {
+    /// Its retention, checked.
+    pub fn retention(&self) -> Result<graspline_recorder::Retention, String> {
+        use crate::stages::{check_keep_days, check_keep_gib};
+        let days = self.keep_days.map(check_keep_days).transpose();
+        let gib = self.keep_gib.map(check_keep_gib).transpose();
+        Ok(crate::stages::retention(
+            days.map_err(|why| format!("keep_days {why}"))?,
+            gib.map_err(|why| format!("keep_gib {why}"))?,
+        ))
+    }
+
+    /// MiB kept free, checked.
+    pub fn min_free_mib(&self) -> Result<u64, String> {
+        crate::stages::check_min_free_mib(self.min_free_mib.unwrap_or(DEFAULT_MIN_FREE_MIB))
+            .map_err(|why| format!("min_free_mib {why}"))
+    }
 }
 
 fn local() -> String {
@@ -212,6 +244,14 @@ impl LaunchFile {
         {
             bail!("[recorder] rotate_minutes {why}");
         }
+        if let Some(r) = &self.recorder {
+            if let Err(why) = r.retention() {
+                bail!("[recorder] {why}");
+            }
+            if let Err(why) = r.min_free_mib() {
+                bail!("[recorder] {why}");
+            }
+        }
         Ok(())
     }
 
@@ -250,6 +290,20 @@ pub const MAX_ROTATE_MINUTES: f64 = 7.0 * 24.0 * 60.0;
 /// The most a journal grows between rewrites, KiB (1 GiB).
 pub const MAX_REWRITE_KIB: u64 = 1 << 20;
 
+/// The longest a recording is kept, days (ten years).
+pub const MAX_KEEP_DAYS: f64 = 3650.0;
+
+/// The most recordings kept, GiB (a PiB).
+pub const MAX_KEEP_GIB: f64 = (1u64 << 20) as f64;
+
+/// The most the recorder keeps free, MiB (a TiB).
+pub const MAX_MIN_FREE_MIB: u64 = 1 << 20;
+
+/// What the recorder keeps free by default, MiB: several seconds of a
+/// full-rate line's recording (about 1 MiB/s), so that what is queued
+/// and the file's summary still fit once it stops.
+pub const DEFAULT_MIN_FREE_MIB: u64 = 64;
+
 /// The longest a command waits for an answer, s (a day).
 pub const MAX_TIMEOUT_S: u64 = 24 * 60 * 60;
 
@@ -287,6 +341,21 @@ mod tests {
                 .contains("instances")
         );
         assert!(bad("[stages.lowering]\n[stages.closing]\n").contains("lifting"));
+        let recorder = |line: &str| {
+            bad(&format!(
+                "[stages.lowering]\n[stages.closing]\n[stages.lifting]\n[recorder]\nout = \"r.mcap\"\n{line}\n"
+            ))
+        };
+        assert!(
+            recorder("keep_days = -1").contains("[recorder] keep_days must be a number of days")
+        );
+        assert!(
+            recorder("keep_gib = 1e300")
+                .contains("keep_gib must be a number of GiB in (0, 1048576], got 1e300")
+        );
+        assert!(
+            recorder("min_free_mib = 99999999").contains("min_free_mib must be 0 to 1048576 MiB")
+        );
         assert!(
             bad("[stages.lowering]\n[stages.closing]\n[stages.lifting]\n[recorder]\nout = \"r.mcap\"\nrotate_minutes = 0\n")
                 .contains("rotate_minutes must be a number of minutes")

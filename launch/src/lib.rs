@@ -113,8 +113,14 @@ pub fn models_beside(exe: &std::path::Path) -> Option<std::path::PathBuf> {
         .then_some(dir)
 }
 
+/// The exit code of a recorder stopped for want of disk space: its
+/// supervisor waits for room before it starts another (one started at
+/// once would stop again, and again).
+pub const EXIT_DISK_FULL: i32 = 3;
+
 /// Runs the CLI on `args` and returns the process exit code: 0 on success,
-/// 2 with a one-line error on stderr otherwise.
+/// [`EXIT_DISK_FULL`] for a recorder out of disk space, 2 with a one-line
+/// error on stderr otherwise.
 pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
     let cli = match Cli::try_parse_from(args) {
         Ok(cli) => cli,
@@ -169,7 +175,11 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
             // Not `eprintln!`: it panics where stderr cannot be written (a
             // stage's log on a full disk), and the exit code would be 101.
             let _ = writeln!(std::io::stderr(), "graspline: {e:#}");
-            2
+            let disk_full = e.chain().any(|c| {
+                c.downcast_ref::<graspline_recorder::RecordError>()
+                    .is_some_and(graspline_recorder::RecordError::is_disk_full)
+            });
+            if disk_full { EXIT_DISK_FULL } else { 2 }
         }
     }
 }

@@ -98,20 +98,81 @@ pub fn positive_minutes(s: &str) -> Result<f64, String> {
 
 /// `m` if it is a segment length in (0, a week] minutes, else why not.
 pub fn check_minutes(m: f64) -> Result<f64, String> {
-    if m.is_finite() && m > 0.0 && m <= crate::launchfile::MAX_ROTATE_MINUTES {
-        Ok(m)
+    check_positive(m, crate::launchfile::MAX_ROTATE_MINUTES, "minutes")
+}
+
+/// `x` as written, 1e300 not as 301 digits.
+fn shown(x: f64) -> String {
+    if x.abs() >= 1e9 {
+        format!("{x:e}")
     } else {
-        // 1e300 as written, not as 301 digits.
-        let got = if m.abs() >= 1e9 {
-            format!("{m:e}")
-        } else {
-            m.to_string()
-        };
+        x.to_string()
+    }
+}
+
+/// `x` if it is in (0, `most`], else why not, in `unit`s.
+fn check_positive(x: f64, most: f64, unit: &str) -> Result<f64, String> {
+    if x.is_finite() && x > 0.0 && x <= most {
+        Ok(x)
+    } else {
         Err(format!(
-            "must be a number of minutes in (0, {}], got {got}",
-            crate::launchfile::MAX_ROTATE_MINUTES
+            "must be a number of {unit} in (0, {most}], got {}",
+            shown(x)
         ))
     }
+}
+
+/// `d` if it is a retention in (0, ten years] days, else why not.
+pub fn check_keep_days(d: f64) -> Result<f64, String> {
+    check_positive(d, crate::launchfile::MAX_KEEP_DAYS, "days")
+}
+
+/// `g` if it is a retention in (0, a PiB] GiB, else why not.
+pub fn check_keep_gib(g: f64) -> Result<f64, String> {
+    check_positive(g, crate::launchfile::MAX_KEEP_GIB, "GiB")
+}
+
+/// `mib` if it is a free space to keep in [0, a TiB] MiB, else why not.
+pub fn check_min_free_mib(mib: u64) -> Result<u64, String> {
+    let most = crate::launchfile::MAX_MIN_FREE_MIB;
+    if mib <= most {
+        Ok(mib)
+    } else {
+        Err(format!("must be 0 to {most} MiB, got {mib}"))
+    }
+}
+
+/// A flag's number parsed and checked by `check`.
+fn parsed<T: std::str::FromStr>(
+    s: &str,
+    what: &str,
+    check: fn(T) -> Result<T, String>,
+) -> Result<T, String> {
+    let x: T = s.parse().map_err(|_| format!("{s:?}: give {what}"))?;
+    check(x).map_err(|why| format!("{s:?}: {why}"))
+}
+
+/// The recorder's retention of `days` and `gib`, checked numbers.
+pub fn retention(days: Option<f64>, gib: Option<f64>) -> graspline_recorder::Retention {
+    graspline_recorder::Retention {
+        keep_for: days.map(|d| Duration::from_secs_f64(d * 86_400.0)),
+        keep_bytes: gib.map(|g| (g * (1u64 << 30) as f64) as u64),
+    }
+}
+
+/// `--keep-days`.
+pub fn keep_days(s: &str) -> Result<f64, String> {
+    parsed(s, "a number of days", check_keep_days)
+}
+
+/// `--keep-gib`.
+pub fn keep_gib(s: &str) -> Result<f64, String> {
+    parsed(s, "a number of GiB", check_keep_gib)
+}
+
+/// `--min-free-mib`.
+pub fn min_free_mib(s: &str) -> Result<u64, String> {
+    parsed(s, "a whole number of MiB", check_min_free_mib)
 }
 
 /// `kib` if it is a journal growth in [1, 1 GiB] KiB, else why not.
@@ -229,6 +290,19 @@ pub struct StageArgs {
     /// before them).
     #[arg(long, value_parser = positive_minutes)]
     pub rotate_minutes: Option<f64>,
+    /// Recorder: delete recordings last written more than this many days
+    /// ago (this run's segments and earlier runs kept beside them).
+    #[arg(long, value_parser = keep_days)]
+    pub keep_days: Option<f64>,
+    /// Recorder: delete the oldest recordings while all of them together
+    /// take more than this many GiB.
+    #[arg(long, value_parser = keep_gib)]
+    pub keep_gib: Option<f64>,
+    /// Recorder: MiB to keep free on the recording's file system; below
+    /// it the recording stops, its file finished (exit 3), and `up`
+    /// holds the line until there is room.
+    #[arg(long, default_value_t = crate::launchfile::DEFAULT_MIN_FREE_MIB, value_parser = min_free_mib)]
+    pub min_free_mib: u64,
     /// Recorder: the MCAP file to write.
     #[arg(long, default_value = "runs/latest.mcap")]
     pub out: PathBuf,
@@ -545,6 +619,8 @@ pub fn run(args: &StageArgs) -> anyhow::Result<()> {
                 rotate_every: args
                     .rotate_minutes
                     .map(|m| Duration::from_secs_f64(m * 60.0)),
+                retention: retention(args.keep_days, args.keep_gib),
+                min_free_bytes: args.min_free_mib << 20,
             };
             let report = graspline_recorder::record(&bus, &args.out, &stop, options)
                 .with_context(|| format!("recording to {}", args.out.display()))?;

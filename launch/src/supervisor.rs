@@ -33,6 +33,9 @@ struct Proc {
     restart_at: Option<Instant>,
     /// Asked to stop (swap, scale down, shutdown): its exit is expected.
     retiring: bool,
+    /// A recorder stopped for want of disk space: started again once its
+    /// folder has room (the line holds meanwhile, admitting nothing).
+    waiting_for_room: bool,
 }
 
 #[derive(Debug)]
@@ -75,6 +78,50 @@ pub struct SupervisorOptions {
 /// [`SupervisorOptions::give_up_after`].
 const STEADY_RUN: Duration = Duration::from_secs(10);
 
+/// The recording's folder and the room its recorder keeps free there.
+#[derive(Debug)]
+struct Room {
+    folder: PathBuf,
+    min_free: u64,
+    checked: Option<Instant>,
+}
+
+impl Room {
+    fn of(recorder: Option<&crate::launchfile::RecorderSection>) -> anyhow::Result<Self> {
+        let (folder, min_free_mib) = match recorder {
+            Some(r) => (
+                graspline_recorder::recording_folder(&r.out).to_owned(),
+                r.min_free_mib().map_err(anyhow::Error::msg)?,
+            ),
+            None => (PathBuf::from("."), 0),
+        };
+        Ok(Self {
+            folder,
+            min_free: min_free_mib << 20,
+            checked: None,
+        })
+    }
+
+    /// Whether the folder has the room kept free, asked at most once a
+    /// second (with a margin of an eighth, so that a recorder started
+    /// on the edge does not stop again at once).
+    fn has_room(&mut self, now: Instant) -> bool {
+        if self
+            .checked
+            .is_some_and(|t| now.duration_since(t) < Duration::from_secs(1))
+        {
+            return false;
+        }
+        self.checked = Some(now);
+        graspline_recorder::free_bytes(&self.folder).is_none_or(|free| free >= self.needed())
+    }
+
+    /// The bytes free it waits for.
+    fn needed(&self) -> u64 {
+        self.min_free + self.min_free / 8
+    }
+}
+
 /// The last line a process wrote to its log, without the binary's
 /// `graspline: ` prefix: what it died of, if it said.
 fn last_words(log: &Path) -> Option<String> {
@@ -108,6 +155,7 @@ pub struct Supervisor {
     started: Instant,
     status_bar: indicatif::ProgressBar,
     last_line: std::cell::Cell<Instant>,
+    room: Room,
     // Last: dropped after every port and the bus above.
     _leftovers: RootLeftovers,
 }
@@ -255,6 +303,7 @@ impl Supervisor {
             started: Instant::now(),
             status_bar,
             last_line: std::cell::Cell::new(Instant::now()),
+            room: Room::of(launch.recorder.as_ref())?,
             _leftovers: RootLeftovers(own.clone()),
             launch,
         };
@@ -348,8 +397,18 @@ impl Supervisor {
                 if restart {
                     cmd.arg("--resume");
                 }
-                if let Some(m) = self.launch.recorder.as_ref().and_then(|r| r.rotate_minutes) {
-                    cmd.args(["--rotate-minutes", &m.to_string()]);
+                if let Some(r) = &self.launch.recorder {
+                    if let Some(m) = r.rotate_minutes {
+                        cmd.args(["--rotate-minutes", &m.to_string()]);
+                    }
+                    if let Some(d) = r.keep_days {
+                        cmd.args(["--keep-days", &d.to_string()]);
+                    }
+                    if let Some(g) = r.keep_gib {
+                        cmd.args(["--keep-gib", &g.to_string()]);
+                    }
+                    let mib = r.min_free_mib().map_err(anyhow::Error::msg)?;
+                    cmd.args(["--min-free-mib", &mib.to_string()]);
                 }
             }
             Role::Closing | Role::Lifting => {
@@ -413,6 +472,7 @@ impl Supervisor {
             restarts: 0,
             restart_at: None,
             retiring: false,
+            waiting_for_room: false,
         });
         Ok(member)
     }
@@ -463,6 +523,7 @@ impl Supervisor {
         // Crashes and restarts.
         let mut restart = Vec::new();
         let mut reap = false;
+        let room = &mut self.room;
         let mut failed_swaps = Vec::new();
         for (i, p) in self.procs.iter_mut().enumerate() {
             if let Some(child) = &mut p.child
@@ -497,6 +558,18 @@ impl Supervisor {
                         ));
                         continue;
                     }
+                    if p.role == Role::Recorder && status.code() == Some(crate::EXIT_DISK_FULL) {
+                        eprintln!(
+                            "graspline {}: the recorder stopped: its disk is full{why}. The line \
+                             holds, admitting nothing new, until {} has {:.1} MiB free; the \
+                             recording then goes on",
+                            self.options.command,
+                            room.folder.display(),
+                            room.needed() as f64 / f64::from(1 << 20)
+                        );
+                        p.waiting_for_room = true;
+                        continue;
+                    }
                     let in_a_row = if p.started.elapsed() > STEADY_RUN {
                         1
                     } else {
@@ -519,6 +592,15 @@ impl Supervisor {
                     );
                     p.restart_at = Some(now + delay);
                 }
+            }
+            if p.waiting_for_room && room.has_room(now) {
+                eprintln!(
+                    "graspline {}: {} has room again: the recording goes on",
+                    self.options.command,
+                    room.folder.display()
+                );
+                p.waiting_for_room = false;
+                p.restart_at = Some(now);
             }
             if p.child.is_none() && p.restart_at.is_some_and(|t| now >= t) {
                 restart.push(i);
@@ -578,7 +660,7 @@ impl Supervisor {
             p.restart_at = None;
         }
         self.procs
-            .retain(|p| p.child.is_some() || p.restart_at.is_some());
+            .retain(|p| p.child.is_some() || p.restart_at.is_some() || p.waiting_for_room);
         // Requests. Every host's supervisor hears each one; the one whose
         // host the launch file puts the stage on carries it out and answers
         // (another would start the stage where it does not belong).
@@ -771,8 +853,13 @@ impl Supervisor {
             .map(|d| format!("{} {}", d.reason.as_str(), d.count))
             .collect();
         let members = members_by_stage(&s.members);
+        let held = if self.procs.iter().any(|p| p.waiting_for_room) {
+            " | HELD: the recorder waits for disk room"
+        } else {
+            ""
+        };
         let line = format!(
-            "{:.1} objects/s | {} done | {} in flight | {} accepted | dropped: {} | serving: {} | {} replays | up {:.0} s",
+            "{:.1} objects/s | {} done | {} in flight | {} accepted | dropped: {} | serving: {} | {} replays | up {:.0} s{held}",
             rate,
             s.objects_done,
             s.candidates_in_flight,
@@ -800,7 +887,10 @@ impl Supervisor {
 
     /// Whether a finite source has finished every object.
     pub fn done(&self) -> bool {
+        // A recorder waiting for room has records still to take (the
+        // source resends them to the one started then).
         self.swaps.is_empty()
+            && !self.procs.iter().any(|p| p.waiting_for_room)
             && self.ledger().is_some_and(|s| {
                 s.objects_left == 0
                     && s.candidates_in_flight == 0

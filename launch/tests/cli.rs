@@ -335,6 +335,9 @@ fn absurd_numbers_are_refused_with_exit_2() {
         &["plan", "part.png", "--timeout", "18446744073709551615"],
         &["swap", "lowering", "exact", "--timeout", "0"],
         &["stage", "recorder", "--rotate-minutes", "1e300"],
+        &["stage", "recorder", "--keep-days", "inf"],
+        &["stage", "recorder", "--keep-gib", "0"],
+        &["stage", "recorder", "--min-free-mib=-5"],
         &[
             "stage",
             "source",
@@ -361,6 +364,7 @@ fn absurd_numbers_are_refused_with_exit_2() {
             "rotate_minutes",
         ),
         ("[source]\njournal_rewrite_kib = 0\n", "journal_rewrite_kib"),
+        ("[recorder]\nout = \"r.mcap\"\nkeep_days = 0\n", "keep_days"),
     ] {
         let path = tmp.path().join("launch.toml");
         std::fs::write(

@@ -958,3 +958,98 @@ host = "net-box"
     drop(box_up);
     assert!(stage_processes("closing", &run.root).is_empty());
 }
+
+/// Whether this machine lets a test mount a small file system of its own
+/// (an unprivileged user and mount namespace, as `unshare -rm` makes).
+fn can_mount_a_tmpfs() -> bool {
+    Command::new("unshare")
+        .args(["-rm", "sh", "-c", "mount -t tmpfs -o size=1m none /mnt"])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// The recorder's disk fills mid-run (a 12 MiB tmpfs, filled but for 5.5
+/// MiB, the recorder keeping 4 free): it finishes its file and stops with
+/// one clear error; the line holds, admitting nothing, and the recorder
+/// is not restarted into the same failure; once room is made it records
+/// on, and over its files every candidate has exactly one terminal record
+/// and every object its end.
+#[test]
+fn a_full_disk_stops_the_recording_holds_the_line_and_room_lets_it_go_on() {
+    if !can_mount_a_tmpfs() {
+        eprintln!("SKIPPED: this machine refuses `unshare -rm` and a tmpfs mount");
+        return;
+    }
+    let run = Run::new("diskfull");
+    let (disk, out) = (run.dir.join("disk"), run.dir.join("out"));
+    std::fs::create_dir_all(&disk).unwrap();
+    std::fs::create_dir_all(&out).unwrap();
+    let objects = 150;
+    let launch = run.dir.join("launch.toml");
+    std::fs::write(
+        &launch,
+        format!(
+            "[bus]\nroot = \"{root}\"\n[source]\nobjects = {objects}\nseed = 3\n\
+             [stages.lowering]\n[stages.closing]\n[stages.lifting]\n\
+             [recorder]\nout = \"{out}\"\nmin_free_mib = 4\n",
+            root = run.root,
+            out = disk.join("run.mcap").display()
+        ),
+    )
+    .unwrap();
+    // `up` in a mount namespace of its own, its recording on the small
+    // disk there; the files copied out once it ends (the disk goes with
+    // the namespace).
+    let script = r#"mount -t tmpfs -o size=12m none "$1" && head -c 6656k /dev/zero > "$1/filler" || exit 9
+"$2" up "$3" --until-done --logs "$4"; rc=$?; cp "$1"/*.mcap "$5"/; exit $rc"#;
+    let mut command = Command::new("unshare");
+    std::os::unix::process::CommandExt::process_group(&mut command, 0);
+    command
+        .args(["-rm", "sh", "-c", script, "sh"])
+        .args([&disk, Path::new(EXE), &launch, &run.dir.join("logs"), &out])
+        .env("RUST_LOG", "warn,graspline_recorder=info");
+    let up = Up::start(command);
+    // The namespace's view of the disk, from outside it.
+    let seen_disk = PathBuf::from(format!("/proc/{}/root{}", up.pid(), disk.display()));
+    let bus = run.bus();
+    let recorder_serves = |s: &LedgerStatus| {
+        s.members
+            .iter()
+            .any(|m| m.stage == Stage::Recorder && m.state == graspline_proto::MemberState::Serving)
+    };
+    // Held: nothing in flight, objects left, no recorder.
+    let held = ledger_until(&bus, Duration::from_secs(300), |s| {
+        s.objects_done > 0
+            && s.candidates_in_flight == 0
+            && s.objects_left > 0
+            && !recorder_serves(s)
+    });
+    assert!(held.objects_admitted < objects, "{held:?}");
+    assert!(
+        run.recorder_logs()
+            .contains("under the 4 MiB the recorder keeps free"),
+        "{}",
+        run.recorder_logs()
+    );
+    std::fs::remove_file(seen_disk.join("filler")).unwrap();
+    let err = up.wait(Duration::from_secs(600));
+    drop(bus);
+    assert_eq!(
+        err.matches("the recorder stopped: its disk is full")
+            .count(),
+        1,
+        "{err}"
+    );
+    assert!(err.contains("has room again"), "{err}");
+    assert!(!err.contains("restarting"), "{err}");
+    // The file the full disk stopped was finished (it has a summary),
+    // and with its successor it reads as one recording.
+    let first = out.join("run.mcap");
+    let summary = mcap::Summary::read(&std::fs::read(&first).unwrap()).unwrap();
+    assert!(summary.is_some_and(|s| s.stats.is_some_and(|s| s.message_count > 0)));
+    let recorded = graspline_recorder::report::read(&first).unwrap();
+    assert!(graspline_recorder::segments(&first).len() >= 2);
+    assert!(recorded.report.damaged.is_empty(), "{:?}", recorded.report);
+    assert_one_terminal_each(&recorded.report, objects as usize);
+}

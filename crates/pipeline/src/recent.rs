@@ -6,7 +6,7 @@
 use std::collections::{HashSet, VecDeque};
 use std::time::{Duration, Instant};
 
-use graspline_proto::{CandidateId, Terminal};
+use graspline_proto::{CandidateId, ObjectDone, Terminal};
 
 /// How long candidates and records are remembered by default: far past
 /// any replay (10 s after a stall) or restart (seconds), so forgetting
@@ -70,13 +70,13 @@ impl RecentIds {
     }
 }
 
-/// The source's terminal records, in order, kept for a restarted
-/// recorder to fill its gap from ([`Self::after`]) for as long as a
-/// recorder can be down and come back (`keep`), and no longer: about
-/// 1 KB each.
+/// The source's terminal records, in order, each with the object's done
+/// record where it was the object's last, kept for a restarted recorder
+/// to fill its gap from ([`Self::after`]) for as long as a recorder can
+/// be down and come back (`keep`), and no longer: about 1 KB each.
 #[derive(Debug)]
 pub struct RecentRecords {
-    records: VecDeque<(Instant, Terminal)>,
+    records: VecDeque<(Instant, Terminal, Option<ObjectDone>)>,
     keep: Duration,
     /// The highest number forgotten.
     forgotten: Option<u64>,
@@ -92,29 +92,35 @@ impl RecentRecords {
         }
     }
 
-    /// Keeps `record`, published at `now`, and forgets the ones older than
-    /// the keeping time.
-    pub fn push(&mut self, record: Terminal, now: Instant) {
+    /// Keeps `record` (and the done record it completed), published at
+    /// `now`, and forgets the ones older than the keeping time.
+    pub fn push(&mut self, record: Terminal, done: Option<ObjectDone>, now: Instant) {
         while self
             .records
             .front()
-            .is_some_and(|(t, _)| now.saturating_duration_since(*t) > self.keep)
+            .is_some_and(|(t, ..)| now.saturating_duration_since(*t) > self.keep)
         {
-            let (_, gone) = self.records.pop_front().expect("a front");
+            let (_, gone, _) = self.records.pop_front().expect("a front");
             self.forgotten = self.forgotten.max(Some(gone.seq));
         }
-        self.records.push_back((now, record));
+        self.records.push_back((now, record, done));
     }
 
     /// The records after number `after` (all, for `None`), and whether
     /// some after it are already forgotten (the gap is older than the
     /// keeping time).
-    pub fn after(&self, after: Option<u64>) -> (impl Iterator<Item = &Terminal>, bool) {
+    pub fn after(
+        &self,
+        after: Option<u64>,
+    ) -> (impl Iterator<Item = (&Terminal, Option<&ObjectDone>)>, bool) {
         let from = self
             .records
-            .partition_point(|(_, t)| after.is_some_and(|a| t.seq <= a));
+            .partition_point(|(_, t, _)| after.is_some_and(|a| t.seq <= a));
         let lost = self.forgotten.is_some_and(|f| after.is_none_or(|a| f > a));
-        (self.records.range(from..).map(|(_, t)| t), lost)
+        (
+            self.records.range(from..).map(|(_, t, d)| (t, d.as_ref())),
+            lost,
+        )
     }
 
     /// Records kept.
@@ -168,13 +174,13 @@ mod tests {
         };
         let mut kept = RecentRecords::new(Duration::from_secs(60));
         for (k, seq) in [0, 1, 2, 4].into_iter().enumerate() {
-            kept.push(record(seq), t0 + Duration::from_secs(30 * k as u64));
+            kept.push(record(seq), None, t0 + Duration::from_secs(30 * k as u64));
         }
         // Pushed at 90 s: number 0 (at 0 s) is forgotten.
         assert_eq!(kept.len(), 3);
         let seqs = |after| {
             let (records, lost) = kept.after(after);
-            (records.map(|t| t.seq).collect::<Vec<_>>(), lost)
+            (records.map(|(t, _)| t.seq).collect::<Vec<_>>(), lost)
         };
         assert_eq!(seqs(Some(1)), (vec![2, 4], false));
         assert_eq!(seqs(Some(0)), (vec![1, 2, 4], false));
@@ -183,7 +189,7 @@ mod tests {
         // skipped (a source that took over a journal) is not lost.
         assert_eq!(seqs(None), (vec![1, 2, 4], true));
         let mut later = RecentRecords::new(Duration::from_secs(60));
-        later.push(record(7), t0);
+        later.push(record(7), None, t0);
         assert!(!later.after(Some(5)).1);
     }
 }

@@ -366,7 +366,7 @@ pub fn run_source(
                     if let Err(e) = terminals.publish(&t) {
                         break Err(e.into());
                     }
-                    history.push(t.clone(), now);
+                    history.push(t.clone(), done.clone(), now);
                     note(
                         Entry::Recorded {
                             id: t.outcome.id(),
@@ -399,8 +399,15 @@ pub fn run_source(
                     );
                 }
                 let mut n = 0;
-                for t in records {
+                for (t, done) in records {
                     if let Err(e) = terminals.publish(t) {
+                        break 'run Err(e.into());
+                    }
+                    // The object's end too: a recording that missed it
+                    // would show the object unfinished.
+                    if let Some(d) = done
+                        && let Err(e) = done_objects.publish(d)
+                    {
                         break 'run Err(e.into());
                     }
                     n += 1;

@@ -11,6 +11,7 @@
 //! recorder leaves a file readable up to its last quarter second.
 #![warn(missing_docs)]
 
+mod files;
 mod json;
 mod messages;
 pub mod overlay;
@@ -31,6 +32,7 @@ use graspline_pipeline::StopFlag;
 use graspline_pipeline::recent::{REMEMBER_FOR, RecentIds};
 use graspline_proto::{CandidateId, MemberBeat, MemberState, ObjectImage, Outcome, Stage, topics};
 
+pub use files::{Retention, apply_retention, free_bytes, fresh_path, recording_folder, segments};
 pub use json::{message_json, schema_json};
 
 /// Why a recording failed.
@@ -53,6 +55,20 @@ pub enum RecordError {
     /// source that awaits it, must not run on looking healthy).
     #[error(transparent)]
     Helper(#[from] graspline_pipeline::PipelineError),
+    /// The recording's file system has less room than the recorder keeps
+    /// free: the file is finished, and the recorder stops.
+    #[error(
+        "{folder}: {free_mib} MiB free, under the {min_mib} MiB the recorder keeps free; \
+         the recording stops here, its files finished"
+    )]
+    LowOnSpace {
+        /// The recording's folder.
+        folder: String,
+        /// MiB free.
+        free_mib: u64,
+        /// MiB it keeps free.
+        min_mib: u64,
+    },
     /// The MCAP writer failed.
     #[error("{path}: MCAP: {error}")]
     Mcap {
@@ -61,6 +77,22 @@ pub enum RecordError {
         /// Why.
         error: mcap::McapError,
     },
+}
+
+impl RecordError {
+    /// Whether the recording stopped for want of disk space: a recorder
+    /// restarted at once would stop again, so its supervisor waits for
+    /// room instead (and the line holds meanwhile).
+    pub fn is_disk_full(&self) -> bool {
+        match self {
+            Self::LowOnSpace { .. } => true,
+            Self::Io { error, .. } => matches!(
+                error.kind(),
+                std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+            ),
+            _ => false,
+        }
+    }
 }
 
 /// mcap's writer finishes its file when dropped, so a recording cut short
@@ -224,6 +256,13 @@ pub struct RecordOptions {
     /// Go on into the next segment (`run-N.mcap`) after this long, so
     /// that a long run is in bounded files (none: one file per start).
     pub rotate_every: Option<Duration>,
+    /// Which earlier files it deletes, at its start and at each rotation.
+    pub retention: Retention,
+    /// Bytes it keeps free on the recording's file system: below them it
+    /// finishes its file and stops ([`RecordError::LowOnSpace`]), rather
+    /// than write on until a write fails part-way and the chunk in hand
+    /// is lost (0: no check).
+    pub min_free_bytes: u64,
 }
 
 /// What the recorder wrote.
@@ -268,19 +307,6 @@ fn now_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-/// A path not yet taken: `run.mcap`, else `run-1.mcap`, `run-2.mcap`...
-/// (a restarted recorder never overwrites its predecessor's file).
-pub fn fresh_path(path: &Path) -> PathBuf {
-    if !path.exists() {
-        return path.to_owned();
-    }
-    let (stem, ext) = report::stem_and_extension(path);
-    (1..)
-        .map(|i| path.with_file_name(format!("{stem}-{i}.{ext}")))
-        .find(|p| !p.exists())
-        .expect("some suffix is free")
-}
-
 /// The candidates of objects not yet finished, for the annotations.
 #[derive(Default)]
 struct Pending {
@@ -311,7 +337,7 @@ pub fn keep_earlier_run(path: &Path) -> Result<Option<PathBuf>, RecordError> {
     let stamp = humantime::format_rfc3339_seconds(began)
         .to_string()
         .replace(':', "-");
-    let (stem, ext) = report::stem_and_extension(path);
+    let (stem, ext) = files::stem_and_extension(path);
     // Two runs begun within one second: the second kept gets a number.
     let kept_stem = std::iter::once(format!("{stem}.{stamp}"))
         .chain((1..).map(|i| format!("{stem}.{stamp}.{i}")))
@@ -391,6 +417,20 @@ pub fn record(
     let name = std::cell::RefCell::new(file_path.display().to_string());
     let mc = |error| mcap_error(&name.borrow(), &write_failed, error);
     let mut opened = Instant::now();
+    apply_retention(path, &file_path, options.retention);
+    let folder = files::recording_folder(path).to_owned();
+    let low_on_space = || -> Option<RecordError> {
+        let free = files::free_bytes(&folder)?;
+        (free < options.min_free_bytes).then(|| RecordError::LowOnSpace {
+            folder: folder.display().to_string(),
+            free_mib: free >> 20,
+            min_mib: options.min_free_bytes >> 20,
+        })
+    };
+    if let Some(e) = low_on_space() {
+        writer.close(&file_path)?;
+        return Err(e);
+    }
 
     // One raw subscriber per topic, each pumped at once into one unbounded
     // channel: a writer that falls behind queues in this process's memory
@@ -427,16 +467,24 @@ pub fn record(
     // Subscribed to every topic: from now on nothing published is missed,
     // and a source awaiting the recorder may start (`LedgerConfig::
     // await_recorder`).
+    // Set once it stops for want of room: it then beats as draining, so
+    // that the source admits nothing new at once, rather than when the
+    // beats stop (objects sent meanwhile would go unrecorded).
+    let draining = Arc::new(AtomicBool::new(false));
     {
         let beats = bus.publisher(topics::MEMBERS)?;
-        let quit = Arc::clone(&quit);
+        let (quit, draining) = (Arc::clone(&quit), Arc::clone(&draining));
         let beat = std::thread::spawn(move || -> Result<(), BusError> {
             while !quit.load(Ordering::Relaxed) {
                 beats.publish(&MemberBeat {
                     stage: Stage::Recorder,
                     member,
                     implementation: "mcap".into(),
-                    state: MemberState::Serving,
+                    state: if draining.load(Ordering::Relaxed) {
+                        MemberState::Draining
+                    } else {
+                        MemberState::Serving
+                    },
                     pid: std::process::id(),
                     // It decides no candidates.
                     processed: 0,
@@ -471,6 +519,7 @@ pub fn record(
     let mut stopped_at_ns: Option<u64> = None;
     let mut last_heard_ns = 0;
     let mut failed = None;
+    let mut failed_space = None;
     loop {
         if let Err(e) = helpers.check() {
             failed = Some(e);
@@ -501,6 +550,17 @@ pub fn record(
                 .map_err(|e| mc(mcap::McapError::Io(e)))?;
             last_flush = Instant::now();
             terminal_ids.forget_old(last_flush);
+            // Stopped while the room kept free still holds what is queued
+            // and the file's summary: nothing heard is lost, where a write
+            // failed part-way would lose the chunk in hand.
+            if stopped_at_ns.is_none()
+                && let Some(e) = low_on_space()
+            {
+                tracing::error!("{e}");
+                draining.store(true, Ordering::Relaxed);
+                failed_space = Some(e);
+                stopped_at_ns = Some(now_ns());
+            }
             // A long run in bounded segments: a restart rereads the
             // newest only (the last ten minutes' and one before them).
             if stopped_at_ns.is_none()
@@ -513,6 +573,7 @@ pub fn record(
                 (writer, channels) = open_file(&file_path, &write_failed)?;
                 *name.borrow_mut() = file_path.display().to_string();
                 opened = Instant::now();
+                apply_retention(path, &file_path, options.retention);
                 tracing::info!("recording on into {}", file_path.display());
             }
         }
@@ -624,6 +685,9 @@ pub fn record(
     );
     writer.close(&file_path)?;
     tracing::info!("file finished");
+    if let Some(e) = failed_space {
+        return Err(e);
+    }
     if let Some(e) = failed {
         return Err(e.into());
     }

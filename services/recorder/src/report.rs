@@ -200,15 +200,7 @@ fn id_of(v: &serde_json::Value) -> Option<CandidateId> {
     crate::json::candidate_id(v)
 }
 
-/// A recording's files: `run.mcap`, then the `run-1.mcap`, `run-2.mcap`,
-/// ... a restarted recorder wrote beside it, those that exist.
-pub fn segments(path: &Path) -> Vec<std::path::PathBuf> {
-    let (stem, ext) = stem_and_extension(path);
-    std::iter::once(path.to_owned())
-        .chain((1..).map(|i| path.with_file_name(format!("{stem}-{i}.{ext}"))))
-        .take_while(|p| p.exists())
-        .collect()
-}
+pub use crate::files::segments;
 
 /// When a recording's first and last messages were logged (ns since the
 /// epoch), from its files' summaries alone: a few KiB read at each file's
@@ -238,18 +230,6 @@ pub fn logged_span(path: &Path) -> Option<(u64, u64)> {
         span = Some(span.map_or((a, b), |(x, y)| (x.min(a), y.max(b))));
     }
     span
-}
-
-/// A recording path's file stem and extension (`run`, `mcap` where it
-/// has none).
-pub(crate) fn stem_and_extension(path: &Path) -> (String, String) {
-    let stem = path
-        .file_stem()
-        .map_or("run".into(), |s| s.to_string_lossy().into_owned());
-    let ext = path
-        .extension()
-        .map_or("mcap".into(), |s| s.to_string_lossy().into_owned());
-    (stem, ext)
 }
 
 /// Calls `each` with every terminal record one file holds and the time

@@ -71,7 +71,7 @@ fn start_as(
     let options = RecordOptions {
         resume,
         member: 1,
-        rotate_every: None,
+        ..RecordOptions::default()
     };
     start_with(config, path, stop, options)
 }
@@ -309,6 +309,7 @@ fn a_rotating_recorders_segments_are_finished_and_read_as_one_run() {
         resume: false,
         member: 1,
         rotate_every: Some(Duration::ZERO),
+        ..RecordOptions::default()
     };
     let recorder = start_with(&scratch.config, &scratch.recording(), &stop, options);
     {
@@ -338,4 +339,51 @@ fn a_rotating_recorders_segments_are_finished_and_read_as_one_run() {
     assert!(r.files.len() >= 2 && r.complete, "{r:?}");
     assert_eq!((r.terminal, r.terminal_unique), (200, 200), "{r:?}");
     assert_eq!(report::logged_span(&scratch.recording()), r.logged_ns);
+}
+
+/// A rotating recorder that keeps almost nothing (retention of a few
+/// bytes): each rotation deletes the older segments, never the one being
+/// written, and what is left still reads as a recording, its first file
+/// gone.
+#[test]
+fn retention_deletes_the_oldest_segments_and_the_rest_reads_on() {
+    let scratch = Scratch::new("retention");
+    let stop = StopFlag::new();
+    let options = RecordOptions {
+        resume: false,
+        member: 1,
+        rotate_every: Some(Duration::ZERO),
+        retention: graspline_recorder::Retention {
+            keep_for: None,
+            keep_bytes: Some(1),
+        },
+        ..RecordOptions::default()
+    };
+    let recorder = start_with(&scratch.config, &scratch.recording(), &stop, options);
+    {
+        let bus = Bus::open(&scratch.config, "peer").unwrap();
+        let terminals = bus.publisher(topics::TERMINAL).unwrap();
+        terminals
+            .wait_for_subscriber(Duration::from_secs(60))
+            .unwrap();
+        // Until the third segment is begun: the first two are deleted.
+        let third = scratch.dir.join("run-2.mcap");
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        let mut i = 0;
+        while !third.exists() {
+            assert!(std::time::Instant::now() < deadline, "no rotation");
+            terminals.publish(&record_of(i, i as u16)).unwrap();
+            i += 1;
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        terminals.publish(&record_of(i, i as u16)).unwrap();
+        stop.stop();
+        join(recorder);
+    }
+    assert!(!scratch.recording().exists());
+    assert!(!scratch.dir.join("run-1.mcap").exists());
+    let left = graspline_recorder::segments(&scratch.recording());
+    assert!(!left.is_empty(), "the newest is kept");
+    let recorded = report::read(&scratch.recording()).unwrap();
+    assert!(recorded.report.terminal >= 1, "{:?}", recorded.report);
 }
