@@ -765,7 +765,9 @@ impl Supervisor {
     }
 
     /// Publishes `reply`, and keeps it for an asker that asks again.
-    fn answer(&mut self, reply: ControlReply) -> anyhow::Result<()> {
+    fn answer(&mut self, mut reply: ControlReply) -> anyhow::Result<()> {
+        // An instance's last words may be long: the reply must still send.
+        graspline_proto::limits::Clamp::clamp(&mut reply);
         self.replies.publish(&reply)?;
         if self.answered.len() == 64 {
             self.answered.pop_front();

@@ -93,8 +93,9 @@ impl MessageKind {
     }
 }
 
-/// A type that travels on the bus.
-pub trait Message: Serialize + DeserializeOwned {
+/// A type that travels on the bus, its sizes bounded
+/// ([`crate::limits`]).
+pub trait Message: Serialize + DeserializeOwned + crate::limits::Limits {
     /// Its header tag.
     const KIND: MessageKind;
 }
@@ -136,6 +137,15 @@ pub enum DecodeError {
         /// The type asked for.
         kind: &'static str,
         /// What postcard or a field check said.
+        reason: String,
+    },
+    /// A message that parses but carries more than a limit allows
+    /// ([`crate::limits`]): a peer's, since ours clamp what they send.
+    #[error("{kind} over a size limit: {reason}")]
+    OverLimit {
+        /// The type asked for.
+        kind: &'static str,
+        /// Which limit, by how much.
         reason: String,
     },
     /// A valid message followed by extra bytes.
@@ -248,5 +258,11 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
             extra: rest.len(),
         });
     }
+    message
+        .check_limits()
+        .map_err(|reason| DecodeError::OverLimit {
+            kind: expected,
+            reason,
+        })?;
     Ok(message)
 }

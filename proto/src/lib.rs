@@ -26,6 +26,7 @@ mod control;
 pub mod fixtures;
 mod ids;
 mod image;
+pub mod limits;
 mod messages;
 mod reason;
 mod topic;

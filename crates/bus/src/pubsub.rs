@@ -206,8 +206,12 @@ impl<M: Message> Subscriber<M> {
             Ok(_) => self.stats.received += 1,
             Err(e) => {
                 self.stats.rejected += 1;
-                tracing::warn!(topic = self.raw.topic(), error = %e, rejected = self.stats.rejected,
-                    "skipped a payload that does not decode");
+                // The 1st, 2nd, 4th, 8th...: a peer flooding junk fills
+                // the log by a line per doubling, not one per message.
+                if self.stats.rejected.is_power_of_two() {
+                    tracing::warn!(topic = self.raw.topic(), error = %e, rejected = self.stats.rejected,
+                        "skipped a payload that does not decode (said again at twice as many)");
+                }
             }
         }
         Ok(Some(decoded))

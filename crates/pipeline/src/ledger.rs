@@ -147,6 +147,8 @@ pub struct Ledger {
     dropped: BTreeMap<(Stage, graspline_proto::ReasonCode), u64>,
     replays: u64,
     duplicates: u64,
+    /// Beats of new members refused, the ledger full.
+    members_refused: u64,
 }
 
 impl Ledger {
@@ -165,6 +167,7 @@ impl Ledger {
             dropped: BTreeMap::new(),
             replays: 0,
             duplicates: 0,
+            members_refused: 0,
         }
     }
 
@@ -173,6 +176,22 @@ impl Ledger {
     pub fn hear_member(&mut self, beat: &MemberBeat, now: Instant) -> bool {
         let key = (beat.stage, beat.member);
         let old = self.members.get(&key);
+        // A plant has a dozen members; beats of more (a peer inventing
+        // ids) would grow the ledger and its status past their limits.
+        if old.is_none() && self.members.len() >= graspline_proto::limits::MAX_MEMBERS {
+            self.members_refused += 1;
+            if self.members_refused.is_power_of_two() {
+                tracing::warn!(
+                    refused = self.members_refused,
+                    "a beat of {} member {} refused: {} members are known already, the most \
+                     a ledger keeps (said again at twice as many)",
+                    beat.stage.as_str(),
+                    beat.member,
+                    self.members.len()
+                );
+            }
+            return false;
+        }
         let changed = old.is_none_or(|m| m.state != beat.state);
         let last_progress = match old {
             Some(m) if m.pid == beat.pid && m.processed == beat.processed => m.last_progress,
@@ -677,6 +696,24 @@ mod tests {
             processed: 0,
             rejected: 0,
         }
+    }
+
+    #[test]
+    fn beats_of_more_members_than_a_ledger_keeps_are_refused_and_its_status_still_sends() {
+        let t0 = Instant::now();
+        let mut ledger = Ledger::new(LedgerConfig::default());
+        let most = graspline_proto::limits::MAX_MEMBERS as u32;
+        for m in 0..most + 10 {
+            ledger.hear_member(&beat(Stage::Closing, m, MemberState::Serving), t0);
+        }
+        // A known member is still heard, a new one is not.
+        assert!(ledger.hear_member(&beat(Stage::Closing, 3, MemberState::Draining), t0));
+        assert!(!ledger.hear_member(&beat(Stage::Lowering, 900, MemberState::Serving), t0));
+        assert_eq!(ledger.members_refused, 11);
+        let status = ledger.status(0);
+        assert_eq!(status.members.len(), most as usize);
+        let bytes = graspline_proto::codec::encode(&status);
+        assert!(graspline_proto::codec::decode::<LedgerStatus>(&bytes).is_ok());
     }
 
     fn all_serving(ledger: &mut Ledger, lowering: &[u32], now: Instant) {

@@ -24,6 +24,10 @@ use crate::stop::StopFlag;
 /// 5 s); one down longer misses what is older.
 pub const RESEND_WINDOW: Duration = Duration::from_secs(120);
 
+/// The most often a resend is served: requests in between are answered
+/// together, from the earliest number asked for.
+pub const RESEND_EVERY: Duration = Duration::from_secs(1);
+
 /// Where the source's own objects come from.
 pub trait ObjectFeed {
     /// The next object, or `None` when there are no more (now).
@@ -101,6 +105,8 @@ pub struct SourceReport {
     pub duplicates: u64,
     /// Messages that did not decode.
     pub rejected: u64,
+    /// Resend requests heard (served at most once per [`RESEND_EVERY`]).
+    pub resend_requests: u64,
 }
 
 enum Event {
@@ -248,6 +254,9 @@ pub fn run_source(
     let mut pending: Option<(ObjectImage, Vec<Candidate>, bool)> = None;
     let mut next_tick = Instant::now();
     let mut stopping: Option<Instant> = None;
+    // A resend asked for and not yet served, and when the last was.
+    let mut resend_wanted: Option<Option<u64>> = None;
+    let mut last_resend: Option<Instant> = None;
     let send = |s: &Send| -> Result<(), BusError> {
         objects.publish(&s.object)?;
         for c in &s.candidates {
@@ -343,6 +352,40 @@ pub fn run_source(
                 break Ok(());
             }
         }
+        // A recorder asks once as it starts; a peer asking in a loop
+        // would have every record of minutes republished each time.
+        if let Some(after) = resend_wanted
+            && last_resend.is_none_or(|t: Instant| t.elapsed() >= RESEND_EVERY)
+        {
+            resend_wanted = None;
+            last_resend = Some(Instant::now());
+            {
+                let (records, lost) = history.after(after);
+                if lost {
+                    tracing::warn!(
+                        ?after,
+                        "a restarted recorder asks for records older than the {} s kept: \
+                         those are not in its recording",
+                        RESEND_WINDOW.as_secs()
+                    );
+                }
+                let mut n = 0;
+                for (t, done) in records {
+                    if let Err(e) = terminals.publish(t) {
+                        break 'run Err(e.into());
+                    }
+                    // The object's end too: a recording that missed it
+                    // would show the object unfinished.
+                    if let Some(d) = done
+                        && let Err(e) = done_objects.publish(d)
+                    {
+                        break 'run Err(e.into());
+                    }
+                    n += 1;
+                }
+                tracing::info!(n, "resent terminal records");
+            }
+        }
         let event = match rx.recv_timeout(next_tick.saturating_duration_since(Instant::now())) {
             Ok(e) => e,
             Err(mpsc::RecvTimeoutError::Timeout) => continue,
@@ -389,30 +432,13 @@ pub fn run_source(
                 Heard::Unknown => {}
             },
             Event::Resend(after) => {
-                let (records, lost) = history.after(after);
-                if lost {
-                    tracing::warn!(
-                        ?after,
-                        "a restarted recorder asks for records older than the {} s kept: \
-                         those are not in its recording",
-                        RESEND_WINDOW.as_secs()
-                    );
-                }
-                let mut n = 0;
-                for (t, done) in records {
-                    if let Err(e) = terminals.publish(t) {
-                        break 'run Err(e.into());
-                    }
-                    // The object's end too: a recording that missed it
-                    // would show the object unfinished.
-                    if let Some(d) = done
-                        && let Err(e) = done_objects.publish(d)
-                    {
-                        break 'run Err(e.into());
-                    }
-                    n += 1;
-                }
-                tracing::info!(n, "resent terminal records");
+                report.resend_requests += 1;
+                // Asked again before the last was served: one answer
+                // from the earliest number asked for (`None`: all).
+                resend_wanted = Some(match resend_wanted {
+                    Some(earlier) => earlier.min(after),
+                    None => after,
+                });
             }
         }
     };

@@ -12,6 +12,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use graspline_bus::{Bus, BusError, Publisher};
+use graspline_proto::limits::Clamp;
 use graspline_proto::{
     AcceptedGrasp, Candidate, DropEvent, LedgerStatus, MemberBeat, MemberState, ObjectId,
     ObjectImage, ReasonCode, Stage, Verdict, topics,
@@ -225,7 +226,14 @@ struct Outputs {
 }
 
 impl Outputs {
-    fn publish(&self, stage: Stage, verdict: Verdict) -> Result<bool, BusError> {
+    fn publish(&self, stage: Stage, mut verdict: Verdict) -> Result<bool, BusError> {
+        // A peer's candidate may come with evidence near the limit; ours
+        // added to it must not make a message too large to send.
+        match &mut verdict {
+            Verdict::Pass(c) => c.clamp(),
+            Verdict::Accept(a) => a.clamp(),
+            Verdict::Drop(d) => d.clamp(),
+        }
         match verdict {
             Verdict::Pass(c) => match &self.next {
                 Some(p) => p.publish(&c)?,
