@@ -191,10 +191,15 @@ impl LaunchFile {
     pub fn load(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading launch file {}", path.display()))?;
-        let file: LaunchFile = toml::from_str(&text)
-            .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
+        Self::parse(&path.display().to_string(), &text)
+    }
+
+    /// Parses and checks a launch file's text, `name` naming it in errors.
+    pub fn parse(name: &str, text: &str) -> anyhow::Result<Self> {
+        let file: LaunchFile =
+            toml::from_str(text).map_err(|e| anyhow::anyhow!("{name}: {}", e.message()))?;
         file.check()
-            .with_context(|| format!("launch file {}", path.display()))?;
+            .with_context(|| format!("launch file {name}"))?;
         Ok(file)
     }
 

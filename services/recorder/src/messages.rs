@@ -33,6 +33,8 @@ pub struct Messages {
     // Buffered: between chunks the reader asks for a record header (9
     // bytes) at a time.
     file: BufReader<File>,
+    /// Bytes of the file not yet read.
+    left: u64,
     reader: LinearReader,
     topics: std::collections::HashMap<u16, Arc<str>>,
     ended: bool,
@@ -59,7 +61,9 @@ impl Messages {
             // it is damage (or a crafted file), refused before any
             // buffer of that size is made.
             .with_record_length_limit(MAX_RECORD_BYTES);
+        let left = file.metadata()?.len().saturating_sub(magic.len() as u64);
         Ok(Self {
+            left,
             file: BufReader::new(file),
             reader: LinearReader::new_with_options(options),
             topics: Default::default(),
@@ -79,8 +83,18 @@ impl Iterator for Messages {
             let (opcode, data) = match self.reader.next_event()? {
                 Err(e) => break Err(e),
                 Ok(LinearReadEvent::ReadRequest(need)) => {
+                    // mcap 0.24 takes a chunk header's compression length
+                    // unchecked, and `insert` zero-fills what it is asked
+                    // for: 2 KB of crafted file had 3 GB made resident.
+                    // No request past the file's end can be met anyway.
+                    if need as u64 > self.left {
+                        break Err(McapError::UnexpectedEof);
+                    }
                     match self.file.read(self.reader.insert(need)) {
-                        Ok(n) => self.reader.notify_read(n),
+                        Ok(n) => {
+                            self.left -= n as u64;
+                            self.reader.notify_read(n);
+                        }
                         Err(e) => break Err(e.into()),
                     }
                     continue;

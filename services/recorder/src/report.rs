@@ -207,15 +207,27 @@ pub use crate::files::segments;
 /// end, however long the run. `None` where a file has no summary (its
 /// recorder was killed, or is still writing): only reading it says.
 pub fn logged_span(path: &Path) -> Option<(u64, u64)> {
-    use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader};
+    use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
     use std::io::{Read, Seek};
     let mut span: Option<(u64, u64)> = None;
     for file in segments(path) {
         let mut f = std::fs::File::open(&file).ok()?;
-        let mut reader = SummaryReader::new();
+        // Bounded by the file: a record that claims more (a crafted or
+        // damaged length) would have its claim allocated and zeroed.
+        let len = f.metadata().ok()?.len();
+        let mut reader = SummaryReader::new_with_options(
+            SummaryReaderOptions::default()
+                .with_file_size(len)
+                .with_record_length_limit(crate::messages::MAX_RECORD_BYTES),
+        );
         while let Some(event) = reader.next_event() {
             match event.ok()? {
                 SummaryReadEvent::ReadRequest(need) => {
+                    // As in `Messages`: never more than the file holds.
+                    let at = f.stream_position().ok()?;
+                    if need as u64 > len.saturating_sub(at) {
+                        return None;
+                    }
                     let n = f.read(reader.insert(need)).ok()?;
                     reader.notify_read(n);
                 }

@@ -427,7 +427,24 @@ pub fn read_part(
         });
     }
     let bytes = read_capped(path, MAX_FILE_BYTES)?;
-    let image = decode_bounded(&name, &bytes)?;
+    read_part_from_bytes(name, &bytes, mm_per_px, material, reading)
+}
+
+/// [`read_part`] of a file's bytes, `name` naming it in errors.
+pub fn read_part_from_bytes(
+    name: String,
+    bytes: &[u8],
+    mm_per_px: Real,
+    material: Material,
+    reading: MaskReading,
+) -> Result<ReadPart, LoadError> {
+    if !(mm_per_px.is_finite() && mm_per_px > 0.0) {
+        return Err(LoadError::BadScale {
+            path: name,
+            mm_per_px,
+        });
+    }
+    let image = decode_bounded(&name, bytes)?;
     // A transparent background marks the part by its alpha; otherwise
     // `part_from_grey` tells a white part on black from a black one on
     // white.
@@ -757,9 +774,17 @@ struct PolygonFile {
 /// Loads a part from a polygon JSON file (see [`PolygonFile`]'s format:
 /// `{"points_mm": [[x, y], ...]}`).
 pub fn part_from_json(path: &Path, material: Material) -> Result<Part, LoadError> {
-    let name = path.display().to_string();
     let text = read_capped(path, MAX_POLYGON_FILE_BYTES)?;
-    let file: PolygonFile = serde_json::from_slice(&text).map_err(|e| LoadError::Json {
+    part_from_json_bytes(path.display().to_string(), &text, material)
+}
+
+/// [`part_from_json`] of a file's bytes, `name` naming it in errors.
+pub fn part_from_json_bytes(
+    name: String,
+    text: &[u8],
+    material: Material,
+) -> Result<Part, LoadError> {
+    let file: PolygonFile = serde_json::from_slice(text).map_err(|e| LoadError::Json {
         path: name.clone(),
         reason: e.to_string(),
     })?;
