@@ -4,6 +4,7 @@
 mod bench_bus;
 mod bench_lowering;
 mod bench_pipeline;
+pub mod bench_soak;
 mod demo;
 mod eval;
 pub mod forceclosure;
@@ -88,6 +89,10 @@ enum BenchCommand {
     /// The running pipeline: objects/s with 1 and 2 Lowering instances,
     /// one object's latency as processes and in-process (one thread, per step).
     Pipeline(bench_pipeline::BenchPipelineArgs),
+    /// The plant at full rate for minutes under a junk flood on every
+    /// topic: each process's peak memory against its own at a baseline
+    /// minute, and nothing lost.
+    Soak(bench_soak::BenchSoakArgs),
     /// The echo half of `bench bus` (started by it; not for people).
     #[command(hide = true)]
     BusEcho(bench_bus::EchoArgs),
@@ -156,6 +161,9 @@ pub fn main_with_args(args: impl IntoIterator<Item = OsString>) -> i32 {
         Command::Bench {
             what: BenchCommand::Pipeline(args),
         } => bench_pipeline::run(&args),
+        Command::Bench {
+            what: BenchCommand::Soak(args),
+        } => bench_soak::run(&args),
         Command::Eval { what } => eval::run(&what),
         Command::Forceclosure(args) => forceclosure::run(&args),
         Command::Demo(args) => demo::run(&args),

@@ -26,7 +26,7 @@ use graspline_pipeline::{
     Decider, MemberSpec, ObjectFeed, SourceOptions, StageOptions, StopFlag, run_source, run_stage,
 };
 use graspline_proto::{Candidate, CandidateId, ObjectId, ObjectImage, PartExtent, Stage, Verdict};
-use graspline_sim::objects::{Families, set_of};
+use graspline_sim::objects::Families;
 use graspline_sim::stage::{GroundTruth, PlacedPart};
 
 /// A process of the pipeline.
@@ -321,8 +321,10 @@ pub struct StageArgs {
 
 /// The simulator's object stream: `n` parts cycling through every family.
 pub struct SimFeed {
-    parts: Vec<graspline_sim::objects::Part>,
-    next: usize,
+    // Drawn as sent: a soak of hours would otherwise hold every part.
+    parts: Box<dyn Iterator<Item = graspline_sim::objects::Part>>,
+    next: u64,
+    n: u64,
     camera: CeilingCamera,
     gripper: crate::gripper::GripperFile,
 }
@@ -334,8 +336,9 @@ impl SimFeed {
         Self {
             // Every family: the held-out and reach ones show each step's
             // drop-out, not only Closing's and Lifting's.
-            parts: set_of(Families::All, n as usize, seed),
+            parts: Box::new(graspline_sim::objects::parts(Families::All, seed)),
             next: 0,
+            n,
             camera: CeilingCamera::default(),
             gripper,
         }
@@ -344,14 +347,14 @@ impl SimFeed {
 
 impl ObjectFeed for SimFeed {
     fn next_object(&mut self) -> Option<ObjectImage> {
-        while self.next < self.parts.len() {
+        while self.next < self.n {
             let i = self.next;
             self.next += 1;
-            let mut part = self.parts[i].clone();
+            let mut part = self.parts.next()?;
             self.gripper.apply(&mut part.physics);
             let placed = PlacedPart::new(&part, &self.camera.centred(), self.camera);
             let (clearance, tips) = (self.gripper.clearance_m(), self.gripper.tips());
-            match placed.object_image(ObjectId(i as u64), clearance, tips) {
+            match placed.object_image(ObjectId(i), clearance, tips) {
                 Ok(o) => return Some(o),
                 Err(e) => tracing::warn!("simulated part {i} skipped: {e}"),
             }
@@ -360,7 +363,14 @@ impl ObjectFeed for SimFeed {
     }
 
     fn left(&self) -> u64 {
-        (self.parts.len() - self.next) as u64
+        self.n - self.next
+    }
+
+    fn skip(&mut self, n: u64) {
+        // The parts only: an object made from one would be thrown away.
+        let n = n.min(self.left());
+        self.parts.by_ref().take(n as usize).for_each(drop);
+        self.next += n;
     }
 }
 

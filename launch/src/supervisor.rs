@@ -122,6 +122,36 @@ impl Room {
     }
 }
 
+/// A process's log past this is rotated: a plant runs for weeks, and a
+/// process that warns in a loop would fill the disk.
+const MAX_LOG_BYTES: u64 = 16 << 20;
+
+/// How often the logs' sizes are looked at.
+const LOG_CHECK_EVERY: Duration = Duration::from_secs(10);
+
+/// Rotates each `*.log` in `dir` over `max` bytes: copied to `*.log.1`
+/// (the one before is replaced) and emptied. The process keeps writing
+/// to its open file, which appends from the new end. A line written
+/// between the copy and the emptying is lost, as with logrotate's
+/// copytruncate; a log is at most twice `max`.
+fn rotate_logs(dir: &Path, max: u64) {
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let path = entry.path();
+        if path.extension().is_none_or(|e| e != "log")
+            || entry.metadata().is_ok_and(|m| m.len() <= max)
+        {
+            continue;
+        }
+        let old = path.with_extension("log.1");
+        let rotated = std::fs::copy(&path, &old)
+            .and_then(|_| OpenOptions::new().write(true).open(&path))
+            .and_then(|f| f.set_len(0));
+        if let Err(e) = rotated {
+            tracing::warn!("rotating {}: {e}", path.display());
+        }
+    }
+}
+
 /// The last line a process wrote to its log, without the binary's
 /// `graspline: ` prefix: what it died of, if it said.
 fn last_words(log: &Path) -> Option<String> {
@@ -156,6 +186,7 @@ pub struct Supervisor {
     status_bar: indicatif::ProgressBar,
     last_line: std::cell::Cell<Instant>,
     room: Room,
+    logs_checked: Instant,
     // Last: dropped after every port and the bus above.
     _leftovers: RootLeftovers,
 }
@@ -304,6 +335,7 @@ impl Supervisor {
             status_bar,
             last_line: std::cell::Cell::new(Instant::now()),
             room: Room::of(launch.recorder.as_ref())?,
+            logs_checked: Instant::now(),
             _leftovers: RootLeftovers(own.clone()),
             launch,
         };
@@ -686,6 +718,10 @@ impl Supervisor {
             }
         }
         self.advance_swaps(now)?;
+        if self.logs_checked.elapsed() >= LOG_CHECK_EVERY {
+            self.logs_checked = now;
+            rotate_logs(&self.options.log_dir, MAX_LOG_BYTES);
+        }
         self.show();
         Ok(())
     }
@@ -1063,6 +1099,7 @@ fn members_by_stage(members: &[graspline_proto::MemberLoad]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::io::Write;
 
     #[test]
     fn over_zenoh_children_dial_the_supervisor_and_listen_where_other_hosts_reach_them() {
@@ -1098,6 +1135,36 @@ mod tests {
         // iceoryx2 has no endpoints to mend.
         let local = BusConfig::default();
         assert_eq!(child_bus(&local), local);
+    }
+
+    #[test]
+    fn a_log_past_its_size_is_copied_aside_and_emptied_and_writing_goes_on() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("closing-2.log");
+        let mut writer = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .unwrap();
+        writer.write_all(&[b'a'; 100]).unwrap();
+        std::fs::write(dir.path().join("source.journal"), [0; 500]).unwrap();
+        rotate_logs(dir.path(), 50);
+        assert_eq!(
+            std::fs::read(path.with_extension("log.1")).unwrap(),
+            [b'a'; 100]
+        );
+        assert_eq!(std::fs::metadata(&path).unwrap().len(), 0);
+        // Not a log: left alone.
+        assert_eq!(
+            std::fs::metadata(dir.path().join("source.journal"))
+                .unwrap()
+                .len(),
+            500
+        );
+        writer.write_all(b"next\n").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"next\n");
+        rotate_logs(dir.path(), 50);
+        assert_eq!(std::fs::read(&path).unwrap(), b"next\n");
     }
 
     #[test]

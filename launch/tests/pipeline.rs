@@ -1054,67 +1054,8 @@ fn a_full_disk_stops_the_recording_holds_the_line_and_room_lets_it_go_on() {
     assert_one_terminal_each(&recorded.report, objects as usize);
 }
 
-/// Payloads a hostile or broken peer sends: random bytes, cut messages
-/// and messages over the size limits, each of which, were it taken, would
-/// make a message built from it too large to send (a heartbeat named
-/// with 60 KB, a drop-out or candidate of 60 KB of evidence, a swap to a
-/// 60 KB implementation).
-fn junk(seed: u64, objects: u64) -> Vec<Vec<u8>> {
-    use graspline_proto::{ControlRequest, Evidence, MemberState, codec, fixtures};
-    use rand::{Rng, SeedableRng};
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let evidence = |n: usize| {
-        (0..n)
-            .map(|i| Evidence {
-                stage: Stage::Closing,
-                name: format!("e{i}_{}", "x".repeat(60)),
-                value: i as f32,
-            })
-            .collect::<Vec<_>>()
-    };
-    let mut candidate = fixtures::candidate_with_patch(0, 1);
-    candidate.evidence = evidence(800);
-    let beat = |member| MemberBeat {
-        stage: Stage::Closing,
-        member,
-        implementation: "i".repeat(40_000),
-        state: MemberState::Serving,
-        pid: 1,
-        processed: 0,
-        rejected: 0,
-    };
-    let swap = ControlRequest::Swap {
-        stage: Stage::Lowering,
-        implementation: "i".repeat(60_000),
-        id: 1,
-    };
-    let mut out = vec![
-        codec::encode(&candidate),
-        // Two, so that a ledger listing both would be too large to send.
-        codec::encode(&beat(998)),
-        codec::encode(&beat(999)),
-        codec::encode(&swap),
-    ];
-    // Drop-outs of the run's candidates, each of which taken as its
-    // terminal record would be too large to send.
-    for object in 0..objects {
-        for index in 0..4 {
-            let mut drop = fixtures::drop_event(object, index);
-            drop.evidence = evidence(800);
-            out.push(codec::encode(&drop));
-        }
-    }
-    let cut = codec::encode(&fixtures::object_image(1));
-    out.push(cut[..cut.len() / 2].to_vec());
-    for _ in 0..8 {
-        let n = rng.random_range(0..2048);
-        out.push((0..n).map(|_| rng.random()).collect());
-    }
-    out
-}
-
-/// A peer floods every topic with junk and oversize messages ([`junk`])
-/// through a run: no process ends or is restarted, and every candidate
+/// A peer floods every topic with junk and oversize messages
+/// (`bench_soak::junk`) through a run: no process ends or is restarted, and every candidate
 /// has exactly one terminal record.
 #[test]
 fn a_flood_of_junk_and_oversize_messages_on_every_topic_loses_nothing() {
@@ -1127,30 +1068,9 @@ fn a_flood_of_junk_and_oversize_messages_on_every_topic_loses_nothing() {
     ledger_until(&bus, Duration::from_secs(300), |s| s.objects_admitted > 0);
     let quit = Arc::new(AtomicBool::new(false));
     let sent = Arc::new(AtomicU64::new(0));
-    let flood = {
-        let (quit, sent) = (Arc::clone(&quit), Arc::clone(&sent));
-        let publishers: Vec<_> = topics::ALL
-            .iter()
-            .map(|(suffix, _)| {
-                bus.raw_publisher(&format!("{}/{suffix}", run.root))
-                    .unwrap()
-            })
-            .collect();
-        let payloads = junk(7, objects);
-        std::thread::spawn(move || {
-            let mut k = 0;
-            while !quit.load(Ordering::Relaxed) {
-                for p in &publishers {
-                    if p.publish_bytes(&payloads[k % payloads.len()]).is_ok() {
-                        sent.fetch_add(1, Ordering::Relaxed);
-                    }
-                    k += 1;
-                }
-                // Paced, so that the line still moves on two cores.
-                std::thread::sleep(Duration::from_millis(1));
-            }
-        })
-    };
+    // About a thousand a second: the line still moves on two cores.
+    let flood =
+        graspline::bench_soak::flood(&bus, 1000, Arc::clone(&quit), Arc::clone(&sent)).unwrap();
     let err = up.wait(Duration::from_secs(600));
     quit.store(true, Ordering::Relaxed);
     flood.join().unwrap();
@@ -1159,4 +1079,64 @@ fn a_flood_of_junk_and_oversize_messages_on_every_topic_loses_nothing() {
     assert!(!err.contains("restarting"), "a process ended: {err}");
     let recorded = graspline_recorder::report::read(&run.recording()).unwrap();
     assert_one_terminal_each(&recorded.report, objects as usize);
+}
+
+/// Mid-run, every stage is swapped to the simulator twin and Closing is
+/// scaled to two: the twins' new instances meet candidates of objects
+/// published before they subscribed, and must wait for or be given those
+/// objects, never drop the candidates as unknown (`invalid_candidate`,
+/// a false reason in a record that looks complete).
+#[test]
+fn swapping_and_scaling_every_stage_to_the_twin_mid_run_gives_no_false_reason() {
+    let run = Run::new("twinswap");
+    // The twins decide a candidate in up to 0.1 s: few objects, swapped
+    // early, still leave most of the run to them.
+    let objects = 36;
+    let up = run.up(&run.launch_file(objects, "learned", 1));
+    let bus = run.bus();
+    ledger_until(&bus, Duration::from_secs(300), |s| s.objects_done >= 2);
+    for args in [
+        &["swap", "lowering", "sim"][..],
+        &["scale", "closing", "2"],
+        &["swap", "closing", "sim"],
+        &["swap", "lifting", "sim"],
+    ] {
+        let out = Command::new(EXE)
+            .args(args)
+            .args(["--root", &run.root])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let after = ledger_until(&bus, Duration::from_secs(120), |s| {
+        let of = |stage| s.members.iter().filter(move |m| m.stage == stage);
+        [Stage::Lowering, Stage::Closing, Stage::Lifting]
+            .iter()
+            .all(|&st| of(st).count() > 0 && of(st).all(|m| m.implementation == "sim"))
+    });
+    assert!(
+        after.objects_done < objects,
+        "the swaps ended after the run"
+    );
+    up.wait(Duration::from_secs(600));
+    drop(bus);
+    let recorded = graspline_recorder::report::read(&run.recording()).unwrap();
+    assert_one_terminal_each(&recorded.report, objects as usize);
+    let false_reasons: Vec<_> = recorded
+        .terminals
+        .iter()
+        .filter_map(|(_, t)| match &t.outcome {
+            graspline_proto::Outcome::Dropped(d)
+                if d.reason == graspline_proto::ReasonCode::InvalidCandidate =>
+            {
+                Some(d.detail.clone())
+            }
+            _ => None,
+        })
+        .collect();
+    assert!(false_reasons.is_empty(), "{false_reasons:?}");
 }

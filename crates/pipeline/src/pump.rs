@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::Sender;
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -15,15 +15,28 @@ use crate::error::PipelineError;
 /// How often a pump looks at its stop flag while its topic is quiet.
 const WAKE: Duration = Duration::from_millis(50);
 
+/// Events a process's pumps hold for it at most. Past that an event is
+/// shed and counted, not queued: the ledger replays a candidate whose
+/// record never came, and beats and progress come again anyway. Blocking
+/// instead would stall the bus behind it, and could close a cycle
+/// (source -> stage -> source) into a deadlock.
+pub const QUEUE: usize = 8192;
+
+/// The bounded channel the pumps of one process feed.
+pub fn queue<E>() -> (SyncSender<E>, Receiver<E>) {
+    std::sync::mpsc::sync_channel(QUEUE)
+}
+
 /// Pumps `subscriber` into `tx`, each message mapped by `wrap`, until
 /// `stop` is set or the receiver is gone. Undecodable messages are
 /// skipped by the subscriber and added to `rejected`.
 pub fn pump<M, E>(
     mut subscriber: Subscriber<M>,
-    tx: Sender<E>,
+    tx: SyncSender<E>,
     wrap: impl Fn(M) -> Option<E> + std::marker::Send + 'static,
     stop: Arc<AtomicBool>,
     rejected: Arc<AtomicU64>,
+    shed: Arc<AtomicU64>,
 ) -> JoinHandle<Result<(), BusError>>
 where
     M: Message + std::marker::Send + 'static,
@@ -38,10 +51,22 @@ where
                 rejected.fetch_add(now_rejected - seen_rejected, Ordering::Relaxed);
                 seen_rejected = now_rejected;
             }
-            if let Some(event) = message.and_then(&wrap)
-                && tx.send(event).is_err()
-            {
-                break;
+            let Some(event) = message.and_then(&wrap) else {
+                continue;
+            };
+            match tx.try_send(event) {
+                Ok(()) => {}
+                Err(TrySendError::Full(_)) => {
+                    let n = shed.fetch_add(1, Ordering::Relaxed) + 1;
+                    if n.is_power_of_two() {
+                        tracing::warn!(
+                            topic = subscriber.topic(),
+                            shed = n,
+                            "{QUEUE} events queued: shed one (said again at twice as many)"
+                        );
+                    }
+                }
+                Err(TrySendError::Disconnected(_)) => break,
             }
         }
         Ok(())
@@ -56,6 +81,7 @@ where
 /// waits for them, so that no thread goes on holding a subscriber.
 pub struct Helpers {
     quit: Arc<AtomicBool>,
+    shed: Arc<AtomicU64>,
     threads: Vec<(&'static str, JoinHandle<Result<(), BusError>>)>,
 }
 
@@ -64,6 +90,7 @@ impl Helpers {
     pub fn new(quit: Arc<AtomicBool>) -> Self {
         Self {
             quit,
+            shed: Arc::default(),
             threads: Vec::new(),
         }
     }
@@ -72,7 +99,7 @@ impl Helpers {
     pub fn pump<M, E>(
         &mut self,
         subscriber: Subscriber<M>,
-        tx: &Sender<E>,
+        tx: &SyncSender<E>,
         wrap: impl Fn(M) -> Option<E> + std::marker::Send + 'static,
         rejected: &Arc<AtomicU64>,
     ) where
@@ -85,8 +112,14 @@ impl Helpers {
             wrap,
             Arc::clone(&self.quit),
             Arc::clone(rejected),
+            Arc::clone(&self.shed),
         );
         self.add("subscriber", thread);
+    }
+
+    /// Events its pumps shed, their queue full ([`QUEUE`]).
+    pub fn shed(&self) -> u64 {
+        self.shed.load(Ordering::Relaxed)
     }
 
     /// Adds a started helper; `what` names it where it panics.

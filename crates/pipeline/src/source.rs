@@ -107,6 +107,8 @@ pub struct SourceReport {
     pub rejected: u64,
     /// Resend requests heard (served at most once per [`RESEND_EVERY`]).
     pub resend_requests: u64,
+    /// Events shed, the queue from its subscribers full.
+    pub shed: u64,
 }
 
 enum Event {
@@ -162,7 +164,7 @@ pub fn run_source(
     let terminals = bus.publisher(topics::TERMINAL)?;
     let done_objects = bus.publisher(topics::OBJECTS_DONE)?;
     let ledger_pub = bus.publisher(topics::LEDGER)?;
-    let (tx, rx) = mpsc::channel();
+    let (tx, rx) = crate::pump::queue();
     let rejected = Arc::new(AtomicU64::new(0));
     // Each pump is held as it starts: an early return stops those begun.
     let mut helpers = Helpers::new(Arc::default());
@@ -442,6 +444,7 @@ pub fn run_source(
             }
         }
     };
+    report.shed = helpers.shed();
     let joined = helpers.join();
     report.rejected = rejected.load(Ordering::Relaxed);
     result.and(joined).map(|()| report)

@@ -118,6 +118,9 @@ pub struct StageReport {
     pub rejected: u64,
     /// Candidates abandoned waiting for their object (replayed later).
     pub abandoned: u64,
+    /// Events shed, the queue from its subscribers full (a shed
+    /// candidate is replayed).
+    pub shed: u64,
 }
 
 enum Event {
@@ -295,7 +298,7 @@ pub fn run_stage(
         dropped: bus.publisher(topics::DROPPED)?,
     };
     let beats = bus.publisher(topics::MEMBERS)?;
-    let (tx, rx) = mpsc::channel();
+    let (tx, rx) = crate::pump::queue();
     let quit = Arc::new(AtomicBool::new(false));
     let undecodable = Arc::new(AtomicU64::new(0));
     let member = spec.member;
@@ -495,6 +498,7 @@ pub fn run_stage(
             break Ok(());
         }
     };
+    report.shed = helpers.shed();
     let joined = helpers.join();
     report.rejected += undecodable.load(Ordering::Relaxed);
     // A helper's error is the loop's when the loop had none.

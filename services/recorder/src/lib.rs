@@ -23,7 +23,7 @@ use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -272,7 +272,16 @@ pub struct RecordReport {
     pub messages: u64,
     /// Messages that did not decode (written nowhere, counted here).
     pub undecodable: u64,
+    /// Messages shed, the writer [`MAX_QUEUED_BYTES`] behind.
+    pub shed: u64,
+    /// Candidates whose object was unfinished [`REMEMBER_FOR`] after
+    /// they came: left out of the annotations (their records are written).
+    pub aged_out: u64,
 }
+
+/// The most the recorder's writer may be behind its subscribers: a
+/// minute of a full-rate line (about 1 MiB/s) many times over.
+pub const MAX_QUEUED_BYTES: u64 = 256 << 20;
 
 /// How long after the stop a recorder still takes newly heard messages
 /// (those heard before it are all written).
@@ -312,6 +321,33 @@ fn now_ns() -> u64 {
 struct Pending {
     points: HashMap<CandidateId, [f32; 2]>,
     outcomes: HashMap<CandidateId, Option<Stage>>,
+    /// When each point came, oldest first: an object whose end never
+    /// comes (its source killed and not replaced) is forgotten after
+    /// [`REMEMBER_FOR`] rather than kept for the run.
+    order: std::collections::VecDeque<(Instant, CandidateId)>,
+}
+
+impl Pending {
+    fn point(&mut self, id: CandidateId, point: [f32; 2], now: Instant) {
+        if self.points.insert(id, point).is_none() {
+            self.order.push_back((now, id));
+        }
+    }
+
+    /// Forgets what came longer ago than [`REMEMBER_FOR`]; gives how many
+    /// candidates were still unfinished among them.
+    fn forget_old(&mut self, now: Instant) -> u64 {
+        let mut aged = 0;
+        while let Some(&(t, id)) = self.order.front() {
+            if now.saturating_duration_since(t) <= REMEMBER_FOR {
+                break;
+            }
+            self.order.pop_front();
+            aged += u64::from(self.points.remove(&id).is_some());
+            self.outcomes.remove(&id);
+        }
+        aged
+    }
 }
 
 /// Moves an earlier run's files out of `path`'s way, so that a new run
@@ -432,17 +468,26 @@ pub fn record(
         return Err(e);
     }
 
-    // One raw subscriber per topic, each pumped at once into one unbounded
-    // channel: a writer that falls behind queues in this process's memory
-    // rather than filling the bus's queues, where it would hold up (and
-    // after the stall limit fail) the stages' publishing.
+    // One raw subscriber per topic, each pumped at once into one channel:
+    // a writer that falls behind queues in this process's memory rather
+    // than filling the bus's queues, where it would hold up (and after
+    // the stall limit fail) the stages' publishing. Up to
+    // `MAX_QUEUED_BYTES`: past that a message is shed and counted.
     let (tx, rx) = mpsc::channel::<(usize, u64, Vec<u8>)>();
     let quit = Arc::new(AtomicBool::new(false));
+    let queued = Arc::new(AtomicU64::new(0));
+    let shed = Arc::new(AtomicU64::new(0));
+    let not_ours = Arc::new(AtomicU64::new(0));
     let mut helpers = graspline_pipeline::Helpers::new(Arc::clone(&quit));
-    for (i, (suffix, _)) in topics::ALL.iter().enumerate() {
+    for (i, &(suffix, kind)) in topics::ALL.iter().enumerate() {
         let mut sub = bus.raw_subscriber(&format!("{}/{suffix}", bus.config().root))?;
         let (tx, quit) = (tx.clone(), Arc::clone(&quit));
-        let members = *suffix == topics::MEMBERS.suffix();
+        let (queued, shed, not_ours) = (
+            Arc::clone(&queued),
+            Arc::clone(&shed),
+            Arc::clone(&not_ours),
+        );
+        let members = suffix == topics::MEMBERS.suffix();
         let pump = std::thread::spawn(move || -> Result<(), BusError> {
             while !quit.load(Ordering::Relaxed) {
                 let deadline = Some(Instant::now() + Duration::from_millis(50));
@@ -453,6 +498,26 @@ pub fn record(
                 // heard (heard, it would hold every stop for the grace
                 // period after it).
                 if members && is_own_beat(&bytes, member) {
+                    continue;
+                }
+                // Not this topic's kind (junk, another program's): not
+                // worth a place in the queue, only a count.
+                if graspline_proto::codec::peek_kind(&bytes).ok() != Some(kind) {
+                    not_ours.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                }
+                let len = bytes.len() as u64;
+                if queued.fetch_add(len, Ordering::Relaxed) + len > MAX_QUEUED_BYTES {
+                    queued.fetch_sub(len, Ordering::Relaxed);
+                    let n = shed.fetch_add(1, Ordering::Relaxed) + 1;
+                    if n.is_power_of_two() {
+                        tracing::error!(
+                            shed = n,
+                            "the writer is {} MiB behind: a message of {suffix} shed \
+                             (said again at twice as many)",
+                            MAX_QUEUED_BYTES >> 20
+                        );
+                    }
                     continue;
                 }
                 if tx.send((i, now_ns(), bytes)).is_err() {
@@ -550,6 +615,15 @@ pub fn record(
                 .map_err(|e| mc(mcap::McapError::Io(e)))?;
             last_flush = Instant::now();
             terminal_ids.forget_old(last_flush);
+            let aged = pending.forget_old(last_flush);
+            if aged > 0 {
+                report.aged_out += aged;
+                tracing::warn!(
+                    aged,
+                    "candidates of objects unfinished after {} s left out of the annotations",
+                    REMEMBER_FOR.as_secs()
+                );
+            }
             // Stopped while the room kept free still holds what is queued
             // and the file's summary: nothing heard is lost, where a write
             // failed part-way would lose the chunk in hand.
@@ -584,6 +658,7 @@ pub fn record(
         };
         match rx.recv_timeout(wait) {
             Ok((i, t, bytes)) => {
+                queued.fetch_sub(bytes.len() as u64, Ordering::Relaxed);
                 last_heard_ns = t;
                 let (suffix, kind) = topics::ALL[i];
                 if suffix == topics::LEDGER.suffix() {
@@ -633,7 +708,7 @@ pub fn record(
                             p[0].as_f64().unwrap_or(0.0) as f32,
                             p[1].as_f64().unwrap_or(0.0) as f32,
                         ];
-                        pending.points.insert(id, point);
+                        pending.point(id, point, Instant::now());
                     }
                 } else if suffix == topics::TERMINAL.suffix() {
                     if let Ok(term) =
@@ -684,7 +759,9 @@ pub fn record(
         "finishing the file"
     );
     writer.close(&file_path)?;
-    tracing::info!("file finished");
+    report.shed = shed.load(Ordering::Relaxed);
+    report.undecodable += not_ours.load(Ordering::Relaxed);
+    tracing::info!(shed = report.shed, "file finished");
     if let Some(e) = failed_space {
         return Err(e);
     }
@@ -701,6 +778,31 @@ pub fn record(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn unfinished_objects_candidates_are_forgotten_after_the_remembering_time() {
+        let t0 = Instant::now();
+        let id = |object, index| CandidateId {
+            object: graspline_proto::ObjectId(object),
+            index,
+        };
+        let mut pending = Pending::default();
+        pending.point(id(1, 0), [1.0, 2.0], t0);
+        pending.point(id(1, 1), [3.0, 4.0], t0);
+        pending.outcomes.insert(id(1, 0), None);
+        pending.point(id(2, 0), [5.0, 6.0], t0 + Duration::from_secs(60));
+        assert_eq!(pending.forget_old(t0 + REMEMBER_FOR), 0);
+        assert_eq!(
+            pending.forget_old(t0 + REMEMBER_FOR + Duration::from_secs(1)),
+            2
+        );
+        assert_eq!(pending.points.len(), 1);
+        assert!(pending.outcomes.is_empty());
+        // An object annotated meanwhile (its points taken) counts nothing.
+        pending.points.clear();
+        assert_eq!(pending.forget_old(t0 + 2 * REMEMBER_FOR), 0);
+        assert!(pending.order.is_empty());
+    }
 
     /// A disk that fills after `room` bytes.
     struct SmallDisk {

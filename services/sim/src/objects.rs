@@ -417,17 +417,21 @@ pub fn default_set(n: usize, seed: u64) -> Vec<Part> {
 /// `n` parts cycling through `families` and the three material presets,
 /// from `seed`.
 pub fn set_of(families: Families, n: usize, seed: u64) -> Vec<Part> {
+    parts(families, seed).take(n).collect()
+}
+
+/// The parts of [`set_of`], one at a time and without end: a day's feed
+/// need not hold its parts all at once.
+pub fn parts(families: Families, seed: u64) -> impl Iterator<Item = Part> + Send {
     let list = families.list();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..n)
-        .map(|i| {
-            generate(
-                list[i % list.len()],
-                MATERIALS[(i / list.len()) % MATERIALS.len()],
-                &mut rng,
-            )
-        })
-        .collect()
+    (0..).map(move |i| {
+        generate(
+            list[i % list.len()],
+            MATERIALS[(i / list.len()) % MATERIALS.len()],
+            &mut rng,
+        )
+    })
 }
 
 #[cfg(test)]
