@@ -1,8 +1,8 @@
 //! `graspline bench soak`: the plant at full rate for a long while (20
 //! minutes by default), with a peer flooding every topic with junk and
-//! oversize messages all along. It prints each process's resident memory
-//! at its peak after a baseline minute against its value at that minute,
-//! and checks from the recording that nothing was lost.
+//! oversize messages all along. It prints each process's peak resident
+//! memory (VmHWM) at the end against its peak at a baseline minute, and
+//! checks from the recording that nothing was lost.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -121,22 +121,26 @@ pub fn flood(
     }))
 }
 
-/// A process's resident memory now, bytes.
-fn resident(pid: u32) -> Option<u64> {
+/// A process's resident memory, bytes: now (`VmRSS`) or its peak so far
+/// (`VmHWM`).
+fn resident(pid: u32, field: &str) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let line = status.lines().find(|l| l.starts_with(field))?;
     let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib << 10)
 }
 
-/// One process's memory through the soak.
+/// One process's memory through the soak: its peak resident memory
+/// (VmHWM) at the baseline minute and at the end, their ratio, and its
+/// resident memory at the end.
 #[derive(Debug, serde::Serialize)]
 struct Process {
     role: &'static str,
     pid: u32,
-    baseline_mib: Option<f64>,
-    peak_after_mib: f64,
+    peak_at_baseline_mib: Option<f64>,
+    peak_at_end_mib: f64,
     ratio: Option<f64>,
+    resident_at_end_mib: f64,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -215,8 +219,9 @@ pub fn run(args: &BenchSoakArgs) -> anyhow::Result<()> {
         Role::Lifting,
         Role::Recorder,
     ];
-    // (role, pid) -> (baseline, peak after it).
-    let mut memory: std::collections::BTreeMap<(&'static str, u32), (Option<u64>, u64)> =
+    // (role, pid) -> (peak at the baseline minute, latest peak, latest
+    // resident).
+    let mut memory: std::collections::BTreeMap<(&'static str, u32), (Option<u64>, u64, u64)> =
         Default::default();
     let mut next_sample = Instant::now();
     let result = (|| -> anyhow::Result<()> {
@@ -230,13 +235,17 @@ pub fn run(args: &BenchSoakArgs) -> anyhow::Result<()> {
                     all.extend(s.pids(role).into_iter().map(|pid| (role.as_str(), pid)));
                 }
                 for key in all {
-                    let Some(rss) = resident(key.1) else { continue };
-                    let entry = memory.entry(key).or_insert((None, 0));
-                    if now >= baseline_at {
-                        // The first sample at or after the baseline minute.
-                        let baseline = *entry.0.get_or_insert(rss);
-                        entry.1 = entry.1.max(rss).max(baseline);
+                    let (Some(peak), Some(rss)) =
+                        (resident(key.1, "VmHWM:"), resident(key.1, "VmRSS:"))
+                    else {
+                        continue;
+                    };
+                    let entry = memory.entry(key).or_insert((None, 0, 0));
+                    // The first sample at or after the baseline minute.
+                    if now >= baseline_at && entry.0.is_none() {
+                        entry.0 = Some(peak);
                     }
+                    (entry.1, entry.2) = (peak, rss);
                 }
                 if let Some(l) = s.ledger() {
                     eprint!(
@@ -265,12 +274,13 @@ pub fn run(args: &BenchSoakArgs) -> anyhow::Result<()> {
     let mib = |b: u64| b as f64 / f64::from(1 << 20);
     let processes: Vec<Process> = memory
         .into_iter()
-        .map(|((role, pid), (baseline, peak))| Process {
+        .map(|((role, pid), (baseline, peak, rss))| Process {
             role,
             pid,
-            baseline_mib: baseline.map(mib),
-            peak_after_mib: mib(peak),
+            peak_at_baseline_mib: baseline.map(mib),
+            peak_at_end_mib: mib(peak),
             ratio: baseline.map(|b| peak as f64 / b as f64),
+            resident_at_end_mib: mib(rss),
         })
         .collect();
     let soak = Soak {
@@ -299,18 +309,19 @@ pub fn run(args: &BenchSoakArgs) -> anyhow::Result<()> {
             soak.restarts
         );
         println!(
-            "\nprocess       pid   RSS at min {:<4} MiB   peak after MiB   ratio",
+            "\nprocess       pid   peak RSS MiB at min {:<5}   at the end   ratio   RSS at the end",
             soak.baseline_minute
         );
         for p in &soak.processes {
             println!(
-                "{:<10} {:>6}   {:>18}   {:>14.1}   {}",
+                "{:<10} {:>6}   {:>24}   {:>10.1}   {:>5}   {:>14.1}",
                 p.role,
                 p.pid,
-                p.baseline_mib
+                p.peak_at_baseline_mib
                     .map_or("(started later)".into(), |b| format!("{b:.1}")),
-                p.peak_after_mib,
-                p.ratio.map_or("-".into(), |r| format!("{r:.3}"))
+                p.peak_at_end_mib,
+                p.ratio.map_or("-".into(), |r| format!("{r:.3}")),
+                p.resident_at_end_mib
             );
         }
     }

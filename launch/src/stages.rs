@@ -286,7 +286,7 @@ pub struct StageArgs {
     pub resume: bool,
     /// Recorder: go on into the next segment (`<stem>-N.mcap`) after
     /// this many minutes, so that a long run is in bounded files (a
-    /// restart rereads only the newest: the last ten minutes' and one
+    /// restart rereads only the newest: the last three minutes' and one
     /// before them).
     #[arg(long, value_parser = positive_minutes)]
     pub rotate_minutes: Option<f64>,

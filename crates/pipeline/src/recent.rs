@@ -9,10 +9,12 @@ use std::time::{Duration, Instant};
 use graspline_proto::{CandidateId, ObjectDone, Terminal};
 
 /// How long candidates and records are remembered by default: far past
-/// any replay (10 s after a stall) or restart (seconds), so forgetting
-/// loses nothing a process still meets, while memory stays bounded by
-/// the rate (at 300 candidates a second, 180,000 ids).
-pub const REMEMBER_FOR: Duration = Duration::from_secs(600);
+/// any replay (10 s after a stall) or restart (seconds), and the
+/// source's resend window (2 min), so forgetting loses nothing a process
+/// still meets, while memory stays bounded by the rate (at 300
+/// candidates a second, 54,000 ids). It was 10 min: `bench soak` then
+/// showed the source and recorder growing until minute 10.
+pub const REMEMBER_FOR: Duration = Duration::from_secs(180);
 
 /// Candidate ids, each forgotten [`REMEMBER_FOR`] (or the given time)
 /// after it was first seen.

@@ -24,6 +24,10 @@ use crate::stop::StopFlag;
 /// 5 s); one down longer misses what is older.
 pub const RESEND_WINDOW: Duration = Duration::from_secs(120);
 
+/// The most clients' requests that wait to be admitted: minutes of the
+/// line's work; more are refused and counted.
+pub const MAX_REQUESTS_WAITING: usize = 1024;
+
 /// The most often a resend is served: requests in between are answered
 /// together, from the earliest number asked for.
 pub const RESEND_EVERY: Duration = Duration::from_secs(1);
@@ -109,6 +113,8 @@ pub struct SourceReport {
     pub resend_requests: u64,
     /// Events shed, the queue from its subscribers full.
     pub shed: u64,
+    /// Clients' requests refused, [`MAX_REQUESTS_WAITING`] waiting.
+    pub requests_refused: u64,
 }
 
 enum Event {
@@ -398,6 +404,20 @@ pub fn run_source(
             Event::Member(b) => {
                 if ledger.hear_member(&b, now) {
                     next_tick = now;
+                }
+            }
+            Event::Request(o) if requests.len() >= MAX_REQUESTS_WAITING => {
+                // A client that sends faster than the line decides would
+                // grow this queue without end; its request goes
+                // unanswered, and it times out with a clear error.
+                report.requests_refused += 1;
+                if report.requests_refused.is_power_of_two() {
+                    tracing::warn!(
+                        object = o.object_id.0,
+                        refused = report.requests_refused,
+                        "{MAX_REQUESTS_WAITING} requests wait already: one refused \
+                         (said again at twice as many)"
+                    );
                 }
             }
             Event::Request(o) => requests.push_back(*o),

@@ -636,7 +636,7 @@ pub fn record(
                 stopped_at_ns = Some(now_ns());
             }
             // A long run in bounded segments: a restart rereads the
-            // newest only (the last ten minutes' and one before them).
+            // newest only (the last three minutes' and one before them).
             if stopped_at_ns.is_none()
                 && options
                     .rotate_every
