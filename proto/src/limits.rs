@@ -18,7 +18,8 @@ use crate::{
 pub const MAX_NAME_BYTES: usize = 64;
 
 /// The most evidence entries a candidate, grasp or drop-out carries
-/// (all three stages of ours together give under 30).
+/// (ours give at most 38 with all three stages, names of at most 22 B:
+/// the demo's recording).
 pub const MAX_EVIDENCE: usize = 64;
 
 /// The longest drop-out detail or control reply error, bytes.
