@@ -1055,8 +1055,8 @@ fn a_full_disk_stops_the_recording_holds_the_line_and_room_lets_it_go_on() {
 }
 
 /// A peer floods every topic with junk and oversize messages
-/// (`bench_soak::junk`) through a run: no process ends or is restarted, and every candidate
-/// has exactly one terminal record.
+/// (`bench_soak::junk`) through a run: no process ends or is restarted,
+/// and every candidate has exactly one terminal record.
 #[test]
 fn a_flood_of_junk_and_oversize_messages_on_every_topic_loses_nothing() {
     use std::sync::Arc;
